@@ -1,0 +1,61 @@
+"""fsmc_sym: design, code-generate and verify discrete-time adaptive fuzzy sliding-mode controllers.
+
+The data flow is one-directional::
+
+    design file -> Design (validated) -> CasADi graphs -> VM rollout or C -> checks -> report
+
+Public API (re-exported here): :func:`load_design`, :func:`design_from_dict`,
+:class:`Design`, :class:`Plant`, :func:`make_plant`, :func:`simulate`,
+:class:`SimulationResult`, the graph builders and the errors.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .controller import (
+    adaptive_layout,
+    controller_expressions,
+    controller_function,
+    initial_adaptive_state,
+    reference_function,
+)
+from .design import (
+    CodegenSettings,
+    Design,
+    FuzzySettings,
+    PlantSpec,
+    SimulationSettings,
+    SubsystemDesign,
+    VerificationSettings,
+    design_from_dict,
+    load_design,
+)
+from .errors import CodegenError, DesignError, PlantError, SimulationError
+from .fuzzy import dfls_update, fuzzy_basis, memberships
+from .loop import (
+    RECORD_FIELDS,
+    SimulationResult,
+    closed_loop_rollout,
+    closed_loop_step,
+    initial_state,
+    simulate,
+)
+from .plant import BUILTIN_PLANTS, Plant, chain, make_plant, paper_numerical, two_link_arm
+from .reference import ReferenceSignal
+
+try:
+    __version__ = version("fsmc_sym")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "BUILTIN_PLANTS", "RECORD_FIELDS", "CodegenError", "CodegenSettings", "Design",
+    "DesignError", "FuzzySettings", "Plant", "PlantError", "PlantSpec", "ReferenceSignal",
+    "SimulationError", "SimulationResult", "SimulationSettings", "SubsystemDesign",
+    "VerificationSettings", "adaptive_layout", "chain", "closed_loop_rollout",
+    "closed_loop_step", "controller_expressions", "controller_function", "design_from_dict",
+    "dfls_update", "fuzzy_basis", "initial_adaptive_state", "initial_state", "load_design",
+    "make_plant", "memberships", "paper_numerical", "reference_function", "simulate",
+    "two_link_arm", "__version__",
+]

@@ -1,0 +1,163 @@
+"""The ``fsmc`` command line: simulate, codegen, verify, report.
+
+Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
+1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
+the run diverged, or code generation failed); 2 a bad design file or bad
+arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .design import Design, load_design
+from .errors import CodegenError, DesignError
+
+__all__ = ["main"]
+
+_EXIT_OK, _EXIT_FAIL, _EXIT_USAGE = 0, 1, 2
+
+
+def _load(args: argparse.Namespace) -> Design:
+    design = load_design(args.design)
+    if getattr(args, "steps", None) is not None:
+        design = design.with_steps(args.steps)
+    return design
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    design = _load(args)
+    out = Path(args.out or Path("out") / design.name)
+    if args.backend == "c":
+        from .codegen import simulate_c
+
+        res = simulate_c(design, build_dir=args.build_dir)
+    else:
+        from .loop import simulate
+
+        res = simulate(design)
+    out.mkdir(parents=True, exist_ok=True)
+    res.to_csv(out / "trajectory.csv")
+    res.to_npz(out / "trajectory.npz")
+    if not args.no_figures:
+        res.save_figures(out)
+    print(res.summary_text())
+    print(f"  wrote {out / 'trajectory.csv'}, trajectory.npz"
+          + ("" if args.no_figures else ", outputs/sliding/inputs/adaptive .png/.svg"))
+    return _EXIT_FAIL if (args.fail_on_divergence and res.diverged) else _EXIT_OK
+
+
+def _cmd_codegen(args: argparse.Namespace) -> int:
+    from .codegen import generate
+
+    design = _load(args)
+    build = generate(design, args.out, compile=not args.no_compile, force=args.force)
+    print(build.summary_text())
+    return _EXIT_OK
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from verification import verify
+
+    design = _load(args)
+    result = verify(design)
+    print(result.table())
+    if args.json:
+        result.to_json(args.json)
+        print(f"wrote {args.json}")
+    return result.exit_code
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from verification.report import write_report
+
+    design = _load(args)
+    rep = write_report(design, args.out, build_dir=args.build_dir)
+    print(rep.summary_text())
+    return rep.exit_code
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fsmc",
+        description="Design, simulate, code-generate and verify discrete-time adaptive fuzzy "
+                    "sliding-mode controllers (FSMC) from TOML design files.",
+        epilog="Exit codes: 0 ok / all checks PASS; 1 a check FAILED or is UNDECIDED; "
+               "2 bad design file or arguments. See README.md for the design-file format.",
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def design_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("design", metavar="DESIGN.toml", help="design file")
+        sp.add_argument("--steps", type=int, metavar="N",
+                        help="override the design's number of closed-loop steps")
+
+    s = sub.add_parser("simulate", help="simulate the closed loop; write CSV, NPZ and figures",
+                       description="Simulate the closed loop of a design and write "
+                                   "trajectory.csv (k,t,y..,ybar..,e..,S..,u..,ghat..), "
+                                   "trajectory.npz and figures (PNG, SVG) into --out. A "
+                                   "diverging run is a result: it stops at the first "
+                                   "non-finite or exploding step and says which.")
+    design_arg(s)
+    s.add_argument("--out", metavar="DIR", help="output folder (default out/<design name>)")
+    s.add_argument("--backend", choices=("vm", "c"), default="vm",
+                   help="CasADi virtual machine (default) or compiled C rollout")
+    s.add_argument("--build-dir", metavar="DIR", default=None,
+                   help="where the C backend builds (default fsmc_build/<design name>)")
+    s.add_argument("--no-figures", action="store_true", help="skip the figures")
+    s.add_argument("--fail-on-divergence", action="store_true",
+                   help="exit with 1 when the run diverges")
+    s.set_defaults(func=_cmd_simulate)
+
+    c = sub.add_parser("codegen", help="generate (and compile) C code of the controller and loop",
+                       description="Generate C code into DIR: the controller step (what runs "
+                                   "on the target), the plant step and the N-step closed-loop "
+                                   "rollout, a documented header, a standalone main.c with a "
+                                   "Makefile, and manifest.json. An unchanged design reuses "
+                                   "the existing build.")
+    design_arg(c)
+    c.add_argument("--out", metavar="DIR", required=True, help="output folder for the C code")
+    c.add_argument("--no-compile", action="store_true", help="generate only, do not compile")
+    c.add_argument("--force", action="store_true", help="regenerate even if the hash matches")
+    c.set_defaults(func=_cmd_codegen)
+
+    v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
+                                      "structure and the closed loop",
+                       description="Run every verification check; print a table of verdicts "
+                                   "(PASS / FAIL / UNDECIDED with margins). Exit 0 only when "
+                                   "every check passes.")
+    design_arg(v)
+    v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
+    v.set_defaults(func=_cmd_verify)
+
+    r = sub.add_parser("report", help="simulate, code-generate and verify; write an HTML/Markdown "
+                                      "report",
+                       description="Write a self-contained verification report (index.html, "
+                                   "report.md, verification.json, figures, generated C) into "
+                                   "DIR, atomically. Exit code as 'fsmc verify'.")
+    design_arg(r)
+    r.add_argument("--out", metavar="DIR", required=True, help="report folder")
+    r.add_argument("--build-dir", metavar="DIR", default=None,
+                   help="where to build the C code (default DIR/c)")
+    r.set_defaults(func=_cmd_report)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``fsmc`` console script; returns the exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except DesignError as exc:
+        print(f"fsmc: error: bad design: {exc}", file=sys.stderr)
+        return _EXIT_USAGE
+    except CodegenError as exc:
+        print(f"fsmc: error: code generation failed: {exc}", file=sys.stderr)
+        return _EXIT_FAIL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

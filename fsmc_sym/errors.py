@@ -1,0 +1,29 @@
+"""Exceptions raised by fsmc_sym.
+
+Every error subclasses a builtin so that callers can catch it generically, and
+reads like cvxpy's: what is wrong, where, and what to do.
+"""
+
+from __future__ import annotations
+
+__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError"]
+
+
+class DesignError(ValueError):
+    """A design file or design dictionary is invalid.
+
+    The message names the field (``subsystems[2].beta``), what was expected and
+    what was found.
+    """
+
+
+class PlantError(ValueError):
+    """A plant definition is inconsistent (sizes, relative degrees, symbols)."""
+
+
+class CodegenError(RuntimeError):
+    """C code generation or compilation failed."""
+
+
+class SimulationError(RuntimeError):
+    """A simulation could not be run (not raised for a diverging run)."""

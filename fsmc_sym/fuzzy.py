@@ -1,0 +1,168 @@
+"""Dynamic fuzzy logic system (DFLS): memberships, basis (10), lag (9), adaptation (17).
+
+Implements, in CasADi expressions that work for both ``SX`` and ``MX``:
+
+* the Gaussian and triangular memberships of the three sets N, Z, P of each
+  input (equations.md section 4, the paper's Fig. 1);
+* the fuzzy basis (10) over the full 3^n rule grid, rule order
+  ``itertools.product(range(3), repeat=n)`` (input 1 varies slowest), computed
+  in factorized form ``p = kron_j(mu_j / sum(mu_j))`` -- O(3^n) work;
+* the adaptive law (17) with ``dfls_substeps`` repetitions per plant step
+  (equations.md section 7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+__all__ = [
+    "MEMBERSHIPS",
+    "memberships",
+    "normalized_memberships",
+    "fuzzy_basis",
+    "dfls_update",
+]
+
+#: Names of the supported membership function families.
+MEMBERSHIPS = ("gaussian", "triangular")
+
+
+def memberships(xj, phi: float, sigma: float, kind: str = "gaussian"):
+    """Membership grades of input ``xj`` in the sets (N, Z, P).
+
+    Parameters
+    ----------
+    xj : casadi.SX or casadi.MX (scalar)
+        The input value.
+    phi : float
+        Partition parameter: the set centers are ``-phi, 0, +phi``.
+    sigma : float
+        Width of the Gaussian sets (ignored for triangular sets).
+    kind : {"gaussian", "triangular"}
+        Membership family.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+        A 3x1 column ``[mu_N, mu_Z, mu_P]``.
+    """
+    if kind == "gaussian":
+        inv = 1.0 / sigma
+        grades = [ca.exp(-0.5 * ((xj - c) * inv) ** 2) for c in (-phi, 0.0, phi)]
+    elif kind == "triangular":
+        inv = 1.0 / phi
+        grades = [_clip01(-xj * inv), 1.0 - _clip01(ca.fabs(xj) * inv), _clip01(xj * inv)]
+    else:  # validated upstream; keep a clear message for direct callers
+        raise ValueError(f"membership kind must be one of {MEMBERSHIPS}, got {kind!r}")
+    return ca.vertcat(*grades)
+
+
+def normalized_memberships(xj, phi: float, sigma: float, kind: str = "gaussian"):
+    """Memberships of one input divided by their sum (one Kronecker factor)."""
+    mu = memberships(xj, phi, sigma, kind)
+    if kind == "triangular":
+        return mu  # partition of unity: the sum is exactly 1
+    return mu / (mu[0] + mu[1] + mu[2])
+
+
+def fuzzy_basis(x, phi: Sequence[float], sigma: Sequence[float], kind: str = "gaussian"):
+    """Fuzzy basis vector p(x) of (10) over the full 3^n grid.
+
+    Uses the factorization of the full-grid denominator::
+
+        p(x) = kron(q_1(x_1), kron(q_2(x_2), ...)),  q_j = mu_j / sum(mu_j)
+
+    so that rule ``l`` with set indices ``(s_1, ..., s_n)`` (``itertools.product``
+    order, input 1 slowest) has ``p_l = prod_j q_j[s_j]``.
+
+    Parameters
+    ----------
+    x : casadi.SX or casadi.MX
+        The n inputs (the plant state in equations.md layout).
+    phi, sigma : sequence of float
+        Per-input partition parameter and Gaussian width.
+    kind : {"gaussian", "triangular"}
+        Membership family.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+        Column of length 3^n.
+    """
+    n = x.shape[0]
+    p = normalized_memberships(x[n - 1], phi[n - 1], sigma[n - 1], kind)
+    for j in range(n - 2, -1, -1):
+        q = normalized_memberships(x[j], phi[j], sigma[j], kind)
+        # vec(p q') = kron(q, p): q varies slowest, as input j must.
+        p = ca.reshape(ca.mtimes(p, q.T), -1, 1)
+    return p
+
+
+def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
+                ginv, substeps: int = 1):
+    """Adaptive law (17), repeated ``substeps`` times with p and S held.
+
+    One repetition is::
+
+        Theta <- Theta + beta G^-1 p S bbar
+        ghat  <- ghat - (1 - beta)(ghat - Theta' p) + (alpha + beta p' G^-1 p) S bbar
+
+    where the ghat line uses the Theta of before the repetition. Because p and
+    S are held, ``Theta' p`` grows by the same ``beta p'G^-1p S bbar`` each
+    repetition, so the repetitions are evaluated in closed form for Theta
+    (one vector update of ``substeps`` increments) and as a scalar recursion
+    for ghat -- the same numbers up to rounding, at O(3^n) cost instead of
+    O(substeps 3^n).
+
+    Parameters
+    ----------
+    theta : casadi column (M)
+        Consequents Theta_i(k).
+    ghat : casadi scalar
+        Lagged output ghat_i(k).
+    p : casadi column (M)
+        Fuzzy basis at x_k.
+    S : casadi scalar
+        Sliding variable S_i(k).
+    alpha, beta, bbar : float
+        Design constants of subsystem i.
+    ginv : float, numpy.ndarray (M,) or numpy.ndarray (M, M)
+        G_i^{-1}: a scalar (G = g I), its diagonal, or the full matrix.
+    substeps : int
+        Number of DFLS repetitions per plant step (``round(Ts / tau)``).
+
+    Returns
+    -------
+    (theta_next, ghat_next)
+    """
+    gp = _ginv_times(ginv, p)
+    w = ca.dot(p, gp)                      # p' G^-1 p
+    sb = S * bbar
+    dtheta = (beta * sb) * gp              # beta G^-1 p S bbar
+    q = ca.dot(theta, p)                   # Theta' p
+    dq = beta * sb * w                     # growth of Theta'p per repetition
+    drive = (alpha + beta * w) * sb
+    g = ghat
+    for j in range(substeps):
+        qj = q if j == 0 else q + j * dq
+        g = g - (1.0 - beta) * (g - qj) + drive
+    theta_next = theta + dtheta if substeps == 1 else theta + substeps * dtheta
+    return theta_next, g
+
+
+def _clip01(v):
+    """Clip to [0, 1], propagating NaN (unlike fmin/fmax)."""
+    return ca.if_else(v > 1, 1, ca.if_else(v < 0, 0, v))
+
+
+def _ginv_times(ginv, p):
+    """G^-1 p for a scalar, diagonal (1-D) or full (2-D) G^-1."""
+    if np.isscalar(ginv) or np.ndim(ginv) == 0:
+        return float(ginv) * p
+    arr = np.asarray(ginv, dtype=float)
+    if arr.ndim == 1:
+        return ca.DM(arr) * p
+    return ca.mtimes(ca.DM(arr), p)

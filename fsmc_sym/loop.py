@@ -1,0 +1,302 @@
+"""The closed loop: plant (1) + reference model (2) + controller (15), (17).
+
+One closed-loop step maps the stacked state ``w = [x; xr; z]`` (plant state,
+reference state, adaptive state) and the step index k to ``w_next`` and a
+record of step k::
+
+    rec_k = [y_k, ybar_k, e_k, S_k, u_k, ghat_k, |Theta_k|]   (each m long)
+
+The N-step rollout is the step's ``mapaccum`` and runs on the CasADi virtual
+machine (or, through :mod:`fsmc_sym.codegen`, as compiled C). A run that
+diverges is a result: it stops at the first step whose state or record is
+non-finite or exceeds ``simulation.divergence_threshold``, says which, and
+keeps what was computed before.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ._io import atomic_write_bytes, atomic_write_text
+from .controller import adaptive_size, controller_expressions, graph_type, initial_adaptive_state
+from .design import Design
+
+__all__ = [
+    "RECORD_FIELDS",
+    "closed_loop_step",
+    "closed_loop_rollout",
+    "initial_state",
+    "simulate",
+    "SimulationResult",
+]
+
+#: Names of the per-step record blocks, in order (each m long).
+RECORD_FIELDS = ("y", "ybar", "e", "S", "u", "ghat", "theta_norm")
+
+
+def initial_state(design: Design) -> np.ndarray:
+    """w(0) = [x0; xr0; z0]."""
+    return np.concatenate([design.simulation.x0, design.simulation.xr0,
+                           initial_adaptive_state(design)]).astype(float)
+
+
+def state_size(design: Design) -> int:
+    """Length of w = [x; xr; z]."""
+    return 2 * design.n + adaptive_size(design)
+
+
+def closed_loop_step(design: Design, sym: type | None = None) -> ca.Function:
+    """``step(w, k) -> (w_next, rec)``: one closed-loop step."""
+    sym = sym or graph_type(design)
+    n = design.n
+    w, k = sym.sym("w", state_size(design)), sym.sym("k")
+    x, xr, z = w[:n], w[n:2 * n], w[2 * n:]
+    ex = controller_expressions(design, x, xr, z, k)
+    plant = design.plant
+    x_next = plant.shift(x, plant.next_outputs(x, ex["u"]))
+    w_next = ca.vertcat(x_next, ex["xr_next"], ex["z_next"])
+    rec = ca.vertcat(plant.outputs(x), plant.outputs(xr), ex["e"], ex["S"], ex["u"],
+                     ex["ghat"], ex["theta_norm"])
+    return ca.Function(f"{design.codegen.prefix}_step", [w, k], [w_next, rec],
+                       ["w", "k"], ["w_next", "rec"])
+
+
+def closed_loop_rollout(design: Design, steps: int | None = None,
+                        step: ca.Function | None = None) -> ca.Function:
+    """``rollout(w0, k0) -> (W, REC)`` over N steps (``mapaccum`` of the step).
+
+    ``W[:, j]`` is the state after step ``k0 + j`` and ``REC[:, j]`` the record
+    of step ``k0 + j``.
+    """
+    N = design.steps if steps is None else int(steps)
+    step = step or closed_loop_step(design)
+    acc = step.mapaccum(f"{design.codegen.prefix}_acc", N)
+    w0, k0 = ca.MX.sym("w0", step.size1_in(0)), ca.MX.sym("k0")
+    ks = k0 + ca.DM(np.arange(N, dtype=float)).T
+    W, R = acc(w0, ks)
+    return ca.Function(f"{design.codegen.prefix}_rollout", [w0, k0], [W, R],
+                       ["w0", "k0"], ["W", "REC"])
+
+
+@dataclass
+class SimulationResult:
+    """Closed-loop trajectory with named arrays (rows are steps).
+
+    Attributes
+    ----------
+    k, t : numpy.ndarray (N,)
+        Step index and time t = k Ts.
+    y, ybar, e, S, u, ghat, theta_norm : numpy.ndarray (N, m)
+        Outputs, reference outputs, errors e = y - ybar, sliding variables,
+        control inputs, DFLS outputs ghat and the norm of each Theta_i.
+    states : numpy.ndarray (N + 1, len(w))
+        The stacked state w = [x; xr; z] before each kept step and after the
+        last one.
+    diverged : bool
+        Whether the run stopped early.
+    diverged_at : int or None
+        First step whose state or record was non-finite or exceeded the
+        threshold (records are kept up to the step before).
+    reason : str
+        Why it stopped, or ``"completed"``.
+    """
+
+    design_name: str
+    Ts: float
+    k: np.ndarray
+    t: np.ndarray
+    y: np.ndarray
+    ybar: np.ndarray
+    e: np.ndarray
+    S: np.ndarray
+    u: np.ndarray
+    ghat: np.ndarray
+    theta_norm: np.ndarray
+    states: np.ndarray
+    steps_requested: int
+    diverged: bool = False
+    diverged_at: int | None = None
+    reason: str = "completed"
+    backend: str = "vm"
+    elapsed_s: float = 0.0
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def m(self) -> int:
+        """Number of subsystems."""
+        return self.y.shape[1]
+
+    @property
+    def n_steps(self) -> int:
+        """Number of kept steps."""
+        return self.k.shape[0]
+
+    def summary(self) -> dict:
+        """Final |e|, max |u|, and divergence, as a dict."""
+        last = (lambda a: np.abs(a[-1]).tolist() if len(a) else [float("nan")] * self.m)
+        return {
+            "design": self.design_name,
+            "backend": self.backend,
+            "steps_requested": self.steps_requested,
+            "steps_kept": self.n_steps,
+            "final_abs_e": last(self.e),
+            "final_abs_S": last(self.S),
+            "max_abs_u": (np.max(np.abs(self.u), axis=0).tolist() if self.n_steps
+                          else [float("nan")] * self.m),
+            "diverged": self.diverged,
+            "diverged_at": self.diverged_at,
+            "reason": self.reason,
+            "elapsed_s": self.elapsed_s,
+        }
+
+    def summary_text(self) -> str:
+        """The summary as a few human-readable lines."""
+        s = self.summary()
+        fmt = (lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]")
+        lines = [f"design {s['design']} ({s['backend']} backend): "
+                 f"{s['steps_kept']}/{s['steps_requested']} steps in {s['elapsed_s']:.3f} s",
+                 f"  final |e| = {fmt(s['final_abs_e'])}   final |S| = {fmt(s['final_abs_S'])}",
+                 f"  max |u|   = {fmt(s['max_abs_u'])}"]
+        if self.diverged:
+            lines.append(f"  DIVERGED at step {self.diverged_at}: {self.reason}")
+        else:
+            lines.append("  did not diverge")
+        return "\n".join(lines)
+
+    # -- saving ------------------------------------------------------------
+    def columns(self) -> tuple[list[str], np.ndarray]:
+        """CSV header and the data matrix (``k,t,y1..,ybar1..,e1..,S1..,u1..,ghat1..``)."""
+        names = ["k", "t"]
+        blocks = [self.k[:, None].astype(float), self.t[:, None]]
+        for f in ("y", "ybar", "e", "S", "u", "ghat"):
+            names += [f"{f}{i + 1}" for i in range(self.m)]
+            blocks.append(getattr(self, f))
+        return names, np.hstack(blocks)
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the trajectory as CSV (atomically); returns the path."""
+        names, data = self.columns()
+        buf = io.StringIO()
+        buf.write(",".join(names) + "\n")
+        for row in data:
+            buf.write(f"{int(row[0])}," + ",".join(f"{v:.17g}" for v in row[1:]) + "\n")
+        return atomic_write_text(path, buf.getvalue())
+
+    def to_npz(self, path: str | Path) -> Path:
+        """Write every array and the divergence info as NPZ (atomically)."""
+        buf = io.BytesIO()
+        np.savez(buf, k=self.k, t=self.t, y=self.y, ybar=self.ybar, e=self.e, S=self.S,
+                 u=self.u, ghat=self.ghat, theta_norm=self.theta_norm, states=self.states,
+                 diverged=self.diverged, diverged_at=-1 if self.diverged_at is None
+                 else self.diverged_at, Ts=self.Ts)
+        return atomic_write_bytes(path, buf.getvalue())
+
+    # -- plotting ----------------------------------------------------------
+    def plot(self, ax=None, kind: str = "outputs"):
+        """Plot one kind of signal; returns the matplotlib Figure.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw every subsystem on this axes; by default a new Figure with one
+            axes per subsystem (not registered with pyplot: nothing is shown).
+        kind : {"outputs", "sliding", "inputs", "adaptive", "errors"}
+            Outputs against reference, sliding variables, control inputs,
+            ghat and |Theta|, or tracking errors.
+        """
+        from ._plotting import plot_result
+
+        return plot_result(self, ax=ax, kind=kind)
+
+    def save_figures(self, out_dir: str | Path, formats: Sequence[str] = ("png", "svg"),
+                     kinds: Sequence[str] = ("outputs", "sliding", "inputs", "adaptive")
+                     ) -> list[Path]:
+        """Save each kind of figure in each format into ``out_dir``."""
+        from ._plotting import save_figure
+
+        out = []
+        for kind in kinds:
+            fig = self.plot(kind=kind)
+            for fmt in formats:
+                out.append(save_figure(fig, Path(out_dir) / f"{kind}.{fmt}"))
+        return out
+
+
+def _first_bad(W: np.ndarray, R: np.ndarray, threshold: float) -> tuple[int | None, str]:
+    """First step index k whose state w_k or record rec_k is bad."""
+    N = R.shape[1]
+    bad_rec = ~np.all(np.isfinite(R) & (np.abs(R) <= threshold), axis=0)
+    bad_w = ~np.all(np.isfinite(W) & (np.abs(W) <= threshold), axis=0)  # w_{k+1}
+    bad = bad_rec.copy()
+    bad[1:] |= bad_w[:-1]
+    idx = np.flatnonzero(bad)
+    if idx.size:
+        k = int(idx[0])
+        cols = R[:, k] if bad_rec[k] else W[:, k - 1]
+        what = "non-finite" if not np.all(np.isfinite(cols)) else f"|value| > {threshold:g}"
+        return k, f"{what} {'record' if bad_rec[k] else 'state'} at step {k}"
+    if not np.all(np.isfinite(W[:, N - 1]) & (np.abs(W[:, N - 1]) <= threshold)):
+        return N, f"non-finite or exploding state after the last step {N - 1}"
+    return None, "completed"
+
+
+def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndarray,
+                       k0: int = 0, backend: str = "vm", elapsed: float = 0.0
+                       ) -> SimulationResult:
+    """Build a :class:`SimulationResult` from rollout outputs (truncated at divergence)."""
+    m = design.m
+    N = R.shape[1]
+    bad, reason = _first_bad(W, R, design.simulation.divergence_threshold)
+    keep = N if bad is None else min(bad, N)
+    states = np.hstack([w0[:, None], W[:, :keep]]).T
+    ks = np.arange(k0, k0 + keep)
+    blocks = {f: R[j * m:(j + 1) * m, :keep].T.copy() for j, f in enumerate(RECORD_FIELDS)}
+    return SimulationResult(
+        design_name=design.name, Ts=design.Ts, k=ks, t=ks * design.Ts, states=states,
+        steps_requested=N, diverged=bad is not None, diverged_at=bad, reason=reason,
+        backend=backend, elapsed_s=elapsed, **blocks,
+    )
+
+
+RolloutFn = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
+
+
+def simulate(design: Design, steps: int | None = None, *,
+             rollout: RolloutFn | None = None, backend: str = "vm",
+             w0: np.ndarray | None = None) -> SimulationResult:
+    """Simulate the closed loop for ``steps`` (default: the design's) steps.
+
+    Parameters
+    ----------
+    design : Design
+    steps : int, optional
+        Horizon N (default ``design.steps``).
+    rollout : callable, optional
+        ``rollout(w0, k0) -> (W, REC)``; default the CasADi VM rollout.
+        :func:`fsmc_sym.codegen.simulate_c` passes the compiled C one.
+    backend : str
+        Label stored in the result.
+    w0 : numpy.ndarray, optional
+        Initial stacked state (default from the design).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    N = design.steps if steps is None else int(steps)
+    if rollout is None:
+        F = closed_loop_rollout(design, N)
+        rollout = (lambda w, k: tuple(np.asarray(v) for v in F(w, k)))
+    w0 = initial_state(design) if w0 is None else np.asarray(w0, dtype=float)
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        W, R = rollout(w0, 0.0)
+    elapsed = time.perf_counter() - t0
+    return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed)

@@ -1,0 +1,186 @@
+"""Verdicts and result objects shared by every verification check.
+
+A check returns a :class:`CheckResult` with a :class:`Verdict` (PASS, FAIL or
+UNDECIDED), its margin, the tolerance used and the evidence (solver, status,
+residuals, witness points). :class:`VerificationResult` collects them; it
+passes only when every check passes -- UNDECIDED never rolls up into PASS.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fsmc_sym._io import atomic_write_text, to_json
+
+__all__ = ["Verdict", "CheckResult", "VerificationResult"]
+
+
+class Verdict(str, enum.Enum):
+    """Outcome of one check."""
+
+    PASS = "PASS"
+    FAIL = "FAIL"
+    UNDECIDED = "UNDECIDED"
+
+    def __str__(self) -> str:  # pragma: no cover - trivial
+        return self.value
+
+
+#: How strong the evidence behind a verdict is.
+KINDS = ("proof", "numerical", "sampled", "estimate", "simulation")
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The outcome of one check.
+
+    Attributes
+    ----------
+    name : str
+        Machine name of the check, e.g. ``"lemma2"`` or ``"gain_16"``.
+    title : str
+        Human-readable title, e.g. ``"Lemma 2: D_1 positive definite"``.
+    verdict : Verdict
+        PASS, FAIL or UNDECIDED.
+    subsystem : int or None
+        1-based subsystem index, or None for a check on the whole design.
+    margin : float or None
+        Signed distance to the boundary of the condition (positive = holds).
+    tolerance : float or None
+        Tolerance the verdict was decided with.
+    kind : str
+        One of ``"proof"``, ``"numerical"``, ``"sampled"``, ``"estimate"``,
+        ``"simulation"``: how strong the evidence is.
+    message : str
+        One sentence saying what was found.
+    evidence : dict
+        JSON-serializable evidence (solver, status, residuals, witnesses).
+    """
+
+    name: str
+    title: str
+    verdict: Verdict
+    subsystem: int | None = None
+    margin: float | None = None
+    tolerance: float | None = None
+    kind: str = "numerical"
+    message: str = ""
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.verdict, Verdict):
+            object.__setattr__(self, "verdict", Verdict(self.verdict))
+        if self.kind not in KINDS:
+            raise ValueError(f"CheckResult.kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def passed(self) -> bool:
+        """True only for PASS."""
+        return self.verdict is Verdict.PASS
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (for JSON)."""
+        return {
+            "name": self.name,
+            "title": self.title,
+            "subsystem": self.subsystem,
+            "verdict": self.verdict.value,
+            "margin": self.margin,
+            "tolerance": self.tolerance,
+            "kind": self.kind,
+            "message": self.message,
+            "evidence": self.evidence,
+        }
+
+
+@dataclass
+class VerificationResult:
+    """All checks run on one design.
+
+    Attributes
+    ----------
+    design_name : str
+        Name of the design.
+    input_hash : str
+        SHA-256 of the validated design the checks ran on.
+    checks : list of CheckResult
+        Every check, in the order run.
+    versions : dict
+        Versions of the tools used (casadi, cvxpy, clarabel, numpy, ...).
+    suggestions : dict
+        Synthesis hints (not verdicts), e.g. the G minimizing the k2 bound.
+    """
+
+    design_name: str
+    input_hash: str
+    checks: list[CheckResult] = field(default_factory=list)
+    versions: dict[str, str] = field(default_factory=dict)
+    suggestions: dict[str, Any] = field(default_factory=dict)
+    elapsed_s: float | None = None
+
+    @property
+    def passed(self) -> bool:
+        """True when every check is PASS (and there is at least one)."""
+        return bool(self.checks) and all(c.passed for c in self.checks)
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every check passes, 1 otherwise."""
+        return 0 if self.passed else 1
+
+    def counts(self) -> dict[str, int]:
+        """Number of checks per verdict."""
+        out = {v.value: 0 for v in Verdict}
+        for c in self.checks:
+            out[c.verdict.value] += 1
+        return out
+
+    def by_name(self, name: str) -> list[CheckResult]:
+        """All checks with a given machine name."""
+        return [c for c in self.checks if c.name == name]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (for JSON)."""
+        return {
+            "design": self.design_name,
+            "input_hash": self.input_hash,
+            "passed": self.passed,
+            "exit_code": self.exit_code,
+            "counts": self.counts(),
+            "versions": self.versions,
+            "elapsed_s": self.elapsed_s,
+            "checks": [c.to_dict() for c in self.checks],
+            "suggestions": self.suggestions,
+        }
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        """Serialize to JSON; write atomically to ``path`` when given."""
+        text = to_json(self.to_dict())
+        if path is not None:
+            atomic_write_text(path, text + "\n")
+        return text
+
+    def table(self) -> str:
+        """A fixed-width text table of the verdicts, for the terminal."""
+        rows = [("verdict", "check", "sub", "margin", "kind", "message")]
+        for c in self.checks:
+            margin = "" if c.margin is None else f"{c.margin:.4g}"
+            sub = "" if c.subsystem is None else str(c.subsystem)
+            rows.append((c.verdict.value, c.title, sub, margin, c.kind, c.message))
+        widths = [max(len(r[i]) for r in rows) for i in range(5)]
+        lines = []
+        for j, r in enumerate(rows):
+            cells = [r[i].ljust(widths[i]) for i in range(5)] + [r[5]]
+            lines.append("  ".join(cells).rstrip())
+            if j == 0:
+                lines.append("  ".join("-" * w for w in widths) + "  -------")
+        counts = self.counts()
+        lines.append("")
+        lines.append(
+            f"{counts['PASS']} PASS, {counts['FAIL']} FAIL, {counts['UNDECIDED']} UNDECIDED"
+            f" -> {'PASS' if self.passed else 'NOT VERIFIED'}"
+        )
+        return "\n".join(lines)
