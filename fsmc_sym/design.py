@@ -429,7 +429,8 @@ def _str(path: str, value: Any, choices: Sequence[str] | None = None) -> str:
 
 def _vec(path: str, value: Any, length: int | None = None, **bounds: Any) -> tuple[float, ...]:
     if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
-        raise DesignError(f"{path} must be a list of numbers, got {_type_name(value)} {_got(value)}")
+        raise DesignError(f"{path} must be a list of numbers, got {_type_name(value)} "
+                          f"{_got(value)}")
     if length is not None and len(value) != length:
         raise DesignError(f"{path} must have {length} entries, got {len(value)}")
     return tuple(_num(f"{path}[{j}]", v, **bounds) for j, v in enumerate(value))

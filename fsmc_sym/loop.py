@@ -140,7 +140,9 @@ class SimulationResult:
 
     def summary(self) -> dict:
         """Final |e|, max |u|, and divergence, as a dict."""
-        last = (lambda a: np.abs(a[-1]).tolist() if len(a) else [float("nan")] * self.m)
+        def last(a: np.ndarray) -> list[float]:
+            return np.abs(a[-1]).tolist() if len(a) else [float("nan")] * self.m
+
         return {
             "design": self.design_name,
             "backend": self.backend,
@@ -159,7 +161,9 @@ class SimulationResult:
     def summary_text(self) -> str:
         """The summary as a few human-readable lines."""
         s = self.summary()
-        fmt = (lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]")
+        def fmt(v: list[float]) -> str:
+            return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+
         lines = [f"design {s['design']} ({s['backend']} backend): "
                  f"{s['steps_kept']}/{s['steps_requested']} steps in {s['elapsed_s']:.3f} s",
                  f"  final |e| = {fmt(s['final_abs_e'])}   final |S| = {fmt(s['final_abs_S'])}",
@@ -293,7 +297,10 @@ def simulate(design: Design, steps: int | None = None, *,
     N = design.steps if steps is None else int(steps)
     if rollout is None:
         F = closed_loop_rollout(design, N)
-        rollout = (lambda w, k: tuple(np.asarray(v) for v in F(w, k)))
+
+        def rollout(w: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
+            W, R = F(w, k)
+            return np.asarray(W), np.asarray(R)
     w0 = initial_state(design) if w0 is None else np.asarray(w0, dtype=float)
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):

@@ -200,7 +200,8 @@ def _choice(plant: str, key: str, value: Any, choices: Sequence[str]) -> str:
 def _positive(plant: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or value <= 0:
-        raise PlantError(f"plant {plant!r}: option {key} must be a finite number > 0, got {value!r}")
+        raise PlantError(f"plant {plant!r}: option {key} must be a finite number > 0, "
+                         f"got {value!r}")
     return float(value)
 
 
@@ -369,7 +370,8 @@ def load_user_plant(spec: str) -> Callable[..., Plant]:
     try:
         module = importlib.import_module(mod_name)
     except ImportError as exc:
-        raise PlantError(f"cannot import module {mod_name!r} of user plant {spec!r}: {exc}") from exc
+        raise PlantError(f"cannot import module {mod_name!r} of user plant {spec!r}: "
+                         f"{exc}") from exc
     fn = getattr(module, fn_name, None)
     if not callable(fn):
         raise PlantError(f"module {mod_name!r} has no callable {fn_name!r} (user plant {spec!r})")

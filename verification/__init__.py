@@ -1,0 +1,123 @@
+"""Verification of FSMC designs: every condition of the paper, checked by a machine.
+
+:func:`verify` runs, per subsystem where they apply:
+
+1. the sliding and reference polynomials (Schur stability; equations.md §3, §2);
+2. Lemma 2 -- an SDP in lambda (cvxpy + Clarabel) with an exact rational
+   certificate of D_i > 0 (§5);
+3. the gain inequality (16) (§6), and synthesis hints;
+4. Assumptions 1-2 on a compact box (sampled + IPOPT refinement; §8);
+5. the structure of the plant class (1) (f_i depends on u_i only; §1);
+6. Lemma 1 and eps_h (least-squares estimate of the approximation error of (11));
+7. the closed loop: simulation verdict, chattering, linearization at the target.
+
+Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
+UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
+recorded as UNDECIDED with the error, never lost.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+from .result import CheckResult, Verdict, VerificationResult
+
+__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions"]
+
+
+def tool_versions() -> dict[str, str]:
+    """Versions of the tools the checks depend on."""
+    import casadi
+    import numpy
+
+    out = {"python": platform.python_version(), "casadi": casadi.__version__,
+           "numpy": numpy.__version__}
+    for mod in ("cvxpy", "clarabel", "fsmc_sym"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception as exc:
+            out[mod] = f"unavailable ({type(exc).__name__})"
+    return out
+
+
+def _guard(name: str, title: str, subsystem: int | None, fn: Callable[[], Any]
+           ) -> list[CheckResult]:
+    """Run one check; an unexpected exception becomes an UNDECIDED result."""
+    try:
+        res = fn()
+    except Exception as exc:
+        return [CheckResult(name=name, title=title, verdict=Verdict.UNDECIDED,
+                            subsystem=subsystem, kind="numerical",
+                            message=f"check raised {type(exc).__name__}: {exc}",
+                            evidence={"error": f"{type(exc).__name__}: {exc}"})]
+    if isinstance(res, CheckResult):
+        return [res]
+    return list(res)
+
+
+def verify(design, *, sim_result=None) -> VerificationResult:
+    """Run every verification check on a validated design.
+
+    Parameters
+    ----------
+    design : fsmc_sym.Design
+        The validated design.
+    sim_result : fsmc_sym.SimulationResult, optional
+        A VM simulation of the design to reuse (default: simulated here).
+
+    Returns
+    -------
+    VerificationResult
+        ``.exit_code`` is 0 only when every check passes.
+    """
+    from fsmc_sym.loop import simulate
+
+    from .approximation import check_lemma1
+    from .assumptions import check_assumptions
+    from .closed_loop import check_closed_loop
+    from .gains import check_gains, synthesize_gains
+    from .lmi import check_lemma2
+    from .polynomials import check_reference_polynomial, check_sliding_polynomial
+    from .structure import check_structure
+
+    t0 = time.perf_counter()
+    if sim_result is None:
+        sim_result = simulate(design)
+    checks: list[CheckResult] = []
+    lambdas: list[list[float] | None] = []
+    suggestions: dict[str, Any] = {}
+    ver = design.verification
+    for i, s in enumerate(design.subsystems, start=1):
+        checks += _guard("sliding_polynomial", f"Sliding polynomial C_{i} Schur", i,
+                         lambda s=s, i=i: check_sliding_polynomial(s.C, subsystem=i))
+        checks += _guard("reference_polynomial", f"Reference polynomial a_{i} Schur", i,
+                         lambda s=s, i=i: check_reference_polynomial(s.a, subsystem=i))
+        l2 = _guard("lemma2", f"Lemma 2: D_{i} > 0", i,
+                    lambda s=s, i=i: check_lemma2(s.C, subsystem=i, eps=ver.lemma2_eps))
+        checks += l2
+        lam = l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
+        lambdas.append(lam)
+        checks += _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
+                         lambda s=s, i=i: check_gains(s.alpha, s.beta, s.G, s.k1, s.k2,
+                                                      subsystem=i))
+        try:
+            suggestions[f"subsystem_{i}"] = synthesize_gains(
+                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1)
+        except Exception as exc:
+            suggestions[f"subsystem_{i}"] = {"available": False,
+                                             "error": f"{type(exc).__name__}: {exc}"}
+    checks += _guard("structure", "Structure of class (1)", None,
+                     lambda: check_structure(design.plant))
+    checks += _guard("assumption_1", "Assumptions 1-2 (sampled)", None,
+                     lambda: check_assumptions(design, sim_result))
+    checks += _guard("lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
+                     lambda: check_lemma1(design, sim_result, lam=lambdas))
+    checks += _guard("closed_loop_simulation", "Closed loop", None,
+                     lambda: check_closed_loop(design, sim_result))
+    return VerificationResult(design_name=design.name, input_hash=design.hash(),
+                              checks=checks, versions=tool_versions(),
+                              suggestions=suggestions,
+                              elapsed_s=time.perf_counter() - t0)
