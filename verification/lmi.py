@@ -531,52 +531,72 @@ def check_lemma2(
     if status == st["OPTIMAL"]:
         if sol.lam is None:
             return _result(
-                Verdict.UNDECIDED, "numerical", "solver optimal but returned no point",
+                Verdict.UNDECIDED,
+                "numerical",
+                "solver optimal but returned no point",
                 "solver reported optimal without a solution vector",
             )
         if not certified:
             return _result(
-                Verdict.UNDECIDED, "numerical", "solver optimal but certificate failed",
+                Verdict.UNDECIDED,
+                "numerical",
+                "solver optimal but certificate failed",
                 f"solver optimal but the exact certificate of D(lambda) failed "
                 f"(lambda_min(D) = {min_eig:.6g})",
             )
         if not min_eig > eps:
             return _result(
-                Verdict.UNDECIDED, "proof", "certified PD but min eigenvalue <= eps",
+                Verdict.UNDECIDED,
+                "proof",
+                "certified PD but min eigenvalue <= eps",
                 f"D(lambda) is exactly PD but lambda_min(D) = {min_eig:.6g} <= eps = {eps:g}",
             )
         return _result(
-            Verdict.PASS, "proof", "solver optimal, certificate exact",
+            Verdict.PASS,
+            "proof",
+            "solver optimal, certificate exact",
             f"D(lambda) PD, certified exactly; lambda_min(D) = {min_eig:.6g}",
         )
     if status == st["OPTIMAL_INACCURATE"]:
         cert_txt = "holds" if certified else ("fails" if sol.lam is not None else "unavailable")
         return _result(
-            Verdict.UNDECIDED, "numerical", f"solver inaccurate, certificate {cert_txt}",
+            Verdict.UNDECIDED,
+            "numerical",
+            f"solver inaccurate, certificate {cert_txt}",
             f"solver status optimal_inaccurate (never a PASS); exact certificate {cert_txt}",
         )
     if status in (st["INFEASIBLE"], st["INFEASIBLE_INACCURATE"], st["INFEASIBLE_OR_UNBOUNDED"]):
         return _result(
-            Verdict.UNDECIDED, "numerical", f"solver reported {status}",
+            Verdict.UNDECIDED,
+            "numerical",
+            f"solver reported {status}",
             f"solver reported {status}, but the SDP is feasible by construction "
             "(t is free): a solver failure, not a counterexample",
         )
     if status in (st["UNBOUNDED"], st["UNBOUNDED_INACCURATE"]):
         return _result(
-            Verdict.UNDECIDED, "numerical", f"solver reported {status}",
+            Verdict.UNDECIDED,
+            "numerical",
+            f"solver reported {status}",
             f"solver reported {status}, impossible with the box bound on lambda",
         )
     if status == st["USER_LIMIT"]:
         return _result(
-            Verdict.UNDECIDED, "numerical", "solver stopped at a user limit",
+            Verdict.UNDECIDED,
+            "numerical",
+            "solver stopped at a user limit",
             "solver stopped at an iteration/time limit (user_limit)",
         )
     if status == st["SOLVER_ERROR"]:
         return _result(
-            Verdict.UNDECIDED, "numerical", "solver error",
+            Verdict.UNDECIDED,
+            "numerical",
+            "solver error",
             f"solver error: {sol.error or 'no message'}",
         )
     return _result(
-        Verdict.UNDECIDED, "numerical", f"unknown solver status {status!r}",
+        Verdict.UNDECIDED,
+        "numerical",
+        f"unknown solver status {status!r}",
         f"unknown solver status {status!r}",
     )

@@ -40,9 +40,7 @@ def _as_real_vector(value: Any, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{name} must be a 1-D sequence of real numbers, got {value!r}"
-        ) from exc
+        raise ValueError(f"{name} must be a 1-D sequence of real numbers, got {value!r}") from exc
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -134,9 +132,7 @@ def _roots_evidence(ascending: np.ndarray) -> tuple[list[list[float]], float | N
     return pairs, max_mod
 
 
-def _stability_decision(
-    ascending: np.ndarray, tol: float
-) -> tuple[bool, float, dict[str, Any]]:
+def _stability_decision(ascending: np.ndarray, tol: float) -> tuple[bool, float, dict[str, Any]]:
     """Exact Schur decision (radius ``1 - tol``) plus the numpy margin.
 
     Returns ``(stable, margin, evidence)`` where ``margin`` is
@@ -158,7 +154,9 @@ def _stability_decision(
         "numeric_agrees_with_exact": agrees,
         "near_boundary": near,
         "radius": 1.0 - tol,
-        "method": "exact Schur-Cohn recursion in rational arithmetic (verdict); numpy.roots (margin)",
+        "method": (
+            "exact Schur-Cohn recursion in rational arithmetic (verdict); numpy.roots (margin)"
+        ),
     }
     return stable, margin, evidence
 
