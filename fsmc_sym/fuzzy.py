@@ -61,11 +61,20 @@ def memberships(xj, phi: float, sigma: float, kind: str = "gaussian"):
 
 
 def normalized_memberships(xj, phi: float, sigma: float, kind: str = "gaussian"):
-    """Memberships of one input divided by their sum (one Kronecker factor)."""
-    mu = memberships(xj, phi, sigma, kind)
+    """Memberships of one input divided by their sum (one Kronecker factor).
+
+    For Gaussian sets the exponents are shifted by their maximum before
+    ``exp`` (``mu_c / sum mu = exp(a_c - max a) / sum exp(a - max a)``): the
+    same quotient, but it cannot underflow to 0/0 far from every center
+    (|x - c| > ~38 sigma). A NaN input still gives NaN.
+    """
     if kind == "triangular":
-        return mu  # partition of unity: the sum is exactly 1
-    return mu / (mu[0] + mu[1] + mu[2])
+        return memberships(xj, phi, sigma, kind)  # a partition of unity: the sum is 1
+    inv = 1.0 / sigma
+    a = [-0.5 * ((xj - c) * inv) ** 2 for c in (-phi, 0.0, phi)]
+    amax = ca.fmax(a[0], ca.fmax(a[1], a[2]))
+    ex = [ca.exp(v - amax) for v in a]
+    return ca.vertcat(*ex) / (ex[0] + ex[1] + ex[2])
 
 
 def fuzzy_basis(x, phi: Sequence[float], sigma: Sequence[float], kind: str = "gaussian"):
