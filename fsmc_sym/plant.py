@@ -197,6 +197,12 @@ def _choice(plant: str, key: str, value: Any, choices: Sequence[str]) -> str:
     return value
 
 
+def _finite(plant: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise PlantError(f"plant {plant!r}: option {key} must be a finite number, got {value!r}")
+    return float(value)
+
+
 def _positive(plant: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or value <= 0:
@@ -332,7 +338,7 @@ def chain(Ts: float = 0.1, **options: Any) -> Plant:
     for key, val in (("subsystems", m), ("order", r)):
         if isinstance(val, bool) or not isinstance(val, int) or val < 1:
             raise PlantError(f"plant 'chain': option {key} must be an integer >= 1, got {val!r}")
-    coupling = float(opts["coupling"])
+    coupling = _finite("chain", "coupling", opts["coupling"])
     n = m * r
     x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", m)

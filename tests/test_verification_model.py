@@ -168,6 +168,10 @@ def test_omega_box_is_the_widened_trajectory_box(paper_designs, paper_sims):
     d, sim = paper_designs["paper_numerical"], paper_sims["paper_numerical"]
     box = omega_box(d, sim)
     X = sim.states[:, :4]
+    # rows that are non-finite or beyond the divergence threshold (the exploded state
+    # after the last kept step) are not part of the box
+    X = X[np.all(np.isfinite(X) & (np.abs(X) <= d.simulation.divergence_threshold), axis=1)]
+    assert X.shape[0] < sim.states.shape[0]  # the paper run ends on an exploded state
     lo, hi = X.min(0), X.max(0)
     pad = 0.1 * np.maximum(hi - lo, 1e-3 * np.maximum(1, np.abs(0.5 * (lo + hi))))
     assert box["x_source"] == "trajectory" and box["u_source"] == "trajectory"
