@@ -64,6 +64,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     design = _load(args)
     result = verify(design)
     print(result.table())
+    hints = result.suggestions_text()
+    if hints:
+        print()
+        print(hints)
     if args.json:
         result.to_json(args.json)
         print(f"wrote {args.json}")

@@ -163,6 +163,25 @@ class VerificationResult:
             atomic_write_text(path, text + "\n")
         return text
 
+    def suggestions_text(self) -> str:
+        """The synthesis hints for (16) as human-readable lines (not verdicts)."""
+        lines = []
+        for key, h in self.suggestions.items():
+            label = key.replace("subsystem_", "subsystem ")
+            if not h.get("available"):
+                why = h.get("reason") or h.get("error") or h.get("status")
+                lines.append(f"  {label}: no hint ({why})")
+                continue
+            g = h.get("G_suggested") or {}
+            gtxt = (f"G = {g.get('scale'):g} I" if g.get("form") == "scaled_identity"
+                    else "G from the SDP (see JSON)")
+            lines.append(
+                f"  {label}: with {gtxt} (||G^-1|| = {h['norm_G_inv']:.4g}), (16) needs "
+                f"k2 > {h['k2_min']:.6g} (suggest k2 = {h['k2_suggested']:.6g}, any k1 > 0); "
+                f"beta = {h['beta_opt']:.4g} would lower the bound to "
+                f"{h['k2_min_at_beta_opt']:.6g}")
+        return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
+
     def table(self) -> str:
         """A fixed-width text table of the verdicts, for the terminal."""
         rows = [("verdict", "check", "sub", "margin", "kind", "message")]
