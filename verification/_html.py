@@ -1,0 +1,664 @@
+"""Rendering of verification reports as self-contained HTML and as Markdown.
+
+Private helpers of :mod:`verification.report`. Both renderers take the same
+context dict and lay out the same content: the bottom line, the design
+(parameters of (1), (2), (3)-(7), (9)-(10), (15)-(17)), the paper-claims
+table, every check with its evidence, the figures, the C-versus-VM
+comparison, the generated C, the tool versions and how to reproduce.
+
+The HTML embeds every figure as a base64 ``data:image/svg+xml`` URI and its
+style sheet inline (with a print style sheet); it references nothing outside
+the file, so it reads offline and prints.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__: list[str] = []
+
+#: Longest list shown in full in the evidence tables (the JSON holds everything).
+_MAX_LIST = 8
+#: Deepest nesting of evidence shown.
+_MAX_DEPTH = 4
+
+_CAPTIONS = {
+    "outputs": "Outputs y<sub>i</sub> (solid) against the reference-model outputs "
+               "ybar<sub>i</sub> (dashed), VM run. A red dotted line marks the step where "
+               "the run diverged.",
+    "sliding": "Sliding variables S<sub>i,k</sub> = C<sub>i</sub> e<sub>i,k</sub> (3)-(7).",
+    "inputs": "Control inputs u<sub>i,k</sub> of the control law (15).",
+    "adaptive": "DFLS output ghat<sub>i</sub> and the norm of Theta<sub>i</sub> "
+                "(adaptive law (17)).",
+    "equivalence": "Compiled C versus CasADi VM: relative difference per step "
+                   "(infinity norm over the record and the next state), log scale.",
+}
+_TITLES = {"outputs": "Outputs against reference", "sliding": "Sliding variables",
+           "inputs": "Control inputs", "adaptive": "ghat and |Theta|",
+           "equivalence": "C versus VM"}
+
+_CSS = """
+:root { --pass: #1b7f3b; --fail: #b3261e; --und: #9a6700; --muted: #555; }
+* { box-sizing: border-box; }
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 0 auto;
+       max-width: 62rem; padding: 1rem 1.5rem 3rem; line-height: 1.45; color: #111; }
+h1 { font-size: 1.6rem; margin-bottom: .2rem; }
+h2 { font-size: 1.25rem; border-bottom: 1px solid #ccc; padding-bottom: .2rem;
+     margin-top: 2rem; }
+h3 { font-size: 1.05rem; margin-bottom: .3rem; }
+table { border-collapse: collapse; margin: .5rem 0 1rem; font-size: .88rem; }
+th, td { border: 1px solid #ccc; padding: .25rem .45rem; text-align: left;
+         vertical-align: top; }
+th { background: #f3f3f3; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+table.ev { font-size: .8rem; margin: .2rem 0; }
+table.ev th { background: #fafafa; font-weight: normal; color: var(--muted); }
+code, .mono { font-family: "SFMono-Regular", Consolas, "Liberation Mono", monospace;
+              font-size: .85em; }
+.v { font-weight: bold; white-space: nowrap; }
+.v-PASS, .v-REPRODUCED, .v-ok { color: var(--pass); }
+.v-FAIL, .v-NOT-REPRODUCED, .v-bad { color: var(--fail); }
+.v-UNDECIDED, .v-NOT-CHECKED { color: var(--und); }
+.banner { border: 2px solid; padding: .6rem .9rem; margin: 1rem 0; border-radius: 4px; }
+.banner.ok { border-color: var(--pass); background: #eef8f1; }
+.banner.bad { border-color: var(--fail); background: #fdf0ef; }
+.muted { color: var(--muted); }
+figure { margin: 1rem 0; page-break-inside: avoid; break-inside: avoid; }
+figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figcaption { font-size: .85rem; color: var(--muted); }
+nav ol { columns: 2; font-size: .9rem; }
+.check { border-left: 4px solid #ccc; padding: .1rem .8rem; margin: .8rem 0;
+         break-inside: avoid; }
+.check.PASS { border-color: var(--pass); } .check.FAIL { border-color: var(--fail); }
+.check.UNDECIDED { border-color: var(--und); }
+@media print {
+  body { max-width: none; padding: 0; font-size: 10pt; }
+  nav { display: none; }
+  a { color: inherit; text-decoration: none; }
+  h2 { break-after: avoid; }
+  table, .check { break-inside: avoid; }
+  .banner { border-width: 1px; }
+  @page { margin: 1.5cm; }
+}
+"""
+
+
+# ---------------------------------------------------------------------------
+# Formatting
+# ---------------------------------------------------------------------------
+
+def _num(v: Any, digits: int = 6) -> str:
+    """A number with ``digits`` significant digits; other values as text."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _vec(v: Sequence[Any], digits: int = 6) -> str:
+    return "[" + ", ".join(_num(float(x), digits) for x in v) + "]"
+
+
+def _esc(s: Any) -> str:
+    return html.escape(str(s), quote=True)
+
+
+def _md(s: Any) -> str:
+    """Text safe in a Markdown table cell."""
+    return str(s).replace("|", "\\|").replace("\n", " ")
+
+
+def _vclass(verdict: str) -> str:
+    return "v v-" + verdict.replace(" ", "-")
+
+
+def _verdict_html(verdict: str) -> str:
+    return f'<span class="{_vclass(verdict)}">{_esc(verdict)}</span>'
+
+
+def _verdict_md(verdict: str) -> str:
+    return f"**{verdict}**"
+
+
+def _is_timing(key: str) -> bool:
+    """Wall-time entries (they change on every run; verification.json keeps them)."""
+    k = key.lower()
+    return k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time")
+
+
+def _shorten(obj: Any, depth: int = 0) -> Any:
+    """Evidence for display: long lists cut, deep nesting summarized, wall times left out."""
+    if isinstance(obj, Mapping):
+        if depth >= _MAX_DEPTH:
+            return f"{{{len(obj)} entries; see verification.json}}"
+        return {str(k): _shorten(v, depth + 1) for k, v in obj.items()
+                if not _is_timing(str(k))}
+    if isinstance(obj, (list, tuple)):
+        if depth >= _MAX_DEPTH:
+            return f"[{len(obj)} entries; see verification.json]"
+        items = [_shorten(v, depth + 1) for v in obj[:_MAX_LIST]]
+        if len(obj) > _MAX_LIST:
+            items.append(f"... {len(obj) - _MAX_LIST} more (see verification.json)")
+        return items
+    return obj
+
+
+def _is_scalar(v: Any) -> bool:
+    return v is None or isinstance(v, (str, int, float, bool))
+
+
+def _ev_html(obj: Any) -> str:
+    """Evidence as nested HTML tables."""
+    if isinstance(obj, Mapping):
+        if not obj:
+            return '<span class="muted">(none)</span>'
+        rows = "".join(f"<tr><th>{_esc(k)}</th><td>{_ev_html(v)}</td></tr>"
+                       for k, v in obj.items())
+        return f'<table class="ev">{rows}</table>'
+    if isinstance(obj, list):
+        if all(_is_scalar(v) for v in obj):
+            return '<span class="mono">[' + ", ".join(_esc(_num(v)) for v in obj) + "]</span>"
+        if all(isinstance(v, Mapping) for v in obj[:_MAX_LIST]) and obj and isinstance(
+                obj[0], Mapping):
+            keys: list[str] = []
+            for v in obj:
+                if isinstance(v, Mapping):
+                    keys += [k for k in v if k not in keys]
+            head = "".join(f"<th>{_esc(k)}</th>" for k in keys)
+            body = ""
+            for v in obj:
+                if isinstance(v, Mapping):
+                    body += "<tr>" + "".join(f"<td>{_ev_html(v.get(k, ''))}</td>"
+                                             for k in keys) + "</tr>"
+                else:
+                    body += f'<tr><td colspan="{len(keys)}">{_esc(v)}</td></tr>'
+            return f'<table class="ev"><tr>{head}</tr>{body}</table>'
+        return "<br>".join(_ev_html(v) for v in obj)
+    if isinstance(obj, str):
+        return _esc(obj)
+    return f'<span class="mono">{_esc(_num(obj))}</span>'
+
+
+def _ev_md(obj: Any, indent: int = 0) -> list[str]:
+    """Evidence as a nested Markdown bullet list."""
+    pad = "  " * indent
+    lines: list[str] = []
+    if isinstance(obj, Mapping):
+        for k, v in obj.items():
+            if _is_scalar(v) or (isinstance(v, list) and all(_is_scalar(x) for x in v)):
+                lines.append(f"{pad}- {k}: {_ev_inline(v)}")
+            else:
+                lines.append(f"{pad}- {k}:")
+                lines += _ev_md(v, indent + 1)
+    elif isinstance(obj, list):
+        for v in obj:
+            if isinstance(v, Mapping):
+                lines.append(f"{pad}- " + ", ".join(f"{k}: {_ev_inline(x)}"
+                                                     for k, x in v.items()))
+            else:
+                lines.append(f"{pad}- {_ev_inline(v)}")
+    else:
+        lines.append(f"{pad}- {_ev_inline(obj)}")
+    return lines
+
+
+def _ev_inline(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_ev_inline(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k}: {_ev_inline(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, str):
+        return v
+    return f"`{_num(v)}`"
+
+
+# ---------------------------------------------------------------------------
+# Content shared by both renderers
+# ---------------------------------------------------------------------------
+
+def _g_text(s) -> str:
+    M = s.fuzzy.n_rules
+    if s.G_kind == "scalar":
+        return f"{_num(float(s.G))} I ({M}x{M})"
+    if s.G_kind == "diagonal":
+        return f"diag, {M} entries in [{_num(float(min(s.G)))}, {_num(float(max(s.G)))}]"
+    return f"full {M}x{M}"
+
+
+def _design_tables(design, source: str | None) -> tuple[list[tuple[str, str]],
+                                                        list[str], list[list[str]]]:
+    """(general rows, subsystem header, subsystem rows)."""
+    sim = design.simulation
+    opts = ", ".join(f"{k} = {v}" for k, v in design.plant_spec.options) or "(defaults)"
+    plant_name = design.plant_spec.name or design.plant_spec.module or design.plant.name
+    ver = design.verification
+    general = [
+        ("design", design.name),
+        ("description", design.description or "-"),
+        ("design file", source or "(built in Python)"),
+        ("design hash (SHA-256)", design.hash()),
+        ("plant", f"{plant_name} ({opts})"),
+        ("plant description", getattr(design.plant, "description", "") or "-"),
+        ("subsystems m / states n / relative degrees r",
+         f"{design.m} / {design.n} / {list(design.plant.r)}"),
+        ("sampling period Ts", f"{_num(sim.Ts)} s"),
+        ("steps N", f"{sim.steps} ({_num(sim.steps * sim.Ts)} s)"),
+        ("x0 (plant state)", _vec(sim.x0)),
+        ("xr0 (reference state)", _vec(sim.xr0)),
+        ("divergence threshold", _num(sim.divergence_threshold)),
+        ("convergence tolerance (|e|, |S| at the end)", _num(ver.convergence_tol)),
+        ("Lemma 2: required lambda_min(D)", _num(ver.lemma2_eps)),
+        ("Omega box (Assumptions 1-2)",
+         "from the trajectory, widened by " + _num(ver.omega_margin)
+         if ver.omega_lower is None else f"{_vec(ver.omega_lower)} .. {_vec(ver.omega_upper)}"),
+        ("random samples in Omega / seed", f"{ver.samples} / {ver.seed}"),
+        ("code generation", f"prefix {design.codegen.prefix}, graph {design.codegen.graph}"),
+    ]
+    header = ["parameter", "symbol"] + [f"subsystem {i}" for i in range(1, design.m + 1)]
+    subs = design.subsystems
+    spec = [
+        ("relative degree", "r_i", lambda s: str(s.r)),
+        ("sliding coefficients (3)-(7)", "C_i", lambda s: _vec(s.C)),
+        ("reference model (2)", "a_i = [a_0..a_{r-1}]", lambda s: _vec(s.a)),
+        ("reference signal", "r_i(k)", lambda s: s.reference.describe()),
+        ("bound of df_i/du_i", "bbar_i", lambda s: _num(s.bbar)),
+        ("adaptation", "alpha_i", lambda s: _num(s.alpha)),
+        ("adaptation", "beta_i", lambda s: _num(s.beta)),
+        ("adaptation gain", "G_i", _g_text),
+        ("switching gain", "eps_{i,h}", lambda s: _num(s.eps_h)),
+        ("gain", "k_{i,1}", lambda s: _num(s.k1)),
+        ("gain", "k_{i,2}", lambda s: _num(s.k2)),
+        ("switching function", "sgn / sat",
+         lambda s: s.switching + (f" (boundary layer {_num(s.boundary_layer)})"
+                                  if s.switching == "sat" else "")),
+        ("membership functions (9)-(10)", "", lambda s: s.fuzzy.membership),
+        ("partition", "phi_j", lambda s: _vec(s.fuzzy.phi, 4)),
+        ("Gaussian width", "sigma_j", lambda s: _vec(s.fuzzy.sigma, 4)),
+        ("rules", "M = 3^n", lambda s: str(s.fuzzy.n_rules)),
+        ("DFLS substeps per plant step", "round(Ts/tau)", lambda s: str(s.fuzzy.substeps)),
+        ("initial consequents", "Theta_i(0)",
+         lambda s: "0" if not any(s.fuzzy.theta0) else f"given ({len(s.fuzzy.theta0)} values)"),
+        ("initial DFLS output", "ghat_i(0)", lambda s: _num(s.fuzzy.ghat0)),
+    ]
+    rows = [[label, sym] + [fn(s) for s in subs] for label, sym, fn in spec]
+    return general, header, rows
+
+
+def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
+    """The verdicts in a few sentences: what holds, what does not, and why."""
+    res = ctx["verification"]
+    eq = ctx["equivalence"]
+    sim = ctx["sim"]
+    claims = ctx["claims"]
+    c = res.counts()
+    verdict = "VERIFIED" if res.passed else "NOT VERIFIED"
+    head = (f"{verdict}: {c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED "
+            f"checks; C versus VM: {eq.get('statement', '?')}; exit code {ctx['exit_code']}.")
+    d = ctx["design"]
+    designed = (f"A discrete-time adaptive fuzzy sliding-mode controller (15), (17) for the "
+                f"plant {d.plant_spec.name or d.plant.name} ({d.m} subsystems, {d.n} states), "
+                f"Ts = {_num(d.Ts)} s, {d.steps} steps, references "
+                + ", ".join(s.reference.describe() for s in d.subsystems) + ".")
+    holds = [cl for cl in claims if cl.verdict == "REPRODUCED"]
+    fails = [cl for cl in claims if cl.verdict == "NOT REPRODUCED"]
+    other = [cl for cl in claims if cl.verdict not in ("REPRODUCED", "NOT REPRODUCED")]
+    why: list[str] = []
+    if sim.diverged:
+        why.append(f"The closed loop diverged at step {sim.diverged_at} of "
+                   f"{sim.steps_requested} ({sim.reason}); the records before it are kept "
+                   f"and plotted.")
+    conds = {cl.key: cl.verdict for cl in claims}
+    if (all(conds.get(k) == "REPRODUCED" for k in ("sliding_hurwitz", "lemma2", "gains_16"))
+            and conds.get("outputs_converge") == "NOT REPRODUCED"):
+        why.append("The design conditions the paper gives -- C_i discrete Hurwitz, Lemma 2 and "
+                   "the gain inequality (16) -- hold, yet the outputs do not converge: those "
+                   "conditions are not sufficient here. The checks that fail name the "
+                   "hypotheses of Theorem 1 that do not hold for this design.")
+    unmet = [cl for cl in claims if cl.key in _DESIGN_CLAIMS and cl.verdict == "NOT REPRODUCED"]
+    for cl in unmet:
+        why.append(f"Hypothesis of Theorem 1 not met -- {cl.claim}: {cl.measured}.")
+    if unmet:
+        why.append("Theorem 1's convergence guarantee therefore does not apply to this design "
+                   "as given.")
+    bad_checks = [ch for ch in res.checks if not ch.passed]
+    return {"head": head, "ok": res.passed and bool(eq.get("passed")), "designed": designed,
+            "holds": holds, "fails": fails, "other": other, "why": why,
+            "bad_checks": bad_checks}
+
+
+def _check_label(ch) -> str:
+    return ch.title + (f" (subsystem {ch.subsystem})" if ch.subsystem is not None
+                       and f"{ch.subsystem}" not in ch.title else "")
+
+
+def _anchor(i: int) -> str:
+    return f"check-{i + 1}"
+
+
+#: Claims that are hypotheses of Theorem 1 (design conditions), not closed-loop outcomes.
+_DESIGN_CLAIMS = ("sliding_hurwitz", "lemma2", "gains_16", "eps_h", "assumptions", "class_1")
+
+_TIMING_LABELS = {"simulation_vm": "VM simulation", "codegen_compile": "C generation + compile",
+                  "simulation_c": "C simulation", "verification": "verification",
+                  "figures": "figures"}
+
+
+def _figure_uri(fig_dir: Path, kind: str) -> str:
+    data = (fig_dir / f"{kind}.svg").read_bytes()
+    return "data:image/svg+xml;base64," + base64.b64encode(data).decode("ascii")
+
+
+def _c_summary(ctx: Mapping[str, Any]) -> list[str]:
+    """Sentences about where the C is and how it was built."""
+    out = []
+    if ctx["build_dir"]:
+        out.append(f"Built in {ctx['build_dir']}; the sources are copied into c/ of this "
+                   f"report (compiled binaries are not kept).")
+    else:
+        out.append("Generated and compiled in c/ of this report; the compiled binaries were "
+                   "deleted after the C-versus-VM run (rebuild with the Makefile in c/).")
+    man = ctx["manifest"] or {}
+    for key in ("design_hash", "casadi", "casadi_version", "cflags", "compiler", "graph",
+                "functions"):
+        if key in man and _is_scalar(man[key]):
+            out.append(f"manifest {key}: {man[key]}")
+        elif key in man and isinstance(man[key], list) and all(_is_scalar(v) for v in man[key]):
+            out.append(f"manifest {key}: {', '.join(str(v) for v in man[key])}")
+    return out
+
+
+def _reproduce_cmd(ctx: Mapping[str, Any]) -> str:
+    src = ctx["source"] or "DESIGN.toml"
+    return f"fsmc report {src} --out {ctx['out_name']}"
+
+
+# ---------------------------------------------------------------------------
+# HTML
+# ---------------------------------------------------------------------------
+
+def _table_html(header: Sequence[str], rows: Sequence[Sequence[str]], num_cols=()) -> str:
+    th = "".join(f"<th>{_esc(h)}</th>" for h in header)
+    body = ""
+    for r in rows:
+        body += "<tr>" + "".join(
+            f'<td class="num">{c}</td>' if j in num_cols else f"<td>{c}</td>"
+            for j, c in enumerate(r)) + "</tr>"
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def render_html(ctx: Mapping[str, Any]) -> str:
+    """The self-contained ``index.html``."""
+    d = ctx["design"]
+    res = ctx["verification"]
+    eq = ctx["equivalence"]
+    bl = _bottom_line(ctx)
+    parts: list[str] = []
+    add = parts.append
+    add("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+        "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+        f"<title>FSMC verification report: {_esc(d.name)}</title>"
+        f"<style>{_CSS}</style></head><body>")
+    add(f"<h1>FSMC verification report: {_esc(d.name)}</h1>")
+    add(f'<p class="muted">{_esc(d.description)}</p>' if d.description else "")
+    add('<nav><ol><li><a href="#summary">Summary</a></li><li><a href="#design">Design</a></li>'
+        '<li><a href="#claims">Paper claims against this run</a></li>'
+        '<li><a href="#checks">Verification checks</a></li>'
+        '<li><a href="#figures">Figures</a></li><li><a href="#equivalence">C versus VM</a></li>'
+        '<li><a href="#evidence">Evidence of each check</a></li>'
+        '<li><a href="#code">Generated C</a></li><li><a href="#versions">Versions and run</a>'
+        "</li></ol></nav>")
+
+    # summary
+    add('<h2 id="summary">Summary</h2>')
+    add(f'<div class="banner {"ok" if bl["ok"] else "bad"}"><strong>{_esc(bl["head"])}'
+        "</strong></div>")
+    add(f"<p><strong>What was designed.</strong> {_esc(bl['designed'])}</p>")
+    if bl["holds"]:
+        add("<p><strong>What holds.</strong></p><ul>" + "".join(
+            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
+            for cl in bl["holds"]) + "</ul>")
+    if bl["fails"]:
+        add("<p><strong>What does not hold.</strong></p><ul>" + "".join(
+            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
+            for cl in bl["fails"]) + "</ul>")
+    if bl["other"]:
+        add("<p><strong>Not decided.</strong></p><ul>" + "".join(
+            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
+            for cl in bl["other"]) + "</ul>")
+    if bl["why"] or bl["bad_checks"]:
+        add("<p><strong>Why.</strong></p><ul>" + "".join(f"<li>{_esc(w)}</li>"
+                                                          for w in bl["why"]) + "</ul>")
+        if bl["bad_checks"]:
+            idx = {id(ch): i for i, ch in enumerate(res.checks)}
+            add("<p>Checks that did not pass:</p><ul>" + "".join(
+                f'<li>{_verdict_html(ch.verdict.value)} <a href="#{_anchor(idx[id(ch)])}">'
+                f"{_esc(_check_label(ch))}</a>: {_esc(ch.message)}</li>"
+                for ch in bl["bad_checks"]) + "</ul>")
+
+    # design
+    general, header, rows = _design_tables(d, ctx["source"])
+    add('<h2 id="design">Design</h2>')
+    add(_table_html(["item", "value"], [[_esc(a), _esc(b)] for a, b in general]))
+    add("<h3>Controller parameters per subsystem</h3>")
+    add(_table_html(header, [[_esc(c) for c in r] for r in rows]))
+
+    # claims
+    add('<h2 id="claims">Paper claims against this run</h2>')
+    add("<p>Each claim the paper makes in Sec. 4-5 about its method and examples, against "
+        "what was measured here. A claim is NOT REPRODUCED when a check deciding it fails "
+        "(for the convergence claims also when the run diverged), UNDECIDED when a check is "
+        "undecided.</p>")
+    add(_table_html(["claim", "where in the paper", "measured here", "verdict"],
+                    [[_esc(cl.claim), _esc(cl.source),
+                      _esc(cl.measured) + ("<br><span class=\"muted\">"
+                                           + "<br>".join(_esc(x) for x in cl.details)
+                                           + "</span>" if cl.details else ""),
+                      _verdict_html(cl.verdict)] for cl in ctx["claims"]]))
+
+    # checks
+    c = res.counts()
+    add('<h2 id="checks">Verification checks</h2>')
+    add(f"<p>{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. The margin is "
+        "the signed distance to the boundary of the condition (positive = holds); the kind "
+        "says how strong the evidence is (proof, numerical, sampled, estimate, simulation). "
+        "Every check with its complete evidence (including solver wall times, left out "
+        "here) is in verification.json.</p>")
+    add(_table_html(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
+                    [[f'<a href="#{_anchor(i)}">{i + 1}</a>', _verdict_html(ch.verdict.value),
+                      _esc(ch.title), _esc("" if ch.subsystem is None else ch.subsystem),
+                      _esc(ch.kind), _esc(_num(ch.margin, 4)), _esc(_num(ch.tolerance, 3)),
+                      _esc(ch.message)] for i, ch in enumerate(res.checks)],
+                    num_cols=(5, 6)))
+    add('<p>The evidence of each check follows the figures (<a href="#evidence">Evidence of '
+        'each check</a>).</p>')
+
+    # figures
+    add('<h2 id="figures">Figures</h2>')
+    fig_dir = ctx["figure_dir"]
+    for kind in ctx["figure_kinds"]:
+        if kind == "equivalence":
+            continue
+        add(f'<figure id="fig-{kind}"><img src="{_figure_uri(fig_dir, kind)}" '
+            f'alt="{_esc(_TITLES[kind])}"><figcaption>{_CAPTIONS[kind]} '
+            f"(figures/{kind}.svg, figures/{kind}.png)</figcaption></figure>")
+
+    # equivalence
+    add('<h2 id="equivalence">C versus VM</h2>')
+    add(f"<p><strong>{_esc(eq.get('statement', ''))}</strong></p>")
+    if eq.get("available"):
+        rows_eq = [["steps compared", str(eq["steps_compared"])],
+                   ["VM steps kept / diverged at", f"{eq['vm_steps_kept']} / "
+                                                   f"{eq['vm_diverged_at']}"],
+                   ["C steps kept / diverged at", f"{eq['c_steps_kept']} / "
+                                                  f"{eq['c_diverged_at']}"],
+                   ["max relative difference", _num(eq["max_rel_diff"], 4)],
+                   ["max absolute difference", _num(eq["max_abs_diff"], 4)],
+                   ["tolerance", _num(eq["rtol"])],
+                   ["bitwise identical", str(eq["bitwise_identical"])],
+                   ["verdict", _verdict_html("PASS" if eq["passed"] else "FAIL")]]
+        add(_table_html(["item", "value"], [[_esc(a), b if a == "verdict" else _esc(b)]
+                                            for a, b in rows_eq]))
+    add(f'<figure id="fig-equivalence"><img src="{_figure_uri(fig_dir, "equivalence")}" '
+        f'alt="C versus VM"><figcaption>{_CAPTIONS["equivalence"]} '
+        "(figures/equivalence.svg, figures/equivalence.png)</figcaption></figure>")
+
+    # evidence
+    add('<h2 id="evidence">Evidence of each check</h2>')
+    for i, ch in enumerate(res.checks):
+        add(f'<div class="check {ch.verdict.value}" id="{_anchor(i)}">'
+            f"<h3>{i + 1}. {_esc(_check_label(ch))} -- {_verdict_html(ch.verdict.value)}</h3>"
+            f"<p>{_esc(ch.message)}<br><span class=\"muted\">name <code>{_esc(ch.name)}"
+            f"</code>, kind {_esc(ch.kind)}, margin {_esc(_num(ch.margin))}, tolerance "
+            f"{_esc(_num(ch.tolerance))}</span></p>{_ev_html(_shorten(ch.evidence))}</div>")
+    if res.suggestions:
+        add("<h3>Synthesis hints (not verdicts)</h3>")
+        add(_ev_html(_shorten(res.suggestions)))
+
+    # code
+    add('<h2 id="code">Generated C</h2>')
+    add("<ul>" + "".join(f"<li>{_esc(s)}</li>" for s in _c_summary(ctx)) + "</ul>")
+    if ctx["c_files"]:
+        add(_table_html(["file", "bytes", "sha256 (first 16 hex)"],
+                        [[f"<code>c/{_esc(f['path'])}</code>", str(f["bytes"]),
+                          f"<code>{_esc(f['sha256'])}</code>"] for f in ctx["c_files"]],
+                        num_cols=(1,)))
+    else:
+        add("<p>No C code was kept: " + _esc(eq.get("error", "code generation did not run"))
+            + "</p>")
+
+    # versions / run
+    add('<h2 id="versions">Versions and run</h2>')
+    vers = ctx["versions"]
+    order = ["casadi", "cvxpy", "clarabel", "compiler", "numpy", "python", "fsmc_sym"]
+    keys = [k for k in order if k in vers] + [k for k in vers if k not in order]
+    add(_table_html(["tool", "version"], [[_esc(k), _esc(vers[k])] for k in keys]))
+    t = ctx["timings"]
+    add(_table_html(["stage", "seconds"],
+                    [[_esc(_TIMING_LABELS.get(k, k)), _esc(f"{v:.2f}")] for k, v in t.items()]
+                    + [["total", _esc(f"{ctx['elapsed_s']:.1f}")]], num_cols=(1,)))
+    add(f"<p>Generated on {_esc(ctx['generated'])} by <code>{_esc(_reproduce_cmd(ctx))}</code>"
+        f" (exit code {ctx['exit_code']}). Files: index.html (this page), report.md, "
+        "verification.json, report.json, figures/, c/.</p>")
+    add("</body></html>\n")
+    return "\n".join(p for p in parts if p)
+
+
+# ---------------------------------------------------------------------------
+# Markdown
+# ---------------------------------------------------------------------------
+
+def _table_md(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(_md(h) for h in header) + " |",
+           "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(_md(c) for c in r) + " |" for r in rows]
+    return [*out, ""]
+
+
+def render_markdown(ctx: Mapping[str, Any]) -> str:
+    """``report.md``: the same content, figures as relative links to figures/*.png."""
+    d = ctx["design"]
+    res = ctx["verification"]
+    eq = ctx["equivalence"]
+    bl = _bottom_line(ctx)
+    L: list[str] = [f"# FSMC verification report: {d.name}", ""]
+    if d.description:
+        L += [f"_{d.description}_", ""]
+    L += ["## Summary", "", f"**{bl['head']}**", "",
+          f"**What was designed.** {bl['designed']}", ""]
+    for title, key in (("What holds", "holds"), ("What does not hold", "fails"),
+                       ("Not decided", "other")):
+        if bl[key]:
+            L += [f"**{title}.**", ""]
+            L += [f"- {cl.claim}: {_verdict_md(cl.verdict)} -- {cl.measured}" for cl in bl[key]]
+            L.append("")
+    if bl["why"] or bl["bad_checks"]:
+        L += ["**Why.**", "", *[f"- {w}" for w in bl["why"]], ""]
+        if bl["bad_checks"]:
+            L += ["Checks that did not pass:", ""]
+            L += [f"- {_verdict_md(ch.verdict.value)} {_check_label(ch)}: {ch.message}"
+                  for ch in bl["bad_checks"]]
+            L.append("")
+
+    general, header, rows = _design_tables(d, ctx["source"])
+    L += ["## Design", "", *_table_md(["item", "value"], general)]
+    L += ["### Controller parameters per subsystem", "", *_table_md(header, rows)]
+
+    L += ["## Paper claims against this run", "",
+          "Each claim the paper makes in Sec. 4-5 about its method and examples, against what "
+          "was measured here.", ""]
+    L += _table_md(["claim", "where in the paper", "measured here", "verdict"],
+                   [[cl.claim, cl.source, cl.measured, _verdict_md(cl.verdict)]
+                    for cl in ctx["claims"]])
+
+    c = res.counts()
+    L += ["## Verification checks", "",
+          f"{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. Margin: signed "
+          "distance to the boundary of the condition (positive = holds). Full evidence: "
+          "verification.json.", ""]
+    L += _table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
+                   [[str(i + 1), _verdict_md(ch.verdict.value), ch.title,
+                     "" if ch.subsystem is None else str(ch.subsystem), ch.kind,
+                     _num(ch.margin, 4), _num(ch.tolerance, 3), ch.message]
+                    for i, ch in enumerate(res.checks)])
+
+    L += ["## Figures", ""]
+    for kind in ctx["figure_kinds"]:
+        if kind == "equivalence":
+            continue
+        cap = _CAPTIONS[kind].replace("<sub>", "_").replace("</sub>", "")
+        L += [f"![{_TITLES[kind]}](figures/{kind}.png)", "", f"_{cap}_", ""]
+
+    L += ["## C versus VM", "", f"**{eq.get('statement', '')}**", ""]
+    if eq.get("available"):
+        L += _table_md(["item", "value"], [
+            ["steps compared", str(eq["steps_compared"])],
+            ["VM steps kept / diverged at", f"{eq['vm_steps_kept']} / {eq['vm_diverged_at']}"],
+            ["C steps kept / diverged at", f"{eq['c_steps_kept']} / {eq['c_diverged_at']}"],
+            ["max relative difference", _num(eq["max_rel_diff"], 4)],
+            ["max absolute difference", _num(eq["max_abs_diff"], 4)],
+            ["tolerance", _num(eq["rtol"])],
+            ["bitwise identical", str(eq["bitwise_identical"])],
+            ["verdict", "PASS" if eq["passed"] else "FAIL"]])
+    L += ["![C versus VM](figures/equivalence.png)", "",
+          f"_{_CAPTIONS['equivalence']}_", ""]
+
+    L += ["## Evidence of each check", ""]
+    for i, ch in enumerate(res.checks):
+        L += [f"### {i + 1}. {_check_label(ch)} -- {ch.verdict.value}", "", ch.message, "",
+              f"name `{ch.name}`, kind {ch.kind}, margin {_num(ch.margin)}, tolerance "
+              f"{_num(ch.tolerance)}", ""]
+        L += [*_ev_md(_shorten(ch.evidence)), ""]
+    if res.suggestions:
+        L += ["### Synthesis hints (not verdicts)", "", *_ev_md(_shorten(res.suggestions))]
+        L.append("")
+
+    L += ["## Generated C", ""] + [f"- {s}" for s in _c_summary(ctx)] + [""]
+    if ctx["c_files"]:
+        L += _table_md(["file", "bytes", "sha256 (first 16 hex)"],
+                       [[f"[c/{f['path']}](c/{f['path']})", str(f["bytes"]),
+                         f"`{f['sha256']}`"] for f in ctx["c_files"]])
+
+    vers = ctx["versions"]
+    order = ["casadi", "cvxpy", "clarabel", "compiler", "numpy", "python", "fsmc_sym"]
+    keys = [k for k in order if k in vers] + [k for k in vers if k not in order]
+    L += ["## Versions and run", "", *_table_md(["tool", "version"], [[k, vers[k]] for k in keys])]
+    L += _table_md(["stage", "seconds"],
+                   [[_TIMING_LABELS.get(k, k), f"{v:.2f}"] for k, v in ctx["timings"].items()]
+                   + [["total", f"{ctx['elapsed_s']:.1f}"]])
+    L += [f"Generated on {ctx['generated']} by `{_reproduce_cmd(ctx)}` "
+          f"(exit code {ctx['exit_code']}).", ""]
+    return "\n".join(L)

@@ -1,0 +1,794 @@
+"""Verification reports: simulation, C code generation, C-versus-VM equivalence, checks.
+
+:func:`write_report` is what ``fsmc report DESIGN.toml --out DIR`` runs. It
+
+1. simulates the closed loop -- plant (1), reference model (2), control law
+   (15), adaptive law (17) -- on the CasADi virtual machine;
+2. generates and compiles the C code (:func:`fsmc_sym.codegen.generate`),
+   runs the same N steps as compiled C (:func:`fsmc_sym.codegen.simulate_c`)
+   and compares it with the VM run step by step;
+3. runs every verification check (:func:`verification.verify`): the sliding
+   polynomial (7), Lemma 2, the gain conditions (16), Assumptions 1-2, the
+   structure of class (1), Lemma 1 / eps_h and the closed loop;
+4. confronts the claims of the paper's Sec. 4-5 (conditions (16) and Lemma 2
+   satisfied, outputs and sliding variables converge, no chattering) with what
+   was measured, claim by claim;
+5. writes ``index.html`` (self-contained: figures as data URIs, a print
+   style sheet, no network), ``report.md``, ``verification.json``,
+   ``report.json``, the figures (PNG and SVG) and the generated C sources
+   (``c/``, without compiled binaries).
+
+The report is built in a sibling temporary folder ``DIR.tmp-XXXX`` and moved
+into place only when complete; a run that fails leaves a previous report in
+``DIR`` untouched. Every number in the report comes from the run.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import os
+import secrets
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fsmc_sym._io import atomic_write_bytes, atomic_write_text, to_json
+from verification.result import CheckResult, Verdict, VerificationResult
+
+__all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
+           "EQUIVALENCE_RTOL"]
+
+#: Largest normwise relative difference |C - VM| / |VM| (per step, infinity norm over
+#: the record and the next state) accepted as "equivalent". The C code and the VM
+#: evaluate the same expression graph in IEEE double precision without fast-math;
+#: differences come only from the order of operations and libm, i.e. a few ulps
+#: per step, amplified by the closed loop's own sensitivity.
+EQUIVALENCE_RTOL = 1e-9
+
+#: Marker written into ``report.json``: a folder holding it may be replaced.
+REPORT_FORMAT = "fsmc-report/1"
+
+#: Figure kinds drawn by :meth:`fsmc_sym.SimulationResult.save_figures`.
+FIGURE_KINDS = ("outputs", "sliding", "inputs", "adaptive")
+
+#: Salt of the SVG element ids: fixed, so that an unchanged run gives unchanged SVG files.
+_SVG_SALT = "fsmc-report"
+
+#: Suffixes of compiled artifacts never kept in a report.
+_BINARY_SUFFIXES = (".so", ".o", ".a", ".dylib", ".dll", ".exe", ".obj", ".lib", ".pyc")
+
+#: Claim verdicts.
+REPRODUCED, NOT_REPRODUCED, UNDECIDED, NOT_CHECKED = (
+    "REPRODUCED", "NOT REPRODUCED", "UNDECIDED", "NOT CHECKED")
+
+
+class ReportError(ValueError):
+    """A bad argument of :func:`write_report` (e.g. an output folder that is not a report)."""
+
+
+# ---------------------------------------------------------------------------
+# Result objects
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper set against what this run measured.
+
+    Attributes
+    ----------
+    key : str
+        Machine name, e.g. ``"outputs_converge"``.
+    claim : str
+        The claim in words.
+    source : str
+        Where the paper makes it (section, figures, equation).
+    checks : tuple of str
+        Names of the verification checks that decide it.
+    verdict : str
+        ``"REPRODUCED"``, ``"NOT REPRODUCED"``, ``"UNDECIDED"`` or ``"NOT CHECKED"``.
+    measured : str
+        What was measured here, with the numbers of this run.
+    details : tuple of str
+        One line per check consulted (verdict, subsystem, message).
+    """
+
+    key: str
+    claim: str
+    source: str
+    checks: tuple[str, ...]
+    verdict: str
+    measured: str
+    details: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (for JSON)."""
+        return {"key": self.key, "claim": self.claim, "source": self.source,
+                "checks": list(self.checks), "verdict": self.verdict,
+                "measured": self.measured, "details": list(self.details)}
+
+
+@dataclass
+class Report:
+    """What :func:`write_report` wrote.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+        The report folder (final location).
+    design_name : str
+        Name of the design.
+    verification : VerificationResult
+        Every check with its evidence (also in ``verification.json``).
+    equivalence : dict
+        The C-versus-VM comparison (see :func:`compare_runs`); ``"passed"`` says
+        whether it holds.
+    claims : list of Claim
+        The paper-claims table.
+    exit_code : int
+        ``verification.exit_code``, or 1 when the C-versus-VM equivalence fails
+        or could not be run.
+    elapsed_s : float
+        Wall time of the whole report.
+    timings : dict
+        Wall time of each stage in seconds.
+    files : list of str
+        Files of the report, relative to ``out_dir``.
+    """
+
+    out_dir: Path
+    design_name: str
+    verification: VerificationResult
+    equivalence: dict[str, Any]
+    claims: list[Claim]
+    exit_code: int
+    elapsed_s: float
+    timings: dict[str, float] = field(default_factory=dict)
+    files: list[str] = field(default_factory=list)
+
+    def summary_text(self) -> str:
+        """A few lines for the terminal."""
+        c = self.verification.counts()
+        eq = self.equivalence
+        lines = [
+            f"report for {self.design_name} written to {self.out_dir} "
+            f"({self.elapsed_s:.1f} s)",
+            f"  checks: {c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED"
+            f" -> {'VERIFIED' if self.verification.passed else 'NOT VERIFIED'}",
+            f"  C vs VM: {eq.get('statement', eq.get('status', '?'))}",
+            "  paper claims:",
+        ]
+        width = max((len(cl.claim) for cl in self.claims), default=0)
+        for cl in self.claims:
+            lines.append(f"    {cl.claim.ljust(width)}  {cl.verdict}")
+        lines.append(f"  open {self.out_dir / 'index.html'}; exit code {self.exit_code}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (the body of ``report.json``, without the per-step arrays)."""
+        return {
+            "format": REPORT_FORMAT,
+            "design": self.design_name,
+            "exit_code": self.exit_code,
+            "verification_passed": self.verification.passed,
+            "counts": self.verification.counts(),
+            "equivalence": {k: v for k, v in self.equivalence.items() if k != "per_step"},
+            "claims": [c.to_dict() for c in self.claims],
+            "files": self.files,
+        }
+
+
+# ---------------------------------------------------------------------------
+# C versus VM
+# ---------------------------------------------------------------------------
+
+_FIELDS = ("y", "ybar", "e", "S", "u", "ghat", "theta_norm")
+
+
+def compare_runs(vm, c, rtol: float = EQUIVALENCE_RTOL) -> dict[str, Any]:
+    """Compare a C-backend run with the VM run of the same design, step by step.
+
+    For each step k kept by both runs, the difference is the infinity norm of
+    ``C - VM`` over the record of step k (y, ybar, e, S, u, ghat, |Theta|) and
+    the state after it, divided by the infinity norm of the VM values.
+
+    Parameters
+    ----------
+    vm, c : fsmc_sym.SimulationResult
+        The two runs (same design, same horizon).
+    rtol : float
+        Largest relative difference accepted.
+
+    Returns
+    -------
+    dict
+        ``passed``, ``bitwise_identical``, ``max_rel_diff``, ``max_abs_diff``,
+        ``argmax_step``, ``steps_compared``, the divergence steps of both runs,
+        ``statement`` (one sentence) and ``per_step`` (the relative differences).
+    """
+    if not (isinstance(rtol, (int, float)) and rtol >= 0):
+        raise ReportError(f"rtol must be a non-negative number, got {rtol!r}")
+    n = min(vm.n_steps, c.n_steps)
+    vm_rows = np.hstack([getattr(vm, f)[:n] for f in _FIELDS] + [vm.states[1:n + 1]])
+    c_rows = np.hstack([getattr(c, f)[:n] for f in _FIELDS] + [c.states[1:n + 1]])
+    if vm_rows.shape != c_rows.shape:
+        raise ReportError(f"the C and VM runs have different shapes: {c_rows.shape} vs "
+                          f"{vm_rows.shape} (not the same design?)")
+    init_equal = bool(np.array_equal(vm.states[:1], c.states[:1], equal_nan=True))
+    with np.errstate(all="ignore"):
+        # The state after the last kept step of a diverged run may be non-finite: equal
+        # non-finite values (nan and nan, inf and inf) count as equal, a non-finite
+        # value against anything else as an infinite difference.
+        same = (c_rows == vm_rows) | (np.isnan(c_rows) & np.isnan(vm_rows))
+        diff = np.where(same, 0.0, np.abs(c_rows - vm_rows))
+        diff = np.where(np.isnan(diff), np.inf, diff)
+        abs_k = diff.max(axis=1) if n else np.zeros(0)
+        fin = np.where(np.isfinite(vm_rows), np.abs(vm_rows), 0.0)
+        scale = fin.max(axis=1) if n else np.zeros(0)
+        rel_k = np.where(abs_k == 0, 0.0, abs_k / np.maximum(scale, np.finfo(float).tiny))
+    bitwise = bool(init_equal and n and bool(np.all(same)))
+    same_len = vm.n_steps == c.n_steps and vm.diverged_at == c.diverged_at
+    max_rel = float(rel_k.max()) if n else 0.0
+    max_abs = float(abs_k.max()) if n else 0.0
+    arg = int(vm.k[int(np.argmax(rel_k))]) if n and max_rel > 0 else None
+    passed = bool(n and same_len and init_equal and max_rel <= rtol)
+    if not n:
+        statement = "no step to compare (one of the runs kept no finite step)"
+    elif bitwise and same_len:
+        statement = (f"bitwise identical: C and VM agree exactly on all {n} steps "
+                     f"(|C - VM| = 0)")
+    elif not same_len:
+        statement = (f"MISMATCH: the C run kept {c.n_steps} steps (diverged at "
+                     f"{c.diverged_at}), the VM run {vm.n_steps} (diverged at {vm.diverged_at})"
+                     f"; max relative difference over the common steps {max_rel:.3g}")
+    elif passed:
+        statement = (f"equivalent: max relative difference {max_rel:.3g} (step {arg}) "
+                     f"<= {rtol:g} over {n} steps; not bitwise identical")
+    else:
+        statement = (f"MISMATCH: max relative difference {max_rel:.3g} (step {arg}) "
+                     f"> {rtol:g}")
+    return {
+        "available": True,
+        "passed": passed,
+        "bitwise_identical": bitwise and same_len,
+        "rtol": rtol,
+        "max_rel_diff": max_rel,
+        "max_abs_diff": max_abs,
+        "argmax_step": arg,
+        "steps_compared": int(n),
+        "vm_steps_kept": int(vm.n_steps),
+        "c_steps_kept": int(c.n_steps),
+        "vm_diverged_at": vm.diverged_at,
+        "c_diverged_at": c.diverged_at,
+        "initial_state_equal": init_equal,
+        "statement": statement,
+        "per_step": {"k": [int(v) for v in vm.k[:n]], "rel_diff": rel_k.tolist(),
+                     "abs_diff": abs_k.tolist()},
+    }
+
+
+# ---------------------------------------------------------------------------
+# Paper claims
+# ---------------------------------------------------------------------------
+
+def _fmt_vec(v: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{float(x):.3g}" for x in v) + "]"
+
+
+def _check_lines(checks: Sequence[CheckResult]) -> tuple[str, ...]:
+    out = []
+    for c in checks:
+        sub = f"subsystem {c.subsystem}: " if c.subsystem is not None else ""
+        out.append(f"{c.verdict.value} -- {sub}{c.title}: {c.message}")
+    return tuple(out)
+
+
+def _roll_up(checks: Sequence[CheckResult]) -> str:
+    if not checks:
+        return NOT_CHECKED
+    if any(c.verdict is Verdict.FAIL for c in checks):
+        return NOT_REPRODUCED
+    if any(c.verdict is Verdict.UNDECIDED for c in checks):
+        return UNDECIDED
+    return REPRODUCED
+
+
+def _per_check_summary(checks: Sequence[CheckResult]) -> str:
+    """``S1 PASS (margin 0.05); S2 FAIL (margin -0.5): why``; check names added when mixed."""
+    if not checks:
+        return "no such check was run"
+    mixed = len({c.name for c in checks}) > 1
+    parts = []
+    for c in checks:
+        name = f"{c.name} " if mixed else ""
+        sub = f"S{c.subsystem} " if c.subsystem is not None else ""
+        marg = "" if c.margin is None else f" (margin {c.margin:.3g})"
+        why = f": {c.message}" if (c.verdict is not Verdict.PASS and c.message) else ""
+        parts.append(f"{name}{sub}{c.verdict.value}{marg}{why}")
+    return "; ".join(parts)
+
+
+def _divergence_text(sim) -> str:
+    return (f"the closed loop DIVERGED at step {sim.diverged_at} of {sim.steps_requested} "
+            f"(t = {sim.diverged_at * sim.Ts:.3g} s; {sim.reason})")
+
+
+def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
+    """The paper's claims (Sec. 4-5) against this run.
+
+    Parameters
+    ----------
+    design : fsmc_sym.Design
+    sim : fsmc_sym.SimulationResult
+        The VM run the verification used.
+    verification : VerificationResult
+
+    Returns
+    -------
+    list of Claim
+        Design conditions (7), Lemma 2, (16) with eps_h, Assumptions 1-2, class (1);
+        then the closed-loop claims: outputs converge, sliding variables converge,
+        control without chattering. A claim is NOT REPRODUCED when a check deciding
+        it fails (or, for the convergence claims, when the run diverged), UNDECIDED
+        when one is undecided, NOT CHECKED when no check was run.
+    """
+    by = verification.by_name
+    tol = design.verification.convergence_tol
+    claims: list[Claim] = []
+
+    def simple(key: str, claim: str, source: str, names: Sequence[str]) -> None:
+        checks = [c for nm in names for c in by(nm)]
+        claims.append(Claim(key, claim, source, tuple(names), _roll_up(checks),
+                            _per_check_summary(checks), _check_lines(checks)))
+
+    simple("sliding_hurwitz", "Sliding manifolds S_i = C_i e_i are discrete Hurwitz",
+           "Sec. 3, (3)-(7); C_i of Sec. 5", ["sliding_polynomial"])
+    simple("lemma2", "Lemma 2 holds: D_i > 0 for some lambda > 0",
+           "Sec. 4, Lemma 2 (used in the proof of Theorem 1)", ["lemma2"])
+    simple("gains_16", "Gains satisfy inequality (16): k_1 > 0, k_2 > alpha/(2 beta) + "
+           "beta ||G^-1|| / 2", "Sec. 4, (16); Sec. 5 'designed ... by inequality (16)'",
+           ["gain_16"])
+    simple("eps_h", "eps_h > |eps| (the third condition of (16))",
+           "Sec. 4, (16) and Lemma 1", ["lemma1_eps_h"])
+    simple("assumptions", "bbar_i bounds df_i/du_i > 0 (Assumptions 1-2)",
+           "Sec. 2, Assumptions 1-2; Sec. 5 'according to Assumption 1'",
+           ["assumption_1", "assumption_2"])
+    simple("class_1", "The plant belongs to class (1) (f_i depends on u_i only)",
+           "Sec. 2, (1); Sec. 5.2 'model (23) is a typical example of Eq. (1)'",
+           ["structure"])
+
+    # Closed-loop claims: the verdict of the checks, and the run itself.
+    cl = by("closed_loop_simulation")
+    if sim.diverged:
+        last = (f"; last finite |e| = {_fmt_vec(np.abs(sim.e[-1]))}" if sim.n_steps else "")
+        out_meas = _divergence_text(sim) + last
+        out_verdict = NOT_REPRODUCED
+    else:
+        fe = np.abs(sim.e[-1]) if sim.n_steps else np.array([np.nan])
+        out_meas = (f"completed {sim.n_steps} steps; final |e| = {_fmt_vec(fe)} "
+                    f"(tolerance {tol:g}); {_per_check_summary(cl)}")
+        out_verdict = _roll_up(cl)
+    claims.append(Claim("outputs_converge", "Outputs converge to the reference",
+                        "Sec. 4, Theorem 1; Sec. 5, Figs. 3-4, 10-11, 14-16",
+                        ("closed_loop_simulation",), out_verdict, out_meas, _check_lines(cl)))
+
+    if sim.diverged:
+        mx = (f"; max |S| before = {_fmt_vec(np.max(np.abs(sim.S), axis=0))}"
+              if sim.n_steps else "")
+        s_meas = _divergence_text(sim) + mx
+        s_verdict = NOT_REPRODUCED
+    else:
+        fs = np.abs(sim.S[-1]) if sim.n_steps else np.array([np.nan])
+        s_meas = (f"completed {sim.n_steps} steps; final |S| = {_fmt_vec(fs)} "
+                  f"(tolerance {tol:g}); {_per_check_summary(cl)}")
+        s_verdict = _roll_up(cl)
+        if s_verdict == REPRODUCED and not np.all(fs <= tol):
+            s_verdict = NOT_REPRODUCED
+    claims.append(Claim("sliding_converge", "Sliding variables converge to zero",
+                        "Sec. 4, Theorem 1; Sec. 5, Figs. 5-6, 12, 17",
+                        ("closed_loop_simulation",), s_verdict, s_meas, _check_lines(cl)))
+
+    ch = by("chattering")
+    ch_meas = ("; ".join((f"u_{c.subsystem}: " if c.subsystem is not None else "") + c.message
+                         for c in ch) if ch else "no chattering check was run")
+    if sim.diverged:
+        ch_meas = f"{ch_meas} ({_divergence_text(sim)})"
+    claims.append(Claim("no_chattering", "Control signals without chattering",
+                        "Sec. 4.3; Sec. 5, Figs. 7-8, 13, 18", ("chattering",), _roll_up(ch),
+                        ch_meas, _check_lines(ch)))
+    return claims
+
+
+# ---------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------
+
+def _save_fig(fig, path: Path) -> Path:
+    import io
+
+    import matplotlib
+
+    buf = io.BytesIO()
+    kw = {"metadata": {"Date": None}} if path.suffix == ".svg" else {"dpi": 110}
+    with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
+        fig.savefig(buf, format=path.suffix.lstrip("."), **kw)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def equivalence_figure(equivalence: dict[str, Any], design_name: str):
+    """The C-versus-VM figure: relative difference per step on a log scale.
+
+    Parameters
+    ----------
+    equivalence : dict
+        Output of :func:`compare_runs` (or an ``available: False`` record).
+    design_name : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 2.8), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    ax.set_xlabel("step k")
+    ax.set_ylabel("|C - VM| / |VM|")
+    ax.grid(True, alpha=0.3, which="both")
+    if not equivalence.get("available"):
+        ax.text(0.5, 0.5, "C backend not run:\n" + str(equivalence.get("error", "?")),
+                transform=ax.transAxes, ha="center", va="center", wrap=True)
+        ax.set_title(f"{design_name}: C versus VM -- not available")
+        return fig
+    ps = equivalence["per_step"]
+    k = np.asarray(ps["k"], dtype=float)
+    rel = np.asarray(ps["rel_diff"], dtype=float)
+    eps = float(np.finfo(float).eps)
+    ax.set_yscale("log")
+    if equivalence["bitwise_identical"]:
+        ax.set_ylim(1e-18, 1e-6)
+        ax.text(0.5, 0.5, f"bitwise identical on all {equivalence['steps_compared']} steps\n"
+                          "(|C - VM| = 0: nothing to draw on a log scale)",
+                transform=ax.transAxes, ha="center", va="center")
+        if k.size:
+            ax.set_xlim(k[0], k[-1] if k[-1] > k[0] else k[0] + 1)
+    else:
+        nz = rel > 0
+        ax.semilogy(k[nz], rel[nz], ".", ms=3, label="relative difference (nonzero steps)")
+        if np.any(~nz):
+            ax.plot([], [], " ", label=f"{int(np.sum(~nz))} steps with |C - VM| = 0")
+        ax.axhline(equivalence["rtol"], color="red", ls="--", lw=0.8,
+                   label=f"tolerance {equivalence['rtol']:g}")
+        ax.axhline(eps, color="gray", ls=":", lw=0.8, label="machine epsilon")
+        ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"{design_name}: C versus VM, max relative difference "
+                 f"{equivalence['max_rel_diff']:.3g}", fontsize=10)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# Helpers: folders, C sources, versions
+# ---------------------------------------------------------------------------
+
+def _is_binary(path: Path) -> bool:
+    if path.suffix.lower() in _BINARY_SUFFIXES:
+        return True
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4)
+    except OSError:
+        return False
+    return head in (b"\x7fELF", b"MZ\x90\x00") or head[:4] in (
+        b"\xcf\xfa\xed\xfe", b"\xce\xfa\xed\xfe")
+
+
+def _keep_sources(src: Path, dst: Path, names: set[str] | None = None
+                  ) -> list[dict[str, Any]]:
+    """Copy (or, when ``src == dst``, prune) the generated C: keep text, drop binaries.
+
+    ``names`` (paths relative to ``src``) restricts what is kept to the files the
+    build's manifest names; anything else in the folder (binaries, outputs of a
+    ``make`` run, stray files of a user build folder) is not kept.
+    """
+    kept = []
+    same = src.resolve() == dst.resolve()
+    for p in sorted(src.rglob("*")):
+        if not p.is_file():
+            continue
+        rel = p.relative_to(src)
+        if (_is_binary(p) or "__pycache__" in rel.parts
+                or (names is not None and rel.as_posix() not in names)):
+            if same:
+                p.unlink()
+            continue
+        target = dst / rel
+        if not same:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(p, target)
+        data = target.read_bytes()
+        kept.append({"path": rel.as_posix(), "bytes": len(data),
+                     "sha256": hashlib.sha256(data).hexdigest()[:16]})
+    if same:  # remove folders emptied by the pruning
+        for d in sorted((q for q in src.rglob("*") if q.is_dir()), reverse=True):
+            if not any(d.iterdir()):
+                d.rmdir()
+    return kept
+
+
+def _scrub_paths(folder: Path, replacements: Sequence[tuple[str, str]]) -> None:
+    """Replace machine-specific absolute paths in the kept text files."""
+    reps = [(a, b) for a, b in replacements if a]
+    if not reps:
+        return
+    for p in folder.rglob("*"):
+        if not p.is_file():
+            continue
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (UnicodeDecodeError, OSError):
+            continue
+        new = text
+        for a, b in reps:
+            new = new.replace(a, b)
+        if new != text:
+            atomic_write_text(p, new)
+
+
+def _compiler_version(manifest: dict[str, Any] | None) -> str:
+    """The C compiler's version (from the build manifest when it says, else ``cc --version``)."""
+    cc = None
+    if manifest:
+        for key in ("compiler_version", "compiler", "cc"):
+            val = manifest.get(key)
+            if isinstance(val, dict):
+                val = val.get("version") or val.get("name")
+            if isinstance(val, str) and val:
+                if key == "compiler_version" or any(ch.isdigit() for ch in val):
+                    return val.splitlines()[0]
+                cc = val
+    cc = cc or os.environ.get("CC") or "cc"
+    exe = shutil.which(cc.split()[0]) if cc else None
+    if exe is None:
+        return f"{cc}: not found"
+    try:
+        out = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=20,
+                             check=False).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"{cc}: {type(exc).__name__}"
+    return out.splitlines()[0].strip() if out.strip() else cc
+
+
+def _display_source(source: str | None) -> str | None:
+    """The design file as a path relative to the working directory (never absolute)."""
+    if not source:
+        return None
+    p = Path(source)
+    if not p.is_absolute():
+        return p.as_posix()
+    try:
+        return p.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return p.name
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ReportError(f"out_dir must be a folder, got the existing file {str(out)!r}")
+    if out.is_dir() and any(out.iterdir()):
+        marker = out / "report.json"
+        ok = False
+        if marker.is_file():
+            try:
+                ok = f'"format": "{REPORT_FORMAT}"' in marker.read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError):
+                ok = False
+        if not ok:
+            raise ReportError(f"out_dir {str(out)!r} exists, is not empty and is not an fsmc "
+                              f"report (no report.json of format {REPORT_FORMAT}); refusing to "
+                              f"replace it")
+    cwd = Path.cwd().resolve()
+    if out.resolve() == cwd or out.resolve() in cwd.parents:
+        raise ReportError(f"out_dir must not be the working folder or one of its parents, got "
+                          f"{str(out)!r}")
+
+
+def _normalize_modes(folder: Path) -> None:
+    """Give the report the umask's usual modes (temporary files are created 0600/0700)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(folder, 0o777 & ~mask)
+    for p in folder.rglob("*"):
+        if p.is_symlink():
+            continue
+        os.chmod(p, (0o777 if p.is_dir() else 0o666) & ~mask)
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Replace ``out`` by ``tmp``: rename the old report away, rename the new in, delete old."""
+    old = None
+    if out.exists():
+        old = out.with_name(f"{out.name}.old-{secrets.token_hex(4)}")
+        os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except BaseException:
+        if old is not None:
+            os.rename(old, out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------
+# The report
+# ---------------------------------------------------------------------------
+
+def _run_c(design, vm, tmp: Path, build_dir: Path | None
+           ) -> tuple[dict[str, Any], Any, float, float]:
+    """Generate, compile and run the C code; compare it with the VM run."""
+    from fsmc_sym.codegen import generate, simulate_c
+    from fsmc_sym.errors import CodegenError
+
+    where = tmp / "c" if build_dir is None else build_dir
+    t0 = time.perf_counter()
+    try:
+        build = generate(design, where, compile=True, force=False)
+        t_gen = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        c_res = simulate_c(design, build_dir=where)
+        t_c = time.perf_counter() - t1
+    except (CodegenError, OSError) as exc:
+        eq = {"available": False, "passed": False, "bitwise_identical": False,
+              "error": f"{type(exc).__name__}: {exc}",
+              "statement": f"NOT RUN: the C code could not be generated, compiled or run "
+                           f"({type(exc).__name__}: {exc})"}
+        return eq, None, time.perf_counter() - t0, 0.0
+    eq = compare_runs(vm, c_res)
+    eq["c_elapsed_s"] = float(c_res.elapsed_s)
+    eq["vm_elapsed_s"] = float(vm.elapsed_s)
+    eq["backend"] = getattr(c_res, "backend", "c")
+    return eq, build, t_gen, t_c
+
+
+def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
+                 sim_result=None) -> Report:
+    """Simulate, code-generate, compare C with the VM, verify, and write a report.
+
+    Parameters
+    ----------
+    design : fsmc_sym.Design
+        The validated design.
+    out_dir : path
+        Report folder. It is replaced atomically: the report is written into a
+        sibling ``<out_dir>.tmp-XXXX`` and renamed into place only when complete.
+        An existing non-empty folder is replaced only if it is an fsmc report.
+    build_dir : path, optional
+        Where to generate and compile the C code (an unchanged design reuses
+        the build there). Default: ``out_dir/c`` (built inside the temporary
+        folder). The C sources, header, Makefile and manifest are kept in
+        ``out_dir/c`` either way; compiled binaries are not.
+    sim_result : fsmc_sym.SimulationResult, optional
+        A VM run of the design to reuse (default: simulated here).
+
+    Returns
+    -------
+    Report
+        ``exit_code`` is the verification's (0 only when every check passes),
+        or 1 when the C-versus-VM equivalence fails or could not be run.
+
+    Raises
+    ------
+    ReportError
+        If ``out_dir`` is an existing file or a non-empty folder that is not a report.
+    """
+    from fsmc_sym.loop import simulate
+
+    from . import verify
+    from ._html import render_html, render_markdown
+
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    _check_out_dir(out)
+    if build_dir is not None:
+        build_dir = Path(build_dir)
+        if build_dir.resolve() == (out / "c").resolve():
+            build_dir = None
+        elif out.resolve() in build_dir.resolve().parents:
+            raise ReportError(f"build_dir must not be inside out_dir (the old report is "
+                              f"deleted); got {str(build_dir)!r} inside {str(out)!r}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
+    timings: dict[str, float] = {}
+    try:
+        t0 = time.perf_counter()
+        vm = simulate(design) if sim_result is None else sim_result
+        timings["simulation_vm"] = time.perf_counter() - t0 if sim_result is None else 0.0
+
+        eq, build, t_gen, t_c = _run_c(design, vm, tmp, build_dir)
+        timings["codegen_compile"] = t_gen
+        timings["simulation_c"] = t_c
+
+        t0 = time.perf_counter()
+        result = verify(design, sim_result=vm)
+        timings["verification"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        claims = paper_claims(design, vm, result)
+        fig_dir = tmp / "figures"
+        fig_dir.mkdir()
+        import matplotlib
+
+        with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
+            vm.save_figures(fig_dir, formats=("png", "svg"), kinds=FIGURE_KINDS)
+        efig = equivalence_figure(eq, design.name)
+        for fmt in ("png", "svg"):
+            _save_fig(efig, fig_dir / f"equivalence.{fmt}")
+        timings["figures"] = time.perf_counter() - t0
+
+        # generated C: keep the sources, drop binaries, no absolute paths
+        c_dir = tmp / "c"
+        manifest = dict(getattr(build, "manifest", None) or {}) if build is not None else None
+        c_files: list[dict[str, Any]] = []
+        if build is not None:
+            src = Path(getattr(build, "out_dir", c_dir if build_dir is None else build_dir))
+            c_dir.mkdir(exist_ok=True)
+            listed = getattr(build, "files", None)
+            names = ({str(v) for v in listed.values()} | {"manifest.json"}
+                     if isinstance(listed, dict) and listed else None)
+            c_files = _keep_sources(src, c_dir, names)
+            reps = [(str(src.resolve()), "."), (str(src), "."), (str(tmp.resolve()), "."),
+                    (str(Path.cwd().resolve()) + os.sep, "")]
+            _scrub_paths(c_dir, reps)
+            c_files = _keep_sources(c_dir, c_dir)  # sizes/hashes after scrubbing
+        elif c_dir.exists():  # a failed generation keeps nothing
+            shutil.rmtree(c_dir)
+        compiler = _compiler_version(manifest)
+        versions = dict(result.versions)
+        versions["compiler"] = compiler
+
+        result.to_json(tmp / "verification.json")
+        elapsed = time.perf_counter() - t_start
+        exit_code = 1 if (result.exit_code != 0 or not eq.get("passed")) else 0
+        ctx = {
+            "design": design,
+            "source": _display_source(design.source),
+            "sim": vm,
+            "verification": result,
+            "equivalence": eq,
+            "claims": claims,
+            "versions": versions,
+            "c_files": c_files,
+            "manifest": manifest,
+            "build_dir": None if build_dir is None else _display_source(str(build_dir)),
+            "exit_code": exit_code,
+            "timings": {k: round(v, 2) for k, v in timings.items()},
+            "elapsed_s": elapsed,
+            "generated": _dt.date.today().isoformat(),
+            "out_name": _display_source(str(out)) or out.name,
+            "figure_dir": fig_dir,
+            "figure_kinds": (*FIGURE_KINDS, "equivalence"),
+        }
+        atomic_write_text(tmp / "report.md", render_markdown(ctx))
+        atomic_write_text(tmp / "index.html", render_html(ctx))
+        files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
+        files.append("report.json")
+        report = Report(out_dir=out, design_name=design.name, verification=result,
+                        equivalence=eq, claims=claims, exit_code=exit_code,
+                        elapsed_s=time.perf_counter() - t_start, timings=timings,
+                        files=sorted(files))
+        body = report.to_dict()
+        body["equivalence_per_step"] = eq.get("per_step")
+        atomic_write_text(tmp / "report.json", to_json(body) + "\n")
+        _normalize_modes(tmp)
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
