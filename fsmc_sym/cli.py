@@ -53,7 +53,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from .codegen import generate
 
     design = _load(args)
-    build = generate(design, args.out, compile=not args.no_compile, force=args.force)
+    build = generate(design, args.out, compile=not args.no_compile, force=args.force,
+                     blocked_dot=args.blocked_dot)
     print(build.summary_text())
     return _EXIT_OK
 
@@ -125,6 +126,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", metavar="DIR", required=True, help="output folder for the C code")
     c.add_argument("--no-compile", action="store_true", help="generate only, do not compile")
     c.add_argument("--force", action="store_true", help="regenerate even if the hash matches")
+    c.add_argument("--blocked-dot", action="store_true",
+                   help="use 4 partial sums in dot products (faster for large rule bases; "
+                        "results then differ from the VM by rounding, no longer bitwise)")
     c.set_defaults(func=_cmd_codegen)
 
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "

@@ -60,12 +60,14 @@ def initial_adaptive_state(design: Design) -> np.ndarray:
 def graph_type(design: Design) -> type:
     """``casadi.SX`` or ``casadi.MX`` according to ``design.codegen.graph``.
 
-    ``"auto"`` picks SX up to 729 rules per subsystem (fast straight-line
-    code) and MX above (vector loops: code size independent of 3^n).
+    ``"auto"`` picks SX up to 81 rules per subsystem (fast straight-line
+    code) and MX above (vector loops: code size independent of 3^n). The
+    crossover was measured by ``bench/bench_codegen.py``: from 243 rules MX
+    steps faster in C and compiles 10-30x faster.
     """
     g = design.codegen.graph
     if g == "auto":
-        g = "sx" if max(s.fuzzy.n_rules for s in design.subsystems) <= 729 else "mx"
+        g = "sx" if max(s.fuzzy.n_rules for s in design.subsystems) <= 81 else "mx"
     return ca.SX if g == "sx" else ca.MX
 
 

@@ -244,7 +244,7 @@ class CodegenSettings:
     graph : {"auto", "sx", "mx"}
         Expression graph type: ``"sx"`` (scalar, fastest for small rule
         bases), ``"mx"`` (vector operations, generated code size independent
-        of 3^n) or ``"auto"`` (SX up to 729 rules per subsystem, else MX).
+        of 3^n) or ``"auto"`` (SX up to 81 rules per subsystem, else MX).
     """
 
     prefix: str = "fsmc"

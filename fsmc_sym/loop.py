@@ -271,6 +271,35 @@ def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndar
 
 RolloutFn = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 
+#: Steps per VM rollout call: long runs are simulated in chunks of this many
+#: steps (building a mapaccum over 10^5 steps is slow), and a chunk that
+#: diverges ends the run early.
+VM_CHUNK = 2000
+
+
+def _vm_rollout(design: Design, N: int) -> RolloutFn:
+    """A VM rollout over N steps, evaluated in chunks of at most VM_CHUNK steps."""
+    step = closed_loop_step(design)
+    cache: dict[int, ca.Function] = {}
+    thr = design.simulation.divergence_threshold
+
+    def rollout(w: np.ndarray, k0: float) -> tuple[np.ndarray, np.ndarray]:
+        Ws, Rs, done = [], [], 0
+        while done < N:
+            size = min(VM_CHUNK, N - done)
+            if size not in cache:
+                cache[size] = closed_loop_rollout(design, size, step=step)
+            W, R = (np.asarray(v) for v in cache[size](w, k0 + done))
+            Ws.append(W)
+            Rs.append(R)
+            done += size
+            w = W[:, -1]
+            if not (np.all(np.isfinite(W)) and np.all(np.abs(W) <= thr)):
+                break  # diverged inside this chunk: result_from_arrays truncates
+        return np.hstack(Ws), np.hstack(Rs)
+
+    return rollout
+
 
 def simulate(design: Design, steps: int | None = None, *,
              rollout: RolloutFn | None = None, backend: str = "vm",
@@ -283,7 +312,8 @@ def simulate(design: Design, steps: int | None = None, *,
     steps : int, optional
         Horizon N (default ``design.steps``).
     rollout : callable, optional
-        ``rollout(w0, k0) -> (W, REC)``; default the CasADi VM rollout.
+        ``rollout(w0, k0) -> (W, REC)``; default the CasADi VM rollout (in
+        chunks of ``VM_CHUNK`` steps, stopping after a chunk that diverged).
         :func:`fsmc_sym.codegen.simulate_c` passes the compiled C one.
     backend : str
         Label stored in the result.
@@ -295,15 +325,15 @@ def simulate(design: Design, steps: int | None = None, *,
     SimulationResult
     """
     N = design.steps if steps is None else int(steps)
+    if N < 1:
+        raise ValueError(f"steps must be >= 1, got {N}")
     if rollout is None:
-        F = closed_loop_rollout(design, N)
-
-        def rollout(w: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
-            W, R = F(w, k)
-            return np.asarray(W), np.asarray(R)
+        rollout = _vm_rollout(design, N)
     w0 = initial_state(design) if w0 is None else np.asarray(w0, dtype=float)
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
         W, R = rollout(w0, 0.0)
     elapsed = time.perf_counter() - t0
-    return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed)
+    res = result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed)
+    res.steps_requested = N
+    return res

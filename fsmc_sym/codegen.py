@@ -1,0 +1,980 @@
+"""C code generation of the controller, the plant and the closed loop; compiled rollouts.
+
+Generates, from the CasADi graphs of the symbolic core, C code of
+
+* the controller step ``<prefix>_controller(x, xr, z, k) -> (u, S, z_next)``: control
+  law (15) with sliding variables (3)-(7), fuzzy basis (10) and adaptive law (17)
+  (:func:`fsmc_sym.controller.controller_function`) -- what runs on the target;
+* the reference model step ``<prefix>_reference(xr, k) -> xr_next`` of (2);
+* the plant step ``<prefix>_plant(x, u) -> x_next`` of (1);
+* the closed-loop step ``<prefix>_step(w, k) -> (w_next, rec)`` and the N-step rollout
+  ``<prefix>_rollout(w0, k0) -> (W, REC)`` (:mod:`fsmc_sym.loop`, N = ``design.steps``);
+
+plus a documented header, wrappers with static work arrays (``<prefix>_<role>_eval``)
+and ``<prefix>_run`` (the closed loop for any horizon), a standalone ``main.c``
+that prints the closed loop as the CSV of ``fsmc simulate``, a ``Makefile`` and a
+``manifest.json``. The generated functions never allocate heap memory (CasADi's
+work sizes are static and written into the header) and need no CasADi at run time.
+
+:func:`generate` writes a build folder (generated in a temporary folder inside it,
+then moved into place file by file; an unchanged design reuses the build),
+compiles it with gcc and :func:`load_library` loads it back with :mod:`ctypes`, so
+that :func:`simulate_c` runs the rollout in compiled C and returns the same
+:class:`~fsmc_sym.loop.SimulationResult` as the CasADi virtual machine.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import _ctemplates as T
+from ._io import atomic_write_text, sha256_text, to_json
+from .controller import (
+    adaptive_layout,
+    adaptive_size,
+    controller_function,
+    graph_type,
+    initial_adaptive_state,
+    reference_function,
+)
+from .design import Design
+from .errors import CodegenError, DesignError
+from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
+
+__all__ = [
+    "GENERATOR_VERSION",
+    "DEFAULT_CFLAGS",
+    "ROLES",
+    "Build",
+    "FunctionInfo",
+    "CFunction",
+    "CLibrary",
+    "generate",
+    "load_library",
+    "simulate_c",
+    "default_build_dir",
+    "validate_prefix",
+]
+
+#: Bumped whenever the generated files change for the same design.
+GENERATOR_VERSION = 1
+
+
+def _source_hash() -> str:
+    """SHA-256 of this module and its templates: a changed generator invalidates builds."""
+    here = Path(__file__).resolve().parent
+    text = "".join((here / n).read_text(encoding="utf-8") for n in ("codegen.py",
+                                                                     "_ctemplates.py"))
+    return sha256_text(text)
+
+
+_SOURCE_HASH = _source_hash()
+
+#: Flags of every object file (library and demo). ``-ffp-contract=off`` keeps the
+#: arithmetic unfused, as in the CasADi virtual machine.
+DEFAULT_CFLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-fPIC", "-ffp-contract=off",
+                                   "-Wall", "-Wextra")
+#: Link flags of the shared library, and libraries of every link.
+SHARED_FLAGS: tuple[str, ...] = ("-shared",)
+LIBS: tuple[str, ...] = ("-lm",)
+
+#: Flags that break IEEE semantics (inf/NaN, signed zeros, evaluation order).
+FORBIDDEN_FLAGS = ("-ffast-math", "-ffinite-math-only", "-Ofast", "-funsafe-math-optimizations",
+                   "-fassociative-math", "-freciprocal-math", "-fno-signed-zeros",
+                   "-ffp-contract=fast", "-fcx-limited-range")
+
+#: The generated functions, in order; the C symbol is ``<prefix>_<role>``.
+ROLES = ("controller", "reference", "plant", "step", "rollout")
+
+DEMO_NAME = "fsmc_demo"
+MANIFEST = "manifest.json"
+
+_C_KEYWORDS = frozenset((
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary"))
+
+
+# ---------------------------------------------------------------------------
+# Names and paths
+# ---------------------------------------------------------------------------
+
+def validate_prefix(prefix: Any) -> str:
+    """Check that ``prefix`` can prefix C function names; return it.
+
+    Raises
+    ------
+    DesignError
+        If it is not a C identifier of at most 40 ASCII characters, is a C keyword,
+        is reserved (``_X...``, ``__...``) or starts with ``casadi`` (CasADi's own
+        symbols).
+    """
+    if not isinstance(prefix, str):
+        raise DesignError(f"codegen.prefix must be a string, got {type(prefix).__name__}")
+    ok = re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,39}", prefix) is not None
+    if not ok or prefix in _C_KEYWORDS or prefix.startswith("__") or \
+            re.match(r"_[A-Z]", prefix) or prefix.lower().startswith("casadi"):
+        raise DesignError(f"codegen.prefix must be a C identifier (letters, digits, _; not "
+                          f"starting with a digit, at most 40 characters; not a C keyword, not "
+                          f"reserved, not starting with 'casadi'), got {prefix!r}")
+    return prefix
+
+
+def _safe_name(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".")
+    return s or "design"
+
+
+def default_build_dir(design: Design) -> Path:
+    """``fsmc_build/<design name>`` (relative to the working directory)."""
+    return Path("fsmc_build") / _safe_name(design.name)
+
+
+def _prepare_root(out_dir: str | os.PathLike[str]) -> Path:
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise CodegenError(f"output folder {str(p)!r} exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CodegenError(f"cannot create output folder {str(p)!r}: {exc}") from exc
+    return p.resolve()
+
+
+def _target(root: Path, name: str) -> Path:
+    """``root / name`` after checking it stays inside root and is not a symlink."""
+    if not name or "/" in name or "\\" in name or name in (".", ".."):
+        raise CodegenError(f"refusing to write {name!r}: not a plain file name")
+    t = root / name
+    if t.is_symlink():
+        raise CodegenError(f"refusing to write {str(t)!r}: it is a symbolic link (to "
+                           f"{os.readlink(t)!r}); generated files are only written inside "
+                           f"{str(root)!r}")
+    if t.exists() and not t.is_file():
+        raise CodegenError(f"refusing to write {str(t)!r}: it exists and is not a regular file")
+    if t.resolve().parent != root:
+        raise CodegenError(f"refusing to write {str(t)!r}: it resolves outside {str(root)!r}")
+    return t
+
+
+def _file_names(prefix: str) -> dict[str, str]:
+    return {
+        "header": f"{prefix}.h",
+        "controller_gen": f"{prefix}_controller_gen.c",
+        "loop_gen": f"{prefix}_loop_gen.c",
+        "api": f"{prefix}_api.c",
+        "main": "main.c",
+        "makefile": "Makefile",
+    }
+
+
+# ---------------------------------------------------------------------------
+# Result objects
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FunctionInfo:
+    """Name and sizes of one generated function.
+
+    Attributes
+    ----------
+    role : str
+        One of :data:`ROLES`.
+    name : str
+        C symbol.
+    sz_arg, sz_res, sz_iw, sz_w : int
+        Work sizes of the generated C (as returned by ``<name>_work``).
+    inputs, outputs : tuple of (name, rows, cols)
+        Dense argument shapes.
+    """
+
+    role: str
+    name: str
+    sz_arg: int
+    sz_res: int
+    sz_iw: int
+    sz_w: int
+    inputs: tuple[tuple[str, int, int], ...]
+    outputs: tuple[tuple[str, int, int], ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (manifest entry)."""
+        return {"name": self.name, "sz_arg": self.sz_arg, "sz_res": self.sz_res,
+                "sz_iw": self.sz_iw, "sz_w": self.sz_w,
+                "inputs": [{"name": n, "size": [r, c]} for n, r, c in self.inputs],
+                "outputs": [{"name": n, "size": [r, c]} for n, r, c in self.outputs]}
+
+    @classmethod
+    def from_dict(cls, role: str, d: dict[str, Any]) -> FunctionInfo:
+        """Inverse of :meth:`to_dict`."""
+        return cls(role, d["name"], int(d["sz_arg"]), int(d["sz_res"]), int(d["sz_iw"]),
+                   int(d["sz_w"]),
+                   tuple((a["name"], int(a["size"][0]), int(a["size"][1])) for a in d["inputs"]),
+                   tuple((a["name"], int(a["size"][0]), int(a["size"][1]))
+                         for a in d["outputs"]))
+
+    def signature(self) -> str:
+        """``name(x[4], k[1]) -> (u[2])`` style text."""
+        def fmt(args):
+            return ", ".join(f"{n}[{r}]" if c == 1 else f"{n}[{r}x{c}]" for n, r, c in args)
+        return f"{self.name}({fmt(self.inputs)}) -> ({fmt(self.outputs)})"
+
+
+@dataclass
+class Build:
+    """A generated (and possibly compiled) C build folder.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+        The build folder (resolved).
+    design_name, design_hash, prefix, graph : str
+        What was generated (``graph`` is ``"sx"`` or ``"mx"``).
+    files : dict
+        Role -> file name inside ``out_dir`` (sources, header, main, Makefile).
+    functions : dict of FunctionInfo
+        By role (:data:`ROLES`).
+    library : pathlib.Path or None
+        The shared library, if compiled.
+    demo : pathlib.Path or None
+        The standalone program, if compiled.
+    reused : bool
+        True if an existing, matching build was reused (nothing regenerated or
+        recompiled).
+    compiled : bool
+        Whether the library exists.
+    cc, compiler : str
+        Compiler command and the first line of ``cc --version``.
+    cflags : tuple of str
+        Compile flags of every object file.
+    casadi_version : str
+    generate_time_s, compile_time_s : float
+        Wall time of code generation and of compiling (0 when reused).
+    code_bytes : int
+        Size of the generated C (.c and .h files).
+    warnings : str
+        Compiler diagnostics (empty when clean).
+    manifest : dict
+        The content of ``manifest.json``.
+    """
+
+    out_dir: Path
+    design_name: str
+    design_hash: str
+    prefix: str
+    graph: str
+    files: dict[str, str]
+    functions: dict[str, FunctionInfo]
+    library: Path | None
+    demo: Path | None
+    reused: bool
+    compiled: bool
+    cc: str
+    compiler: str
+    cflags: tuple[str, ...]
+    casadi_version: str
+    generate_time_s: float = 0.0
+    compile_time_s: float = 0.0
+    code_bytes: int = 0
+    warnings: str = ""
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    def path(self, role: str) -> Path:
+        """Absolute path of a generated file by role (see :attr:`files`)."""
+        return self.out_dir / self.files[role]
+
+    def summary_text(self) -> str:
+        """A few human-readable lines: what, where, how long, which functions."""
+        if self.reused:
+            how = "reused the existing build (design hash and flags match)"
+        else:
+            how = f"generated in {self.generate_time_s:.2f} s"
+            if self.compiled:
+                how += f", compiled in {self.compile_time_s:.2f} s"
+        lines = [f"codegen {self.design_name} -> {self.out_dir}: {how}",
+                 f"  {self.graph.upper()} graphs, CasADi {self.casadi_version}, "
+                 f"{self.code_bytes / 1024:.1f} KiB of C; design hash {self.design_hash[:16]}",
+                 f"  compiler: {self.compiler}; flags: {' '.join(self.cflags)}"]
+        for f in self.functions.values():
+            lines.append(f"  {f.signature()}  [sz_arg {f.sz_arg}, sz_res {f.sz_res}, "
+                         f"sz_iw {f.sz_iw}, sz_w {f.sz_w}]")
+        lines.append(f"  wrappers <name>_eval (static work arrays) and {self.prefix}_run (closed "
+                     f"loop for any horizon) in {self.files['api']}")
+        lines.append(f"  header {self.files['header']}; sources "
+                     f"{', '.join(self.files[r] for r in ('controller_gen', 'loop_gen', 'api'))}"
+                     f"; main.c, Makefile, {MANIFEST}")
+        if self.compiled:
+            lines.append(f"  library {self.library.name}; demo {self.demo.name} "
+                         f"(or: cd {self.out_dir} && make && ./{DEMO_NAME} > out.csv)")
+        else:
+            lines.append(f"  not compiled (cd {self.out_dir} && make && ./{DEMO_NAME} > out.csv)")
+        if self.warnings.strip():
+            lines.append("  compiler warnings:\n    "
+                         + "\n    ".join(self.warnings.strip().splitlines()[:20]))
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# Graphs
+# ---------------------------------------------------------------------------
+
+def _densify(f: ca.Function) -> ca.Function:
+    """``f`` with dense outputs (structural zeros become numeric zeros)."""
+    if all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
+        return f
+    sym = ca.SX if f.is_a("SXFunction") else ca.MX
+    ins = [sym.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f.call(ins)
+    return ca.Function(f.name(), ins, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
+
+
+def _plant_function(design: Design) -> ca.Function:
+    plant = design.plant
+    step = plant.step_function()
+    sym = ca.SX if step.is_a("SXFunction") else ca.MX
+    x, u = sym.sym("x", design.n), sym.sym("u", design.m)
+    return ca.Function(f"{design.codegen.prefix}_plant", [x, u], [step(x, u)], ["x", "u"],
+                       ["x_next"])
+
+
+def _cse(f: ca.Function) -> ca.Function:
+    """``f`` inlined into one graph with common subexpressions merged (same values).
+
+    Merging identical subexpressions (e.g. ``p' G^-1 p`` of subsystems that
+    share the fuzzy basis) changes no operation, so results stay bitwise equal
+    to the original Function on the virtual machine (tested).
+    """
+    ins = f.sx_in() if f.is_a("SXFunction") else f.mx_in()
+    outs = f.call(ins, True, False)
+    return ca.Function(f.name(), ins, outs, f.name_in(), f.name_out(), {"cse": True})
+
+
+def _graphs(design: Design) -> dict[str, ca.Function]:
+    """The five Functions to generate, by role, named ``<prefix>_<role>``."""
+    ctrl = _cse(_densify(controller_function(design)))
+    ref = _cse(_densify(reference_function(design)))
+    plant = _cse(_densify(_plant_function(design)))
+    step = _cse(_densify(closed_loop_step(design)))
+    roll = closed_loop_rollout(design, design.steps, step=step)
+    return {"controller": ctrl, "reference": ref, "plant": plant, "step": step,
+            "rollout": _densify(roll)}
+
+
+def _meanings(design: Design) -> dict[str, tuple[str, dict[str, str]]]:
+    m, n, N = design.m, design.n, design.steps
+    return {
+        "controller": ("controller step, run once per sample on the target: control law (15), "
+                       "sliding variables (3)-(7) and adaptive law (17) with the fuzzy basis "
+                       "(10) of x_k.",
+                       {"x": "plant state x_k (layout above)",
+                        "xr": "reference-model state at step k (layout of x)",
+                        "z": "adaptive state z_k = per subsystem [ghat_i, Theta_i]",
+                        "k": "step index k (t = k Ts; the reference signals r_i(k))",
+                        "u": f"control input u_k ({m} entries, u_i of (15))",
+                        "S": "sliding variables S_k = C_i e_i (3)-(7)",
+                        "z_next": "adaptive state z_{k+1} after (17) (dfls substeps applied)"}),
+        "reference": ("reference-model step (2): ybar_{i,k+r_i} = -sum_j a_ij ybar_{i,k+j} "
+                      "+ r_i(k), shifted into the state layout.",
+                      {"xr": "reference-model state at step k", "k": "step index k",
+                       "xr_next": "reference-model state at step k+1"}),
+        "plant": ("plant step (1): y_{i,k+r_i} = f_i(x_k, u_k) + d_i(x_k), shifted into the "
+                  "state layout (the model; not needed on the target).",
+                  {"x": "plant state x_k", "u": f"control input u_k ({m})",
+                   "x_next": "plant state x_{k+1}"}),
+        "step": ("one closed-loop step: plant + reference model + controller.",
+                 {"w": "closed-loop state w_k = [x; xr; z]", "k": "step index k",
+                  "w_next": "closed-loop state w_{k+1}",
+                  "rec": f"record of step k: [y, ybar, e, S, u, ghat, |Theta|] ({7 * m})"}),
+        "rollout": (f"N = {N} closed-loop steps (mapaccum of the step), k = k0 .. k0+N-1.",
+                    {"w0": f"closed-loop state at step k0 ({2 * n + adaptive_size(design)})",
+                     "k0": "first step index",
+                     "W": "column j = closed-loop state after step k0+j",
+                     "REC": "column j = record of step k0+j"}),
+    }
+
+
+# ---------------------------------------------------------------------------
+# Parsing generated C
+# ---------------------------------------------------------------------------
+
+def _parse_work(src: str, name: str) -> dict[str, int]:
+    m = re.search(rf"int {re.escape(name)}_work\(casadi_int \*sz_arg.*?\{{(.*?)\n\}}", src,
+                  re.S)
+    if not m:
+        raise CodegenError(f"cannot find {name}_work in the generated C")
+    out = {}
+    for key in ("sz_arg", "sz_res", "sz_iw", "sz_w"):
+        mm = re.search(rf"if \({key}\) \*{key} = (\d+);", m.group(1))
+        if not mm:
+            raise CodegenError(f"cannot read {key} of {name}_work in the generated C")
+        out[key] = int(mm.group(1))
+    return out
+
+
+def _stack_estimate(src: str) -> int:
+    """About the largest local-variable frame of an SX function (8 bytes per ``a<i>``)."""
+    best = 0
+    for chunk in re.split(r"\nstatic int ", src):
+        count = 0
+        for ln in chunk.split("\n")[1:]:
+            if ln.startswith("  casadi_real a"):
+                count += ln.count(",") + 1
+            elif count:
+                break
+        best = max(best, count)
+    return 8 * best
+
+
+# ---------------------------------------------------------------------------
+# Compiler
+# ---------------------------------------------------------------------------
+
+def _check_flags(cflags: tuple[str, ...]) -> None:
+    for f in cflags:
+        if not isinstance(f, str):
+            raise CodegenError(f"compiler flags must be strings, got {f!r}")
+        for bad in FORBIDDEN_FLAGS:
+            if f == bad or (bad == "-Ofast" and f.startswith("-Ofast")):
+                raise CodegenError(f"compiler flag {f!r} is not allowed: it breaks IEEE "
+                                   f"semantics (inf/NaN, signed zeros or evaluation order) "
+                                   f"that the controller and the VM equivalence rely on")
+
+
+def _compiler_id(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise CodegenError(f"C compiler {cc!r} not found or not runnable: {exc}") from exc
+    if out.returncode != 0:
+        raise CodegenError(f"{cc} --version failed: {out.stderr.strip()[:300]}")
+    return (out.stdout.splitlines() or [cc])[0].strip()
+
+
+def _run_parallel(cmds: list[list[str]], cwd: Path, env: dict[str, str], jobs: int
+                  ) -> tuple[str, list[tuple[list[str], int, str]]]:
+    """Run commands with at most ``jobs`` at a time; return (stderr text, failures)."""
+    pending = list(cmds)
+    running: list[tuple[list[str], subprocess.Popen]] = []
+    diags, failed = [], []
+    while pending or running:
+        while pending and len(running) < jobs:
+            c = pending.pop(0)
+            running.append((c, subprocess.Popen(c, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                                stderr=subprocess.PIPE, text=True)))
+        c, proc = running.pop(0)
+        out, err = proc.communicate()
+        text = (out or "") + (err or "")
+        if text.strip():
+            diags.append(text.strip())
+        if proc.returncode != 0:
+            failed.append((c, proc.returncode, text))
+    return "\n".join(diags), failed
+
+
+def _compile(work: Path, sources: list[str], main: str, lib_name: str, cc: str,
+             cflags: tuple[str, ...], jobs: int) -> tuple[float, str]:
+    env = dict(os.environ)
+    env["TMPDIR"] = str(work)          # gcc's own temporary files stay inside the build folder
+    t0 = time.perf_counter()
+    objs = [s[:-2] + ".o" for s in sources]
+    cmds = [[cc, *cflags, "-c", "-o", o, s] for s, o in zip([*sources, main],
+                                                              [*objs, "main.o"])]
+    diags, failed = _run_parallel(cmds, work, env, jobs)
+    if not failed:
+        links = [[cc, *cflags, *SHARED_FLAGS, "-o", lib_name, *objs, *LIBS],
+                 [cc, *cflags, "-o", DEMO_NAME, *objs, "main.o", *LIBS]]
+        d2, failed = _run_parallel(links, work, env, jobs)
+        diags = "\n".join(x for x in (diags, d2) if x)
+    if failed:
+        cmd, rc, text = failed[0]
+        tail = "\n".join(text.strip().splitlines()[-30:])
+        raise CodegenError(f"compiling failed (exit {rc}): {' '.join(cmd)}\n{tail}")
+    return time.perf_counter() - t0, diags
+
+
+# ---------------------------------------------------------------------------
+# Manifest / reuse
+# ---------------------------------------------------------------------------
+
+def _sha_file(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _read_manifest(root: Path) -> dict[str, Any] | None:
+    p = root / MANIFEST
+    if p.is_symlink() or not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _reusable(man: dict[str, Any] | None, root: Path, key: dict[str, Any], need_lib: bool
+              ) -> bool:
+    if not man:
+        return False
+    for k, v in key.items():
+        if man.get(k) != v:
+            return False
+    files = man.get("files")
+    if not isinstance(files, dict):
+        return False
+    if need_lib and not (man.get("library") and man.get("demo")):
+        return False
+    binaries = {man.get("library"), man.get("demo")}
+    for name, meta in files.items():
+        p = root / name
+        if p.is_symlink() or not p.is_file() or not isinstance(meta, dict):
+            return False
+        if name in binaries:
+            continue    # present is enough: `make` in the folder may relink the demo
+        if p.stat().st_size != meta.get("bytes") or _sha_file(p) != meta.get("sha256"):
+            return False
+    return True
+
+
+def _build_from_manifest(man: dict[str, Any], root: Path, reused: bool) -> Build:
+    funcs = {r: FunctionInfo.from_dict(r, man["functions"][r]) for r in ROLES}
+    lib = root / man["library"] if man.get("library") else None
+    demo = root / man["demo"] if man.get("demo") else None
+    return Build(
+        out_dir=root, design_name=man["design"], design_hash=man["design_hash"],
+        prefix=man["prefix"], graph=man["graph"], files=dict(man["roles"]), functions=funcs,
+        library=lib, demo=demo, reused=reused, compiled=lib is not None, cc=man["cc"],
+        compiler=man["compiler"], cflags=tuple(man["cflags"]),
+        casadi_version=man["casadi_version"],
+        generate_time_s=0.0 if reused else float(man.get("generate_time_s", 0.0)),
+        compile_time_s=0.0 if reused else float(man.get("compile_time_s", 0.0)),
+        code_bytes=int(man.get("code_bytes", 0)), warnings=man.get("compiler_warnings", ""),
+        manifest=man)
+
+
+# ---------------------------------------------------------------------------
+# generate
+# ---------------------------------------------------------------------------
+
+def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = True,
+             force: bool = False, *, cc: str = "gcc", cflags: tuple[str, ...] | None = None,
+             jobs: int | None = None, blocked_dot: bool = False) -> Build:
+    """Generate (and compile) the C code of a design into ``out_dir``.
+
+    Parameters
+    ----------
+    design : Design
+    out_dir : path
+        Build folder; created if missing. Only files named in the manifest are
+        written (or removed) there; entries that are symbolic links are refused.
+    compile : bool
+        Also compile the shared library ``lib<prefix>_<tag>.so`` and the demo
+        ``fsmc_demo`` (gcc, :data:`DEFAULT_CFLAGS`).
+    force : bool
+        Regenerate even if the existing build matches.
+    cc : str
+        C compiler command.
+    cflags : tuple of str, optional
+        Compile flags (default :data:`DEFAULT_CFLAGS`); IEEE-breaking flags such
+        as ``-ffast-math`` are rejected.
+    jobs : int, optional
+        Parallel compiler processes (default: the number of CPUs).
+    blocked_dot : bool
+        Opt-in speed-up for large rule bases: CasADi's serial dot product (the
+        latency-bound part of MX code) is replaced by four partial sums. The
+        results then differ from the VM by rounding (not bitwise identical);
+        off by default.
+
+    Returns
+    -------
+    Build
+        ``Build.reused`` is True when the manifest's design hash, generator and
+        CasADi versions, compiler and flags match and every file is present and
+        unchanged: then nothing is regenerated or recompiled.
+
+    Raises
+    ------
+    DesignError
+        ``codegen.prefix`` is not a valid C identifier.
+    CodegenError
+        Unsafe output path, compiler missing or compilation failed.
+    """
+    prefix = validate_prefix(design.codegen.prefix)
+    cflags = tuple(DEFAULT_CFLAGS if cflags is None else cflags)
+    _check_flags(cflags)
+    root = _prepare_root(out_dir)
+    design_hash = design.hash()
+    if compile:
+        compiler = _compiler_id(cc)
+    else:
+        try:
+            compiler = _compiler_id(cc)
+        except CodegenError:
+            compiler = ""
+    key: dict[str, Any] = {"generator_version": GENERATOR_VERSION,
+                           "generator_source": _SOURCE_HASH, "design_hash": design_hash,
+                           "casadi_version": ca.__version__, "prefix": prefix,
+                           "blocked_dot": bool(blocked_dot)}
+    if compile:
+        key.update({"cc": cc, "compiler": compiler, "cflags": list(cflags)})
+    old = _read_manifest(root)
+    if not force and _reusable(old, root, key, compile):
+        return _build_from_manifest(old, root, reused=True)
+
+    names = _file_names(prefix)
+    tag = sha256_text(json.dumps([design_hash, list(cflags), cc, compiler, _SOURCE_HASH,
+                                  ca.__version__, bool(blocked_dot)]))[:12]
+    lib_name = f"lib{prefix}_{tag}.so"
+    for nm in [*names.values(), MANIFEST, lib_name, DEMO_NAME]:
+        _target(root, nm)
+    work = Path(tempfile.mkdtemp(prefix=".fsmc-tmp-", dir=root))
+    try:
+        t0 = time.perf_counter()
+        ctx, funcs, graph = _write_sources(design, work, names, lib_name, cflags, design_hash,
+                                           bool(blocked_dot))
+        gen_time = time.perf_counter() - t0
+        code_bytes = sum((work / names[r]).stat().st_size
+                         for r in ("header", "controller_gen", "loop_gen", "api"))
+        comp_time, diags = 0.0, ""
+        if compile:
+            sources = [names["controller_gen"], names["loop_gen"], names["api"]]
+            # largest translation units first
+            sources.sort(key=lambda s: -(work / s).stat().st_size)
+            comp_time, diags = _compile(work, sources, names["main"], lib_name, cc, cflags,
+                                        jobs or os.cpu_count() or 1)
+        installed = list(names.values()) + ([lib_name, DEMO_NAME] if compile else [])
+        files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
+                      for nm in installed}
+        man = {
+            "generator": "fsmc_sym.codegen", "design": design.name,
+            "description": design.description, **key,
+            "cc": cc, "compiler": compiler, "cflags": list(cflags),
+            "ldflags_shared": list(SHARED_FLAGS), "libs": list(LIBS),
+            "graph": graph, "steps": design.steps,
+            "sizes": {"n": design.n, "m": design.m, "nz": ctx.nz, "nw": ctx.nw,
+                      "nrec": ctx.nrec, "rules": [s.fuzzy.n_rules for s in design.subsystems]},
+            "functions": {r: funcs[r].to_dict() for r in ROLES},
+            "roles": names, "files": files_meta,
+            "library": lib_name if compile else None, "demo": DEMO_NAME if compile else None,
+            "generate_time_s": gen_time, "compile_time_s": comp_time, "code_bytes": code_bytes,
+            "compiler_warnings": diags, "reductions": "blocked4" if blocked_dot else "serial",
+            "standalone_build": "make && ./" + DEMO_NAME + " > out.csv   (or: gcc -std=c99 -O2 "
+                                "-Wall -Wextra -Werror *.c -lm)",
+        }
+        _install(root, work, installed, old, man)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return _build_from_manifest(man, root, reused=False)
+
+
+def _install(root: Path, work: Path, installed: list[str], old: dict[str, Any] | None,
+             man: dict[str, Any]) -> None:
+    """Move the new files into place; the manifest goes last (it marks a complete build)."""
+    mpath = _target(root, MANIFEST)
+    if mpath.exists():
+        os.unlink(mpath)          # an interrupted install must not look complete
+    for nm in installed:
+        os.replace(work / nm, _target(root, nm))
+    stale = set((old or {}).get("files", {}) or {}) - set(installed)
+    for nm in sorted(stale):
+        try:
+            t = _target(root, nm)
+        except CodegenError:
+            continue
+        if t.is_file():
+            t.unlink()
+    atomic_write_text(mpath, to_json(man) + "\n")
+
+
+def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: str,
+                   cflags: tuple[str, ...], design_hash: str, blocked_dot: bool
+                   ) -> tuple[T.CContext, dict[str, FunctionInfo], str]:
+    prefix = design.codegen.prefix
+    graphs = _graphs(design)
+    graph = "sx" if graph_type(design) is ca.SX else "mx"
+    units = {"controller_gen": ("controller", "reference"),
+             "loop_gen": ("plant", "step", "rollout")}
+    texts: dict[str, str] = {}
+    for unit, roles in units.items():
+        cg_name = names[unit][:-2]
+        cg = ca.CodeGenerator(cg_name, {"with_header": False, "casadi_real": "double",
+                                        "casadi_int": "long long int"})
+        for r in roles:
+            cg.add(graphs[r])
+        cg.generate(str(work) + os.sep)
+        raw = (work / names[unit]).read_text(encoding="utf-8")
+        if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
+            raise CodegenError(f"CasADi generated heap allocation in {names[unit]}")
+        try:
+            texts[unit] = T.fix_generated(raw, names["header"], blocked_dot=blocked_dot)
+        except ValueError as exc:
+            raise CodegenError(str(exc)) from exc
+    meanings = _meanings(design)
+    funcs: dict[str, FunctionInfo] = {}
+    cfuncs = []
+    for unit, roles in units.items():
+        for r in roles:
+            f = graphs[r]
+            sz = _parse_work(texts[unit], f.name())
+            ins = tuple((f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in()))
+            outs = tuple((f.name_out(i), f.size1_out(i), f.size2_out(i))
+                         for i in range(f.n_out()))
+            funcs[r] = FunctionInfo(r, f.name(), sz["sz_arg"], sz["sz_res"], sz["sz_iw"],
+                                    sz["sz_w"], ins, outs)
+            summary, mean = meanings[r]
+            cfuncs.append(T.CFunc(
+                r, f.name(), summary,
+                tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in ins),
+                tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in outs),
+                sz["sz_arg"], sz["sz_res"], sz["sz_iw"], sz["sz_w"], wrapper=r != "rollout"))
+    x_layout = []
+    for i, r in enumerate(design.plant.r):
+        for j in range(r):
+            x_layout.append(f"y_{{{i + 1},k{'+' + str(j) if j else ''}}}")
+    z_layout = tuple((i + 1, off, M) for i, (off, M) in enumerate(adaptive_layout(design)))
+    w0 = initial_state(design)
+    n = design.n
+    ctx = T.CContext(
+        prefix=prefix, design_name=design.name, design_hash=design_hash,
+        description=design.description.replace("*/", "* /"), casadi_version=ca.__version__,
+        generator_version=GENERATOR_VERSION, graph=graph, n=n, m=design.m,
+        nz=adaptive_size(design), steps=design.steps, Ts=design.Ts,
+        threshold=design.simulation.divergence_threshold, x_layout=tuple(x_layout),
+        z_layout=z_layout, x0=tuple(w0[:n]), xr0=tuple(w0[n:2 * n]),
+        z0=tuple(initial_adaptive_state(design)), functions=tuple(cfuncs),
+        gen_sources=(names["controller_gen"], names["loop_gen"]), api_source=names["api"],
+        header=names["header"], lib_name=lib_name, demo_name=DEMO_NAME, cflags=cflags,
+        stack_bytes=max(_stack_estimate(t) for t in texts.values()),
+        notes=(("", "blocked_dot: dot products use 4 partial sums -- results differ from the "
+                    "CasADi VM by rounding.") if blocked_dot else ()))
+    for unit, text in texts.items():
+        atomic_write_text(work / names[unit], text)
+    atomic_write_text(work / names["header"], T.header(ctx))
+    atomic_write_text(work / names["api"], T.api_source(ctx))
+    atomic_write_text(work / names["main"], T.main_source(ctx))
+    atomic_write_text(work / names["makefile"], T.makefile(ctx))
+    for nm in names.values():
+        os.chmod(work / nm, 0o644)     # mkstemp creates 0600 files
+    return ctx, funcs, graph
+
+
+# ---------------------------------------------------------------------------
+# ctypes
+# ---------------------------------------------------------------------------
+
+class CFunction:
+    """A generated function called through the CasADi C API with :mod:`ctypes`.
+
+    Work arrays are allocated once, with the sizes returned by the library's
+    ``<name>_work``; calls are serialized by a lock (the work arrays are shared).
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+    name : str
+        C symbol, e.g. ``fsmc_controller``.
+
+    Examples
+    --------
+    ``u, S, z_next = lib.controller(x, xr, z, k)`` returns 2-D arrays, as
+    ``numpy.asarray`` of the CasADi Function's outputs would.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, name: str) -> None:
+        self.name = name
+        ll = ctypes.c_longlong
+        try:
+            self._fn = getattr(lib, name)
+        except AttributeError as exc:
+            raise CodegenError(f"library has no function {name!r}") from exc
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        work = getattr(lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        work.argtypes = [ctypes.POINTER(ll)] * 4
+        sz = [ll() for _ in range(4)]
+        if work(*[ctypes.byref(s) for s in sz]) != 0:
+            raise CodegenError(f"{name}_work failed")
+        self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = (int(s.value) for s in sz)
+        for suffix in ("n_in", "n_out"):
+            getattr(lib, f"{name}_{suffix}").restype = ll
+        for suffix in ("sparsity_in", "sparsity_out"):
+            fn = getattr(lib, f"{name}_{suffix}")
+            fn.restype, fn.argtypes = ctypes.POINTER(ll), [ll]
+        for suffix in ("name_in", "name_out"):
+            fn = getattr(lib, f"{name}_{suffix}")
+            fn.restype, fn.argtypes = ctypes.c_char_p, [ll]
+        self._checkout = getattr(lib, f"{name}_checkout")
+        self._checkout.restype, self._checkout.argtypes = ctypes.c_int, []
+        self._release = getattr(lib, f"{name}_release")
+        self._release.restype, self._release.argtypes = None, [ctypes.c_int]
+        self.inputs = tuple(self._arg_info(lib, "in", i)
+                            for i in range(getattr(lib, f"{name}_n_in")()))
+        self.outputs = tuple(self._arg_info(lib, "out", i)
+                             for i in range(getattr(lib, f"{name}_n_out")()))
+        self._arg = (ctypes.c_void_p * max(self.sz_arg, 1))()
+        self._res = (ctypes.c_void_p * max(self.sz_res, 1))()
+        self._iw = np.zeros(max(self.sz_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(self.sz_w, 1), dtype=np.float64)
+        self._lock = threading.Lock()
+
+    def _arg_info(self, lib: ctypes.CDLL, io: str, i: int) -> tuple[str, int, int]:
+        sp = getattr(lib, f"{self.name}_sparsity_{io}")(i)
+        nrow, ncol = int(sp[0]), int(sp[1])
+        if int(sp[2]) != 1 and nrow * ncol > 0:
+            raise CodegenError(f"{self.name}: {io}put {i} is not dense")
+        nm = getattr(lib, f"{self.name}_name_{io}")(i).decode()
+        return nm, nrow, ncol
+
+    @property
+    def n_in(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    def __call__(self, *args: Any) -> tuple[np.ndarray, ...]:
+        """Evaluate; inputs are array_like of the right number of entries."""
+        if len(args) != self.n_in:
+            raise ValueError(f"{self.name} takes {self.n_in} inputs "
+                             f"({', '.join(n for n, _, _ in self.inputs)}), got {len(args)}")
+        bufs = []
+        for (nm, r, c), a in zip(self.inputs, args, strict=True):
+            arr = np.asarray(a, dtype=np.float64)
+            if arr.size != r * c:
+                raise ValueError(f"{self.name}: input {nm} must have {r * c} entries "
+                                 f"({r}x{c}), got shape {arr.shape}")
+            flat = arr.reshape(-1, order="F") if arr.ndim == 2 else arr.reshape(-1)
+            bufs.append(np.ascontiguousarray(flat, dtype=np.float64))
+        outs = [np.empty(r * c, dtype=np.float64) for _, r, c in self.outputs]
+        with self._lock:
+            for i, b in enumerate(bufs):
+                self._arg[i] = b.ctypes.data
+            for j, o in enumerate(outs):
+                self._res[j] = o.ctypes.data
+            mem = self._checkout()
+            try:
+                rc = self._fn(ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                              self._iw.ctypes.data, self._w.ctypes.data, mem)
+            finally:
+                self._release(mem)
+        if rc != 0:
+            raise CodegenError(f"{self.name} returned {rc}")
+        return tuple(o.reshape((r, c), order="F") for o, (_, r, c) in zip(outs, self.outputs,
+                                                                           strict=True))
+
+
+class CLibrary:
+    """A compiled build loaded with :mod:`ctypes`.
+
+    Attributes
+    ----------
+    controller, reference, plant, step, rollout : CFunction
+        The generated functions (:data:`ROLES`); ``rollout(w0, k0) -> (W, REC)``
+        is what :func:`fsmc_sym.loop.simulate` takes as ``rollout``.
+    build : Build
+    path : pathlib.Path
+        The shared library.
+    """
+
+    def __init__(self, build: Build) -> None:
+        if build.library is None or not build.library.is_file():
+            raise CodegenError(f"build {build.out_dir} has no compiled library; run generate("
+                               f"..., compile=True)")
+        self.build = build
+        self.path = build.library
+        self._lib = ctypes.CDLL(str(build.library))
+        self.functions = {r: CFunction(self._lib, build.functions[r].name) for r in ROLES}
+        for r, f in self.functions.items():
+            setattr(self, r, f)
+        self._run = getattr(self._lib, f"{build.prefix}_run")
+        self._run.restype = ctypes.c_int
+        self._run.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_long, ctypes.c_void_p,
+                              ctypes.c_void_p]
+        self._run_lock = threading.Lock()
+
+    def run(self, w0: Any, k0: float = 0.0, steps: int | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """``steps`` closed-loop steps by ``<prefix>_run`` (a C loop over the step).
+
+        Same numbers as :attr:`rollout` (which is fixed to ``design.steps``) for
+        any horizon, without the rollout's work memory (it holds copies of W).
+
+        Returns
+        -------
+        (W, REC) : numpy.ndarray
+            ``(nw, steps)`` and ``(7 m, steps)``, as from the rollout.
+        """
+        nw = self.functions["step"].inputs[0][1]
+        nrec = self.functions["step"].outputs[1][1]
+        N = self.build.functions["rollout"].outputs[0][2] if steps is None else int(steps)
+        if N < 1:
+            raise ValueError(f"steps must be >= 1, got {N}")
+        w = np.ascontiguousarray(np.asarray(w0, dtype=np.float64).reshape(-1))
+        if w.size != nw:
+            raise ValueError(f"w0 must have {nw} entries, got {w.size}")
+        W = np.empty((nw, N), dtype=np.float64, order="F")
+        R = np.empty((nrec, N), dtype=np.float64, order="F")
+        with self._run_lock, self.functions["step"]._lock:
+            rc = self._run(w.ctypes.data, float(k0), N, W.ctypes.data, R.ctypes.data)
+        if rc != 0:
+            raise CodegenError(f"{self.build.prefix}_run returned {rc}")
+        return W, R
+
+    def __getitem__(self, role: str) -> CFunction:
+        return self.functions[role]
+
+
+_LOADED: dict[str, CLibrary] = {}
+_LOAD_LOCK = threading.Lock()
+
+
+def load_library(build: Build) -> CLibrary:
+    """Load a compiled build (cached per library file; the file name carries a hash tag)."""
+    if build.library is None:
+        raise CodegenError(f"build {build.out_dir} was generated without compiling")
+    key = str(Path(build.library).resolve())
+    with _LOAD_LOCK:
+        lib = _LOADED.get(key)
+        if lib is None:
+            lib = CLibrary(build)
+            _LOADED[key] = lib
+    return lib
+
+
+def simulate_c(design: Design, build_dir: str | os.PathLike[str] | None = None, *,
+               force: bool = False, cc: str = "gcc", cflags: tuple[str, ...] | None = None
+               ) -> SimulationResult:
+    """Simulate the closed loop with the compiled C rollout.
+
+    Generates and compiles (or reuses) the build in ``build_dir`` (default
+    ``fsmc_build/<design name>``), loads it and runs
+    :func:`fsmc_sym.loop.simulate` with the C rollout, so the result is the same
+    object as the VM backend's (``backend = "c"``), truncated at divergence in
+    the same way.
+    """
+    out = default_build_dir(design) if build_dir is None else Path(build_dir)
+    build = generate(design, out, compile=True, force=force, cc=cc, cflags=cflags)
+    lib = load_library(build)
+    res = simulate(design, rollout=lib.rollout, backend="c")
+    res.metadata.update({"build_dir": str(build.out_dir), "library": str(build.library),
+                         "design_hash": build.design_hash, "reused_build": build.reused,
+                         "graph": build.graph})
+    return res
