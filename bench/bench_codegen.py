@@ -455,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
           f"## Targets\n\n{tab4}\n\n"
           f"## Per-step time on the same designs (µs per closed-loop step)\n\n{tab1}\n\n"
           f"## Scaling in the rule base (n fuzzy inputs, 3^n rules per subsystem)\n\n{tab2}\n\n"
-          f"SX/MX crossover (the core's graph='auto' picks SX up to 729 rules):\n\n{tab2b}\n\n"
+          f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n{tab2b}\n\n"
           f"## n = 8: the 50 µs target\n\n{tab3}\n\n{notes}")
     print(md)
     atomic_write_text(args.out, md)

@@ -33,7 +33,8 @@ def main() -> None:
             c = found[0]
             m = c["margin"]
             cells.append(c["verdict"] + ("" if not isinstance(m, float | int) else f" ({m:.3g})"))
-        print(f"| {title} | {sub or ''} | " + " | ".join(cells) + " |")
+        cell_title = title.replace("|", "\\|")
+        print(f"| {cell_title} | {sub or ''} | " + " | ".join(cells) + " |")
     print()
     for n in NAMES:
         cnt = data[n]["counts"]
