@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .design import Design
-from .fuzzy import dfls_update, fuzzy_basis
+from .fuzzy import dfls_update, fuzzy_basis_with_sqnorm
 from .reference import reference_next
 
 __all__ = [
@@ -107,8 +107,8 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         fz = s.fuzzy
         key = (fz.membership, fz.phi, fz.sigma)
         if key not in bases:
-            bases[key] = fuzzy_basis(x, fz.phi, fz.sigma, fz.membership)
-        p = bases[key]
+            bases[key] = fuzzy_basis_with_sqnorm(x, fz.phi, fz.sigma, fz.membership)
+        p, pp = bases[key]
         gh = z[off]
         theta = z[off + 1:off + 1 + M]
         Si = ca.dot(ca.DM(s.C), e_blocks[i]) if s.r > 1 else s.C[0] * e_blocks[i][0]
@@ -117,7 +117,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         sw = ca.sign(Si) if s.switching == "sign" else sat(Si / s.boundary_layer)
         ui = yb_next / s.bbar - gh - (s.eps_h + (s.k1 + s.k2 * s.bbar) * ca.fabs(Si)) * sw
         th_n, gh_n = dfls_update(theta, gh, p, Si, alpha=s.alpha, beta=s.beta, bbar=s.bbar,
-                                 ginv=s.ginv, substeps=fz.substeps)
+                                 ginv=s.ginv, substeps=fz.substeps, pp=pp)
         u.append(ui)
         S.append(Si)
         z_next += [gh_n, th_n]

@@ -23,6 +23,7 @@ __all__ = [
     "memberships",
     "normalized_memberships",
     "fuzzy_basis",
+    "fuzzy_basis_with_sqnorm",
     "dfls_update",
 ]
 
@@ -101,17 +102,37 @@ def fuzzy_basis(x, phi: Sequence[float], sigma: Sequence[float], kind: str = "ga
     casadi.SX or casadi.MX
         Column of length 3^n.
     """
+    return _kron_basis(x, phi, sigma, kind)[0]
+
+
+def fuzzy_basis_with_sqnorm(x, phi: Sequence[float], sigma: Sequence[float],
+                            kind: str = "gaussian"):
+    """The basis p(x) of (10) and its squared norm ``p'p``.
+
+    ``p'p`` is computed from the factors, ``prod_j q_j'q_j`` (the squared norm
+    of a Kronecker product is the product of the squared norms): O(3 n)
+    operations instead of a 3^n-long dot product.
+    """
+    p, factors = _kron_basis(x, phi, sigma, kind)
+    sq = ca.dot(factors[0], factors[0])
+    for q in factors[1:]:
+        sq = sq * ca.dot(q, q)
+    return p, sq
+
+
+def _kron_basis(x, phi, sigma, kind):
+    """p = kron(q_1, ..., q_n) and the factors [q_1, ..., q_n]."""
     n = x.shape[0]
-    p = normalized_memberships(x[n - 1], phi[n - 1], sigma[n - 1], kind)
+    factors = [normalized_memberships(x[j], phi[j], sigma[j], kind) for j in range(n)]
+    p = factors[n - 1]
     for j in range(n - 2, -1, -1):
-        q = normalized_memberships(x[j], phi[j], sigma[j], kind)
         # vec(p q') = kron(q, p): q varies slowest, as input j must.
-        p = ca.reshape(ca.mtimes(p, q.T), -1, 1)
-    return p
+        p = ca.reshape(ca.mtimes(p, factors[j].T), -1, 1)
+    return p, factors
 
 
 def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
-                ginv, substeps: int = 1):
+                ginv, substeps: int = 1, pp=None):
     """Adaptive law (17), repeated ``substeps`` times with p and S held.
 
     One repetition is::
@@ -142,13 +163,19 @@ def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
         G_i^{-1}: a scalar (G = g I), its diagonal, or the full matrix.
     substeps : int
         Number of DFLS repetitions per plant step (``round(Ts / tau)``).
+    pp : casadi scalar, optional
+        ``p'p`` if already known (see :func:`fuzzy_basis_with_sqnorm`); used
+        for a scalar G^-1, where ``p'G^-1p = g^-1 p'p``.
 
     Returns
     -------
     (theta_next, ghat_next)
     """
     gp = _ginv_times(ginv, p)
-    w = ca.dot(p, gp)                      # p' G^-1 p
+    if pp is not None and (np.isscalar(ginv) or np.ndim(ginv) == 0):
+        w = float(ginv) * pp               # p' G^-1 p = g^-1 p'p
+    else:
+        w = ca.dot(p, gp)                  # p' G^-1 p
     sb = S * bbar
     dtheta = (beta * sb) * gp              # beta G^-1 p S bbar
     q = ca.dot(theta, p)                   # Theta' p
