@@ -17,7 +17,7 @@
  *   work arrays of the sizes <NAME>_SZ_ARG/_SZ_RES/_SZ_IW/_SZ_W (static, known at compile
  *   time); the <name>_eval wrappers own static work arrays of those sizes and are
  *   therefore NOT re-entrant (one caller at a time, not from two threads or an ISR).
- *   SX-graph functions keep intermediates in local variables (stack use up to about 2168 bytes).
+ *   SX-graph functions keep intermediates in local variables (stack use up to about 2160 bytes).
  *   Return value: 0 on success, nonzero if the CasADi code reports an error.
  *   Build without -ffast-math / -ffinite-math-only: the code relies on IEEE inf and NaN
  *   (sign(NaN) is NaN, not +-1) and on unfused, unreordered arithmetic for bitwise
@@ -214,12 +214,12 @@ int fsmc_step_eval(const casadi_real* w, casadi_real k, casadi_real* w_next, cas
  * Outputs (res[i]):
  *   res[0] W[172 x 1000]  column j = closed-loop state after step k0+j
  *   res[1] REC[14 x 1000]  column j = record of step k0+j
- * Work: sz_arg 10, sz_res 10, sz_iw 0, sz_w 222530 (= FSMC_ROLLOUT_SZ_*).
+ * Work: sz_arg 10, sz_res 10, sz_iw 0, sz_w 222529 (= FSMC_ROLLOUT_SZ_*).
  */
 #define FSMC_ROLLOUT_SZ_ARG 10
 #define FSMC_ROLLOUT_SZ_RES 10
 #define FSMC_ROLLOUT_SZ_IW 0
-#define FSMC_ROLLOUT_SZ_W 222530
+#define FSMC_ROLLOUT_SZ_W 222529
 int fsmc_rollout(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fsmc_rollout_checkout(void);
 void fsmc_rollout_release(int mem);
