@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from fsmc_sym._io import atomic_write_bytes, atomic_write_text, to_json
+from fsmc_sym.loop import RECORD_FIELDS
 from verification.result import CheckResult, Verdict, VerificationResult
 
 __all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
@@ -189,9 +190,6 @@ class Report:
 # C versus VM
 # ---------------------------------------------------------------------------
 
-_FIELDS = ("y", "ybar", "e", "S", "u", "ghat", "theta_norm")
-
-
 def compare_runs(vm, c, rtol: float = EQUIVALENCE_RTOL) -> dict[str, Any]:
     """Compare a C-backend run with the VM run of the same design, step by step.
 
@@ -216,8 +214,8 @@ def compare_runs(vm, c, rtol: float = EQUIVALENCE_RTOL) -> dict[str, Any]:
     if not (isinstance(rtol, (int, float)) and rtol >= 0):
         raise ReportError(f"rtol must be a non-negative number, got {rtol!r}")
     n = min(vm.n_steps, c.n_steps)
-    vm_rows = np.hstack([getattr(vm, f)[:n] for f in _FIELDS] + [vm.states[1:n + 1]])
-    c_rows = np.hstack([getattr(c, f)[:n] for f in _FIELDS] + [c.states[1:n + 1]])
+    vm_rows = np.hstack([getattr(vm, f)[:n] for f in RECORD_FIELDS] + [vm.states[1:n + 1]])
+    c_rows = np.hstack([getattr(c, f)[:n] for f in RECORD_FIELDS] + [c.states[1:n + 1]])
     if vm_rows.shape != c_rows.shape:
         raise ReportError(f"the C and VM runs have different shapes: {c_rows.shape} vs "
                           f"{vm_rows.shape} (not the same design?)")
