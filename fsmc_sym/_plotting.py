@@ -33,7 +33,6 @@ def plot_result(res, ax=None, kind: str = "outputs") -> Figure:
         ax.set_title(f"{res.design_name}: {title}")
     t = res.t
     for i, a in enumerate(axes):
-        lab = f" {i + 1}" if ax is not None else ""
         if kind == "outputs":
             a.plot(t, res.y[:, i], label=f"y{i + 1}")
             a.plot(t, res.ybar[:, i], "--", label=f"ybar{i + 1}")
@@ -47,7 +46,7 @@ def plot_result(res, ax=None, kind: str = "outputs") -> Figure:
             a.axvline(t[-1], color="red", lw=0.8, ls=":")
             a.text(t[-1], a.get_ylim()[1], f" diverged at k={res.diverged_at}", color="red",
                    va="top", fontsize=8)
-        a.set_ylabel(field + lab if ax is None else field)
+        a.set_ylabel(f"{field}{i + 1}" if ax is None else field)
         a.grid(True, alpha=0.3)
         a.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("t [s]")
