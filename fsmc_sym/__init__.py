@@ -6,13 +6,15 @@ The data flow is one-directional::
 
 Public API (re-exported here): :func:`load_design`, :func:`design_from_dict`,
 :class:`Design`, :class:`Plant`, :func:`make_plant`, :func:`simulate`,
-:class:`SimulationResult`, the graph builders and the errors.
+:class:`SimulationResult`, the graph builders, C code generation
+(:func:`generate`, :func:`simulate_c`, :func:`load_library`) and the errors.
 """
 
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .codegen import Build, generate, load_library, simulate_c
 from .controller import (
     adaptive_layout,
     controller_expressions,
@@ -50,6 +52,7 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
+    "Build", "generate", "load_library", "simulate_c",
     "BUILTIN_PLANTS", "RECORD_FIELDS", "CodegenError", "CodegenSettings", "Design",
     "DesignError", "FuzzySettings", "Plant", "PlantError", "PlantSpec", "ReferenceSignal",
     "SimulationError", "SimulationResult", "SimulationSettings", "SubsystemDesign",
