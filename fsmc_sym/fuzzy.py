@@ -197,7 +197,8 @@ def _clip01(v):
 def _ginv_times(ginv, p):
     """G^-1 p for a scalar, diagonal (1-D) or full (2-D) G^-1."""
     if np.isscalar(ginv) or np.ndim(ginv) == 0:
-        return float(ginv) * p
+        g = float(ginv)
+        return p if g == 1.0 else g * p  # 1.0 * p == p exactly: skip a 3^n pass
     arr = np.asarray(ginv, dtype=float)
     if arr.ndim == 1:
         return ca.DM(arr) * p
