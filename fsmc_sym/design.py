@@ -210,8 +210,8 @@ class VerificationSettings:
         The input box for Assumptions 1-2 (length m). Default: the range of
         the simulated inputs widened by ``omega_margin``.
     omega_margin : float
-        Relative widening of the trajectory box (fraction of its width, at
-        least this much in absolute terms).
+        Widening of the trajectory box: each side moves out by
+        ``omega_margin * max(width, 1e-3 * max(1, |center|))``.
     samples : int
         Random sample points in Omega (in addition to the grid).
     seed : int
