@@ -124,7 +124,7 @@ class CContext:
     @property
     def nrec(self) -> int:
         """Length of one record (7 m)."""
-        return 7 * self.m
+        return 6 * self.m
 
 
 # ---------------------------------------------------------------------------
@@ -354,7 +354,7 @@ def header(ctx: CContext) -> str:
         "      (input 1 varies slowest; sets N, Z, P = 0, 1, 2), equations.md section 4.",
         f"  w  [{P}_NW = {ctx.nw}]  closed-loop state [x; xr; z]",
         f"  rec [{P}_NREC = {ctx.nrec}]  record of step k, each block m = {ctx.m} long:",
-        "      [y_k, ybar_k, e_k = y_k - ybar_k, S_k, u_k, ghat_k, |Theta_k|_2]",
+        "      [y_k, ybar_k, e_k = y_k - ybar_k, S_k, u_k, ghat_k]",
         "",
         "FILES",
         f"  {', '.join(ctx.gen_sources)}: CasADi-generated code (controller + reference model;",
@@ -375,7 +375,7 @@ def header(ctx: CContext) -> str:
            f"#define {P}_M {ctx.m}            /* number of subsystems (inputs, outputs) m */",
            f"#define {P}_NZ {ctx.nz}           /* adaptive state length */",
            f"#define {P}_NW {ctx.nw}           /* closed-loop state length 2 n + NZ */",
-           f"#define {P}_NREC {ctx.nrec}         /* record length 7 m */",
+           f"#define {P}_NREC {ctx.nrec}         /* record length 6 m */",
            f"#define {P}_STEPS {ctx.steps}        /* closed-loop steps N of the rollout */",
            f"#define {P}_TS {c_double(ctx.Ts)}          /* sampling period Ts [s], t = k Ts */",
            f"#define {P}_DIVERGENCE_THRESHOLD {c_double(ctx.threshold)}"

@@ -399,7 +399,7 @@ def _meanings(design: Design) -> dict[str, tuple[str, dict[str, str]]]:
         "step": ("one closed-loop step: plant + reference model + controller.",
                  {"w": "closed-loop state w_k = [x; xr; z]", "k": "step index k",
                   "w_next": "closed-loop state w_{k+1}",
-                  "rec": f"record of step k: [y, ybar, e, S, u, ghat, |Theta|] ({7 * m})"}),
+                  "rec": f"record of step k: [y, ybar, e, S, u, ghat] ({6 * m})"}),
         "rollout": (f"N = {N} closed-loop steps (mapaccum of the step), k = k0 .. k0+N-1.",
                     {"w0": f"closed-loop state at step k0 ({2 * n + adaptive_size(design)})",
                      "k0": "first step index",

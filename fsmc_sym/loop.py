@@ -4,7 +4,11 @@ One closed-loop step maps the stacked state ``w = [x; xr; z]`` (plant state,
 reference state, adaptive state) and the step index k to ``w_next`` and a
 record of step k::
 
-    rec_k = [y_k, ybar_k, e_k, S_k, u_k, ghat_k, |Theta_k|]   (each m long)
+    rec_k = [y_k, ybar_k, e_k, S_k, u_k, ghat_k]   (each m long)
+
+The norm of each Theta_i(k) is computed from the stored states after the
+rollout (it is not needed by the loop, and a 3^n-long dot product per
+subsystem and step is the costliest part of a large step).
 
 The N-step rollout is the step's ``mapaccum`` and runs on the CasADi virtual
 machine (or, through :mod:`fsmc_sym.codegen`, as compiled C). A run that
@@ -25,7 +29,13 @@ import casadi as ca
 import numpy as np
 
 from ._io import atomic_write_bytes, atomic_write_text
-from .controller import adaptive_size, controller_expressions, graph_type, initial_adaptive_state
+from .controller import (
+    adaptive_layout,
+    adaptive_size,
+    controller_expressions,
+    graph_type,
+    initial_adaptive_state,
+)
 from .design import Design
 
 __all__ = [
@@ -38,7 +48,7 @@ __all__ = [
 ]
 
 #: Names of the per-step record blocks, in order (each m long).
-RECORD_FIELDS = ("y", "ybar", "e", "S", "u", "ghat", "theta_norm")
+RECORD_FIELDS = ("y", "ybar", "e", "S", "u", "ghat")
 
 
 def initial_state(design: Design) -> np.ndarray:
@@ -63,7 +73,7 @@ def closed_loop_step(design: Design, sym: type | None = None) -> ca.Function:
     x_next = plant.shift(x, plant.next_outputs(x, ex["u"]))
     w_next = ca.vertcat(x_next, ex["xr_next"], ex["z_next"])
     rec = ca.vertcat(plant.outputs(x), plant.outputs(xr), ex["e"], ex["S"], ex["u"],
-                     ex["ghat"], ex["theta_norm"])
+                     ex["ghat"])
     return ca.Function(f"{design.codegen.prefix}_step", [w, k], [w_next, rec],
                        ["w", "k"], ["w_next", "rec"])
 
@@ -262,11 +272,20 @@ def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndar
     states = np.hstack([w0[:, None], W[:, :keep]]).T
     ks = np.arange(k0, k0 + keep)
     blocks = {f: R[j * m:(j + 1) * m, :keep].T.copy() for j, f in enumerate(RECORD_FIELDS)}
+    blocks["theta_norm"] = theta_norms(design, states[:keep])
     return SimulationResult(
         design_name=design.name, Ts=design.Ts, k=ks, t=ks * design.Ts, states=states,
         steps_requested=N, diverged=bad is not None, diverged_at=bad, reason=reason,
         backend=backend, elapsed_s=elapsed, **blocks,
     )
+
+
+def theta_norms(design: Design, states: np.ndarray) -> np.ndarray:
+    """|Theta_i| (2-norm) of each subsystem for each row of stacked states w."""
+    z0 = 2 * design.n
+    cols = [np.linalg.norm(states[:, z0 + off + 1:z0 + off + 1 + M], axis=1)
+            for off, M in adaptive_layout(design)]
+    return np.column_stack(cols) if cols else np.zeros((states.shape[0], 0))
 
 
 RolloutFn = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]

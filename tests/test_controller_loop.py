@@ -212,8 +212,8 @@ def test_closed_loop_step_matches_numpy(name, graph):
         x_next = npref.plant_step(spec.name, dict(spec.options), design.Ts, r, x, c["u"])
         want_w = np.concatenate([x_next, npref._shift(xr, r, c["ybar_next"]), c["z_next"]])
         offs = np.cumsum([0, *r[:-1]])
-        want_rec = np.concatenate([x[offs], xr[offs], c["e"], c["S"], c["u"], c["ghat"],
-                                   c["theta_norm"]])
+        # the record has no |Theta|: SimulationResult computes it from the states
+        want_rec = np.concatenate([x[offs], xr[offs], c["e"], c["S"], c["u"], c["ghat"]])
         assert len(want_rec) == len(RECORD_FIELDS) * m and w_next.shape == (2 * n + len(z),)
         assert_close(w_next, want_w, what=f"w_next ({name}, {graph})")
         assert_close(rec, want_rec, what=f"record ({name}, {graph})")

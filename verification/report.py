@@ -194,7 +194,7 @@ def compare_runs(vm, c, rtol: float = EQUIVALENCE_RTOL) -> dict[str, Any]:
     """Compare a C-backend run with the VM run of the same design, step by step.
 
     For each step k kept by both runs, the difference is the infinity norm of
-    ``C - VM`` over the record of step k (y, ybar, e, S, u, ghat, |Theta|) and
+    ``C - VM`` over the record of step k (y, ybar, e, S, u, ghat) and
     the state after it, divided by the infinity norm of the VM values.
 
     Parameters
