@@ -187,7 +187,8 @@ def time_numpy(design: fsmc_sym.Design, steps: int, repeats: int) -> float:
     Wv, Rv = (np.asarray(v) for v in fsmc_sym.closed_loop_rollout(design, steps)(
         fsmc_sym.initial_state(design), 0.0))
     kf = min(_finite_steps(Wv, Rv), steps)
-    if kf and not np.allclose(R[:, :kf], Rv[:, :kf], rtol=1e-8, atol=1e-10):
+    nr = Rv.shape[0]  # the numpy record also carries |Theta| (computed after the VM rollout)
+    if kf and not np.allclose(R[:nr, :kf], Rv[:, :kf], rtol=1e-8, atol=1e-10):
         raise RuntimeError(f"{design.name}: the numpy loop disagrees with the VM")
     return 1e6 * _median_time(lambda: numpy_rollout(design, steps), repeats) / steps
 
@@ -447,8 +448,10 @@ def main(argv: list[str] | None = None) -> int:
    copies W through its nested accumulations. The numpy loop is checked against the VM before
    it is timed. Default flags: {' '.join(cg.DEFAULT_CFLAGS)}.
 5. `blocked_dot=True` (opt-in, `fsmc_sym.codegen.generate`) replaces CasADi's serial dot
-   product -- a latency-bound chain of 6561 dependent additions, 9-12 of them per step at n = 8
-   -- by 4 partial sums: results then differ from the VM by rounding (shown in table 3).
+   product -- a latency-bound chain of 6561 dependent additions; at n = 8 one per subsystem and
+   step remains (Theta' p: p'G^-1 p comes from the Kronecker factors for a scalar G, and |Theta|
+   is computed from the states after the rollout) -- by 4 partial sums: results then differ
+   from the VM by rounding (shown in table 3).
 """
     md = (f"# fsmc_sym code generation benchmark\n\nMachine: {_machine()}.\n"
           f"Run time of this benchmark: {elapsed:.0f} s.\n\n"
