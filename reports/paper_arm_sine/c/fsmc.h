@@ -17,7 +17,7 @@
  *   work arrays of the sizes <NAME>_SZ_ARG/_SZ_RES/_SZ_IW/_SZ_W (static, known at compile
  *   time); the <name>_eval wrappers own static work arrays of those sizes and are
  *   therefore NOT re-entrant (one caller at a time, not from two threads or an ISR).
- *   SX-graph functions keep intermediates in local variables (stack use up to about 2160 bytes).
+ *   SX-graph functions keep intermediates in local variables (stack use up to about 1552 bytes).
  *   Return value: 0 on success, nonzero if the CasADi code reports an error.
  *   Build without -ffast-math / -ffinite-math-only: the code relies on IEEE inf and NaN
  *   (sign(NaN) is NaN, not +-1) and on unfused, unreordered arithmetic for bitwise
@@ -36,8 +36,8 @@
  *       rule l <-> set indices (s_1..s_n) in itertools.product(range(3), repeat=n) order
  *       (input 1 varies slowest; sets N, Z, P = 0, 1, 2), equations.md section 4.
  *   w  [FSMC_NW = 172]  closed-loop state [x; xr; z]
- *   rec [FSMC_NREC = 14]  record of step k, each block m = 2 long:
- *       [y_k, ybar_k, e_k = y_k - ybar_k, S_k, u_k, ghat_k, |Theta_k|_2]
+ *   rec [FSMC_NREC = 12]  record of step k, each block m = 2 long:
+ *       [y_k, ybar_k, e_k = y_k - ybar_k, S_k, u_k, ghat_k]
  *
  * FILES
  *   fsmc_controller_gen.c, fsmc_loop_gen.c: CasADi-generated code (controller + reference model;
@@ -68,7 +68,7 @@ extern "C" {
 #define FSMC_M 2            /* number of subsystems (inputs, outputs) m */
 #define FSMC_NZ 164           /* adaptive state length */
 #define FSMC_NW 172           /* closed-loop state length 2 n + NZ */
-#define FSMC_NREC 14         /* record length 7 m */
+#define FSMC_NREC 12         /* record length 6 m */
 #define FSMC_STEPS 1000        /* closed-loop steps N of the rollout */
 #define FSMC_TS 0.01          /* sampling period Ts [s], t = k Ts */
 #define FSMC_DIVERGENCE_THRESHOLD 100000000.0  /* |value| above this = diverged */
@@ -181,7 +181,7 @@ int fsmc_plant_eval(const casadi_real* x, const casadi_real* u, casadi_real* x_n
  *   arg[1] k[1]  step index k
  * Outputs (res[i]):
  *   res[0] w_next[172]  closed-loop state w_{k+1}
- *   res[1] rec[14]  record of step k: [y, ybar, e, S, u, ghat, |Theta|] (14)
+ *   res[1] rec[12]  record of step k: [y, ybar, e, S, u, ghat] (12)
  * Work: sz_arg 2, sz_res 2, sz_iw 0, sz_w 0 (= FSMC_STEP_SZ_*).
  */
 #define FSMC_STEP_SZ_ARG 2
@@ -213,13 +213,13 @@ int fsmc_step_eval(const casadi_real* w, casadi_real k, casadi_real* w_next, cas
  *   arg[1] k0[1]  first step index
  * Outputs (res[i]):
  *   res[0] W[172 x 1000]  column j = closed-loop state after step k0+j
- *   res[1] REC[14 x 1000]  column j = record of step k0+j
- * Work: sz_arg 10, sz_res 10, sz_iw 0, sz_w 222529 (= FSMC_ROLLOUT_SZ_*).
+ *   res[1] REC[12 x 1000]  column j = record of step k0+j
+ * Work: sz_arg 10, sz_res 10, sz_iw 0, sz_w 218233 (= FSMC_ROLLOUT_SZ_*).
  */
 #define FSMC_ROLLOUT_SZ_ARG 10
 #define FSMC_ROLLOUT_SZ_RES 10
 #define FSMC_ROLLOUT_SZ_IW 0
-#define FSMC_ROLLOUT_SZ_W 222529
+#define FSMC_ROLLOUT_SZ_W 218233
 int fsmc_rollout(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fsmc_rollout_checkout(void);
 void fsmc_rollout_release(int mem);
