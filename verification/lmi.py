@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from verification._inputs import real_vector
 from verification.result import CheckResult, Verdict
 
 __all__ = [
@@ -86,21 +87,6 @@ class Lemma2Solution:
     error: str | None = None
 
 
-def _as_coefficients(C: Any, name: str = "C") -> np.ndarray:
-    """Return ``C`` as a finite, non-empty 1-D float array or raise ValueError."""
-    try:
-        arr = np.asarray(C, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a 1-D sequence of real numbers, got {C!r}") from exc
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
 def lemma2_matrix(lam: Sequence[float] | np.ndarray, C: Sequence[float] | np.ndarray) -> np.ndarray:
     """Build the arrow matrix ``D`` of Lemma 2.
 
@@ -122,8 +108,8 @@ def lemma2_matrix(lam: Sequence[float] | np.ndarray, C: Sequence[float] | np.nda
     ValueError
         If the lengths do not match or an entry is not finite.
     """
-    c = _as_coefficients(C, "C")
-    lv = _as_coefficients(lam, "lam")
+    c = real_vector(C, "C")
+    lv = real_vector(lam, "lam")
     r = c.size
     if lv.size != r + 1:
         raise ValueError(f"lam must have len(C) + 1 = {r + 1} entries, got {lv.size}")
@@ -328,7 +314,7 @@ def solve_lemma2(
     """
     import cvxpy as cp
 
-    c = _as_coefficients(C, "C")
+    c = real_vector(C, "C")
     _check_eps_bound(eps, bound)
     r = c.size
     s = _power_of_two_scale(c)
@@ -453,7 +439,7 @@ def check_lemma2(
     ValueError
         If ``C`` is empty, not 1-D or not finite, or ``eps``/``bound`` invalid.
     """
-    c = _as_coefficients(C, "C")
+    c = real_vector(C, "C")
     _check_eps_bound(eps, bound)
     title = "Lemma 2: D positive definite"
     evidence: dict[str, Any] = {

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from verification._inputs import real_vector
 from verification.result import CheckResult, Verdict
 
 __all__ = ["check_sliding_polynomial", "check_reference_polynomial"]
@@ -33,23 +34,6 @@ __all__ = ["check_sliding_polynomial", "check_reference_polynomial"]
 #: Relative closeness of a float root modulus to 1 below which the numerical
 #: margin is flagged as unreliable in the evidence.
 _NEAR_BOUNDARY = 1e-9
-
-
-def _as_real_vector(value: Any, name: str) -> np.ndarray:
-    """Return ``value`` as a finite 1-D float array or raise ValueError."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a 1-D sequence of real numbers, got {value!r}") from exc
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be 1-D, got an array of shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError(f"{name} must have at least one coefficient, got an empty sequence")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
 
 
 def _check_tol(tol: Any) -> float:
@@ -197,7 +181,7 @@ def check_sliding_polynomial(
     ValueError
         If ``C`` is empty, not 1-D or not finite, or ``tol`` is not in [0, 1).
     """
-    c = _as_real_vector(C, "C")
+    c = real_vector(C, "C")
     tol_v = _check_tol(tol)
     min_c = float(np.min(c))
     bad = [int(j) + 1 for j in np.flatnonzero(c <= 0)]
@@ -292,7 +276,7 @@ def check_reference_polynomial(
     ValueError
         If ``a`` is empty, not 1-D or not finite, or ``tol`` is not in [0, 1).
     """
-    av = _as_real_vector(a, "a")
+    av = real_vector(a, "a")
     tol_v = _check_tol(tol)
     ascending = np.concatenate([av, [1.0]])
     stable, margin, ev = _stability_decision(ascending, tol_v)
