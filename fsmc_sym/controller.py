@@ -93,7 +93,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     -------
     dict
         ``u``, ``S``, ``z_next`` (columns), and per-step extras ``ghat``,
-        ``theta_norm``, ``r`` (the reference signals r_i(k)), ``e`` (first
+        ``r`` (the reference signals r_i(k)), ``e`` (first
         error of each block) and ``xr_next`` (next reference state).
     """
     plant = design.plant
@@ -101,7 +101,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     e_blocks = plant.blocks(e_full)
     xr_blocks = plant.blocks(xr)
     bases: dict[tuple, object] = {}
-    u, S, z_next, ghat, thn, rs, ybar_next = [], [], [], [], [], [], []
+    u, S, z_next, ghat, rs, ybar_next = [], [], [], [], [], []
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
                                           strict=True)):
         fz = s.fuzzy
@@ -122,12 +122,11 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         S.append(Si)
         z_next += [gh_n, th_n]
         ghat.append(gh)
-        thn.append(ca.norm_2(theta))
         rs.append(r_k)
         ybar_next.append(yb_next)
     return {
         "u": ca.vertcat(*u), "S": ca.vertcat(*S), "z_next": ca.vertcat(*z_next),
-        "ghat": ca.vertcat(*ghat), "theta_norm": ca.vertcat(*thn), "r": ca.vertcat(*rs),
+        "ghat": ca.vertcat(*ghat), "r": ca.vertcat(*rs),
         "e": plant.outputs(e_full), "xr_next": plant.shift(xr, ca.vertcat(*ybar_next)),
     }
 

@@ -262,9 +262,13 @@ def _first_bad(W: np.ndarray, R: np.ndarray, threshold: float) -> tuple[int | No
 
 
 def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndarray,
-                       k0: int = 0, backend: str = "vm", elapsed: float = 0.0
-                       ) -> SimulationResult:
-    """Build a :class:`SimulationResult` from rollout outputs (truncated at divergence)."""
+                       k0: int = 0, backend: str = "vm", elapsed: float = 0.0,
+                       steps_requested: int | None = None) -> SimulationResult:
+    """Build a :class:`SimulationResult` from rollout outputs (truncated at divergence).
+
+    ``steps_requested`` defaults to the number of computed steps (a rollout
+    that stopped early after a diverging chunk computed fewer).
+    """
     m = design.m
     N = R.shape[1]
     bad, reason = _first_bad(W, R, design.simulation.divergence_threshold)
@@ -275,7 +279,8 @@ def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndar
     blocks["theta_norm"] = theta_norms(design, states[:keep])
     return SimulationResult(
         design_name=design.name, Ts=design.Ts, k=ks, t=ks * design.Ts, states=states,
-        steps_requested=N, diverged=bad is not None, diverged_at=bad, reason=reason,
+        steps_requested=N if steps_requested is None else int(steps_requested),
+        diverged=bad is not None, diverged_at=bad, reason=reason,
         backend=backend, elapsed_s=elapsed, **blocks,
     )
 
@@ -353,6 +358,5 @@ def simulate(design: Design, steps: int | None = None, *,
     with np.errstate(all="ignore"):
         W, R = rollout(w0, 0.0)
     elapsed = time.perf_counter() - t0
-    res = result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed)
-    res.steps_requested = N
-    return res
+    return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed,
+                              steps_requested=N)
