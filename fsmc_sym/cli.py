@@ -1,4 +1,4 @@
-"""The ``fsmc`` command line: simulate, codegen, verify, report.
+"""The ``fsmc`` command line: simulate, codegen, verify, report, tune.
 
 Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
 1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
@@ -84,6 +84,29 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return rep.exit_code
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from tuning.command import resolve_space, run_tune
+
+    for flag, v in (("--budget", args.budget), ("--workers", args.workers)):
+        if v is not None and v <= 0:
+            print(f"fsmc: error: {flag} must be an integer >= 1, got {v}", file=sys.stderr)
+            return _EXIT_USAGE
+    if args.seed is not None and args.seed < 0:
+        print(f"fsmc: error: --seed must be an integer >= 0, got {args.seed}", file=sys.stderr)
+        return _EXIT_USAGE
+    design = _load(args)
+    space = resolve_space(design, args.space)
+    try:
+        res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
+                       workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+    except KeyboardInterrupt:
+        print("fsmc: interrupted; the candidates evaluated so far are kept in "
+              f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
+        return 130
+    print(res.summary_text())
+    return res.exit_code
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fsmc",
@@ -150,6 +173,32 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--build-dir", metavar="DIR", default=None,
                    help="where to build the C code (default DIR/c)")
     r.set_defaults(func=_cmd_report)
+
+    t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
+                                    "audit Theorem 1",
+                       description="Search the controller parameters (the design's [tune] "
+                                   "table, --space FILE, or a default space) with seeded "
+                                   "differential evolution; judge every candidate by the "
+                                   "checkable hypotheses and a campaign of initial states "
+                                   "around x0. Writes best.toml, claim_audit.json + figure, "
+                                   "counterexamples/ and tune.json into --out. Exit 0 only "
+                                   "when a candidate meets every condition and verifies as "
+                                   "converging.")
+    design_arg(t)
+    t.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    t.add_argument("--budget", type=int, metavar="N", default=None,
+                   help="candidate evaluations (default [tune].budget or 200)")
+    t.add_argument("--seed", type=int, metavar="S", default=None, help="seed (default 0)")
+    ex = t.add_mutually_exclusive_group()
+    ex.add_argument("--workers", type=int, metavar="W", default=None,
+                    help="local Dask workers for the campaigns")
+    ex.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="an existing Dask scheduler, e.g. tcp://host:8786")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the tune in DIR (reuse its candidates.jsonl)")
+    t.add_argument("--space", metavar="FILE.toml", default=None,
+                   help="search space file (a [tune] table) instead of the design's")
+    t.set_defaults(func=_cmd_tune)
     return p
 
 

@@ -447,7 +447,7 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen")
+             "verification", "codegen", "tune")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
              "switching", "boundary_layer", "fuzzy")
@@ -666,6 +666,10 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
                           f"{plant.name!r}), got {len(subs_raw)}")
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
+    if "tune" in top:  # the search space of `fsmc tune`, validated by its own package
+        from tuning.space import validate_tune_table
+
+        validate_tune_table(top["tune"], m)
     return Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,

@@ -1,0 +1,141 @@
+"""The claim audit of Theorem 1 over every candidate a tune evaluated.
+
+Theorem 1 claims that its hypotheses -- the plant class (1), Assumptions 1-2,
+Schur-stable sliding and reference polynomials, Lemma 2 and the gain
+conditions (16) (:data:`tuning.hypotheses.THEOREM1_HYPOTHESES`) -- make e and
+S converge. Over every evaluated candidate this module counts:
+
+* the contingency table {(16) holds, (16) fails} x {converged, bounded,
+  diverged} of the nominal run (from the design's x0: what ``fsmc verify``
+  judges), and the same over every campaign run;
+* the table {every Theorem-1 hypothesis holds, some fails} x outcomes;
+* the mechanism table {(16) holds / fails} x {reaching condition holds / fails}
+  x outcomes;
+* counterexamples: candidates meeting every checkable hypothesis of Theorem
+  1 whose nominal run diverges.
+
+The outcome maps draw k_{i,1} against k_{i,2} per subsystem, coloured by the
+nominal outcome, in slices of (alpha_i, beta_i, G_scale_i): each searched one
+of the three is split at the midpoint of its range (up to 8 panels).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from .search import Candidate
+from .space import TuneSpace
+
+__all__ = ["OUTCOMES", "contingency", "claim_audit", "counterexample_candidates",
+           "plot_outcome_maps"]
+
+OUTCOMES = ("converged", "bounded", "diverged")
+_COLORS = {"converged": "tab:green", "bounded": "tab:orange", "diverged": "tab:red"}
+
+
+def contingency(cands: Sequence[Candidate], rows: dict[str, Callable[[Candidate], bool]],
+                per_run: bool = False) -> dict[str, dict[str, int]]:
+    """``{row: {outcome: count}}``: nominal outcomes (or every run's with ``per_run``)."""
+    out = {r: dict.fromkeys(OUTCOMES, 0) for r in rows}
+    for c in cands:
+        for r, pred in rows.items():
+            if pred(c):
+                if per_run:
+                    for o in c.outcomes:
+                        out[r][o] += 1
+                else:
+                    out[r][c.nominal["outcome"]] += 1
+    return out
+
+
+def _g16(c: Candidate) -> bool:
+    return bool(c.hypotheses["gain_16"])
+
+
+def _reach(c: Candidate) -> bool:
+    return bool(c.hypotheses["reaching"])
+
+
+def counterexample_candidates(cands: Sequence[Candidate]) -> list[Candidate]:
+    """Candidates meeting every checkable Theorem-1 hypothesis whose nominal run diverges."""
+    return [c for c in cands if c.hypotheses["theorem1"] and c.nominal["outcome"] == "diverged"]
+
+
+def claim_audit(cands: Sequence[Candidate]) -> dict[str, Any]:
+    """Every table of the audit (module docstring) as a JSON-serializable dict."""
+    g16 = {"(16) holds": _g16, "(16) fails": lambda c: not _g16(c)}
+    th1 = {"every Theorem-1 hypothesis holds": lambda c: bool(c.hypotheses["theorem1"]),
+           "some Theorem-1 hypothesis fails": lambda c: not c.hypotheses["theorem1"]}
+    mech = {f"(16) {a}, reaching {b}": (lambda c, a=a, b=b: (_g16(c) == (a == "holds"))
+                                        and (_reach(c) == (b == "holds")))
+            for a in ("holds", "fails") for b in ("holds", "fails")}
+    failed_th1: dict[str, int] = {}
+    for c in cands:
+        for name in c.hypotheses["failed"]:
+            failed_th1[name] = failed_th1.get(name, 0) + 1
+    cex = counterexample_candidates(cands)
+    return {
+        "candidates": len(cands),
+        "runs": sum(len(c.outcomes) for c in cands),
+        "gain16_x_outcome": contingency(cands, g16),
+        "gain16_x_outcome_all_runs": contingency(cands, g16, per_run=True),
+        "theorem1_x_outcome": contingency(cands, th1),
+        "gain16_reaching_x_outcome": contingency(cands, mech),
+        "candidates_failing_each_check": failed_th1,
+        "counterexamples_found": len(cex),
+        "counterexample_indices": [c.index for c in cex],
+    }
+
+
+def _slices(space: TuneSpace, i: int) -> list[tuple[str, Callable[[Candidate], bool]]]:
+    cuts = [(r.name, r.key, 0.5 * (r.lo + r.hi)) for r in space.ranges
+            if r.subsystem == i and r.name in ("alpha", "beta", "G_scale")]
+    slices: list[tuple[str, Callable[[Candidate], bool]]] = [("all", lambda c: True)]
+    for name, key, mid in cuts:
+        nxt = []
+        for label, pred in slices:
+            for side in ("<", ">="):
+                lab = ("" if label == "all" else label + ", ") + f"{name} {side} {mid:.3g}"
+                nxt.append((lab, lambda c, p=pred, k=key, m=mid, s=side:
+                            p(c) and ((c.params[k] < m) == (s == "<"))))
+        slices = nxt
+    return slices
+
+
+def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
+                      title: str = "") -> Figure:
+    """k1 x k2 outcome maps per subsystem and (alpha, beta, G) slice; returns the Figure."""
+    keys = {r.key for r in space.ranges}
+    subs = [i for i in range(1, m + 1) if f"k1[{i}]" in keys and f"k2[{i}]" in keys]
+    n_sl = max((len(_slices(space, i)) for i in subs), default=1)
+    nrow = max(1, len(subs))
+    fig = Figure(figsize=(2.6 * n_sl + 0.8, 2.6 * nrow + 0.8), layout="constrained")
+    fig.suptitle(title or "k1 x k2 outcome maps (nominal run); o: (16) holds, x: fails")
+    if not subs:
+        ax = fig.add_subplot(1, 1, 1)
+        ax.text(0.5, 0.5, "k1 and k2 were not both searched", ha="center",
+                transform=ax.transAxes)
+        return fig
+    for row, i in enumerate(subs):
+        for col, (label, pred) in enumerate(_slices(space, i)):
+            ax = fig.add_subplot(nrow, n_sl, row * n_sl + col + 1)
+            for o in OUTCOMES:
+                for holds, marker in ((True, "o"), (False, "x")):
+                    pts = [c for c in cands if pred(c) and c.nominal["outcome"] == o
+                           and _g16(c) == holds]
+                    if pts:
+                        ax.scatter([c.params[f"k1[{i}]"] for c in pts],
+                                   [c.params[f"k2[{i}]"] for c in pts], s=14,
+                                   marker=marker, color=_COLORS[o],
+                                   label=f"{o}, (16) {'holds' if holds else 'fails'}")
+            ax.set_title(f"subsystem {i}: {label}", fontsize=7)
+            ax.set_xlabel(f"k1[{i}]", fontsize=7)
+            ax.set_ylabel(f"k2[{i}]", fontsize=7)
+            ax.tick_params(labelsize=6)
+            ax.grid(True, alpha=0.3)
+            if row == 0 and col == 0:
+                ax.legend(fontsize=5, loc="best")
+    return fig

@@ -1,0 +1,295 @@
+"""The search of ``fsmc tune``: seeded differential evolution over a :class:`TuneSpace`.
+
+Why differential evolution (``scipy.optimize.differential_evolution``): the
+objective (:mod:`tuning.objective`) is a step function of the parameters
+(counts of converged runs, pass/fail of hypotheses) with large flat regions,
+so gradient and trust-region methods have nothing to follow; DE is
+derivative-free, global, handles box bounds natively, evaluates a whole
+population per generation (one batch of campaign runs per generation:
+``vectorized=True``), and is deterministic for a given seed. It ships with
+scipy, already a dependency (Optuna would add a dependency and a database for
+the same job).
+
+Budget: a Latin hypercube initial population of ``P = min(max(5, budget // 5),
+15 D)`` candidates (D dimensions), then ``budget // P - 1`` generations of P
+trial candidates: ``P * (budget // P) <= budget`` evaluations. A budget below
+5 evaluates a Latin hypercube sample only. Every candidate's parameters are
+rounded to 6 significant digits before it is evaluated, so the design written
+to a file is exactly the design evaluated.
+
+Each candidate is judged (:func:`evaluate_batch`) by its checkable hypotheses
+(:mod:`tuning.hypotheses`) and by a campaign from ``space.samples`` initial
+states around x0 (run 0 is x0 itself; the others uniform in the box
+``x0 +- x0_spread``, the same states for every candidate, drawn from the
+seed). Results are appended to ``DIR/candidates.jsonl`` after every batch;
+``resume`` reuses them (DE proposes the same candidates again for the same
+seed and the same answers).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fsmc_sym.errors import DesignError
+
+from . import _adapter
+from .hypotheses import candidate_checks, static_checks, summarize
+from .objective import score
+from .params import apply_params, with_switching
+from .space import TuneSpace
+
+__all__ = ["Candidate", "TuneRun", "initial_states", "decode", "evaluate_batch", "search",
+           "population_size"]
+
+CANDIDATES_FILE = "candidates.jsonl"
+
+
+@dataclass
+class Candidate:
+    """One evaluated candidate (a JSON line of ``candidates.jsonl``)."""
+
+    index: int
+    key: str
+    switching: str
+    params: dict[str, float]
+    hypotheses: dict[str, Any]
+    nominal: dict[str, Any]
+    outcomes: list[str]
+    score: dict[str, Any]
+    objective: float
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Runs per outcome."""
+        return {k: self.outcomes.count(k) for k in ("converged", "bounded", "diverged")}
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serializable dict."""
+        return dict(vars(self))
+
+
+@dataclass
+class TuneRun:
+    """State of a search: every evaluated candidate, in evaluation order."""
+
+    candidates: list[Candidate] = field(default_factory=list)
+    by_key: dict[str, Candidate] = field(default_factory=dict)
+    evaluator: str = ""
+    static: list[Any] = field(default_factory=list)
+
+    def best(self, pred: Callable[[Candidate], bool] | None = None) -> Candidate | None:
+        """The lowest objective (first in evaluation order on ties) among ``pred``."""
+        pool = [c for c in self.candidates if pred is None or pred(c)]
+        return min(pool, key=lambda c: (c.objective, c.index)) if pool else None
+
+
+def population_size(budget: int, dim: int) -> tuple[int, int]:
+    """``(P, generations)`` for a budget (see the module docstring)."""
+    if budget < 5:
+        return budget, 1
+    P = min(max(5, budget // 5), 15 * dim)
+    return P, budget // P
+
+
+def initial_states(design, space: TuneSpace, seed: int) -> np.ndarray:
+    """``(samples, n)`` initial states: x0, then uniform in ``x0 +- x0_spread``."""
+    x0 = np.asarray(design.simulation.x0, dtype=float)
+    rng = np.random.default_rng([int(seed), 0x7E11])
+    extra = rng.uniform(-1.0, 1.0, size=(space.samples - 1, x0.size)) * space.x0_spread
+    return np.vstack([x0[None, :], x0[None, :] + extra])
+
+
+def _dims(space: TuneSpace) -> list[tuple[float, float]]:
+    b = space.bounds()
+    if len(space.switching) > 1:
+        b.append((0.0, float(len(space.switching))))
+    return b
+
+
+def decode(space: TuneSpace, x: Sequence[float]) -> tuple[str, dict[str, float]]:
+    """``(switching, params)`` of a point of the search box (values to 6 digits)."""
+    params = {}
+    for r, v in zip(space.ranges, x, strict=False):
+        params[r.key] = min(max(float(f"{float(v):.6g}"), r.lo), r.hi)
+    if len(space.switching) > 1:
+        j = min(math.floor(float(x[len(space.ranges)])), len(space.switching) - 1)
+        return space.switching[max(j, 0)], params
+    return space.switching[0], params
+
+
+def _key(switching: str, params: dict[str, float]) -> str:
+    return switching + ";" + ";".join(f"{k}={v!r}" for k, v in params.items())
+
+
+def _nominal_sim(cand):
+    from fsmc_sym.loop import simulate
+
+    return simulate(cand)
+
+
+def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[str, float]]],
+                   x0s: np.ndarray, run: TuneRun, *, workers: int | None = None,
+                   scheduler: str | None = None) -> list[Candidate]:
+    """Judge candidates (hypotheses + campaign); append them to ``run``.
+
+    One campaign call per switching function covers every (candidate, initial
+    state) pair of the batch.
+    """
+    new: list[Candidate] = []
+    todo: dict[str, list[tuple[str, dict[str, float]]]] = {}
+    for sw, params in points:
+        k = _key(sw, params)
+        if k not in run.by_key and all(_key(s, p) != k for s, p in todo.get(sw, [])):
+            todo.setdefault(sw, []).append((sw, params))
+    n = design.n
+    S = x0s.shape[0]
+    for sw, items in todo.items():
+        base = with_switching(design, sw)
+        runs: dict[str, np.ndarray] = {f"x0[{c}]": np.tile(x0s[:, c], len(items))
+                                       for c in range(n)}
+        for name in items[0][1]:
+            runs[name] = np.repeat([p[name] for _, p in items], S)
+        metrics = _adapter.evaluate_runs(base, runs, workers=workers, scheduler=scheduler)
+        for j, (_, params) in enumerate(items):
+            cand = apply_params(base, params)
+            sl = slice(j * S, (j + 1) * S)
+            mets = {k: np.asarray(v)[sl] for k, v in metrics.items()}
+            nominal_res = _nominal_sim(cand)
+            summ = summarize(list(run.static) + candidate_checks(cand, nominal_res))
+            sc = score(len(summ["failed"]), mets)
+            c = Candidate(
+                index=len(run.candidates), key=_key(sw, params), switching=sw,
+                params=dict(params), hypotheses=summ,
+                nominal={k: (v[0].item() if hasattr(v[0], "item") else v[0])
+                         for k, v in mets.items()},
+                outcomes=[str(o) for o in mets["outcome"]],
+                score={k: v for k, v in vars(sc).items() if k != "value"},
+                objective=sc.value)
+            run.candidates.append(c)
+            run.by_key[c.key] = c
+            new.append(c)
+    return new
+
+
+def _load_previous(path: Path) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return out
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut short by an interrupted write
+        if isinstance(d, dict) and "key" in d:
+            out[d["key"]] = d
+    return out
+
+
+def _append(path: Path, cands: Sequence[Candidate]) -> None:
+    from fsmc_sym._io import to_json
+
+    if not cands:
+        return
+    with open(path, "a", encoding="utf-8") as fh:
+        for c in cands:
+            fh.write(to_json(c.to_dict(), indent=None) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _from_dict(d: dict[str, Any], index: int) -> Candidate:
+    def num(v: Any) -> Any:
+        return float(v) if isinstance(v, str) and v in ("inf", "-inf", "nan") else v
+
+    d = dict(d)
+    d["index"] = index
+    d["nominal"] = {k: num(v) for k, v in d["nominal"].items()}
+    d["score"] = {k: num(v) for k, v in d["score"].items()}
+    return Candidate(**d)
+
+
+def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | None = None,
+           resume: bool = False, workers: int | None = None, scheduler: str | None = None,
+           progress: bool | None = None) -> TuneRun:
+    """Run the seeded differential-evolution search (module docstring).
+
+    Parameters
+    ----------
+    design : fsmc_sym.Design
+    space : TuneSpace
+    budget : int
+        Maximum number of candidate evaluations (>= 1).
+    seed : int
+    out_dir : Path, optional
+        Where ``candidates.jsonl`` is appended (none: in memory only).
+    resume : bool
+        Reuse the candidates already in ``out_dir``.
+    workers, scheduler : optional
+        Execution of the campaigns (the campaign engine's options).
+    progress : bool, optional
+        Show a tqdm bar (default: when stderr is a terminal).
+
+    Returns
+    -------
+    TuneRun
+    """
+    from scipy.optimize import differential_evolution
+    from scipy.stats import qmc
+    from tqdm import tqdm
+
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise DesignError(f"budget must be an integer >= 1, got {budget!r}")
+    x0s = initial_states(design, space, seed)
+    run = TuneRun(evaluator="campaign" if _adapter.campaign_available() else
+                  "fallback: fsmc_sym.loop.simulate (VM), one run at a time",
+                  static=static_checks(design))
+    path = None if out_dir is None else Path(out_dir) / CANDIDATES_FILE
+    previous = _load_previous(path) if (path is not None and resume) else {}
+    bounds = _dims(space)
+    D = len(bounds)
+    P, gens = population_size(budget, D)
+    lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    init = qmc.scale(qmc.LatinHypercube(d=D, seed=np.random.default_rng(seed)).random(P),
+                     lo, hi)
+    bar = tqdm(total=P * gens, desc="fsmc tune", unit="cand",
+               disable=not (sys.stderr.isatty() if progress is None else progress))
+
+    def energies(X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float).reshape(D, -1)  # vectorized DE: (D, S)
+        pts = [decode(space, X[:, j]) for j in range(X.shape[1])]
+        fresh = []
+        for sw, p in pts:
+            k = _key(sw, p)
+            if k in previous and k not in run.by_key:
+                c = _from_dict(previous[k], len(run.candidates))
+                run.candidates.append(c)
+                run.by_key[k] = c
+            elif k not in run.by_key:
+                fresh.append((sw, p))
+        new = evaluate_batch(design, space, fresh, x0s, run, workers=workers,
+                             scheduler=scheduler)
+        if path is not None:
+            _append(path, new)
+        bar.update(len(pts))
+        return np.array([run.by_key[_key(sw, p)].objective for sw, p in pts])
+
+    try:
+        if P < 5:
+            energies(init.T)
+        else:
+            differential_evolution(
+                lambda X: energies(X), bounds, init=init, maxiter=gens - 1, seed=seed,
+                polish=False, tol=0.0, atol=0.0, vectorized=True, updating="deferred",
+                mutation=(0.5, 1.0), recombination=0.7)
+    finally:
+        bar.close()
+    return run
