@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 from matplotlib.figure import Figure
 
 from .search import Candidate
@@ -106,13 +107,18 @@ def _slices(space: TuneSpace, i: int) -> list[tuple[str, Callable[[Candidate], b
 
 
 def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
-                      title: str = "") -> Figure:
-    """k1 x k2 outcome maps per subsystem and (alpha, beta, G) slice; returns the Figure."""
+                      title: str = "", bbar: dict[int, float] | None = None) -> Figure:
+    """k1 x k2 outcome maps per subsystem and (alpha, beta, G) slice; returns the Figure.
+
+    ``bbar`` (subsystem -> bbar_i) adds the line ``bbar (k1 + k2 bbar) = 1`` of the
+    one-step reaching argument.
+    """
+    bbar = bbar or {}
     keys = {r.key for r in space.ranges}
     subs = [i for i in range(1, m + 1) if f"k1[{i}]" in keys and f"k2[{i}]" in keys]
     n_sl = max((len(_slices(space, i)) for i in subs), default=1)
     nrow = max(1, len(subs))
-    fig = Figure(figsize=(2.6 * n_sl + 0.8, 2.6 * nrow + 0.8), layout="constrained")
+    fig = Figure(figsize=(2.6 * n_sl + 0.8, 2.9 * nrow + 0.8), layout="constrained")
     fig.suptitle(title or "k1 x k2 outcome maps (nominal run); o: (16) holds, x: fails")
     if not subs:
         ax = fig.add_subplot(1, 1, 1)
@@ -131,7 +137,12 @@ def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
                                    [c.params[f"k2[{i}]"] for c in pts], s=14,
                                    marker=marker, color=_COLORS[o],
                                    label=f"{o}, (16) {'holds' if holds else 'fails'}")
-            ax.set_title(f"subsystem {i}: {label}", fontsize=7)
+            ax.set_title(f"subsystem {i}: " + label.replace(", ", "\n"), fontsize=6)
+            b = bbar.get(i)
+            if b:
+                k1s = np.linspace(0.0, 1.0 / b, 20)
+                ax.plot(k1s, (1.0 / b - k1s) / b, "k--", lw=0.7,
+                        label="bbar (k1 + k2 bbar) = 1")
             ax.set_xlabel(f"k1[{i}]", fontsize=7)
             ax.set_ylabel(f"k2[{i}]", fontsize=7)
             ax.tick_params(labelsize=6)

@@ -224,7 +224,8 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     atomic_write_text(out / "claim_audit.json", to_json(audit) + "\n")
     fig = plot_outcome_maps(run.candidates, space, design.m,
                             title=f"{design.name}: k1 x k2 outcome maps (nominal run); "
-                                  f"o: (16) holds, x: (16) fails")
+                                  f"o: (16) holds, x: (16) fails",
+                            bbar={i: s.bbar for i, s in enumerate(design.subsystems, 1)})
     from fsmc_sym._plotting import save_figure
 
     for fmt in ("png", "svg"):

@@ -96,8 +96,10 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
         ``verdicts`` (name -> PASS / FAIL / UNDECIDED), ``gain_16`` (bool: every
         subsystem PASS), ``reaching`` (bool), ``theorem1`` (bool: every name in
         :data:`THEOREM1_HYPOTHESES` PASS), ``all`` (bool: every name in
-        :data:`TUNE_HYPOTHESES` PASS), ``failed`` (names not PASS), and
-        ``margins`` (name -> smallest margin or None).
+        :data:`TUNE_HYPOTHESES` PASS), ``failed`` (names not PASS),
+        ``failed_count`` (check instances not PASS, one per subsystem where a
+        check is per subsystem: the objective's level 1) and ``margins``
+        (name -> smallest margin or None).
     """
     order = {Verdict.PASS: 0, Verdict.UNDECIDED: 1, Verdict.FAIL: 2}
     verdicts: dict[str, Verdict] = {}
@@ -114,7 +116,8 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
     def ok(names: Sequence[str]) -> bool:
         return all(verdicts.get(n) is Verdict.PASS for n in names)
 
-    return {"verdicts": {k: v.value for k, v in verdicts.items()},
+    n_bad = sum(1 for c in checks if c.name in TUNE_HYPOTHESES and c.verdict is not Verdict.PASS)
+    return {"verdicts": {k: v.value for k, v in verdicts.items()}, "failed_count": n_bad,
             "gain_16": ok(["gain_16"]), "reaching": ok(["reaching_condition"]),
             "theorem1": ok(THEOREM1_HYPOTHESES), "all": ok(TUNE_HYPOTHESES),
             "failed": [n for n in TUNE_HYPOTHESES if verdicts.get(n) is not Verdict.PASS],

@@ -4,7 +4,8 @@ Lexicographic, in this order:
 
 1. the number of checkable hypotheses that do not PASS (Theorem 1's
    hypotheses and the discrete-time reaching condition,
-   :data:`tuning.hypotheses.TUNE_HYPOTHESES`): a design must meet them;
+   :data:`tuning.hypotheses.TUNE_HYPOTHESES`, counted per subsystem): a
+   design must meet them;
 2. the fraction of the candidate's campaign runs (initial states around x0)
    that do **not** converge;
 3. the fraction that diverge (bounded beats diverged);

@@ -13,7 +13,7 @@ the same job).
 Budget: a Latin hypercube initial population of ``P = min(max(5, budget // 5),
 15 D)`` candidates (D dimensions), then ``budget // P - 1`` generations of P
 trial candidates: ``P * (budget // P) <= budget`` evaluations. A budget below
-5 evaluates a Latin hypercube sample only. Every candidate's parameters are
+10 evaluates a Latin hypercube sample of that size only. Every candidate's parameters are
 rounded to 6 significant digits before it is evaluated, so the design written
 to a file is exactly the design evaluated.
 
@@ -94,7 +94,7 @@ class TuneRun:
 
 def population_size(budget: int, dim: int) -> tuple[int, int]:
     """``(P, generations)`` for a budget (see the module docstring)."""
-    if budget < 5:
+    if budget < 10:
         return budget, 1
     P = min(max(5, budget // 5), 15 * dim)
     return P, budget // P
@@ -165,7 +165,7 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
             mets = {k: np.asarray(v)[sl] for k, v in metrics.items()}
             nominal_res = _nominal_sim(cand)
             summ = summarize(list(run.static) + candidate_checks(cand, nominal_res))
-            sc = score(len(summ["failed"]), mets)
+            sc = score(summ["failed_count"], mets)
             c = Candidate(
                 index=len(run.candidates), key=_key(sw, params), switching=sw,
                 params=dict(params), hypotheses=summ,
@@ -283,7 +283,7 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
         return np.array([run.by_key[_key(sw, p)].objective for sw, p in pts])
 
     try:
-        if P < 5:
+        if gens == 1 or P < 5:
             energies(init.T)
         else:
             differential_evolution(

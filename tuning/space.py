@@ -291,19 +291,19 @@ def load_space(path: str | Path, m: int) -> TuneSpace:
 def default_space(design) -> TuneSpace:
     """The search space used when a design has neither ``[tune]`` nor ``--space``.
 
-    Per subsystem i (with the design's ``bbar_i``): ``k1 in [0.01, 2 / bbar_i]``,
-    ``k2 in [0, 2 / bbar_i^2]`` (so ``bbar_i (k1 + k2 bbar_i)``, the size of the
-    one-step switching term relative to ``|S|``, spans about 0 to 4 and both
-    sides of the discrete-time reaching bound are searched), ``alpha in
-    [0.01, 2]``, ``beta in [0.02, 0.98]``, ``G_scale in [0.1, 10]``, ``eps_h in
-    [0, 0.05]``; the design's own switching function; 8 initial states with
+    Per subsystem i (with the design's ``bbar_i``): ``k1 in [0.01, 1.5 / bbar_i]``,
+    ``k2 in [0, 1.5 / bbar_i^2]`` (so ``bbar_i (k1 + k2 bbar_i)``, the size of the
+    one-step switching term relative to ``|S|``, spans 0 to 3 and both sides of
+    the discrete-time reaching bound are searched), ``alpha in [0.01, 1]``,
+    ``beta in [0.02, 0.98]``, ``G_scale in [0.1, 10]``, ``eps_h in [0, 0.05]``;
+    the design's own switching function; 8 initial states with
     ``x0_spread = 0.1``.
     """
     ranges = []
     for i, s in enumerate(design.subsystems, start=1):
         b = s.bbar
-        ranges += [Range("k1", i, 0.01, 2.0 / b), Range("k2", i, 0.0, 2.0 / b ** 2),
-                   Range("alpha", i, 0.01, 2.0), Range("beta", i, 0.02, 0.98),
+        ranges += [Range("k1", i, 0.01, 1.5 / b), Range("k2", i, 0.0, 1.5 / b ** 2),
+                   Range("alpha", i, 0.01, 1.0), Range("beta", i, 0.02, 0.98),
                    Range("G_scale", i, 0.1, 10.0), Range("eps_h", i, 0.0, 0.05)]
     sw = tuple(dict.fromkeys(s.switching for s in design.subsystems))
     return TuneSpace(tuple(ranges), sw, 8, 0.1, None, None, "default")
