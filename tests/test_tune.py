@@ -269,6 +269,16 @@ def _tiny_space(**kw):
     return space_from_table(table, m=2)
 
 
+def test_chunked_vm_rollout_is_bitwise_the_simulation():
+    from tuning._adapter import VM_CHUNK, vm_rollout
+
+    d = make_small_design(steps=VM_CHUNK + 37)
+    a = fsmc_sym.simulate(d)
+    b = fsmc_sym.simulate(d, rollout=vm_rollout(d))
+    assert not a.diverged and a.n_steps == b.n_steps == VM_CHUNK + 37
+    assert np.array_equal(a.states, b.states) and np.array_equal(a.u, b.u)
+
+
 def test_population_and_decode():
     assert population_size(200, 12) == (40, 5)
     assert population_size(3, 12) == (3, 1)

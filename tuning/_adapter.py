@@ -13,14 +13,15 @@ to be deleted once both are on ``main``:
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
 
 __all__ = ["campaign_available", "evaluate_runs", "check_reaching_condition",
-           "reaching_available", "METRICS"]
+           "reaching_available", "vm_rollout", "open_client", "METRICS"]
 
 #: Per-run metric arrays of a batch (the campaign's BatchResult fields).
 METRICS = ("outcome", "diverged_step", "final_e", "final_S", "max_u", "ise", "chattering",
@@ -45,8 +46,8 @@ def reaching_available() -> bool:
     return True
 
 
-def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, workers: int | None = None,
-                  scheduler: str | None = None, quiet: bool = True) -> dict[str, np.ndarray]:
+def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, client: Any = None,
+                  quiet: bool = True) -> dict[str, np.ndarray]:
     """Per-run metrics of K closed loops (initial states and parameters per run).
 
     Parameters
@@ -55,9 +56,8 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, workers: int | None
         The structural design (its switching function).
     runs : mapping of str to array (K,)
         ``"x0[0]"`` .. ``"x0[n-1]"`` and parameter names (``"k2[1]"``, ...).
-    workers, scheduler : optional
-        Passed to the campaign engine (ignored by the fallback, which runs
-        in-process).
+    client : distributed.Client, optional
+        The Dask client of the tune (:func:`open_client`); None runs in-process.
     quiet : bool
         No progress output from the campaign engine.
 
@@ -69,10 +69,42 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, workers: int | None
     if campaign_available():
         from fsmc_sym.campaign import evaluate_runs as _campaign_runs
 
-        res = _campaign_runs(design, dict(runs), workers=workers, scheduler=scheduler,
-                             quiet=quiet)
+        res = _campaign_runs(design, dict(runs), client=client, quiet=quiet)
         return {k: np.asarray(getattr(res, k)) for k in METRICS}
     return _fallback_evaluate_runs(design, runs)
+
+
+@contextlib.contextmanager
+def open_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
+    """One Dask client for a whole tune: a LocalCluster of ``workers``, or ``scheduler``.
+
+    Yields None (in-process) when neither is given or when the campaign engine
+    is not installed (the fallback runs in-process).
+
+    Raises
+    ------
+    DesignError
+        When the scheduler cannot be reached within 10 s.
+    """
+    if (workers is None and scheduler is None) or not campaign_available():
+        yield None
+        return
+    from distributed import Client, LocalCluster
+
+    from fsmc_sym.errors import DesignError
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise DesignError(f"--scheduler {scheduler!r}: cannot connect within 10 s "
+                              f"({type(exc).__name__}: {exc})") from exc
+        with client:
+            yield client
+        return
+    with LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        yield client
 
 
 def check_reaching_condition(design) -> list:
@@ -84,12 +116,50 @@ def check_reaching_condition(design) -> list:
     return _fallback_reaching_condition(design)
 
 
+#: Steps per VM rollout chunk of :func:`vm_rollout`.
+VM_CHUNK = 100
+
+
+def vm_rollout(design):
+    """A VM rollout ``(w0, k0) -> (W, REC)`` over ``design.steps`` in chunks of VM_CHUNK steps.
+
+    Building a CasADi ``mapaccum`` costs time proportional to its length (0.12 s
+    for 1000 arm steps), more than running it; short chunks cost little to
+    build, and a run stops after the chunk in which it diverged. The VM
+    evaluates the same step graph in the same order, so the numbers are those
+    of :func:`fsmc_sym.loop.simulate` (which chunks by 2000 steps).
+    """
+    from fsmc_sym.loop import closed_loop_rollout, closed_loop_step
+
+    N = design.steps
+    step = closed_loop_step(design)
+    cache: dict[int, Any] = {}
+    thr = design.simulation.divergence_threshold
+
+    def rollout(w, k0):
+        Ws, Rs, done = [], [], 0
+        while done < N:
+            size = min(VM_CHUNK, N - done)
+            if size not in cache:
+                cache[size] = closed_loop_rollout(design, size, step=step)
+            W, R = (np.asarray(v) for v in cache[size](w, k0 + done))
+            Ws.append(W)
+            Rs.append(R)
+            done += size
+            w = W[:, -1]
+            if not (np.all(np.isfinite(W)) and np.all(np.abs(W) <= thr)):
+                break
+        return np.hstack(Ws), np.hstack(Rs)
+
+    return rollout
+
+
 # ---------------------------------------------------------------------------
 # TEMPORARY FALLBACK (until issue 10's fsmc_sym.campaign is on main): delete then.
 # ---------------------------------------------------------------------------
 
 def _fallback_evaluate_runs(design, runs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    from fsmc_sym.loop import closed_loop_rollout, initial_state, simulate
+    from fsmc_sym.loop import initial_state, simulate
 
     from .params import apply_params
 
@@ -101,15 +171,10 @@ def _fallback_evaluate_runs(design, runs: Mapping[str, np.ndarray]) -> dict[str,
     for j in range(K):
         key = tuple(float(np.asarray(runs[p])[j]) for p in pnames)
         groups.setdefault(key, []).append(j)
-    base_w0 = initial_state(design)
     for key, idx in groups.items():
         cand = apply_params(design, dict(zip(pnames, key, strict=True)))
-        ro_fn = closed_loop_rollout(cand, cand.steps)
-
-        def rollout(w, k0, ro_fn=ro_fn):
-            return tuple(np.asarray(v) for v in ro_fn(w, k0))
-
-        w_base = initial_state(cand) if cand is not design else base_w0
+        rollout = vm_rollout(cand)
+        w_base = initial_state(cand)
         for j in idx:
             w0 = np.array(w_base, dtype=float)
             w0[:n] = [float(np.asarray(runs[f"x0[{c}]"])[j]) for c in range(n)]
@@ -140,9 +205,9 @@ def _fallback_metrics(design, res) -> dict[str, Any]:
     chat = 0.0
     if half >= 2:
         for i in range(res.m):
-            met = chattering_metrics(res.u[N - half:, i])
-            chat = max(chat, met["sign_change_rate"] * met["mean_abs_increment"])
+            chat = max(chat, chattering_metrics(res.u[N - half:, i])["sign_change_rate"])
     if res.diverged:
+        chat = math.nan
         return {"outcome": "diverged", "diverged_step": int(res.diverged_at),
                 "final_e": math.inf, "final_S": math.inf, "max_u": max_u, "ise": math.inf,
                 "chattering": chat, "max_theta": max_theta}

@@ -234,7 +234,12 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                "key": key, "budget": budget, "seed": seed, "searched": space.to_dict(),
                "candidates": len(run.candidates),
                "runs": sum(len(c.outcomes) for c in run.candidates),
-               "evaluator": evaluator, "reaching_condition": (
+               "evaluator": evaluator,
+               "execution": ("in-process" if _adapter.campaign_available() is False
+                             or (workers is None and scheduler is None)
+                             else f"Dask scheduler {scheduler}" if scheduler
+                             else f"Dask LocalCluster, {workers} workers"),
+               "reaching_condition": (
                    "verification.check_reaching_condition" if _adapter.reaching_available()
                    else "fallback of tuning._adapter (issue 9 not merged)"),
                "status": status, "status_text": status_text,

@@ -131,14 +131,14 @@ def _key(switching: str, params: dict[str, float]) -> str:
 
 
 def _nominal_sim(cand):
+    """The candidate's run from its own x0 on the VM (for the box Omega of Assumptions 1-2)."""
     from fsmc_sym.loop import simulate
 
-    return simulate(cand)
+    return simulate(cand, rollout=_adapter.vm_rollout(cand))
 
 
 def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[str, float]]],
-                   x0s: np.ndarray, run: TuneRun, *, workers: int | None = None,
-                   scheduler: str | None = None) -> list[Candidate]:
+                   x0s: np.ndarray, run: TuneRun, *, client=None) -> list[Candidate]:
     """Judge candidates (hypotheses + campaign); append them to ``run``.
 
     One campaign call per switching function covers every (candidate, initial
@@ -158,7 +158,7 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
                                        for c in range(n)}
         for name in items[0][1]:
             runs[name] = np.repeat([p[name] for _, p in items], S)
-        metrics = _adapter.evaluate_runs(base, runs, workers=workers, scheduler=scheduler)
+        metrics = _adapter.evaluate_runs(base, runs, client=client)
         for j, (_, params) in enumerate(items):
             cand = apply_params(base, params)
             sl = slice(j * S, (j + 1) * S)
@@ -275,21 +275,22 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
                 run.by_key[k] = c
             elif k not in run.by_key:
                 fresh.append((sw, p))
-        new = evaluate_batch(design, space, fresh, x0s, run, workers=workers,
-                             scheduler=scheduler)
+        new = evaluate_batch(design, space, fresh, x0s, run, client=client)
         if path is not None:
             _append(path, new)
         bar.update(len(pts))
         return np.array([run.by_key[_key(sw, p)].objective for sw, p in pts])
 
+    client = None
     try:
-        if gens == 1 or P < 5:
-            energies(init.T)
-        else:
-            differential_evolution(
-                lambda X: energies(X), bounds, init=init, maxiter=gens - 1, seed=seed,
-                polish=False, tol=0.0, atol=0.0, vectorized=True, updating="deferred",
-                mutation=(0.5, 1.0), recombination=0.7)
+        with _adapter.open_client(workers, scheduler) as client:
+            if gens == 1 or P < 5:
+                energies(init.T)
+            else:
+                differential_evolution(
+                    lambda X: energies(X), bounds, init=init, maxiter=gens - 1, seed=seed,
+                    polish=False, tol=0.0, atol=0.0, vectorized=True, updating="deferred",
+                    mutation=(0.5, 1.0), recombination=0.7)
     finally:
         bar.close()
     return run
