@@ -37,7 +37,9 @@ mkdir -p "$root/designs"
 # variant SRC NAME OLD NEW: copy examples/SRC.toml with the plant options OLD -> NEW
 variant() {
     local src="examples/$1.toml" dst="$root/designs/$2.toml"
-    sed -e "s/^options = { $3 }/options = { $4 }/" -e "s/^name = \"$1\"/name = \"$2\"/" \
+    # the first `name = ...` line is the design's name (the plant's comes later)
+    sed -e "s/^options = { $3 }/options = { $4 }/" -e "0,/^name = \"$1\"/s//name = \"$2\"/" \
+        -e "s/^description = \"\(.*\)\"$/description = \"\1 [claim-audit variant $2]\"/" \
         "$src" > "$dst.tmp"
     if ! grep -q "^options = { $4 }" "$dst.tmp" || ! grep -q "^name = \"$2\"" "$dst.tmp"; then
         echo "claim_audit.sh: cannot derive $2 from $src" >&2

@@ -3,7 +3,9 @@
 #
 #     reports/regenerate.sh            # from anywhere; runs from the repository root
 #
-# For each X in paper_numerical, paper_arm_step, paper_arm_sine it runs
+# For each X in paper_numerical, paper_arm_step, paper_arm_sine (and each
+# examples/tuned_*.toml and examples/counterexample_theorem1*.toml that
+# reports/claim_audit.sh committed) it runs
 #
 #     fsmc report examples/X.toml --out reports/X
 #
@@ -19,7 +21,12 @@ fi
 status=0
 stamp=$(mktemp)
 trap 'rm -f "$stamp"' EXIT
-for name in paper_numerical paper_arm_step paper_arm_sine; do
+names="paper_numerical paper_arm_step paper_arm_sine"
+# the designs committed by reports/claim_audit.sh (fsmc tune): tuned ones and counterexamples
+for f in examples/tuned_*.toml examples/counterexample_theorem1*.toml; do
+    if [ -e "$f" ]; then names="$names $(basename "$f" .toml)"; fi
+done
+for name in $names; do
     start=$(date +%s.%N)
     touch "$stamp"
     set +e

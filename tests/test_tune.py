@@ -386,3 +386,35 @@ def test_tune_end_to_end_tiny_budget_and_resume(tmp_path, capsys):
     assert main(["tune", str(p), "--out", str(out), "--budget", "6", "--seed", "2",
                  "--resume"]) == 2
     assert "another seed" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------
+# the committed results of reports/claim_audit.sh
+# ---------------------------------------------------------------------------
+
+_EXAMPLES = sorted(__import__("conftest").EXAMPLES_DIR.glob("*.toml"))
+_TUNED = [p for p in _EXAMPLES if p.name.startswith("tuned_")]
+_CEX = [p for p in _EXAMPLES if p.name.startswith("counterexample_theorem1")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", _TUNED, ids=[p.stem for p in _TUNED])
+def test_committed_tuned_design_converges_with_16_met(path):
+    from verification import verify
+
+    res = verify(fsmc_sym.load_design(path))
+    for name in ("gain_16", "closed_loop_simulation"):
+        assert res.by_name(name) and all(c.passed for c in res.by_name(name)), name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", _CEX, ids=[p.stem for p in _CEX])
+def test_committed_counterexample_meets_the_hypotheses_and_diverges(path):
+    from tuning import THEOREM1_HYPOTHESES
+    from verification import verify
+
+    res = verify(fsmc_sym.load_design(path))
+    for name in THEOREM1_HYPOTHESES:
+        assert res.by_name(name) and all(c.passed for c in res.by_name(name)), name
+    (cl,) = res.by_name("closed_loop_simulation")
+    assert cl.evidence["diverged"] is True
