@@ -20,6 +20,7 @@ are computed once per tune (:func:`static_checks`); the others per candidate
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -98,8 +99,10 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
         :data:`THEOREM1_HYPOTHESES` PASS), ``all`` (bool: every name in
         :data:`TUNE_HYPOTHESES` PASS), ``failed`` (names not PASS),
         ``failed_count`` (check instances not PASS, one per subsystem where a
-        check is per subsystem: the objective's level 1) and ``margins``
-        (name -> smallest margin or None).
+        check is per subsystem: the objective's level 1), ``violation`` (sum of
+        ``max(0, -margin)`` over those instances, 1 for one without a margin:
+        the tie-breaker within level 1) and ``margins`` (name -> smallest
+        margin or None).
     """
     order = {Verdict.PASS: 0, Verdict.UNDECIDED: 1, Verdict.FAIL: 2}
     verdicts: dict[str, Verdict] = {}
@@ -116,8 +119,12 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
     def ok(names: Sequence[str]) -> bool:
         return all(verdicts.get(n) is Verdict.PASS for n in names)
 
-    n_bad = sum(1 for c in checks if c.name in TUNE_HYPOTHESES and c.verdict is not Verdict.PASS)
+    bad = [c for c in checks if c.name in TUNE_HYPOTHESES and c.verdict is not Verdict.PASS]
+    n_bad = len(bad)
+    violation = sum(1.0 if c.margin is None or not math.isfinite(c.margin)
+                    else max(0.0, -c.margin) for c in bad)
     return {"verdicts": {k: v.value for k, v in verdicts.items()}, "failed_count": n_bad,
+            "violation": violation,
             "gain_16": ok(["gain_16"]), "reaching": ok(["reaching_condition"]),
             "theorem1": ok(THEOREM1_HYPOTHESES), "all": ok(TUNE_HYPOTHESES),
             "failed": [n for n in TUNE_HYPOTHESES if verdicts.get(n) is not Verdict.PASS],

@@ -14,9 +14,11 @@ Lexicographic, in this order:
 6. the mean max |u| (squashed).
 
 scipy's optimizers need one float, so the levels are weighted:
-``f = 1e12 H + 1e8 (1 - f_conv) + 1e4 (1 - f_not_div) + s(ISE) + 1e-3 s(chat) +
+``f = 1e12 (H + s(V)) + 1e8 (1 - f_conv) + 1e4 (1 - f_not_div) + s(ISE) + 1e-3 s(chat) +
 1e-6 s(max|u|)`` with ``s(v) = v / (1 + v)`` in [0, 1] (s(inf) = 1, a diverged
-run's ISE). Each weight exceeds the largest possible sum of the levels below it
+run's ISE) and V the sum of the failing checks' negative margins (a
+penalty-method tie-breaker that leads the search towards the feasible set
+without reordering H). Each weight exceeds the largest possible sum of the levels below it
 for up to 1000 runs per candidate (one run changes level 2 by at least 1e8/1000
 = 1e5 > 1e4 + 2), so the order is exact for levels 1-3; levels 4-6 are exact
 unless two candidates' ISE terms differ by less than 1e-3.
@@ -76,13 +78,17 @@ class Score:
         return self.converged / self.runs
 
 
-def score(hypotheses_failed: int, metrics: Mapping[str, np.ndarray]) -> Score:
+def score(hypotheses_failed: int, metrics: Mapping[str, np.ndarray],
+          violation: float = 0.0) -> Score:
     """Score one candidate from its hypothesis count and its campaign's metric arrays.
 
     Parameters
     ----------
     hypotheses_failed : int
         Number of hypotheses not PASS.
+    violation : float
+        How far the failing ones miss (sum of negative margins, >= 0): level 1
+        is ``hypotheses_failed + s(violation)``, in ``[H, H + 1)``.
     metrics : mapping
         ``outcome``, ``ise``, ``chattering``, ``max_u`` arrays over the runs.
 
@@ -107,6 +113,7 @@ def score(hypotheses_failed: int, metrics: Mapping[str, np.ndarray]) -> Score:
         return float(np.mean([squash(float(v)) for v in vals]))
 
     ise, chat, mu = level("ise"), level("chattering"), level("max_u")
-    value = (_W_HYP * int(hypotheses_failed) + _W_CONV * (1 - nc / R) + _W_DIV * (nd / R)
+    value = (_W_HYP * (int(hypotheses_failed) + squash(float(violation)))
+             + _W_CONV * (1 - nc / R) + _W_DIV * (nd / R)
              + ise + 1e-3 * chat + 1e-6 * mu)
     return Score(value, int(hypotheses_failed), R, nc, R - nc - nd, nd, ise, chat, mu)

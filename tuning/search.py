@@ -165,7 +165,7 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
             mets = {k: np.asarray(v)[sl] for k, v in metrics.items()}
             nominal_res = _nominal_sim(cand)
             summ = summarize(list(run.static) + candidate_checks(cand, nominal_res))
-            sc = score(summ["failed_count"], mets)
+            sc = score(summ["failed_count"], mets, violation=summ["violation"])
             c = Candidate(
                 index=len(run.candidates), key=_key(sw, params), switching=sw,
                 params=dict(params), hypotheses=summ,
