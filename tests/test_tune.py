@@ -209,6 +209,10 @@ def test_objective_is_lexicographic():
     # then ISE, then chattering
     assert score(0, _mets(conv, ise=0.1)).value < score(0, _mets(conv, ise=0.2)).value
     assert score(0, _mets(conv, chat=0.1)).value < score(0, _mets(conv, chat=0.5)).value
+    # within one hypothesis count the size of the violation breaks ties, never across counts
+    assert score(1, _mets(["diverged"] * 4), violation=0.1).value < score(
+        1, _mets(conv), violation=0.5).value < score(2, _mets(conv), violation=0.0).value
+    assert score(1, _mets(conv), violation=1e9).value < score(2, _mets(conv)).value
     s = score(2, _mets(["converged", "bounded", "diverged"]))
     assert (s.converged, s.bounded, s.diverged, s.hypotheses_failed) == (1, 1, 1, 2)
     with pytest.raises(ValueError, match="unknown outcome"):
