@@ -223,31 +223,30 @@ def _fallback_metrics(design, res) -> dict[str, Any]:
 # ---------------------------------------------------------------------------
 
 def _fallback_reaching_condition(design) -> list:
-    """One-step reaching argument of issue 9, section 4 (temporary, numerical).
+    """One-step reaching argument of issue 9, section 4 (temporary, in floating point).
 
-    The switching term of (15) enters S_{k+1} as ``-b (eps_h + K |S|) sgn(S)``
-    with ``K = k1 + k2 bbar`` and ``b = df/du in (0, bbar]``. The step does not
-    overshoot the surface by more than ``|S|`` when ``bbar K <= 1`` (sign); for
-    sat the slope inside the layer reaches ``bbar (eps_h / phi_b + 2 K)`` at its
-    edge, and the condition is ``bbar (eps_h / phi_b + 2 K) <= 1`` there plus
-    the sign condition outside. margin = 1 - (the larger of these numbers).
+    The switching term of (15) enters S_{k+1} as ``-c_r b (eps_h + K |S|) sgn(S)``
+    with ``K = k1 + k2 bbar`` and ``b = df/du in (0, bbar]``; even with an
+    equivalent control that lands on the surface, |S| grows unless
+    ``c_r bbar K < 1`` (sign) or ``c_r bbar (eps_h / phi_b + K) < 1`` (sat, worst
+    at the layer's edge). margin = 1 - factor. The same formulas as issue 9's
+    ``verification.reaching`` (which decides them exactly); replaced by it on merge.
     """
     from verification.result import CheckResult, Verdict
 
     out = []
     for i, s in enumerate(design.subsystems, start=1):
         K = s.k1 + s.k2 * s.bbar
-        vals = {"bbar_K": s.bbar * K}
-        if s.switching == "sat":
-            vals["layer_edge_slope"] = s.bbar * (s.eps_h / s.boundary_layer + 2 * K)
-        worst = max(vals.values())
-        margin = 1.0 - worst
-        verdict = Verdict.PASS if margin >= 0 else Verdict.FAIL
+        c_r = s.C[-1]
+        extra = s.eps_h / s.boundary_layer if s.switching == "sat" else 0.0
+        factor = c_r * s.bbar * (K + extra)
+        margin = 1.0 - factor
+        ok = c_r > 0 and margin > 0
         out.append(CheckResult(
             "reaching_condition", f"Discrete-time reaching condition, subsystem {i} "
-            "(tuning fallback)", verdict, i, margin, 0.0, "numerical",
-            f"bbar (k1 + k2 bbar) = {s.bbar * K:.6g} "
-            + ("<=" if margin >= 0 else ">") + " 1 (one-step bound; tuning fallback)",
-            {"K": K, "bbar": s.bbar, "switching": s.switching, **vals,
+            "(tuning fallback)", Verdict.PASS if ok else Verdict.FAIL, i, margin, 0.0,
+            "numerical", f"c_r bbar ({'eps_h/phi + ' if extra else ''}k1 + k2 bbar) = "
+            f"{factor:.6g} " + ("<" if ok else ">=") + " 1 (one-step bound; tuning fallback)",
+            {"K": K, "bbar": s.bbar, "c_r": c_r, "switching": s.switching, "factor": factor,
              "note": "temporary fallback of tuning._adapter until issue 9 lands"}))
     return out
