@@ -107,11 +107,12 @@ def _slices(space: TuneSpace, i: int) -> list[tuple[str, Callable[[Candidate], b
 
 
 def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
-                      title: str = "", bbar: dict[int, float] | None = None) -> Figure:
+                      title: str = "", bbar: dict[int, tuple[float, float]] | None = None
+                      ) -> Figure:
     """k1 x k2 outcome maps per subsystem and (alpha, beta, G) slice; returns the Figure.
 
-    ``bbar`` (subsystem -> bbar_i) adds the line ``bbar (k1 + k2 bbar) = 1`` of the
-    one-step reaching argument.
+    ``bbar`` (subsystem -> (bbar_i, c_{i,r})) adds the line ``c_r bbar (k1 + k2 bbar)
+    = 1`` of the one-step reaching argument (sign switching).
     """
     bbar = bbar or {}
     keys = {r.key for r in space.ranges}
@@ -138,11 +139,11 @@ def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
                                    marker=marker, color=_COLORS[o],
                                    label=f"{o}, (16) {'holds' if holds else 'fails'}")
             ax.set_title(f"subsystem {i}: " + label.replace(", ", "\n"), fontsize=6)
-            b = bbar.get(i)
-            if b:
-                k1s = np.linspace(0.0, 1.0 / b, 20)
-                ax.plot(k1s, (1.0 / b - k1s) / b, "k--", lw=0.7,
-                        label="bbar (k1 + k2 bbar) = 1")
+            b, c_r = bbar.get(i, (None, None))
+            if b and c_r and c_r > 0:
+                k1s = np.linspace(0.0, 1.0 / (c_r * b), 20)
+                ax.plot(k1s, (1.0 / (c_r * b) - k1s) / b, "k--", lw=0.7,
+                        label="c_r bbar (k1 + k2 bbar) = 1")
             ax.set_xlabel(f"k1[{i}]", fontsize=7)
             ax.set_ylabel(f"k2[{i}]", fontsize=7)
             ax.tick_params(labelsize=6)

@@ -225,7 +225,8 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     fig = plot_outcome_maps(run.candidates, space, design.m,
                             title=f"{design.name}: k1 x k2 outcome maps (nominal run); "
                                   f"o: (16) holds, x: (16) fails",
-                            bbar={i: s.bbar for i, s in enumerate(design.subsystems, 1)})
+                            bbar={i: (s.bbar, s.C[-1])
+                                  for i, s in enumerate(design.subsystems, 1)})
     from fsmc_sym._plotting import save_figure
 
     for fmt in ("png", "svg"):
