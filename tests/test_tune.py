@@ -401,8 +401,16 @@ _TUNED = [p for p in _EXAMPLES if p.name.startswith("tuned_")]
 _CEX = [p for p in _EXAMPLES if p.name.startswith("counterexample_theorem1")]
 
 
+def _files_or_skip(files, what):
+    if files:
+        return files
+    return [pytest.param(None, marks=pytest.mark.skip(
+        reason=f"no {what} committed (reports/claim_audit.sh found none)"))]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("path", _TUNED, ids=[p.stem for p in _TUNED])
+@pytest.mark.parametrize("path", _files_or_skip(_TUNED, "examples/tuned_*.toml"),
+                         ids=lambda p: getattr(p, "stem", "none"))
 def test_committed_tuned_design_converges_with_16_met(path):
     from verification import verify
 
@@ -412,7 +420,8 @@ def test_committed_tuned_design_converges_with_16_met(path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", _CEX, ids=[p.stem for p in _CEX])
+@pytest.mark.parametrize("path", _files_or_skip(_CEX, "examples/counterexample_theorem1*.toml"),
+                         ids=lambda p: getattr(p, "stem", "none"))
 def test_committed_counterexample_meets_the_hypotheses_and_diverges(path):
     from tuning import THEOREM1_HYPOTHESES
     from verification import verify
