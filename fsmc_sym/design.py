@@ -26,6 +26,7 @@ import numpy as np
 
 from ._io import sha256_text, to_json
 from .errors import DesignError, PlantError
+from .exact import ExactNumbers, exact_numbers, exact_value
 from .fuzzy import MEMBERSHIPS
 from .plant import Plant, make_plant
 from .reference import SIGNAL_KINDS, ReferenceSignal
@@ -220,6 +221,11 @@ class VerificationSettings:
         |e| and |S| must end below this for the closed-loop verdict.
     lemma2_eps : float
         Required smallest eigenvalue of D_i (Lemma 2).
+    interval_max_boxes : int
+        Budget of the interval proof of Assumptions 1-2: boxes per bound
+        (0 disables the proof; the sampled verdict then stands).
+    interval_max_seconds : float
+        Budget of the interval proof: seconds per bound.
     """
 
     omega_lower: tuple[float, ...] | None = None
@@ -231,6 +237,8 @@ class VerificationSettings:
     seed: int = 0
     convergence_tol: float = 1e-2
     lemma2_eps: float = 1e-6
+    interval_max_boxes: int = 20000
+    interval_max_seconds: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -275,6 +283,9 @@ class Design:
         Code-generation settings.
     source : str or None
         File the design was loaded from.
+    exact : ExactNumbers or None
+        The exact decimals of the design file's numbers (see
+        :mod:`fsmc_sym.exact`); not part of the hash, never used by simulation or C.
     """
 
     name: str
@@ -286,6 +297,11 @@ class Design:
     verification: VerificationSettings = field(default_factory=VerificationSettings)
     codegen: CodegenSettings = field(default_factory=CodegenSettings)
     source: str | None = None
+    exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
+
+    def exact_value(self, path: str, value: Any = None):
+        """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (:mod:`fsmc_sym.exact`)."""
+        return exact_value(self, path, value)
 
     @property
     def m(self) -> int:
@@ -581,7 +597,8 @@ def _optional_vec(path: str, raw: Mapping[str, Any], key: str, length: int):
 
 def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
     keys = ("omega_lower", "omega_upper", "u_lower", "u_upper", "omega_margin", "samples",
-            "seed", "convergence_tol", "lemma2_eps")
+            "seed", "convergence_tol", "lemma2_eps", "interval_max_boxes",
+            "interval_max_seconds")
     tbl = _table("verification", raw, keys)
     lo = _optional_vec("verification", tbl, "omega_lower", n)
     hi = _optional_vec("verification", tbl, "omega_upper", n)
@@ -606,6 +623,11 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
                              lo=0.0, lo_open=True),
         lemma2_eps=_num("verification.lemma2_eps", tbl.get("lemma2_eps", 1e-6),
                         lo=0.0, lo_open=True),
+        interval_max_boxes=_int("verification.interval_max_boxes",
+                                tbl.get("interval_max_boxes", 20000), 0),
+        interval_max_seconds=_num("verification.interval_max_seconds",
+                                  tbl.get("interval_max_seconds", 10.0), lo=0.0, lo_open=True,
+                                  hi=3600.0),
     )
 
 
@@ -691,4 +713,5 @@ def load_design(path: str | Path) -> Design:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
-    return design_from_dict(raw, name=path.stem, source=str(path))
+    design = design_from_dict(raw, name=path.stem, source=str(path))
+    return replace(design, exact=exact_numbers(text))

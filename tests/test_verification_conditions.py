@@ -446,12 +446,13 @@ def test_gains_boundary_exact_for_diagonal_G(G):
 
 
 def test_gains_boundary_paper_values():
-    bound = Fraction(0.3) / (2 * Fraction(0.1)) + Fraction(0.1) / 2  # exact binary inputs
-    k2 = float(bound)
+    # decimals: 0.3 / 0.2 + 0.1 / 2 = 1.55 exactly; (16) is strict, so k2 = 1.55 FAILS
+    k2 = 1.55
     assert check_gains(0.3, 0.1, 1.0, 0.8, k2 + 1e-9).verdict is Verdict.PASS
     assert check_gains(0.3, 0.1, 1.0, 0.8, k2 - 1e-9).verdict is Verdict.FAIL
-    exact_at = check_gains(0.3, 0.1, 1.0, 0.8, k2).verdict
-    assert exact_at is (Verdict.PASS if Fraction(k2) > bound else Verdict.FAIL)
+    at = check_gains(0.3, 0.1, 1.0, 0.8, k2)
+    assert at.verdict is Verdict.FAIL and at.kind == "proof"
+    assert check_gains(0.3, 0.1, 1.0, 0.8, Fraction(155, 100) + Fraction(1, 10**30)).passed
 
 
 def test_gains_full_G_exact_fallback():
@@ -463,8 +464,12 @@ def test_gains_full_G_exact_fallback():
     assert check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-13).verdict is Verdict.PASS
     assert check_gains(0.25, 0.5, G, 1.0, 0.5 - 1e-13).verdict is Verdict.FAIL
     far = check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-9)
-    assert far.verdict is Verdict.PASS and far.kind == "numerical"
-    assert far.evidence["method"] == "numpy.linalg.eigvalsh"
+    assert far.verdict is Verdict.PASS and far.kind == "proof"
+    assert far.evidence["method"].startswith("exact rational")
+    # above exact_max_dim a far-from-boundary comparison is numerical
+    num = check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-9, exact_max_dim=1)
+    assert num.verdict is Verdict.PASS and num.kind == "numerical"
+    assert num.evidence["method"] == "numpy.linalg.eigvalsh"
     # without the exact fallback the near-boundary comparison is UNDECIDED
     und = check_gains(0.25, 0.5, G, 1.0, 0.5, exact_max_dim=1)
     assert und.verdict is Verdict.UNDECIDED and "exact_max_dim" in und.message
@@ -474,7 +479,7 @@ def test_gains_ill_conditioned_G_undecided():
     Q, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
     G = Q @ np.diag([1.0, 1.0, 1e-14]) @ Q.T
     G = 0.5 * (G + G.T)
-    res = check_gains(0.25, 0.5, G, 1.0, 1e20)
+    res = check_gains(0.25, 0.5, G, 1.0, 1e20, exact_max_dim=1)
     assert res.verdict is Verdict.UNDECIDED and "cond" in res.message
     assert res.evidence["cond_G"] > 1e12
     # a diagonal G is exact whatever its conditioning: 1/4 + 1/(4e-14) > 1e12 -> FAIL
@@ -606,5 +611,8 @@ def test_gains_singular_full_G():
     assert res.verdict is Verdict.FAIL and res.kind == "proof"
     assert res.evidence["exact"]["G_min_pivot"] == 0.0
     # too large for the exact re-check: UNDECIDED, not a guess
-    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3)
+    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3, exact_max_dim=32)
     assert res.verdict is Verdict.UNDECIDED and "lambda_min(G)" in res.message
+    # within exact_max_dim (default 128) it is decided exactly
+    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3)
+    assert res.verdict is Verdict.FAIL and res.kind == "proof"

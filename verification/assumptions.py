@@ -1,4 +1,4 @@
-"""Assumptions 1 and 2 of the paper on a compact box (sampled, not a proof).
+"""Assumptions 1 and 2 of the paper on a compact box: proved by intervals, falsified by sampling.
 
 equations.md section 8::
 
@@ -7,10 +7,21 @@ equations.md section 8::
 
 The derivative df_i/du_i is taken from the CasADi graph of the plant
 (``casadi.jacobian`` of f_i w.r.t. u_i), so it is the model's exact
-derivative. Its extrema over the box ``Omega x U`` are *searched*, not
-bounded: a grid containing the box corners, random points, then a local
-optimizer (IPOPT) started from the best points. A PASS therefore means "no
-violation found" -- the checks are labelled ``kind="sampled"``.
+derivative. Two steps per subsystem:
+
+1. a fast *falsifier*: its extrema over the box ``Omega x U`` are searched on
+   a grid containing the box corners, random points, then with a local
+   optimizer (IPOPT) started from the best points;
+2. a *proof* (:mod:`verification.intervals`): rigorous interval evaluation of
+   the derivative's SX graph with branch-and-bound over the box, deciding on
+   exact rationals (bbar_i the design file's decimal, graph constants
+   ``Fraction(repr(c))``). PASS (kind ``"proof"``) when every box is enclosed
+   in (0, bbar_i]; FAIL (kind ``"proof"``) with a witness point whose exact
+   enclosure violates the bound; UNDECIDED with the unresolved boxes when the
+   budget (``verification.interval_max_boxes`` / ``interval_max_seconds``)
+   runs out. With ``interval_max_boxes = 0``, or a graph the interval
+   evaluator cannot read (an MX-only plant, an unsupported operation), the
+   sampled verdict stands and says so (kind ``"sampled"``).
 
 Only the variables the derivative actually depends on (structurally) are
 sampled, so e.g. ``df_1/du_1 = 1.1 + 0.3 cos(2 y_{2,k})`` of the paper's
@@ -32,11 +43,15 @@ so a coordinate that never moved still gets a box of positive width.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from fsmc_sym.exact import to_exact
+
+from .intervals import BoundProof, EnclosureError, Interval, prove_bounds
 from .result import CheckResult, Verdict
 from .structure import _input_labels, _state_labels, _symbolic_f
 
@@ -236,8 +251,133 @@ class _Search:
         return out
 
 
+def _sampled_pair(sub: int, bbar: float, found: dict[str, Any], ev: dict[str, Any],
+                  center: np.ndarray, deps: list[int], n: int) -> tuple[CheckResult, CheckResult]:
+    """The sampled verdicts of Assumptions 1 and 2 (the falsifier)."""
+    title1 = f"Assumption 1: df_{sub}/du_{sub} > 0"
+    title2 = f"Assumption 2: 0 < df_{sub}/du_{sub} <= bbar_{sub}"
+    if not found["values_finite"]:
+        wit = _point(center, deps, found["bad_point"], n) | {"value": found["bad_value"]}
+        ev["witness"] = wit
+        msg = (f"sampled: df_{sub}/du_{sub} is not finite ({found['bad_value']}) at "
+               f"x = {wit['x']}, u = {wit['u']}: cannot decide")
+        return (CheckResult("assumption_1", title1, Verdict.UNDECIDED, sub, None, 0.0,
+                            "sampled", msg, dict(ev)),
+                CheckResult("assumption_2", title2, Verdict.UNDECIDED, sub, None, None,
+                            "sampled", msg, dict(ev) | {"bbar": bbar}))
+    vmin, vmax = found["min"], found["max"]
+    pmin = _point(center, deps, found["argmin"], n) | {"value": vmin}
+    pmax = _point(center, deps, found["argmax"], n) | {"value": vmax}
+    ev.update(sampled_min=found.get("sampled_min", vmin),
+              sampled_max=found.get("sampled_max", vmax),
+              min=vmin, max=vmax, argmin=pmin, argmax=pmax)
+    how = "sampled (exact here: the derivative is constant)" if found["exact"] else "sampled"
+    if vmin > 0.0:
+        r1 = CheckResult("assumption_1", title1, Verdict.PASS, sub, vmin, 0.0, "sampled",
+                         f"{how}: min df_{sub}/du_{sub} = {vmin:.6g} > 0 on the box", dict(ev))
+    else:
+        r1 = CheckResult("assumption_1", title1, Verdict.FAIL, sub, vmin, 0.0, "sampled",
+                         f"{how}: df_{sub}/du_{sub} = {vmin:.6g} <= 0 at x = {pmin['x']}, "
+                         f"u = {pmin['u']}", dict(ev) | {"witness": pmin})
+    tol = 8.0 * np.finfo(float).eps * max(1.0, abs(bbar))
+    upper = bbar - vmax
+    margin = min(vmin, upper)
+    ev2 = dict(ev) | {"bbar": bbar, "upper_margin": upper, "lower_margin": vmin}
+    if vmin <= 0.0:
+        r2 = CheckResult("assumption_2", title2, Verdict.FAIL, sub, margin, tol, "sampled",
+                         f"{how}: df_{sub}/du_{sub} = {vmin:.6g} <= 0 at x = {pmin['x']}, "
+                         f"u = {pmin['u']}", ev2 | {"witness": pmin})
+    elif upper < -tol:
+        r2 = CheckResult("assumption_2", title2, Verdict.FAIL, sub, margin, tol, "sampled",
+                         f"{how}: df_{sub}/du_{sub} = {vmax:.6g} > bbar_{sub} = {bbar:g} at "
+                         f"x = {pmax['x']}, u = {pmax['u']}", ev2 | {"witness": pmax})
+    else:
+        edge = (f" (at the boundary: bbar_{sub} - max = {upper:.3g}, within the rounding "
+                f"tolerance {tol:.2g}; not a proof)") if upper <= tol else ""
+        r2 = CheckResult("assumption_2", title2, Verdict.PASS, sub, margin, tol, "sampled",
+                         f"{how}: {vmin:.6g} <= df_{sub}/du_{sub} <= {vmax:.6g} <= "
+                         f"bbar_{sub} = {bbar:g} on the box{edge}", ev2)
+    return r1, r2
+
+
+def _exact_box(design, box: dict[str, Any]) -> list[Interval]:
+    """The box Omega x U as exact intervals (design decimals, or the trajectory floats)."""
+    out = []
+    for side_lo, side_hi, key in (("x_lower", "x_upper", "omega"), ("u_lower", "u_upper", "u")):
+        src = box["x_source" if key == "omega" else "u_source"]
+        for j, (a, b) in enumerate(zip(box[side_lo], box[side_hi], strict=True)):
+            if src == "design":
+                lo = design.exact_value(f"verification.{key}_lower[{j}]", a)
+                hi = design.exact_value(f"verification.{key}_upper[{j}]", b)
+            else:
+                lo, hi = to_exact(a), to_exact(b)
+            out.append(Interval(lo, hi))
+    return out
+
+
+def _box_text(box: dict[str, Any], labels: list[str], deps: list[int]) -> str:
+    lo = box["x_lower"] + box["u_lower"]
+    hi = box["x_upper"] + box["u_upper"]
+    idx = deps if deps else []
+    parts = [f"{labels[j]} in [{lo[j]:.6g}, {hi[j]:.6g}]" for j in idx]
+    where = "; ".join(parts) if parts else "the derivative is constant"
+    return (f"box Omega x U ({box['x_source']} x, {box['u_source']} u): {where}"
+            + ("" if not idx or len(idx) == len(lo) else " (other coordinates do not enter)"))
+
+
+def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResult,
+                    bbar_q, box_txt: str, ev: dict[str, Any]) -> CheckResult:
+    """Turn one branch-and-bound outcome into the verdict of Assumption ``which``."""
+    name = f"assumption_{which}"
+    cond = (f"df_{sub}/du_{sub} > 0" if which == 1
+            else f"0 < df_{sub}/du_{sub} <= bbar_{sub} = {float(bbar_q):g}")
+    pe = {"status": proof.status, "boxes": proof.boxes, "seconds": round(proof.seconds, 3),
+          "reason": proof.reason, "unresolved": proof.unresolved,
+          "n_unresolved": proof.n_unresolved,
+          "method": "interval branch-and-bound (exact rationals + arb enclosures)"}
+    if proof.enclosure is not None:
+        pe["enclosure"] = [float(proof.enclosure[0]), float(proof.enclosure[1])]
+        pe["enclosure_exact"] = [str(proof.enclosure[0]), str(proof.enclosure[1])]
+    evid = dict(sampled.evidence) | {"interval_proof": pe, "box_text": box_txt}
+    if proof.status == "proved":
+        lo, hi = proof.enclosure
+        margin = float(lo) if which == 1 else float(min(lo, bbar_q - hi))
+        rel = ("lower end > 0" if which == 1 else
+               ("upper end = bbar exactly: the bound is attained and <= holds" if hi == bbar_q
+                else "inside (0, bbar]"))
+        msg = (f"proved: {cond} on the whole box, df_{sub}/du_{sub} enclosed in "
+               f"[{float(lo):.6g}, {float(hi):.6g}] ({rel}; {proof.boxes} boxes, "
+               f"{proof.seconds:.2f} s); {box_txt}")
+        return CheckResult(name, sampled.title, Verdict.PASS, sub, margin, 0.0, "proof", msg,
+                           evid)
+    if proof.status == "violated":
+        w = proof.witness
+        evid["witness"] = w
+        val = w["enclosure"][0]
+        margin = val if w["violates"] == "lower" else float(bbar_q) - val
+        msg = (f"disproved: df_{sub}/du_{sub} = {val:.17g} (exact enclosure "
+               f"[{w['enclosure'][0]:.17g}, {w['enclosure'][1]:.17g}]) violates {cond} at "
+               f"{w['point']}; {box_txt}")
+        return CheckResult(name, sampled.title, Verdict.FAIL, sub, margin, 0.0, "proof", msg,
+                           evid)
+    msg = (f"undecided by the interval proof: {proof.reason}; sampling says "
+           f"{sampled.verdict.value} ({sampled.message}); {box_txt}")
+    return CheckResult(name, sampled.title, Verdict.UNDECIDED, sub, sampled.margin,
+                       sampled.tolerance, "proof", msg, evid)
+
+
+def _candidates(found: dict[str, Any], center: np.ndarray, deps: list[int]) -> list[list]:
+    out = []
+    for key in ("argmax", "argmin"):
+        if key in found and found.get("values_finite"):
+            p = center.copy()
+            p[deps] = found[key]
+            out.append([to_exact(float(v)) for v in p])
+    return out
+
+
 def check_assumptions(design, sim_result=None) -> list[CheckResult]:
-    """Assumptions 1 and 2 for every subsystem, sampled on the box Omega x U.
+    """Assumptions 1 and 2 for every subsystem on the box Omega x U (proof, falsifier).
 
     Parameters
     ----------
@@ -249,10 +389,10 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     -------
     list of CheckResult
         Per subsystem i (in order): ``"assumption_1"`` (df_i/du_i > 0 on the
-        box; margin = the minimum found) and ``"assumption_2"`` (0 <
-        df_i/du_i <= bbar_i; margin = min(minimum, bbar_i - maximum)), both
-        ``kind="sampled"``. FAIL carries the witness point (x, u, value);
-        a non-finite derivative at some point gives UNDECIDED with the point.
+        box) and ``"assumption_2"`` (0 < df_i/du_i <= bbar_i), of kind
+        ``"proof"`` when the interval branch-and-bound decided (see the module
+        docstring), else the sampled verdict (kind ``"sampled"``). The message
+        prints the box. FAIL carries the witness point.
 
     Notes
     -----
@@ -260,22 +400,17 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     grid with endpoints containing all 2^D corners (at most 5000 points; for
     2^D > 5000 a random subset of 5000 corners), ``verification.samples``
     uniform random points (seed ``verification.seed``), then IPOPT
-    (``max_iter`` 60) from the 3 best sampled points and the box center, for
-    the minimum and for the maximum. IPOPT's points are clipped to the box
-    and re-evaluated.
+    (``max_iter`` 60) from the 3 best sampled points and the box center. The
+    sampled upper bound is compared with a rounding tolerance of
+    ``8 eps max(1, bbar_i)``; only the proof decides at the boundary (the
+    paper's ``1.1 + 0.3 cos(2 y)`` reaches bbar_1 = 1.4 exactly: PASS with
+    bbar_1 = 1.4, FAIL with 1.399999999999999).
 
-    Tolerances: Assumption 1 is strict (min > 0, tolerance 0). Assumption 2's
-    upper bound is decided with a rounding tolerance of
-    ``8 * eps_machine * max(1, bbar_i)``: the paper's ``1.1 + 0.3 cos(2 y)``
-    reaches 1.4 = bbar_1 exactly in exact arithmetic, but ``1.1 + 0.3``
-    evaluates to one ulp above ``1.4``. Such a case is PASS "at the
-    boundary" with the computed (possibly -1e-16) margin reported as is.
-
-    Evidence keys: ``box`` (see :func:`omega_box`), ``derivative``,
-    ``depends_on`` (variable names), ``grid``, ``random_points``,
-    ``sampled_min`` / ``sampled_max``, ``min`` / ``max`` with ``argmin`` /
-    ``argmax`` points, ``refinement`` (IPOPT runs), ``witness`` on FAIL or
-    UNDECIDED, ``bbar`` (Assumption 2), ``note``.
+    Evidence keys: ``box``, ``box_text``, ``derivative``, ``depends_on``,
+    ``grid``, ``random_points``, ``sampled_min`` / ``sampled_max``, ``min`` /
+    ``max`` with ``argmin`` / ``argmax``, ``refinement``, ``interval_proof``
+    (status, boxes, seconds, enclosure, unresolved boxes, reason), ``witness``
+    on FAIL, ``bbar`` (Assumption 2), ``note``.
     """
     box = omega_box(design, sim_result)
     plant = design.plant
@@ -287,72 +422,53 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     x, u, fx, _ = _symbolic_f(plant)
     ver = design.verification
     rng = np.random.default_rng(ver.seed)
-    note = ("sampled on the box (grid with corners, random points, IPOPT refinement): "
-            "no violation found is not a proof")
+    note = ("falsifier: grid with corners, random points, IPOPT refinement; "
+            "proof: interval branch-and-bound on exact rationals")
+    max_boxes = getattr(ver, "interval_max_boxes", 20000)
+    max_seconds = getattr(ver, "interval_max_seconds", 10.0)
+    exact_box = _exact_box(design, box)
     results: list[CheckResult] = []
     for i, s in enumerate(design.subsystems):
         sub = i + 1
         expr = ca.jacobian(fx[i], u[i])
-        # structural dependencies of df_i/du_i (Jacobian sparsity: works for SX and MX)
         spx, spu = ca.jacobian(expr, x).sparsity(), ca.jacobian(expr, u).sparsity()
         deps = ([j for j in range(n) if spx.has_nz(0, j)]
                 + [n + j for j in range(m) if spu.has_nz(0, j)])
         dfun = ca.Function(f"df{i + 1}du{i + 1}", [x, u], [expr])
-        search = _Search(dfun, n, deps, lo, hi, ver.samples, rng)
-        found = search.run()
+        found = _Search(dfun, n, deps, lo, hi, ver.samples, rng).run()
         ev: dict[str, Any] = {
             "box": box, "derivative": f"df_{sub}/du_{sub}",
             "depends_on": [labels[j] for j in deps], "exact": found["exact"],
             "grid": found.get("grid"), "random_points": found.get("random_points", 0),
             "refinement": found.get("refinement", []), "note": note,
         }
-        title1 = f"Assumption 1: df_{sub}/du_{sub} > 0 (sampled)"
-        title2 = f"Assumption 2: 0 < df_{sub}/du_{sub} <= bbar_{sub} (sampled)"
-        if not found["values_finite"]:
-            wit = _point(center, deps, found["bad_point"], n) | {"value": found["bad_value"]}
-            ev["witness"] = wit
-            msg = (f"sampled: df_{sub}/du_{sub} is not finite ({found['bad_value']}) at "
-                   f"x = {wit['x']}, u = {wit['u']}: cannot decide")
-            results.append(CheckResult("assumption_1", title1, Verdict.UNDECIDED, sub, None, 0.0,
-                                       "sampled", msg, dict(ev)))
-            results.append(CheckResult("assumption_2", title2, Verdict.UNDECIDED, sub, None, None,
-                                       "sampled", msg, dict(ev) | {"bbar": s.bbar}))
+        r1, r2 = _sampled_pair(sub, s.bbar, found, ev, center, deps, n)
+        bbar_q = design.exact_value(f"subsystems[{sub}].bbar", s.bbar)
+        box_txt = _box_text(box, labels, deps)
+        if max_boxes <= 0:
+            results += [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
+                        _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
             continue
-        vmin, vmax = found["min"], found["max"]
-        pmin = _point(center, deps, found["argmin"], n) | {"value": vmin}
-        pmax = _point(center, deps, found["argmax"], n) | {"value": vmax}
-        ev.update(sampled_min=found.get("sampled_min", vmin),
-                  sampled_max=found.get("sampled_max", vmax),
-                  min=vmin, max=vmax, argmin=pmin, argmax=pmax)
-        how = "sampled (exact here: the derivative is constant)" if found["exact"] else "sampled"
-        # Assumption 1
-        if vmin > 0.0:
-            r1 = CheckResult("assumption_1", title1, Verdict.PASS, sub, vmin, 0.0, "sampled",
-                             f"{how}: min df_{sub}/du_{sub} = {vmin:.6g} > 0 on the box",
-                             dict(ev))
-        else:
-            r1 = CheckResult("assumption_1", title1, Verdict.FAIL, sub, vmin, 0.0, "sampled",
-                             f"{how}: df_{sub}/du_{sub} = {vmin:.6g} <= 0 at x = {pmin['x']}, "
-                             f"u = {pmin['u']}", dict(ev) | {"witness": pmin})
-        results.append(r1)
-        # Assumption 2
-        tol = 8.0 * np.finfo(float).eps * max(1.0, abs(s.bbar))
-        upper = s.bbar - vmax
-        margin = min(vmin, upper)
-        ev2 = dict(ev) | {"bbar": s.bbar, "upper_margin": upper, "lower_margin": vmin}
-        if vmin <= 0.0:
-            r2 = CheckResult("assumption_2", title2, Verdict.FAIL, sub, margin, tol, "sampled",
-                             f"{how}: df_{sub}/du_{sub} = {vmin:.6g} <= 0 at x = {pmin['x']}, "
-                             f"u = {pmin['u']}", ev2 | {"witness": pmin})
-        elif upper < -tol:
-            r2 = CheckResult("assumption_2", title2, Verdict.FAIL, sub, margin, tol, "sampled",
-                             f"{how}: df_{sub}/du_{sub} = {vmax:.6g} > bbar_{sub} = {s.bbar:g} at "
-                             f"x = {pmax['x']}, u = {pmax['u']}", ev2 | {"witness": pmax})
-        else:
-            edge = (f" (at the boundary: bbar_{sub} - max = {upper:.3g}, within the rounding "
-                    f"tolerance {tol:.2g})") if upper <= tol else ""
-            r2 = CheckResult("assumption_2", title2, Verdict.PASS, sub, margin, tol, "sampled",
-                             f"{how}: {vmin:.6g} <= df_{sub}/du_{sub} <= {vmax:.6g} <= "
-                             f"bbar_{sub} = {s.bbar:g} on the box{edge}", ev2)
-        results.append(r2)
+        cands = _candidates(found, center, deps)
+        try:
+            p1 = prove_bounds(dfun, exact_box, lower=Fraction(0), active=deps, labels=labels,
+                              max_boxes=max_boxes, max_seconds=max_seconds, candidates=cands)
+            p2 = prove_bounds(dfun, exact_box, lower=Fraction(0), upper=bbar_q, active=deps,
+                              labels=labels, max_boxes=max_boxes, max_seconds=max_seconds,
+                              candidates=cands)
+        except (ValueError, EnclosureError, RuntimeError) as exc:
+            why = f"interval proof unavailable ({type(exc).__name__}: {exc})"
+            results += [_note(r1, why), _note(r2, why)]
+            continue
+        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, ev))
+        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, ev))
     return results
+
+
+def _note(res: CheckResult, why: str) -> CheckResult:
+    """A sampled verdict with the reason why no proof was made."""
+    from dataclasses import replace
+
+    return replace(res, message=f"{res.message}; {why}",
+                   evidence=res.evidence | {"interval_proof": {"status": "not run",
+                                                               "reason": why}})

@@ -12,14 +12,16 @@ Conditions (16) (``design/equations.md`` section 6), for one subsystem with
 third condition of (16), ``eps_h > |eps|``, involves the unknown minimum
 approximation error of Lemma 1 and is not checked here.
 
-For a diagonal ``G`` (a scalar, a 1-D array of the diagonal, or a 2-D array
-with zero off-diagonal entries) every comparison is done exactly in rational
-arithmetic on the exact binary values of the inputs (kind ``"proof"``). For a
-full ``G`` the smallest eigenvalue comes from ``numpy.linalg.eigvalsh``; a
-comparison within the rounding error bound is re-decided exactly (Gaussian
-elimination of ``G - mu I`` in rationals) for ``M <= exact_max_dim``, and is
-UNDECIDED above that size. ``cond(G) > cond_limit`` is UNDECIDED for a full
-``G``.
+Every comparison is done exactly in rational arithmetic on the exact
+decimals of the inputs (equations.md section 10: a float ``x`` means
+``Fraction(repr(x))``, a :class:`~fractions.Fraction` itself), kind
+``"proof"``: directly for a diagonal ``G`` (a scalar, a 1-D array of the
+diagonal, or a 2-D array with zero off-diagonal entries); for a full ``G`` with
+``M <= exact_max_dim`` by exact Gaussian elimination of ``G`` and ``G - mu I``
+(``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` is ``lambda_min(G) > mu``). A
+larger full ``G`` is decided numerically (``numpy.linalg.eigvalsh`` with an
+error bound, kind ``"numerical"``): within the bound or with ``cond(G) >
+cond_limit`` it is UNDECIDED.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from fsmc_sym.exact import to_exact
 from verification.lmi import _exact_pivots, _solver_version
 from verification.result import CheckResult, Verdict
 
@@ -103,21 +106,38 @@ def _consistent(value: float | None, holds: bool | None) -> float | None:
     return value if (value > 0) == holds else 0.0
 
 
-def _frac_bound(alpha: float, beta: float, lmin: Fraction) -> Fraction:
+def _frac_bound(alpha: Any, beta: Any, lmin: Fraction) -> Fraction:
     """Exact ``alpha / (2 beta) + beta / (2 lmin)``."""
-    a, b = Fraction(alpha), Fraction(beta)
+    a, b = to_exact(alpha), to_exact(beta)
     return a / (2 * b) + b / (2 * lmin)
 
 
-def _sym_fractions(G: np.ndarray) -> list[list[Fraction]]:
-    """Exact ``(G + G') / 2`` of a float matrix, as Fractions."""
-    n = G.shape[0]
-    vals = G.tolist()
-    return [[(Fraction(vals[i][j]) + Fraction(vals[j][i])) / 2 for j in range(n)] for i in range(n)]
+def _exact_array(G: Any) -> np.ndarray:
+    """``G`` as an object array of exact Fractions (floats by their repr)."""
+    arr = np.asarray(G, dtype=object)
+    flat = [to_exact(v) for v in arr.reshape(-1).tolist()]
+    out = np.empty(len(flat), dtype=object)
+    out[:] = flat
+    return out.reshape(arr.shape)
+
+
+def _exact_diag(G: Any, form: str) -> list[Fraction]:
+    """Exact diagonal entries of a scalar/diagonal ``G``."""
+    q = _exact_array(G)
+    if q.ndim == 2:
+        return list(np.diag(q))
+    return list(q.reshape(-1))
+
+
+def _sym_fractions(G: Any) -> list[list[Fraction]]:
+    """Exact ``(G + G') / 2`` of a matrix, as Fractions."""
+    q = _exact_array(G)
+    n = q.shape[0]
+    return [[(q[i, j] + q[j, i]) / 2 for j in range(n)] for i in range(n)]
 
 
 def _exact_full_decision(
-    G: np.ndarray, alpha: float, beta: float, k2: float
+    G: Any, alpha: Any, beta: Any, k2: Any
 ) -> tuple[bool, bool | None, dict[str, Any]]:
     """Decide ``G > 0`` and the ``k_2`` bound exactly for a full symmetric ``G``.
 
@@ -127,8 +147,8 @@ def _exact_full_decision(
 
     Returns ``(g_pd, k2_holds, info)``; ``k2_holds`` is None when ``G`` is not PD.
     """
-    n = G.shape[0]
     F = _sym_fractions(G)
+    n = len(F)
     g_pd, piv = _exact_pivots(F)
     info: dict[str, Any] = {
         "method": "exact rational Gaussian elimination of (G + G')/2 and G - mu I",
@@ -136,12 +156,12 @@ def _exact_full_decision(
     }
     if not g_pd:
         return False, None, info
-    K = Fraction(k2) - Fraction(alpha) / (2 * Fraction(beta))
+    K = to_exact(k2) - to_exact(alpha) / (2 * to_exact(beta))
     if K <= 0:
         info["mu"] = None
         info["reason"] = "k2 <= alpha/(2 beta): the bound cannot hold"
         return True, False, info
-    mu = Fraction(beta) / (2 * K)
+    mu = to_exact(beta) / (2 * K)
     Fm = [[F[i][j] - (mu if i == j else 0) for j in range(n)] for i in range(n)]
     holds, piv2 = _exact_pivots(Fm)
     info["mu"] = float(mu)
@@ -157,7 +177,7 @@ def check_gains(
     k2: float,
     subsystem: int | None = None,
     cond_limit: float = 1e12,
-    exact_max_dim: int = 32,
+    exact_max_dim: int = 128,
 ) -> CheckResult:
     """Check the gain conditions (16) for one subsystem.
 
@@ -179,8 +199,8 @@ def check_gains(
         For a full ``G``: above this condition number the verdict is
         UNDECIDED (``||G^{-1}||`` cannot be trusted). Default ``1e12``.
     exact_max_dim : int, optional
-        Largest full ``G`` re-decided exactly when the floating-point
-        comparison is within its error bound. Default 32.
+        Largest full ``G`` decided exactly (rational elimination); above, the
+        decision is numerical. Default 128.
 
     Returns
     -------
@@ -215,19 +235,20 @@ def check_gains(
     if cl <= 1.0:
         raise ValueError(f"cond_limit must be > 1, got {cond_limit!r}")
     form, data = _parse_G(G)
+    aq, bq, k1q, k2q = (to_exact(v) for v in (alpha, beta, k1, k2))
 
     subs: list[dict[str, Any]] = []
-    subs.append({"name": "alpha > 0", "holds": a > 0, "margin": a, "value": a, "bound": 0.0})
+    subs.append({"name": "alpha > 0", "holds": aq > 0, "margin": a, "value": a, "bound": 0.0})
     subs.append(
         {
             "name": "0 < beta < 1",
-            "holds": 0 < b < 1,
+            "holds": 0 < bq < 1,
             "margin": min(b, 1.0 - b),
             "value": b,
             "bound": [0.0, 1.0],
         }
     )
-    subs.append({"name": "k1 > 0", "holds": g1 > 0, "margin": g1, "value": g1, "bound": 0.0})
+    subs.append({"name": "k1 > 0", "holds": k1q > 0, "margin": g1, "value": g1, "bound": 0.0})
 
     evidence: dict[str, Any] = {
         "alpha": a,
@@ -248,7 +269,7 @@ def check_gains(
         "cond_limit": cl,
         "not_checked": "eps_h > |eps| (eps of Lemma 1 is unknown)",
     }
-    beta_ok = 0 < b < 1
+    beta_ok = 0 < bq < 1
     exact_all = True
     undecided_reason: str | None = None
     g_sym = True
@@ -258,10 +279,11 @@ def check_gains(
     tol_used = 0.0
 
     if form in ("scalar", "diagonal"):
-        evidence["method"] = "exact rational arithmetic (diagonal G)"
-        lmin_fr = Fraction(float(np.min(data)))
+        evidence["method"] = "exact rational arithmetic on the exact decimals (diagonal G)"
+        diag_q = _exact_diag(G, form)
+        lmin_fr = min(diag_q)
         lmin_f = float(lmin_fr)
-        lmax_f = float(np.max(data))
+        lmax_f = float(max(diag_q))
         g_pd = lmin_fr > 0
         evidence["lambda_min_G"] = lmin_f
         evidence["lambda_max_G"] = lmax_f
@@ -269,8 +291,8 @@ def check_gains(
             evidence["cond_G"] = lmax_f / lmin_f
             evidence["norm_G_inv"] = float(1 / lmin_fr)
             if beta_ok:
-                bound = _frac_bound(a, b, lmin_fr)
-                diff = Fraction(g2) - bound
+                bound = _frac_bound(aq, bq, lmin_fr)
+                diff = k2q - bound
                 k2_holds = diff > 0
                 evidence["k2_bound"] = float(bound)
                 evidence["k2_margin"] = float(diff)
@@ -293,8 +315,15 @@ def check_gains(
             evidence["eig_error_bound"] = eig_tol
             evidence["method"] = "numpy.linalg.eigvalsh"
             exact_all = False
-            need_exact = False
-            if lmin_f < -eig_tol:
+            need_exact = size <= exact_max_dim
+            if need_exact:
+                if lmin_f > 0:  # float figures for the evidence; the decision is exact
+                    evidence["cond_G"] = lmax_f / lmin_f
+                    evidence["norm_G_inv"] = 1.0 / lmin_f
+                    if beta_ok:
+                        evidence["k2_bound"] = a / (2 * b) + b / (2 * lmin_f)
+                        evidence["k2_margin"] = g2 - evidence["k2_bound"]
+            elif lmin_f < -eig_tol:
                 g_pd = False
             elif lmin_f <= eig_tol:
                 need_exact = True
@@ -321,7 +350,7 @@ def check_gains(
             if need_exact and (beta_ok or g_pd is None):
                 small = size <= exact_max_dim
                 if small and beta_ok:
-                    pd_x, k2_x, info = _exact_full_decision(data, a, b, g2)
+                    pd_x, k2_x, info = _exact_full_decision(G, aq, bq, k2q)
                     evidence["exact"] = info
                     evidence["method"] = info["method"]
                     exact_all = True
@@ -330,7 +359,7 @@ def check_gains(
                     # keep the float margin's sign consistent with the exact decision
                     evidence["k2_margin"] = _consistent(evidence["k2_margin"], k2_holds)
                 elif small:
-                    g_pd, _ = _exact_pivots(_sym_fractions(data))
+                    g_pd, _ = _exact_pivots(_sym_fractions(G))
                     evidence["exact"] = {
                         "method": "exact rational Gaussian elimination of (G + G')/2"
                     }

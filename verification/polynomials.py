@@ -11,10 +11,12 @@ Two conditions of the paper (numbers as in ``design/equations.md``):
   ``z^{r_i} + a_{i,r_i-1} z^{r_i-1} + ... + a_{i,0}`` is Schur stable.
 
 The verdict is decided by the Schur-Cohn recursion in exact rational arithmetic
-(:class:`fractions.Fraction` of the exact binary value of each float
-coefficient), so a root exactly on the unit circle is a FAIL and a root at
-modulus ``1 - 1e-9`` is a PASS, whatever the rounding of ``numpy.roots``.
-``numpy.roots`` only supplies the reported margin ``1 - max |root|``.
+on the exact decimals of the coefficients (equations.md section 10: a float
+coefficient means ``Fraction(repr(c))``, a design file's number the decimal
+written there, a :class:`fractions.Fraction` itself), so ``a = [-0.7, -0.3]``
+(roots 1 and -0.7) is a FAIL and a root at modulus ``1 - 1e-9`` is a PASS,
+whatever the rounding of ``numpy.roots``. ``numpy.roots`` only supplies the
+reported margin ``1 - max |root|``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from fsmc_sym.exact import to_exact
 from verification._inputs import real_vector
 from verification.result import CheckResult, Verdict
 
@@ -55,7 +58,7 @@ def _schur_stable_exact(coeffs: Sequence[float | int | Fraction]) -> bool:
     coeffs : sequence of float, int or Fraction
         Coefficients in *ascending* powers: ``p(z) = coeffs[0] + coeffs[1] z +
         ... + coeffs[n] z^n``. The leading coefficient ``coeffs[-1]`` must be
-        non-zero. Floats are converted to their exact binary value.
+        non-zero. Floats are read as ``Fraction(repr(c))`` (equations.md section 10).
 
     Returns
     -------
@@ -85,7 +88,7 @@ def _schur_stable_exact(coeffs: Sequence[float | int | Fraction]) -> bool:
     for j, c in enumerate(coeffs):
         if isinstance(c, float) and not math.isfinite(c):
             raise ValueError(f"coeffs[{j}] must be finite, got {c!r}")
-        poly.append(Fraction(c))
+        poly.append(to_exact(c))
     if poly[-1] == 0:
         raise ValueError(f"coeffs[-1] (leading coefficient) must be non-zero, got {coeffs[-1]!r}")
     while len(poly) > 1:
@@ -101,9 +104,18 @@ def _schur_stable_exact(coeffs: Sequence[float | int | Fraction]) -> bool:
     return True
 
 
-def _scaled_coeffs(coeffs: Sequence[float], rho: Fraction) -> list[Fraction]:
+def _scaled_coeffs(coeffs: Sequence[Any], rho: Fraction) -> list[Fraction]:
     """Exact ascending coefficients of ``p(rho z)``."""
-    return [Fraction(c) * rho**j for j, c in enumerate(coeffs)]
+    return [to_exact(c) * rho**j for j, c in enumerate(coeffs)]
+
+
+def exact_coefficients(values: Any, name: str) -> list[Fraction]:
+    """Exact rationals of a coefficient vector (Fractions kept, floats by their repr)."""
+    seq = np.asarray(values, dtype=object).reshape(-1).tolist()
+    try:
+        return [to_exact(v) for v in seq]
+    except ValueError as exc:
+        raise ValueError(f"{name} must be finite real numbers, got {values!r}") from exc
 
 
 def _roots_evidence(ascending: np.ndarray) -> tuple[list[list[float]], float | None]:
@@ -116,7 +128,8 @@ def _roots_evidence(ascending: np.ndarray) -> tuple[list[list[float]], float | N
     return pairs, max_mod
 
 
-def _stability_decision(ascending: np.ndarray, tol: float) -> tuple[bool, float, dict[str, Any]]:
+def _stability_decision(ascending: np.ndarray, tol: float, exact: Sequence[Fraction]
+                        ) -> tuple[bool, float, dict[str, Any]]:
     """Exact Schur decision (radius ``1 - tol``) plus the numpy margin.
 
     Returns ``(stable, margin, evidence)`` where ``margin`` is
@@ -125,7 +138,7 @@ def _stability_decision(ascending: np.ndarray, tol: float) -> tuple[bool, float,
     unresolved; the raw value stays in the evidence).
     """
     rho = Fraction(1) - Fraction(tol)
-    stable = _schur_stable_exact(_scaled_coeffs(ascending.tolist(), rho))
+    stable = _schur_stable_exact(_scaled_coeffs(list(exact), rho))
     pairs, max_mod = _roots_evidence(ascending)
     raw_margin = (1.0 - tol) - (0.0 if max_mod is None else max_mod)
     agrees = (raw_margin > 0) == stable
@@ -139,8 +152,10 @@ def _stability_decision(ascending: np.ndarray, tol: float) -> tuple[bool, float,
         "near_boundary": near,
         "radius": 1.0 - tol,
         "method": (
-            "exact Schur-Cohn recursion in rational arithmetic (verdict); numpy.roots (margin)"
+            "exact Schur-Cohn recursion in rational arithmetic on the exact decimals "
+            "(verdict); numpy.roots (margin)"
         ),
+        "exact_coefficients": [str(q) for q in exact],
     }
     return stable, margin, evidence
 
@@ -182,16 +197,17 @@ def check_sliding_polynomial(
         If ``C`` is empty, not 1-D or not finite, or ``tol`` is not in [0, 1).
     """
     c = real_vector(C, "C")
+    cq = exact_coefficients(C, "C")
     tol_v = _check_tol(tol)
     min_c = float(np.min(c))
-    bad = [int(j) + 1 for j in np.flatnonzero(c <= 0)]
+    bad = [j + 1 for j, q in enumerate(cq) if q <= 0]
     evidence: dict[str, Any] = {
         "coefficients": c.tolist(),
         "min_coefficient": min_c,
         "nonpositive_indices": bad,
     }
     title = "Sliding polynomial: c_j > 0 and Schur stable"
-    if c[-1] == 0:
+    if cq[-1] == 0:
         # leading coefficient zero: the degree drops; positivity already fails
         evidence.update({"roots": None, "max_modulus": None, "schur_stable_exact": None})
         return CheckResult(
@@ -205,7 +221,7 @@ def check_sliding_polynomial(
             message=f"c_{len(c)} = 0 (leading coefficient); the paper requires every c_j > 0",
             evidence=evidence,
         )
-    stable, margin, ev = _stability_decision(c, tol_v)
+    stable, margin, ev = _stability_decision(c, tol_v, cq)
     evidence.update(ev)
     evidence["schur_stable_exact"] = stable
     if bad:
@@ -279,7 +295,8 @@ def check_reference_polynomial(
     av = real_vector(a, "a")
     tol_v = _check_tol(tol)
     ascending = np.concatenate([av, [1.0]])
-    stable, margin, ev = _stability_decision(ascending, tol_v)
+    aq = [*exact_coefficients(a, "a"), Fraction(1)]
+    stable, margin, ev = _stability_decision(ascending, tol_v, aq)
     evidence: dict[str, Any] = {
         "coefficients": av.tolist(),
         "characteristic_polynomial": ascending.tolist(),

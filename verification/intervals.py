@@ -1,0 +1,562 @@
+"""Rigorous interval evaluation of CasADi SX graphs and branch-and-bound proofs.
+
+Used to *prove* Assumptions 1-2 (equations.md section 8) on a box Omega x U::
+
+    0 < df_i/du_i(x, u) <= bbar_i     for every (x, u) in the box
+
+:func:`enclose` walks the instructions of an SX :class:`casadi.Function`
+(``instruction_id``, ``instruction_input``, ``instruction_output``,
+``instruction_constant``) and evaluates each operation on :class:`Interval`
+values whose ends are exact :class:`~fractions.Fraction` numbers:
+
+* ``+ - *``, ``/`` (denominator not containing 0), ``sq``, integer powers are
+  exact rational interval arithmetic (no rounding at all, so a maximum that
+  equals ``bbar`` exactly is enclosed exactly: ``1.1 + 0.3 * 1 = 1.4``);
+* transcendental functions are enclosed with python-flint ``arb`` balls at 128
+  bits and rounded outward to rationals; ``sin``/``cos`` use the exact values
+  +-1 when the interval may contain an extremum, monotone functions (``exp``,
+  ``log``, ``sqrt``, ``tanh``, ``atan``, fractional powers, ...) their end points;
+* a constant of the graph is the shortest decimal of its double,
+  ``Fraction(repr(c))`` (equations.md section 10).
+
+Long rationals are rounded outward to 256-bit dyadics, so every enclosure is
+rigorous. An operation that cannot be enclosed (division by an interval
+containing 0, ``log`` of a non-positive number, an unsupported operation)
+raises :class:`EnclosureError`; the branch-and-bound then subdivides that box.
+
+:func:`prove_bounds` is a branch-and-bound over a box: a box is resolved when
+its enclosure lies inside the required range; otherwise its midpoint is
+evaluated exactly (a point enclosure strictly outside the range is a witness:
+FAIL) and the box is bisected along its widest (relative) side, until no box
+is left (PASS), a witness is found (FAIL) or the budget of boxes and seconds
+is used up (UNDECIDED with the unresolved boxes).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import casadi as ca
+
+__all__ = ["Interval", "EnclosureError", "enclose", "prove_bounds", "BoundProof",
+           "sx_function"]
+
+_PREC = 128
+_MAX_BITS = 256
+
+
+class EnclosureError(ArithmeticError):
+    """An operation cannot be enclosed on the given interval (e.g. 1 / [-1, 1])."""
+
+
+def _round_down(q: Fraction) -> Fraction:
+    if q.denominator.bit_length() <= _MAX_BITS and q.numerator.bit_length() <= 2 * _MAX_BITS:
+        return q
+    s = 1 << _MAX_BITS
+    return Fraction(math.floor(q * s), s)
+
+
+def _round_up(q: Fraction) -> Fraction:
+    if q.denominator.bit_length() <= _MAX_BITS and q.numerator.bit_length() <= 2 * _MAX_BITS:
+        return q
+    s = 1 << _MAX_BITS
+    return Fraction(math.ceil(q * s), s)
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A closed interval ``[lo, hi]`` with exact rational ends."""
+
+    lo: Fraction
+    hi: Fraction
+
+    @staticmethod
+    def point(q: Fraction | int) -> Interval:
+        q = Fraction(q)
+        return Interval(q, q)
+
+    def __post_init__(self) -> None:
+        if self.lo > self.hi:
+            raise ValueError(f"Interval: lo > hi ({self.lo} > {self.hi})")
+
+    @property
+    def width(self) -> Fraction:
+        return self.hi - self.lo
+
+    def contains_zero(self) -> bool:
+        return self.lo <= 0 <= self.hi
+
+    def __add__(self, o: Interval) -> Interval:
+        return Interval(_round_down(self.lo + o.lo), _round_up(self.hi + o.hi))
+
+    def __sub__(self, o: Interval) -> Interval:
+        return Interval(_round_down(self.lo - o.hi), _round_up(self.hi - o.lo))
+
+    def __neg__(self) -> Interval:
+        return Interval(-self.hi, -self.lo)
+
+    def __mul__(self, o: Interval) -> Interval:
+        if self.lo == self.hi == 0 or o.lo == o.hi == 0:
+            return Interval.point(0)
+        p = (self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi)
+        return Interval(_round_down(min(p)), _round_up(max(p)))
+
+    def inv(self) -> Interval:
+        if self.contains_zero():
+            raise EnclosureError(f"1/x with x in [{float(self.lo):.6g}, {float(self.hi):.6g}] "
+                                 f"(contains 0)")
+        return Interval(_round_down(1 / self.hi), _round_up(1 / self.lo))
+
+    def __truediv__(self, o: Interval) -> Interval:
+        if o.lo == o.hi:
+            if o.lo == 0:
+                raise EnclosureError("division by 0")
+            a, b = self.lo / o.lo, self.hi / o.lo
+            return Interval(_round_down(min(a, b)), _round_up(max(a, b)))
+        return self * o.inv()
+
+    def sq(self) -> Interval:
+        a, b = self.lo * self.lo, self.hi * self.hi
+        lo = Fraction(0) if self.contains_zero() else min(a, b)
+        return Interval(_round_down(lo), _round_up(max(a, b)))
+
+    def ipow(self, k: int) -> Interval:
+        if k == 0:
+            return Interval.point(1)
+        if k < 0:
+            return self.ipow(-k).inv()
+        if k % 2 == 0:
+            return self.sq().ipow(k // 2) if k > 2 else self.sq()
+        return Interval(_round_down(self.lo ** k), _round_up(self.hi ** k))
+
+    def fabs(self) -> Interval:
+        if self.lo >= 0:
+            return self
+        if self.hi <= 0:
+            return -self
+        return Interval(Fraction(0), max(-self.lo, self.hi))
+
+    def sign(self) -> Interval:
+        lo = -1 if self.lo < 0 else (0 if self.lo == 0 else 1)
+        hi = -1 if self.hi < 0 else (0 if self.hi == 0 else 1)
+        return Interval(Fraction(lo), Fraction(hi))
+
+    def __repr__(self) -> str:
+        return f"[{float(self.lo):.17g}, {float(self.hi):.17g}]"
+
+
+# ---------------------------------------------------------------------------
+# arb helpers
+# ---------------------------------------------------------------------------
+
+def _flint():
+    import flint
+
+    return flint
+
+
+def _arb(q: Fraction):
+    fl = _flint()
+    return fl.arb(fl.fmpq(q.numerator, q.denominator))
+
+
+def _dyadic(a) -> Fraction:
+    m, e = a.man_exp()
+    m, e = int(m), int(e)
+    return Fraction(m * 2 ** e) if e >= 0 else Fraction(m, 2 ** -e)
+
+
+def _ball_bounds(b) -> tuple[Fraction, Fraction]:
+    if not b.is_finite():
+        raise EnclosureError("arb enclosure not finite")
+    mid = _dyadic(b.mid())
+    r = b.rad()
+    rad = _dyadic(r.mid()) + _dyadic(r.rad())
+    return _round_down(mid - rad), _round_up(mid + rad)
+
+
+def _monotone(iv: Interval, fn, increasing: bool = True) -> Interval:
+    lo_b = _ball_bounds(fn(_arb(iv.lo)))
+    hi_b = _ball_bounds(fn(_arb(iv.hi))) if iv.hi != iv.lo else lo_b
+    if increasing:
+        return Interval(lo_b[0], hi_b[1])
+    return Interval(hi_b[0], lo_b[1])
+
+
+def _may_contain(iv: Interval, offset: Fraction) -> bool:
+    """Whether [lo, hi] may contain 2 pi (k + offset) for an integer k (conservative)."""
+    fl = _flint()
+    two_pi = 2 * fl.arb.pi()
+    t_lo = _ball_bounds(_arb(iv.lo) / two_pi)[0] - offset
+    t_hi = _ball_bounds(_arb(iv.hi) / two_pi)[1] - offset
+    return math.floor(t_hi) >= math.ceil(t_lo)
+
+
+def _trig(iv: Interval, kind: str) -> Interval:
+    if iv.width >= 7:  # > 2 pi
+        return Interval(Fraction(-1), Fraction(1))
+    fn = (lambda a: a.cos()) if kind == "cos" else (lambda a: a.sin())
+    a = _ball_bounds(fn(_arb(iv.lo)))
+    b = _ball_bounds(fn(_arb(iv.hi))) if iv.hi != iv.lo else a
+    lo, hi = min(a[0], b[0]), max(a[1], b[1])
+    top, bottom = (Fraction(0), Fraction(1, 2)) if kind == "cos" else (Fraction(1, 4),
+                                                                       Fraction(3, 4))
+    if _may_contain(iv, top):
+        hi = Fraction(1)
+    if _may_contain(iv, bottom):
+        lo = Fraction(-1)
+    return Interval(max(lo, Fraction(-1)), min(hi, Fraction(1)))
+
+
+def _real_pow(x: Interval, p: Fraction) -> Interval:
+    """x^p for a constant p (x >= 0 required unless p is an integer)."""
+    if p.denominator == 1:
+        return x.ipow(int(p))
+    if x.lo < 0:
+        raise EnclosureError(f"x^{float(p):g} with x < 0 (x in {x!r})")
+    if p > 0:
+        lo = Fraction(0) if x.lo == 0 else _ball_bounds(_arb(x.lo) ** _arb(p))[0]
+        hi = Fraction(0) if x.hi == 0 else _ball_bounds(_arb(x.hi) ** _arb(p))[1]
+        return Interval(lo, hi)
+    if x.lo == 0:
+        raise EnclosureError(f"x^{float(p):g} with x = 0 in the interval")
+    return _monotone(x, lambda a: a ** _arb(p), increasing=False)
+
+
+def _unary(op: int, x: Interval) -> Interval:
+    if op == ca.OP_NEG:
+        return -x
+    if op == ca.OP_SQ:
+        return x.sq()
+    if op == ca.OP_TWICE:
+        return x + x
+    if op == ca.OP_INV:
+        return x.inv()
+    if op == ca.OP_FABS:
+        return x.fabs()
+    if op == ca.OP_SIGN:
+        return x.sign()
+    if op == ca.OP_ASSIGN:
+        return x
+    if op == ca.OP_COS:
+        return _trig(x, "cos")
+    if op == ca.OP_SIN:
+        return _trig(x, "sin")
+    if op == ca.OP_EXP:
+        return _monotone(x, lambda a: a.exp())
+    if op == ca.OP_LOG:
+        if x.lo <= 0:
+            raise EnclosureError(f"log of {x!r}")
+        return _monotone(x, lambda a: a.log())
+    if op == ca.OP_SQRT:
+        if x.lo < 0:
+            raise EnclosureError(f"sqrt of {x!r}")
+        return _monotone(x, lambda a: a.sqrt())
+    if op == ca.OP_TANH:
+        return _monotone(x, lambda a: a.tanh())
+    if op == ca.OP_ATAN:
+        return _monotone(x, lambda a: a.atan())
+    if op == ca.OP_SINH:
+        return _monotone(x, lambda a: a.sinh())
+    if op == ca.OP_ASINH:
+        return _monotone(x, lambda a: a.asinh())
+    if op == ca.OP_ERF:
+        return _monotone(x, lambda a: a.erf())
+    if op == ca.OP_COSH:
+        m = Fraction(1) if x.contains_zero() else None
+        r = _monotone(x.fabs(), lambda a: a.cosh())
+        return Interval(m if m is not None else r.lo, r.hi)
+    raise EnclosureError(f"operation {_op_name(op)} is not supported by the interval evaluator")
+
+
+def _binary(op: int, a: Interval, b: Interval) -> Interval:
+    if op == ca.OP_ADD:
+        return a + b
+    if op == ca.OP_SUB:
+        return a - b
+    if op == ca.OP_MUL:
+        return a * b
+    if op == ca.OP_DIV:
+        return a / b
+    if op in (ca.OP_CONSTPOW, ca.OP_POW):
+        if b.lo == b.hi:
+            return _real_pow(a, b.lo)
+        if a.lo <= 0:
+            raise EnclosureError("x^y with a non-constant y and x <= 0")
+        return _monotone_pow(a, b)
+    if op == ca.OP_FMIN:
+        return Interval(min(a.lo, b.lo), min(a.hi, b.hi))
+    if op == ca.OP_FMAX:
+        return Interval(max(a.lo, b.lo), max(a.hi, b.hi))
+    raise EnclosureError(f"operation {_op_name(op)} is not supported by the interval evaluator")
+
+
+def _monotone_pow(a: Interval, b: Interval) -> Interval:
+    cands = [_ball_bounds(_arb(x) ** _arb(y)) for x in (a.lo, a.hi) for y in (b.lo, b.hi)]
+    return Interval(min(c[0] for c in cands), max(c[1] for c in cands))
+
+
+def _op_name(op: int) -> str:
+    for k in dir(ca):
+        if k.startswith("OP_") and getattr(ca, k) == op:
+            return k
+    return f"op {op}"
+
+
+def sx_function(fn: ca.Function) -> ca.Function:
+    """An SX version of ``fn`` (``expand`` an MX Function); raises ValueError if impossible."""
+    if fn.is_a("SXFunction"):
+        return fn
+    try:
+        return fn.expand()
+    except RuntimeError as exc:
+        raise ValueError(f"{fn.name()} cannot be expanded to SX for interval evaluation: "
+                         f"{exc}") from exc
+
+
+class _Program:
+    """The instruction list of an SX Function with one scalar output, pre-read once."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        fn = sx_function(fn)
+        if fn.n_out() != 1 or fn.nnz_out(0) != 1:
+            raise ValueError("enclose: the Function must have one scalar output")
+        self.offsets = [0]
+        for j in range(fn.n_in()):
+            self.offsets.append(self.offsets[-1] + fn.nnz_in(j))
+        self.code = []
+        for k in range(fn.n_instructions()):
+            op = fn.instruction_id(k)
+            const = Fraction(repr(float(fn.instruction_constant(k)))) if op == ca.OP_CONST \
+                else None
+            self.code.append((op, list(fn.instruction_input(k)), list(fn.instruction_output(k)),
+                              const))
+        self.n_work = fn.sz_w()
+
+    def run(self, box: Sequence[Interval]) -> Interval:
+        w: dict[int, Interval] = {}
+        out: Interval | None = None
+        for op, ins, outs, const in self.code:
+            if op == ca.OP_CONST:
+                w[outs[0]] = Interval.point(const)
+            elif op == ca.OP_INPUT:
+                w[outs[0]] = box[self.offsets[ins[0]] + ins[1]]
+            elif op == ca.OP_OUTPUT:
+                out = w[ins[0]]
+            elif len(ins) >= 2 and op not in _UNARY_WITH_TWO:
+                w[outs[0]] = _binary(op, w[ins[0]], w[ins[1]])
+            else:
+                w[outs[0]] = _unary(op, w[ins[0]])
+        if out is None:
+            return Interval.point(0)  # structurally zero output
+        return out
+
+
+_UNARY_WITH_TWO: set[int] = set()
+
+
+def enclose(fn: ca.Function, box: Sequence[Interval]) -> Interval:
+    """Rigorous enclosure of a scalar SX Function over a box of all its inputs' entries.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        SX (or expandable MX) Function with one scalar output.
+    box : sequence of Interval
+        One interval per input entry (inputs concatenated in order).
+
+    Raises
+    ------
+    EnclosureError
+        When an operation cannot be enclosed on the box.
+    """
+    prev = _flint().ctx.prec
+    _flint().ctx.prec = _PREC
+    try:
+        return _Program(fn).run(box)
+    finally:
+        _flint().ctx.prec = prev
+
+
+@dataclass
+class BoundProof:
+    """Outcome of :func:`prove_bounds`.
+
+    Attributes
+    ----------
+    status : {"proved", "violated", "undecided"}
+    boxes : int
+        Boxes evaluated.
+    seconds : float
+        Wall time.
+    enclosure : tuple of Fraction or None
+        Hull of the enclosures of the resolved boxes (the proved range).
+    witness : dict or None
+        ``point`` (exact rationals as strings and floats) and its point enclosure.
+    unresolved : list of dict
+        Up to 10 unresolved boxes (budget exhausted) with their enclosures and why.
+    reason : str
+    """
+
+    status: str
+    boxes: int
+    seconds: float
+    enclosure: tuple[Fraction, Fraction] | None = None
+    witness: dict[str, Any] | None = None
+    unresolved: list[dict[str, Any]] = field(default_factory=list)
+    n_unresolved: int = 0
+    reason: str = ""
+
+
+def _box_dict(box: Sequence[Interval], labels: Sequence[str]) -> dict[str, list[float]]:
+    return {lab: [float(b.lo), float(b.hi)] for lab, b in zip(labels, box, strict=True)}
+
+
+def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | None = None,
+                 lower_strict: bool = True, upper: Fraction | None = None,
+                 upper_strict: bool = False, active: Sequence[int] | None = None,
+                 labels: Sequence[str] | None = None, max_boxes: int = 20000,
+                 max_seconds: float = 10.0, candidates: Sequence[Sequence[Fraction]] = ()
+                 ) -> BoundProof:
+    """Prove ``lower < fn <= upper`` (strictness configurable) on a box by branch and bound.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Scalar SX Function of the concatenated box entries.
+    box : sequence of Interval
+        The box (one interval per input entry).
+    lower, upper : Fraction, optional
+        The bounds to prove (None: not required).
+    lower_strict, upper_strict : bool
+        ``fn > lower`` (default) / ``fn >= lower``; ``fn < upper`` / ``fn <= upper`` (default).
+    active : sequence of int, optional
+        Entries that may be split (the variables ``fn`` depends on); default all.
+    labels : sequence of str, optional
+        Names of the entries (for the evidence).
+    max_boxes, max_seconds : int, float
+        Budget.
+    candidates : sequence of points
+        Points evaluated first as potential witnesses (e.g. a sampled argmax).
+
+    Returns
+    -------
+    BoundProof
+    """
+    labels = list(labels) if labels is not None else [f"v{j}" for j in range(len(box))]
+    active = list(range(len(box))) if active is None else list(active)
+    prev = _flint().ctx.prec
+    _flint().ctx.prec = _PREC
+    t0 = time.perf_counter()
+    try:
+        prog = _Program(fn)
+        return _branch_and_bound(prog, list(box), lower, lower_strict, upper, upper_strict,
+                                 active, labels, max_boxes, max_seconds, candidates, t0)
+    finally:
+        _flint().ctx.prec = prev
+
+
+def _violates(e: Interval, lower, lower_strict, upper, upper_strict) -> str | None:
+    """Which bound a (point) enclosure violates for sure, or None."""
+    if lower is not None and (e.hi <= lower if lower_strict else e.hi < lower):
+        return "lower"
+    if upper is not None and (e.lo >= upper if upper_strict else e.lo > upper):
+        return "upper"
+    return None
+
+
+def _holds(e: Interval, lower, lower_strict, upper, upper_strict) -> bool:
+    ok_lo = lower is None or (e.lo > lower if lower_strict else e.lo >= lower)
+    ok_hi = upper is None or (e.hi < upper if upper_strict else e.hi <= upper)
+    return ok_lo and ok_hi
+
+
+def _witness(prog, point, bounds, labels, t0, boxes) -> BoundProof | None:
+    pbox = [Interval.point(q) for q in point]
+    try:
+        e = prog.run(pbox)
+    except EnclosureError:
+        return None
+    side = _violates(e, *bounds)
+    if side is None:
+        return None
+    wit = {"point": {lab: float(q) for lab, q in zip(labels, point, strict=True)},
+           "point_exact": {lab: str(q) for lab, q in zip(labels, point, strict=True)},
+           "enclosure": [float(e.lo), float(e.hi)],
+           "enclosure_exact": [str(e.lo), str(e.hi)], "violates": side}
+    return BoundProof("violated", boxes, time.perf_counter() - t0, witness=wit,
+                      reason=f"the value at the witness point is enclosed in {e!r}, "
+                             f"outside the required range ({side} bound)")
+
+
+def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, active, labels,
+                      max_boxes, max_seconds, candidates, t0) -> BoundProof:
+    bounds = (lower, lower_strict, upper, upper_strict)
+    boxes = 0
+    for cand in candidates:
+        if all(b.lo <= q <= b.hi for b, q in zip(box, cand, strict=True)):
+            hit = _witness(prog, cand, bounds, labels, t0, boxes)
+            if hit is not None:
+                return hit
+    scale = [max(b.width, Fraction(1, 10**12)) for b in box]
+    heap: list[tuple[float, int, list[Interval]]] = [(0.0, 0, box)]
+    counter = 1
+    hull_lo: Fraction | None = None
+    hull_hi: Fraction | None = None
+    while heap:
+        if boxes >= max_boxes or time.perf_counter() - t0 > max_seconds:
+            unresolved = []
+            for _, _, b in heap[:10]:
+                try:
+                    e = prog.run(b)
+                    enc = [float(e.lo), float(e.hi)]
+                except EnclosureError as exc:
+                    enc = str(exc)
+                unresolved.append({"box": _box_dict(b, labels), "enclosure": enc})
+            why = (f"budget exhausted ({boxes} boxes of {max_boxes}, "
+                   f"{time.perf_counter() - t0:.1f} s of {max_seconds:g} s) with "
+                   f"{len(heap)} boxes unresolved: their interval enclosures still cross "
+                   f"the bound (dependency/wrapping effect of naive interval arithmetic)")
+            return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
+                              unresolved, len(heap), why)
+        _, _, b = heapq.heappop(heap)
+        boxes += 1
+        try:
+            e = prog.run(b)
+            why_open = None
+        except EnclosureError as exc:
+            e, why_open = None, str(exc)
+        if e is not None and _holds(e, *bounds):
+            hull_lo = e.lo if hull_lo is None else min(hull_lo, e.lo)
+            hull_hi = e.hi if hull_hi is None else max(hull_hi, e.hi)
+            continue
+        mid = [(x.lo + x.hi) / 2 for x in b]
+        hit = _witness(prog, mid, bounds, labels, t0, boxes)
+        if hit is not None:
+            return hit
+        widths = [(b[j].width / scale[j], j) for j in active]
+        if not widths or max(widths)[0] == 0:
+            # a point box that is neither proved nor violated: cannot be decided
+            enc = why_open or f"[{float(e.lo)!r}, {float(e.hi)!r}]"
+            return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
+                              [{"box": _box_dict(b, labels), "enclosure": enc}], 1,
+                              "a degenerate box cannot be separated from the bound")
+        w, j = max(widths)
+        m = mid[j]
+        left = list(b)
+        right = list(b)
+        left[j] = Interval(b[j].lo, m)
+        right[j] = Interval(m, b[j].hi)
+        for part in (left, right):
+            heapq.heappush(heap, (-float(w), counter, part))
+            counter += 1
+    enc = None if hull_lo is None else (hull_lo, hull_hi)
+    return BoundProof("proved", boxes, time.perf_counter() - t0, enc,
+                      reason=f"every one of the resolved boxes is enclosed in the required "
+                             f"range ({boxes} boxes evaluated)")
