@@ -58,6 +58,18 @@ def _guard(name: str, title: str, subsystem: int | None, fn: Callable[[], Any]
     return list(res)
 
 
+def _omega_samples(design, sim_result) -> list | None:
+    """Samples of g_i (11) on Omega per subsystem (None when they cannot be drawn)."""
+    from .approximation import omega_g_samples
+    from .assumptions import omega_box
+
+    try:
+        box = omega_box(design, sim_result)
+        return [omega_g_samples(design, sim_result, i, box) for i in range(design.m)]
+    except (ValueError, RuntimeError):
+        return None
+
+
 def verify(design, *, sim_result=None) -> VerificationResult:
     """Run every verification check on a validated design.
 
@@ -75,7 +87,8 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     """
     from fsmc_sym.loop import simulate
 
-    from .approximation import check_lemma1
+    from ._exact import subsystem_exact
+    from .approximation import check_lemma1, g_affine_for_lemma2
     from .assumptions import check_assumptions
     from .closed_loop import check_closed_loop
     from .gains import check_gains, synthesize_gains
@@ -90,19 +103,23 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     lambdas: list[list[float] | None] = []
     suggestions: dict[str, Any] = {}
     ver = design.verification
+    g_smp = _omega_samples(design, sim_result)
     for i, s in enumerate(design.subsystems, start=1):
+        q = subsystem_exact(design, i)
+        g_aff = g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None
         checks += _guard("sliding_polynomial", f"Sliding polynomial C_{i} Schur", i,
-                         lambda s=s, i=i: check_sliding_polynomial(s.C, subsystem=i))
+                         lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
         checks += _guard("reference_polynomial", f"Reference polynomial a_{i} Schur", i,
-                         lambda s=s, i=i: check_reference_polynomial(s.a, subsystem=i))
+                         lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
         l2 = _guard("lemma2", f"Lemma 2: D_{i} > 0", i,
-                    lambda s=s, i=i: check_lemma2(s.C, subsystem=i, eps=ver.lemma2_eps))
+                    lambda q=q, i=i, g=g_aff: check_lemma2(q["C"], subsystem=i,
+                                                           eps=ver.lemma2_eps, g_affine=g))
         checks += l2
         lam = l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
         lambdas.append(lam)
         checks += _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
-                         lambda s=s, i=i: check_gains(s.alpha, s.beta, s.G, s.k1, s.k2,
-                                                      subsystem=i))
+                         lambda q=q, i=i: check_gains(q["alpha"], q["beta"], q["G"], q["k1"],
+                                                      q["k2"], subsystem=i))
         try:
             suggestions[f"subsystem_{i}"] = synthesize_gains(
                 s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1)
@@ -114,7 +131,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     checks += _guard("assumption_1", "Assumptions 1-2 (sampled)", None,
                      lambda: check_assumptions(design, sim_result))
     checks += _guard("lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
-                     lambda: check_lemma1(design, sim_result, lam=lambdas))
+                     lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
     checks += _guard("closed_loop_simulation", "Closed loop", None,
                      lambda: check_closed_loop(design, sim_result))
     return VerificationResult(design_name=design.name, input_hash=design.hash(),

@@ -1,7 +1,7 @@
 """Lemma 2 of the paper: the arrow-matrix LMI, solved by SDP and certified exactly.
 
 Lemma 2 (``design/equations.md`` section 5): for ``C_i = [c_{i,1}, ..., c_{i,r_i}]``
-with ``c_{i,j} > 0`` find ``lambda_{i,0..r_i} > 0`` such that the
+find ``lambda_{i,0..r_i} > 0`` such that the
 ``(r_i+1) x (r_i+1)`` arrow matrix
 
 .. code-block:: text
@@ -12,11 +12,27 @@ with ``c_{i,j} > 0`` find ``lambda_{i,0..r_i} > 0`` such that the
 is symmetric positive definite. The lambdas certify the Lyapunov function
 (19); they do not enter the control law (15).
 
-The SDP ``maximize t s.t. D(lambda) - t I >> 0, eps <= lambda_hat <= bound`` is
-solved with cvxpy/Clarabel on ``C / s`` (``s`` a power of two, so the scaling is
-exact; ``D(s lambda_hat, C) = s D(lambda_hat, C / s)``). The solver is never
-trusted: the returned ``lambda`` is re-checked by :func:`certify_pd_exact`, an
-exact rational Gaussian elimination of ``D`` that does not depend on the solver.
+What Lemma 2 is: D_i > 0 is feasible for *every* real C_i -- lambda_j = 1
+(j < r) and lambda_r = 1 + sum_j c_j^2 make the Schur complement
+``lambda_r - sum_j c_j^2 / lambda_j`` equal to 1 -- so the lemma's Hurwitz
+premise is unnecessary and the check says nothing about the design's C
+(the Hurwitz verdict belongs to the sliding-polynomial check).
+:func:`check_lemma2` therefore decides only D > 0, and reports the analytic
+certificate alongside. What does matter downstream is *which* lambda is used:
+it enters g_i (11), which Lemma 1 approximates. The lambda is chosen by a
+documented criterion:
+
+* with samples of g_i on Omega (``g_affine = (A, b)``, g = A lambda + b, from
+  :func:`verification.approximation.omega_g_samples`): the lambda minimizing
+  ``max_k |g_i(sample_k)|`` subject to ``D(lambda) >= 2 eps I`` (an SDP);
+* without samples: the most robust certificate under the normalization
+  ``lambda_hat <= bound`` (default 1): ``maximize t s.t. D - t I >> 0``.
+
+The SDPs are solved with cvxpy/Clarabel on ``C / s`` (``s`` a power of two, so
+the scaling is exact; ``D(s lambda_hat, C) = s D(lambda_hat, C / s)``). The
+solver is never trusted: the returned ``lambda`` is re-checked by an exact
+rational Gaussian elimination of ``D`` with the exact decimals of C
+(equations.md section 10) that does not depend on the solver.
 """
 
 from __future__ import annotations
@@ -35,6 +51,7 @@ from verification._inputs import real_vector
 from verification.result import CheckResult, Verdict
 
 __all__ = [
+    "FINDING",
     "Lemma2Solution",
     "lemma2_matrix",
     "solve_lemma2",
@@ -58,8 +75,9 @@ class Lemma2Solution:
         cvxpy status string (``"optimal"``, ``"user_limit"``, ...), or
         ``"solver_error"`` when cvxpy raised :class:`cvxpy.error.SolverError`.
     t_min_eig : float or None
-        The solver's optimal ``t`` (a claimed lower bound on the minimum
-        eigenvalue of ``D``), in the units of the given ``C``.
+        The solver's optimal ``t``: a claimed lower bound on the minimum
+        eigenvalue of ``D`` in the units of the given ``C`` (robust
+        criterion), or ``max_k |g_k|`` (g criterion).
     solver : str
         Solver name.
     solver_version : str
@@ -74,6 +92,8 @@ class Lemma2Solution:
         Power of two ``s`` the SDP was solved with (``lambda = s lambda_hat``).
     error : str or None
         Error text when the solver raised.
+    criterion : str
+        Which criterion chose lambda.
     """
 
     lam: np.ndarray | None
@@ -85,6 +105,7 @@ class Lemma2Solution:
     solve_time: float = 0.0
     scale: float = 1.0
     error: str | None = None
+    criterion: str = "max lambda_min(D), lambda_hat <= bound"
 
 
 def lemma2_matrix(lam: Sequence[float] | np.ndarray, C: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -200,7 +221,11 @@ def certify_pd_exact(D: Any) -> tuple[bool, dict[str, Any]]:
     ValueError
         If ``D`` is not a non-empty square 2-D array of finite numbers.
     """
-    F = _to_fractions(D, "D")
+    return _certify_fractions(_to_fractions(D, "D"))
+
+
+def _certify_fractions(F: list[list[Fraction]]) -> tuple[bool, dict[str, Any]]:
+    """:func:`certify_pd_exact` on an exact matrix."""
     n = len(F)
     symmetric = all(F[i][j] == F[j][i] for i in range(n) for j in range(i + 1, n))
     schur = _arrow_schur_complement(F) if symmetric else None
@@ -278,10 +303,16 @@ def _power_of_two_scale(c: np.ndarray) -> float:
 def solve_lemma2(
     C: Sequence[float] | np.ndarray,
     eps: float = 1e-6,
-    bound: float = 1e3,
+    bound: float | None = None,
     solver: str = "CLARABEL",
+    g_affine: tuple[Any, Any] | None = None,
 ) -> Lemma2Solution:
-    """Solve the Lemma 2 SDP ``max t s.t. D(lambda) - t I >> 0``.
+    """Solve a Lemma 2 SDP: the robust certificate, or the one minimizing sup |g| (11).
+
+    Without ``g_affine``: ``max t s.t. D(lambda) - t I >> 0, eps <= lambda_hat
+    <= bound``. With ``g_affine = (A, b)`` (g_k = A_k lambda + b_k on samples
+    of Omega): ``min t s.t. |A lambda + b| <= t, D(lambda) >> 2 eps I,
+    lambda_hat <= 1e6``; ``t`` is then ``max_k |g_k|`` (``criterion_value``).
 
     The problem is solved for ``C_hat = C / s`` with ``s`` a power of two
     (exact), under the normalization ``eps <= lambda_hat_j <= bound``, and the
@@ -295,9 +326,13 @@ def solve_lemma2(
     eps : float, optional
         Lower bound on the normalized ``lambda_hat_j`` (default ``1e-6``).
     bound : float, optional
-        Upper bound on the normalized ``lambda_hat_j`` (default ``1e3``).
+        Upper bound on the normalized ``lambda_hat_j`` (default ``1 + r``, the
+        smallest box containing the analytic certificate lambda_j = 1,
+        lambda_r = 1 + sum c_hat_j^2 for every ``|c_hat| <= 1``).
     solver : str, optional
         cvxpy solver name (default ``"CLARABEL"``).
+    g_affine : tuple of (array (N, r+1), array (N,)), optional
+        Samples of g_i (11) as affine functions of lambda.
 
     Returns
     -------
@@ -315,8 +350,9 @@ def solve_lemma2(
     import cvxpy as cp
 
     c = real_vector(C, "C")
-    _check_eps_bound(eps, bound)
     r = c.size
+    bound = float(1 + r) if bound is None else bound
+    _check_eps_bound(eps, bound)
     s = _power_of_two_scale(c)
     c_hat = c / s
     lam = cp.Variable(r + 1, name="lam")
@@ -325,8 +361,17 @@ def solve_lemma2(
     K[r, :r] = c_hat
     K[:r, r] = c_hat
     D_expr = K + cp.diag(lam)
-    constraints = [D_expr - t * np.eye(r + 1) >> 0, lam >= eps, lam <= bound]
-    problem = cp.Problem(cp.Maximize(t), constraints)
+    if g_affine is None:
+        constraints = [D_expr - t * np.eye(r + 1) >> 0, lam >= eps, lam <= bound]
+        problem = cp.Problem(cp.Maximize(t), constraints)
+    else:
+        A = np.asarray(g_affine[0], dtype=float).reshape(-1, r + 1) * s
+        b = np.asarray(g_affine[1], dtype=float).reshape(-1)
+        sigma = float(max(np.max(np.abs(A), initial=0.0), np.max(np.abs(b), initial=0.0), 1e-300))
+        bound = 1e6
+        constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= bound,
+                       cp.abs((A / sigma) @ lam + b / sigma) <= t]
+        problem = cp.Problem(cp.Minimize(t), constraints)
     version = _solver_version(solver)
     t0 = time.perf_counter()
     try:
@@ -347,12 +392,17 @@ def solve_lemma2(
         Dh = lemma2_matrix(lh, c_hat)
         eig_min = float(np.linalg.eigvalsh(Dh)[0])
         th = float(t_val) if t_val is not None else None
-        residuals = {
-            "psd": None if th is None else max(0.0, th - eig_min),
-            "lower": max(0.0, float(eps - np.min(lh))),
-            "upper": max(0.0, float(np.max(lh) - bound)),
-        }
-        t_out = None if th is None else th * s
+        if g_affine is None:
+            residuals = {
+                "psd": None if th is None else max(0.0, th - eig_min),
+                "lower": max(0.0, float(eps - np.min(lh))),
+                "upper": max(0.0, float(np.max(lh) - bound)),
+            }
+            t_out = None if th is None else th * s
+        else:
+            residuals = {"psd": max(0.0, 2 * eps / s - eig_min),
+                         "upper": max(0.0, float(np.max(lh) - bound))}
+            t_out = None if th is None else th * sigma
     stats = getattr(problem, "solver_stats", None)
     iters = getattr(stats, "num_iters", None) if stats is not None else None
     if iters is not None:
@@ -367,6 +417,8 @@ def solve_lemma2(
         solve_time=elapsed,
         scale=s,
         error=error,
+        criterion="min sup |g| on Omega samples" if g_affine is not None
+        else "max lambda_min(D), lambda_hat <= bound",
     )
 
 
@@ -387,202 +439,197 @@ def _status_names() -> dict[str, str]:
     }
 
 
+def _exact_arrow(lam: Sequence[float], cq: Sequence[Fraction]) -> list[list[Fraction]]:
+    """The arrow matrix with the exact binary lambdas and the exact decimals of C."""
+    r = len(cq)
+    F = [[Fraction(0)] * (r + 1) for _ in range(r + 1)]
+    for j in range(r + 1):
+        F[j][j] = Fraction(float(lam[j]))
+    for j in range(r):
+        F[r][j] = F[j][r] = cq[j]
+    return F
+
+
+def _analytic_certificate(cq: Sequence[Fraction]) -> dict[str, Any]:
+    """lambda_j = 1, lambda_r = 1 + sum c_j^2: Schur complement exactly 1, for every real C."""
+    lam = [Fraction(1)] * len(cq) + [1 + sum(c * c for c in cq)]
+    F = [row[:] for row in _exact_arrow([0.0] * (len(cq) + 1), cq)]
+    for j, v in enumerate(lam):
+        F[j][j] = v
+    ok, _ = _exact_pivots(F)
+    return {"lambda": [float(v) for v in lam], "schur_complement": float(
+        _arrow_schur_complement(F)), "positive_definite": ok,
+        "note": "D > 0 holds for every real C with this lambda: Lemma 2 does not constrain C"}
+
+
 def check_lemma2(
-    C: Sequence[float] | np.ndarray,
+    C: Sequence[Any] | np.ndarray,
     subsystem: int | None = None,
     eps: float = 1e-6,
-    bound: float = 1e3,
+    bound: float | None = None,
+    g_affine: tuple[Any, Any] | None = None,
 ) -> CheckResult:
-    """Check Lemma 2 for one subsystem: an SDP solve plus an exact certificate.
+    """Check Lemma 2 for one subsystem: D > 0 only, by SDP plus an exact certificate.
 
     Parameters
     ----------
-    C : sequence of float
-        ``[c_1, ..., c_r]`` of the sliding variable.
+    C : sequence of float or Fraction
+        ``[c_1, ..., c_r]`` of the sliding variable (floats read as their
+        shortest decimal, equations.md section 10). Any real C: the Hurwitz
+        premise is the sliding-polynomial check's business.
     subsystem : int or None, optional
         1-based subsystem index reported in the result.
     eps : float, optional
-        Required minimum eigenvalue of the certified ``D`` for a PASS (also
-        the lower bound of the normalized lambdas in the SDP). Default 1e-6.
+        Required minimum eigenvalue of the certified ``D`` for a PASS.
+        Default 1e-6.
     bound : float, optional
-        Upper bound of the normalized lambdas in the SDP. Default 1e3.
+        Normalization ``lambda_hat <= bound`` of the robust criterion (default
+        ``1 + r``, see :func:`solve_lemma2`).
+    g_affine : tuple (A, b), optional
+        Samples of g_i (11) on Omega, ``g = A lambda + b``: lambda then
+        minimizes ``max |g|`` over them (see the module docstring).
 
     Returns
     -------
     CheckResult
         Name ``"lemma2"``. Verdicts by cvxpy status:
 
-        * any ``c_j <= 0``: FAIL (Lemma 2 presumes ``c_j > 0``), no solve;
         * ``optimal``: PASS (kind ``"proof"``) iff the exact certificate of
           ``D(lambda)`` holds and ``lambda_min(D) > eps``; a failed certificate
           gives UNDECIDED ("solver optimal but certificate failed"), a
           certified ``D`` with ``lambda_min(D) <= eps`` gives UNDECIDED;
-        * ``optimal_inaccurate``: certified, but UNDECIDED in every case
-          (an inaccurate solve is never a PASS; the certificate is evidence);
+        * ``optimal_inaccurate``: certified, but UNDECIDED in every case;
         * ``infeasible``, ``infeasible_inaccurate``, ``unbounded``,
           ``unbounded_inaccurate``, ``infeasible_or_unbounded``,
-          ``user_limit``, ``solver_error`` and any unknown status: UNDECIDED.
-          (The SDP is feasible by construction -- ``t`` is free -- and Lemma 2
-          holds for every ``C`` with ``lambda_r`` large, so a solver
-          "infeasible" is a solver failure, never a counterexample.)
+          ``user_limit``, ``solver_error`` and any unknown status: UNDECIDED
+          (the SDP is feasible by construction: a solver failure, never a
+          counterexample).
 
-        ``margin`` is ``lambda_min`` of the rebuilt ``D`` (numpy ``eigvalsh``),
-        not the solver's ``t``; None when there is no point. Evidence keys:
-        ``C``, ``lambda``, ``status``, ``solver``, ``solver_version``,
-        ``cvxpy_version``, ``min_eigenvalue``, ``solver_t``, ``certificate``
-        (from :func:`certify_pd_exact`, or None), ``solve_time_s``,
-        ``residuals``, ``scale``, ``eps``, ``bound``, ``reason`` and, on a solver
-        error, ``error``; on the positivity pre-check ``nonpositive_indices``.
+        ``margin`` is ``lambda_min`` of the rebuilt ``D`` (numpy ``eigvalsh``).
+        Evidence keys: ``C``, ``C_exact``, ``lambda``, ``criterion``,
+        ``criterion_value`` (sup |g| on the samples, g criterion), ``status``,
+        ``solver``, ``solver_version``, ``cvxpy_version``, ``min_eigenvalue``,
+        ``solver_t``, ``certificate``, ``analytic_certificate``,
+        ``solve_time_s``, ``residuals``, ``scale``, ``eps``, ``bound``,
+        ``reason``, ``finding`` and, on a solver error, ``error``.
 
     Raises
     ------
     ValueError
         If ``C`` is empty, not 1-D or not finite, or ``eps``/``bound`` invalid.
     """
-    c = real_vector(C, "C")
-    _check_eps_bound(eps, bound)
-    title = "Lemma 2: D positive definite"
-    evidence: dict[str, Any] = {
-        "C": c.tolist(),
-        "lambda": None,
-        "status": None,
-        "solver": "CLARABEL",
-        "solver_version": _solver_version("CLARABEL"),
-        "cvxpy_version": _cvxpy_version(),
-        "min_eigenvalue": None,
-        "solver_t": None,
-        "certificate": None,
-        "solve_time_s": None,
-        "residuals": {},
-        "eps": eps,
-        "bound": bound,
-    }
-    bad = [int(j) + 1 for j in np.flatnonzero(c <= 0)]
-    if bad:
-        evidence["nonpositive_indices"] = bad
-        evidence["reason"] = "precondition c_j > 0 violated"
-        return CheckResult(
-            name="lemma2",
-            title=title,
-            verdict=Verdict.FAIL,
-            subsystem=subsystem,
-            margin=float(np.min(c)),
-            tolerance=eps,
-            kind="proof",
-            message=f"Lemma 2 presumes c_j > 0; c_j <= 0 at j = {bad}",
-            evidence=evidence,
-        )
+    from verification.polynomials import exact_coefficients
 
-    sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL")
-    st = _status_names()
-    evidence.update(
-        {
-            "status": sol.status,
-            "solver": sol.solver,
-            "solver_version": sol.solver_version,
-            "solver_t": sol.t_min_eig,
-            "solve_time_s": sol.solve_time,
-            "residuals": sol.residuals,
-            "scale": sol.scale,
-        }
-    )
+    c = real_vector(C, "C")
+    cq = exact_coefficients(C, "C")
+    bound = float(1 + c.size) if bound is None else bound
+    _check_eps_bound(eps, bound)
+    evidence: dict[str, Any] = {
+        "C": c.tolist(), "C_exact": [str(q) for q in cq], "lambda": None, "status": None,
+        "solver": "CLARABEL", "solver_version": _solver_version("CLARABEL"),
+        "cvxpy_version": _cvxpy_version(), "min_eigenvalue": None, "solver_t": None,
+        "certificate": None, "solve_time_s": None, "residuals": {}, "eps": eps,
+        "bound": bound, "analytic_certificate": _analytic_certificate(cq),
+        "finding": FINDING,
+    }
+    sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL", g_affine=g_affine)
+    if g_affine is not None and sol.status != _status_names()["OPTIMAL"]:
+        evidence["criterion_fallback"] = (f"the sup |g| SDP ended with status {sol.status!r}; "
+                                          "lambda from the robust criterion instead")
+        g_affine = None
+        sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL")
+    evidence.update({
+        "status": sol.status, "solver": sol.solver, "solver_version": sol.solver_version,
+        "solver_t": sol.t_min_eig, "solve_time_s": sol.solve_time,
+        "residuals": sol.residuals, "scale": sol.scale, "criterion": sol.criterion,
+    })
+    if g_affine is not None:
+        evidence["criterion_value"] = sol.t_min_eig
+        evidence["criterion_samples"] = int(np.asarray(g_affine[1]).size)
     if sol.error is not None:
         evidence["error"] = sol.error
-
-    certified = False
-    min_eig: float | None = None
+    certified, min_eig = False, None
     if sol.lam is not None:
-        evidence["lambda"] = [float(x) for x in sol.lam]
-        D = lemma2_matrix(sol.lam, c)
-        min_eig = float(np.linalg.eigvalsh(D)[0])
-        certified, cert = certify_pd_exact(D)
+        lam = [float(x) for x in sol.lam]
+        certified, cert = _certify_fractions(_exact_arrow(lam, cq))
+        if not certified and g_affine is not None and sol.status == _status_names()["OPTIMAL"]:
+            lam, certified, cert = _repair(lam, cq, eps)
+        evidence["lambda"] = lam
+        min_eig = float(np.linalg.eigvalsh(lemma2_matrix(lam, c))[0])
         evidence["certificate"] = cert
         evidence["min_eigenvalue"] = min_eig
+    return _lemma2_verdict(sol, certified, min_eig, eps, subsystem, evidence)
+
+
+#: The finding on Lemma 2, stated in the evidence and the paper-claims table.
+FINDING = ("D_i > 0 is feasible for every real C_i (lambda_j = 1, lambda_r = 1 + sum c_j^2 give "
+           "Schur complement 1): the Hurwitz premise of Lemma 2 is unnecessary and the lemma "
+           "does not constrain the design; only the choice of lambda matters (it enters g_i "
+           "(11) and so Lemma 1)")
+
+
+def _repair(lam: list[float], cq: Sequence[Fraction], eps: float
+            ) -> tuple[list[float], bool, dict[str, Any]]:
+    """Raise lambda_r just enough for an exact certificate (solver tolerance at the boundary)."""
+    r = len(cq)
+    need = float(sum(Fraction(c) ** 2 / Fraction(lam[j]) for j, c in enumerate(cq))
+                 if all(v > 0 for v in lam[:r]) else 0)
+    lam = list(lam)
+    lam[r] = max(lam[r], need * (1 + 1e-9) + 2 * eps)
+    ok, cert = _certify_fractions(_exact_arrow(lam, cq))
+    cert["repaired"] = "lambda_r raised to sum c_j^2 / lambda_j (1 + 1e-9) + 2 eps"
+    return lam, ok, cert
+
+
+def _lemma2_verdict(sol: Lemma2Solution, certified: bool, min_eig: float | None, eps: float,
+                    subsystem: int | None, evidence: dict[str, Any]) -> CheckResult:
+    """The verdict of :func:`check_lemma2` from the solver status and the certificate."""
+    title = "Lemma 2: D positive definite"
+    st = _status_names()
 
     def _result(verdict: Verdict, kind: str, reason: str, message: str) -> CheckResult:
         evidence["reason"] = reason
-        return CheckResult(
-            name="lemma2",
-            title=title,
-            verdict=verdict,
-            subsystem=subsystem,
-            margin=min_eig,
-            tolerance=eps,
-            kind=kind,
-            message=message,
-            evidence=evidence,
-        )
+        return CheckResult(name="lemma2", title=title, verdict=verdict, subsystem=subsystem,
+                           margin=min_eig, tolerance=eps, kind=kind, message=message,
+                           evidence=evidence)
 
     status = sol.status
     if status == st["OPTIMAL"]:
         if sol.lam is None:
-            return _result(
-                Verdict.UNDECIDED,
-                "numerical",
-                "solver optimal but returned no point",
-                "solver reported optimal without a solution vector",
-            )
+            return _result(Verdict.UNDECIDED, "numerical", "solver optimal but returned no point",
+                           "solver reported optimal without a solution vector")
         if not certified:
-            return _result(
-                Verdict.UNDECIDED,
-                "numerical",
-                "solver optimal but certificate failed",
-                f"solver optimal but the exact certificate of D(lambda) failed "
-                f"(lambda_min(D) = {min_eig:.6g})",
-            )
+            return _result(Verdict.UNDECIDED, "numerical",
+                           "solver optimal but certificate failed",
+                           f"solver optimal but the exact certificate of D(lambda) failed "
+                           f"(lambda_min(D) = {min_eig:.6g})")
         if not min_eig > eps:
-            return _result(
-                Verdict.UNDECIDED,
-                "proof",
-                "certified PD but min eigenvalue <= eps",
-                f"D(lambda) is exactly PD but lambda_min(D) = {min_eig:.6g} <= eps = {eps:g}",
-            )
-        return _result(
-            Verdict.PASS,
-            "proof",
-            "solver optimal, certificate exact",
-            f"D(lambda) PD, certified exactly; lambda_min(D) = {min_eig:.6g}",
-        )
+            return _result(Verdict.UNDECIDED, "proof", "certified PD but min eigenvalue <= eps",
+                           f"D(lambda) is exactly PD but lambda_min(D) = {min_eig:.6g} <= "
+                           f"eps = {eps:g}")
+        how = (f"lambda minimizes sup |g| = {sol.t_min_eig:.4g} on the Omega samples"
+               if evidence.get("criterion_value") is not None
+               else f"lambda = most robust certificate with lambda_hat <= {evidence['bound']:g}")
+        return _result(Verdict.PASS, "proof", "solver optimal, certificate exact",
+                       f"D(lambda) PD, certified exactly; lambda_min(D) = {min_eig:.6g}; {how}; "
+                       f"D > 0 holds for every real C (not a condition on the design)")
     if status == st["OPTIMAL_INACCURATE"]:
         cert_txt = "holds" if certified else ("fails" if sol.lam is not None else "unavailable")
-        return _result(
-            Verdict.UNDECIDED,
-            "numerical",
-            f"solver inaccurate, certificate {cert_txt}",
-            f"solver status optimal_inaccurate (never a PASS); exact certificate {cert_txt}",
-        )
+        return _result(Verdict.UNDECIDED, "numerical", f"solver inaccurate, certificate {cert_txt}",
+                       f"solver status optimal_inaccurate (never a PASS); exact certificate "
+                       f"{cert_txt}")
     if status in (st["INFEASIBLE"], st["INFEASIBLE_INACCURATE"], st["INFEASIBLE_OR_UNBOUNDED"]):
-        return _result(
-            Verdict.UNDECIDED,
-            "numerical",
-            f"solver reported {status}",
-            f"solver reported {status}, but the SDP is feasible by construction "
-            "(t is free): a solver failure, not a counterexample",
-        )
+        return _result(Verdict.UNDECIDED, "numerical", f"solver reported {status}",
+                       f"solver reported {status}, but the SDP is feasible by construction: "
+                       "a solver failure, not a counterexample")
     if status in (st["UNBOUNDED"], st["UNBOUNDED_INACCURATE"]):
-        return _result(
-            Verdict.UNDECIDED,
-            "numerical",
-            f"solver reported {status}",
-            f"solver reported {status}, impossible with the box bound on lambda",
-        )
+        return _result(Verdict.UNDECIDED, "numerical", f"solver reported {status}",
+                       f"solver reported {status}, impossible with the box bound on lambda")
     if status == st["USER_LIMIT"]:
-        return _result(
-            Verdict.UNDECIDED,
-            "numerical",
-            "solver stopped at a user limit",
-            "solver stopped at an iteration/time limit (user_limit)",
-        )
+        return _result(Verdict.UNDECIDED, "numerical", "solver stopped at a user limit",
+                       "solver stopped at an iteration/time limit (user_limit)")
     if status == st["SOLVER_ERROR"]:
-        return _result(
-            Verdict.UNDECIDED,
-            "numerical",
-            "solver error",
-            f"solver error: {sol.error or 'no message'}",
-        )
-    return _result(
-        Verdict.UNDECIDED,
-        "numerical",
-        f"unknown solver status {status!r}",
-        f"unknown solver status {status!r}",
-    )
+        return _result(Verdict.UNDECIDED, "numerical", "solver error",
+                       f"solver error: {sol.error or 'no message'}")
+    return _result(Verdict.UNDECIDED, "numerical", f"unknown solver status {status!r}",
+                   f"unknown solver status {status!r}")
