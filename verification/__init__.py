@@ -5,7 +5,9 @@
 1. the sliding and reference polynomials (Schur stability; equations.md §3, §2);
 2. Lemma 2 -- an SDP in lambda (cvxpy + Clarabel) with an exact rational
    certificate of D_i > 0 (§5);
-3. the gain inequality (16) (§6), and synthesis hints;
+3. the gain inequality (16) (§6), the discrete-time reaching condition (an
+   upper bound of the switching gain the paper does not state; see
+   :mod:`verification.reaching`), and synthesis hints respecting both;
 4. Assumptions 1-2 on a compact box (sampled + IPOPT refinement; §8);
 5. the structure of the plant class (1) (f_i depends on u_i only; §1);
 6. Lemma 1 and eps_h (least-squares estimate of the approximation error of (11));
@@ -25,7 +27,17 @@ from typing import Any
 
 from .result import CheckResult, Verdict, VerificationResult
 
-__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions"]
+__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions",
+           "check_reaching_condition", "reaching_bound", "ReachingBound"]
+
+
+def __getattr__(name: str):
+    """Lazy re-exports (keeps ``import verification`` light)."""
+    if name in ("check_reaching_condition", "reaching_bound", "ReachingBound"):
+        from . import reaching
+
+        return getattr(reaching, name)
+    raise AttributeError(f"module 'verification' has no attribute {name!r}")
 
 
 def tool_versions() -> dict[str, str]:
@@ -56,6 +68,19 @@ def _guard(name: str, title: str, subsystem: int | None, fn: Callable[[], Any]
     if isinstance(res, CheckResult):
         return [res]
     return list(res)
+
+
+def _proved_sup(assum: list[CheckResult], m: int) -> list:
+    """The proved upper ends of df_i/du_i (Assumption 2 interval proofs), None if unproved."""
+    from fractions import Fraction
+
+    out: list = [None] * m
+    for c in assum:
+        ip = c.evidence.get("interval_proof") or {}
+        if c.name == "assumption_2" and c.subsystem and ip.get("enclosure_exact") and \
+                c.kind == "proof" and c.verdict is Verdict.PASS:
+            out[c.subsystem - 1] = Fraction(ip["enclosure_exact"][1])
+    return out
 
 
 def _omega_samples(design, sim_result) -> list | None:
@@ -94,6 +119,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     from .gains import check_gains, synthesize_gains
     from .lmi import check_lemma2
     from .polynomials import check_reference_polynomial, check_sliding_polynomial
+    from .reaching import check_reaching_condition
     from .structure import check_structure
 
     t0 = time.perf_counter()
@@ -122,14 +148,19 @@ def verify(design, *, sim_result=None) -> VerificationResult:
                                                       q["k2"], subsystem=i))
         try:
             suggestions[f"subsystem_{i}"] = synthesize_gains(
-                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1)
+                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1, bbar=s.bbar, c_r=s.C[-1],
+                eps_h=s.eps_h, switching=s.switching,
+                boundary_layer=s.boundary_layer if s.switching == "sat" else None)
         except Exception as exc:
             suggestions[f"subsystem_{i}"] = {"available": False,
                                              "error": f"{type(exc).__name__}: {exc}"}
     checks += _guard("structure", "Structure of class (1)", None,
                      lambda: check_structure(design.plant))
-    checks += _guard("assumption_1", "Assumptions 1-2 (sampled)", None,
-                     lambda: check_assumptions(design, sim_result))
+    assum = _guard("assumption_1", "Assumptions 1-2", None,
+                   lambda: check_assumptions(design, sim_result))
+    checks += assum
+    checks += _guard("reaching_condition", "Reaching condition", None,
+                     lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
     checks += _guard("lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
                      lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
     checks += _guard("closed_loop_simulation", "Closed loop", None,

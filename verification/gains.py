@@ -486,8 +486,20 @@ def synthesize_gains(
     rel_margin: float = 1e-3,
     sdp_max_dim: int = 64,
     solver: str = "CLARABEL",
+    bbar: float | None = None,
+    c_r: float = 1.0,
+    eps_h: float = 0.0,
+    switching: str = "sign",
+    boundary_layer: float | None = None,
 ) -> dict[str, Any]:
-    """Synthesis hints for (16): the ``G`` minimizing the ``k_2`` bound and small gains.
+    """Synthesis hints for (16) and the reaching condition: ``G``, ``k1``, ``k2``.
+
+    The lower bound of ``k2`` comes from (16); with ``bbar`` given, the upper
+    bound from the discrete-time reaching condition
+    (:func:`verification.reaching.reaching_bound`) is respected too: the
+    suggested ``k1`` and ``k2`` satisfy both, and when no ``k2`` can for the
+    given alpha, beta, G the hint says so and suggests alpha, beta, G that
+    make the two bounds compatible (``reaching`` entry).
 
     ``||G^{-1}|| = 1/lambda_min(G)`` can be made arbitrarily small by scaling
     ``G`` up, so ``G`` is normalized by ``G << g_max I``; the problem
@@ -518,11 +530,16 @@ def synthesize_gains(
         Largest ``M`` solved as an SDP (default 64).
     solver : str, optional
         cvxpy solver (default ``"CLARABEL"``).
+    bbar, c_r, eps_h, switching, boundary_layer : optional
+        The reaching condition's data (bbar None: the upper bound is not used).
 
     Returns
     -------
     dict
-        ``available`` (bool), ``status`` (cvxpy status or ``"analytic"``),
+        ``reaching`` (None without bbar, else ``compatible``, ``k2_max``,
+        ``K_max``, ``message`` and, when incompatible, ``suggest`` with
+        ``alpha``, ``beta``, ``G_scale``, ``k1``, ``k2``), ``available`` (bool),
+        ``status`` (cvxpy status or ``"analytic"``),
         ``method`` (``"sdp"`` or ``"analytic"``), ``reason``, ``M``, ``g_max``,
         ``G_suggested`` (``{"form": "scaled_identity", "scale", "size"}``),
         ``norm_G_inv``, ``k1_suggested``, ``k2_min`` (strict lower bound for
@@ -652,4 +669,60 @@ def synthesize_gains(
             "k2_suggested_at_beta_opt": k2_opt * (1.0 + rm),
         }
     )
+    out["reaching"] = None
+    if bbar is not None:
+        _respect_reaching(out, a, b, gm, rm, bbar, c_r, eps_h, switching, boundary_layer)
     return out
+
+
+def _between(lo: float, hi: float, rm: float) -> float:
+    """A value strictly inside (lo, hi): lo (1 + rm) when that fits, else the midpoint."""
+    cand = lo * (1.0 + rm) if lo > 0 else lo + rm
+    return cand if lo < cand < hi else 0.5 * (lo + hi)
+
+
+def _respect_reaching(out: dict[str, Any], a: float, b: float, gm: float, rm: float,
+                      bbar: float, c_r: float, eps_h: float, switching: str,
+                      boundary_layer: float | None) -> None:
+    """Make the hint respect the reaching condition's upper bound (see synthesize_gains)."""
+    from verification.reaching import reaching_bound
+
+    rb = reaching_bound(bbar, c_r=c_r, eps_h=eps_h, switching=switching,
+                        boundary_layer=boundary_layer)
+    info: dict[str, Any] = {"K_max": None if rb.K_max is None else float(rb.K_max)}
+    out["reaching"] = info
+    if rb.K_max is None or rb.K_max <= 0:
+        info.update(compatible=False, message=(
+            "no gains satisfy the reaching condition: "
+            + ("c_r <= 0" if rb.K_max is None else
+               "eps_h / phi >= 1 / (c_r bbar): lower eps_h or widen the boundary layer")))
+        out["k2_suggested"] = out["k2_suggested_at_beta_opt"] = None
+        return
+    kmax = float(rb.K_max)
+    k1_s = min(out["k1_suggested"], kmax / 4)
+    out["k1_suggested"] = k1_s
+    k2_max = float(rb.k2_max(k1_s))
+    info["k2_max"] = k2_max
+    lo = out["k2_min"]
+    if lo < k2_max:
+        out["k2_suggested"] = _between(lo, k2_max, rm)
+        info.update(compatible=True, message=(
+            f"(16) and the reaching condition hold together for {lo:.6g} < k2 < {k2_max:.6g} "
+            f"(k1 = {k1_s:.3g})"))
+    else:
+        out["k2_suggested"] = None
+        u0 = kmax / bbar
+        beta_s = 0.9
+        alpha_s = min(a, beta_s * u0 / 2)
+        g_s = max(gm, 2 * beta_s / u0)
+        low_s = alpha_s / (2 * beta_s) + beta_s / (2 * g_s)
+        k2_s = _between(low_s, k2_max, rm)
+        info.update(compatible=False, message=(
+            f"incompatible: (16) needs k2 > {lo:.6g} but the reaching condition needs k2 < "
+            f"{k2_max:.6g} (k1 = {k1_s:.3g}); with alpha = {alpha_s:.4g}, beta = {beta_s:g}, "
+            f"G = {g_s:.4g} I the bounds become {low_s:.4g} < k2 < {k2_max:.4g}, e.g. k2 = "
+            f"{k2_s:.4g}"),
+            suggest={"alpha": alpha_s, "beta": beta_s, "G_scale": g_s, "k1": k1_s, "k2": k2_s,
+                     "k2_min": low_s, "k2_max": k2_max})
+    lo_b = out["k2_min_at_beta_opt"]
+    out["k2_suggested_at_beta_opt"] = _between(lo_b, k2_max, rm) if lo_b < k2_max else None

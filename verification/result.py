@@ -172,14 +172,26 @@ class VerificationResult:
                 why = h.get("reason") or h.get("error") or h.get("status")
                 lines.append(f"  {label}: no hint ({why})")
                 continue
+            if h.get("reaching") and h["reaching"].get("k2_max") is None:
+                lines.append(f"  {label}: {h['reaching']['message']}")
+                continue
             g = h.get("G_suggested") or {}
             gtxt = (f"G = {g.get('scale'):g} I" if g.get("form") == "scaled_identity"
                     else "G from the SDP (see JSON)")
-            lines.append(
-                f"  {label}: with {gtxt} (||G^-1|| = {h['norm_G_inv']:.4g}), (16) needs "
-                f"k2 > {h['k2_min']:.6g} (suggest k2 = {h['k2_suggested']:.6g}, any k1 > 0); "
-                f"beta = {h['beta_opt']:.4g} would lower the bound to "
-                f"{h['k2_min_at_beta_opt']:.6g}")
+            reach = h.get("reaching")
+            if reach is None:
+                sug = (f"suggest k2 = {h['k2_suggested']:.6g}, any k1 > 0"
+                       if h.get("k2_suggested") is not None else "no k2 suggested")
+                lines.append(
+                    f"  {label}: with {gtxt} (||G^-1|| = {h['norm_G_inv']:.4g}), (16) needs "
+                    f"k2 > {h['k2_min']:.6g} ({sug}); beta = {h['beta_opt']:.4g} would lower "
+                    f"the bound to {h['k2_min_at_beta_opt']:.6g}")
+                continue
+            if reach.get("compatible"):
+                sug = (f"suggest k1 = {h['k1_suggested']:.3g}, k2 = {h['k2_suggested']:.6g}")
+            else:
+                sug = "no k2 satisfies both"
+            lines.append(f"  {label}: with {gtxt}: {reach['message']} ({sug})")
         return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
 
     def table(self) -> str:
