@@ -72,6 +72,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.json:
         result.to_json(args.json)
         print(f"wrote {args.json}")
+    if args.require_proof and not result.proof_complete:
+        names = sorted({c.name for c in result.unproved_hypotheses()})
+        print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
+        return _EXIT_FAIL
     return result.exit_code
 
 
@@ -138,6 +142,10 @@ def _parser() -> argparse.ArgumentParser:
                                    "every check passes.")
     design_arg(v)
     v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
+    v.add_argument("--require-proof", action="store_true",
+                   help="exit 1 unless every hypothesis check is PASS of kind proof (the "
+                        "closed-loop simulation, chattering and linearization checks are "
+                        "excluded)")
     v.set_defaults(func=_cmd_verify)
 
     r = sub.add_parser("report", help="simulate, code-generate and verify; write an HTML/Markdown "

@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from fsmc_sym.exact import CONVENTION
+
 __all__: list[str] = []
 
 #: Longest list shown in full in the evidence tables (the JSON holds everything).
@@ -304,9 +306,9 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     eq = ctx["equivalence"]
     sim = ctx["sim"]
     claims = ctx["claims"]
-    c = res.counts()
+
     verdict = "VERIFIED" if res.passed else "NOT VERIFIED"
-    head = (f"{verdict}: {c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED "
+    head = (f"{verdict}: {res.counts_text()} "
             f"checks; C versus VM: {eq.get('statement', '?')}; exit code {ctx['exit_code']}.")
     d = ctx["design"]
     designed = (f"A discrete-time adaptive fuzzy sliding-mode controller (15), (17) for the "
@@ -350,7 +352,8 @@ def _anchor(i: int) -> str:
 
 
 #: Claims that are hypotheses of Theorem 1 (design conditions), not closed-loop outcomes.
-_DESIGN_CLAIMS = ("sliding_hurwitz", "lemma2", "gains_16", "eps_h", "assumptions", "class_1")
+_DESIGN_CLAIMS = ("sliding_hurwitz", "lemma2", "gains_16", "reaching", "eps_h", "assumptions",
+                  "class_1")
 
 _TIMING_LABELS = {"simulation_vm": "VM simulation", "codegen_compile": "C generation + compile",
                   "simulation_c": "C simulation", "verification": "verification",
@@ -470,9 +473,9 @@ def render_html(ctx: Mapping[str, Any]) -> str:
                       _verdict_html(cl.verdict)] for cl in ctx["claims"]]))
 
     # checks
-    c = res.counts()
+
     add('<h2 id="checks">Verification checks</h2>')
-    add(f"<p>{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. The margin is "
+    add(f"<p>{_esc(res.counts_text())}. Numbers: {_esc(CONVENTION)}. The margin is "
         "the signed distance to the boundary of the condition (positive = holds); the kind "
         "says how strong the evidence is (proof, numerical, sampled, estimate, simulation). "
         "Every check with its complete evidence (including solver wall times, left out "
@@ -604,9 +607,9 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
                    [[cl.claim, cl.source, cl.measured, _verdict_md(cl.verdict)]
                     for cl in ctx["claims"]])
 
-    c = res.counts()
+
     L += ["## Verification checks", "",
-          f"{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. Margin: signed "
+          f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
           "distance to the boundary of the condition (positive = holds). Full evidence: "
           "verification.json.", ""]
     L += _table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],

@@ -156,12 +156,11 @@ class Report:
 
     def summary_text(self) -> str:
         """A few lines for the terminal."""
-        c = self.verification.counts()
         eq = self.equivalence
         lines = [
             f"report for {self.design_name} written to {self.out_dir} "
             f"({self.elapsed_s:.1f} s)",
-            f"  checks: {c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED"
+            f"  checks: {self.verification.counts_text()}"
             f" -> {'VERIFIED' if self.verification.passed else 'NOT VERIFIED'}",
             f"  C vs VM: {eq.get('statement', eq.get('status', '?'))}",
             "  paper claims:",
@@ -180,6 +179,7 @@ class Report:
             "exit_code": self.exit_code,
             "verification_passed": self.verification.passed,
             "counts": self.verification.counts(),
+            "pass_by_kind": self.verification.pass_by_kind(),
             "equivalence": {k: v for k, v in self.equivalence.items() if k != "per_step"},
             "claims": [c.to_dict() for c in self.claims],
             "files": self.files,
@@ -341,18 +341,29 @@ def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
     tol = design.verification.convergence_tol
     claims: list[Claim] = []
 
-    def simple(key: str, claim: str, source: str, names: Sequence[str]) -> None:
+    def simple(key: str, claim: str, source: str, names: Sequence[str],
+               finding: str | None = None) -> None:
         checks = [c for nm in names for c in by(nm)]
+        measured = _per_check_summary(checks)
+        if finding:
+            measured += f". Finding: {finding}"
         claims.append(Claim(key, claim, source, tuple(names), _roll_up(checks),
-                            _per_check_summary(checks), _check_lines(checks)))
+                            measured, _check_lines(checks)))
+
+    from .lmi import FINDING as LEMMA2_FINDING
+    from .reaching import FINDING as REACHING_FINDING
 
     simple("sliding_hurwitz", "Sliding manifolds S_i = C_i e_i are discrete Hurwitz",
            "Sec. 3, (3)-(7); C_i of Sec. 5", ["sliding_polynomial"])
     simple("lemma2", "Lemma 2 holds: D_i > 0 for some lambda > 0",
-           "Sec. 4, Lemma 2 (used in the proof of Theorem 1)", ["lemma2"])
+           "Sec. 4, Lemma 2 (used in the proof of Theorem 1)", ["lemma2"], LEMMA2_FINDING)
     simple("gains_16", "Gains satisfy inequality (16): k_1 > 0, k_2 > alpha/(2 beta) + "
            "beta ||G^-1|| / 2", "Sec. 4, (16); Sec. 5 'designed ... by inequality (16)'",
            ["gain_16"])
+    simple("reaching", "The sliding modes are reachable with the gains of (15)-(16) "
+           "(discrete-time reaching condition)",
+           "Sec. 4.2, Theorem 1 ('the sliding modes (6) and (7) are reachable'); the condition "
+           "itself is not in the paper", ["reaching_condition"], REACHING_FINDING)
     simple("eps_h", "eps_h > |eps| (the third condition of (16))",
            "Sec. 4, (16) and Lemma 1", ["lemma1_eps_h"])
     simple("assumptions", "bbar_i bounds df_i/du_i > 0 (Assumptions 1-2)",

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from fsmc_sym._io import atomic_write_text, to_json
+from fsmc_sym.exact import CONVENTION
 
 __all__ = ["Verdict", "CheckResult", "VerificationResult"]
 
@@ -31,6 +32,13 @@ class Verdict(str, enum.Enum):
 
 #: How strong the evidence behind a verdict is.
 KINDS = ("proof", "numerical", "sampled", "estimate", "simulation")
+
+#: How a PASS of each kind is counted in summaries.
+KIND_LABELS = {"proof": "proved", "sampled": "sampled", "estimate": "estimated",
+               "simulation": "simulated", "numerical": "numerical"}
+
+#: Checks of the closed loop (not hypotheses of Theorem 1): excluded from ``--require-proof``.
+SIMULATION_CHECKS = ("closed_loop_simulation", "chattering", "closed_loop_linearization")
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,31 @@ class VerificationResult:
             out[c.verdict.value] += 1
         return out
 
+    def pass_by_kind(self) -> dict[str, int]:
+        """Number of PASS verdicts per strength (proved, sampled, estimated, simulated, ...)."""
+        out = {label: 0 for label in KIND_LABELS.values()}
+        for c in self.checks:
+            if c.passed:
+                out[KIND_LABELS[c.kind]] += 1
+        return out
+
+    def counts_text(self) -> str:
+        """``"12 PASS (7 proved, ...), 2 FAIL, 5 UNDECIDED"``."""
+        c = self.counts()
+        k = self.pass_by_kind()
+        kinds = ", ".join(f"{n} {label}" for label, n in k.items() if n or label != "numerical")
+        return f"{c['PASS']} PASS ({kinds}), {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED"
+
+    def unproved_hypotheses(self) -> list[CheckResult]:
+        """Hypothesis checks (all but the closed-loop ones) that are not PASS of kind proof."""
+        return [c for c in self.checks if c.name not in SIMULATION_CHECKS
+                and not (c.passed and c.kind == "proof")]
+
+    @property
+    def proof_complete(self) -> bool:
+        """True when every hypothesis check (closed-loop checks excluded) is proved."""
+        return bool(self.checks) and not self.unproved_hypotheses()
+
     def by_name(self, name: str) -> list[CheckResult]:
         """All checks with a given machine name."""
         return [c for c in self.checks if c.name == name]
@@ -150,6 +183,9 @@ class VerificationResult:
             "passed": self.passed,
             "exit_code": self.exit_code,
             "counts": self.counts(),
+            "pass_by_kind": self.pass_by_kind(),
+            "proof_complete": self.proof_complete,
+            "number_convention": CONVENTION,
             "versions": self.versions,
             "elapsed_s": self.elapsed_s,
             "checks": [c.to_dict() for c in self.checks],
@@ -208,10 +244,7 @@ class VerificationResult:
             lines.append("  ".join(cells).rstrip())
             if j == 0:
                 lines.append("  ".join("-" * w for w in widths) + "  -------")
-        counts = self.counts()
         lines.append("")
-        lines.append(
-            f"{counts['PASS']} PASS, {counts['FAIL']} FAIL, {counts['UNDECIDED']} UNDECIDED"
-            f" -> {'PASS' if self.passed else 'NOT VERIFIED'}"
-        )
+        lines.append(f"{self.counts_text()} -> {'PASS' if self.passed else 'NOT VERIFIED'}")
+        lines.append(f"Numbers: {CONVENTION}.")
         return "\n".join(lines)
