@@ -14,6 +14,7 @@ import clarabel
 import cvxpy as cp
 import numpy as np
 import pytest
+from conftest import assert_close
 
 from fsmc_sym._io import to_json
 from verification import gains, lmi, polynomials
@@ -363,15 +364,38 @@ def test_lemma2_optimal_without_point(monkeypatch):
     assert res.verdict is Verdict.UNDECIDED and res.margin is None
 
 
-def test_lemma2_nonpositive_c_fails_without_solve(monkeypatch):
-    def boom(problem, solver):
-        raise AssertionError("the solver must not be called")
+@pytest.mark.parametrize("C", [[-0.5, 1.0], [0.1, -1.0], [0.0, 1.0], [0.2, 1.2, 1.0]])
+def test_lemma2_decides_only_D_positive_definite(C):
+    # Lemma 2 holds for every real C: the Hurwitz premise is the sliding polynomial's business
+    res = check_lemma2(C)
+    assert res.verdict is Verdict.PASS and res.kind == "proof"
+    an = res.evidence["analytic_certificate"]
+    # lambda_j = 1, lambda_r = 1 + sum c_j^2: Schur complement exactly 1 (computed here)
+    lam_r = 1 + sum(Fraction(repr(c)) ** 2 for c in C)
+    assert an["lambda"][-1] == float(lam_r) and an["schur_complement"] == 1.0
+    assert an["positive_definite"] is True
+    assert "every real C" in res.evidence["finding"]
 
-    monkeypatch.setattr(lmi, "_solve_problem", boom)
-    res = check_lemma2([0.1, -1.0])
-    assert res.verdict is Verdict.FAIL and res.evidence["nonpositive_indices"] == [2]
-    assert set(res.evidence) >= REQUIRED_LEMMA2_KEYS
-    assert check_lemma2([0.0, 1.0]).verdict is Verdict.FAIL
+
+def test_lemma2_lambda_minimizes_sup_g_on_samples():
+    # g_k = A_k lambda + b_k; the SDP minimizes max |g| subject to D >= 2 eps I
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(50, 3))
+    b = rng.normal(size=50) + 5.0
+    C = [0.1, 1.0]
+    res = check_lemma2(C, g_affine=(A, b))
+    assert res.verdict is Verdict.PASS and res.kind == "proof"
+    lam = np.array(res.evidence["lambda"])
+    val = res.evidence["criterion_value"]
+    assert_close(val, np.max(np.abs(A @ lam + b)), rtol=1e-5, what="sup |g| at lambda")
+    # independent check: no certified lambda on a coarse random search does better
+    D = lambda lm: lemma2_matrix(lm, C)  # noqa: E731
+    for _ in range(300):
+        cand = np.exp(rng.uniform(-3, 3, size=3))
+        if np.linalg.eigvalsh(D(cand))[0] > 1e-5:
+            assert np.max(np.abs(A @ cand + b)) >= val * (1 - 1e-4)
+    robust = check_lemma2(C)
+    assert robust.evidence.get("criterion_value") is None
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 1.0], [np.inf], [], [[1.0]]])

@@ -25,7 +25,7 @@ from conftest import assert_close
 
 import fsmc_sym
 from fsmc_sym import Plant, design_from_dict
-from verification.approximation import check_lemma1
+from verification.approximation import check_lemma1, omega_g_samples
 from verification.assumptions import check_assumptions, omega_box
 from verification.closed_loop import (
     chattering_metrics,
@@ -142,7 +142,8 @@ def test_assumptions_paper_numerical_known_values(paper_designs, paper_sims):
     res = check_assumptions(d, sim)
     assert [(c.name, c.subsystem) for c in res] == [
         ("assumption_1", 1), ("assumption_2", 1), ("assumption_1", 2), ("assumption_2", 2)]
-    assert all(c.kind == "sampled" and "sampled" in c.message for c in res)
+    assert all(c.kind == "proof" and "proved" in c.message for c in res)
+    assert all("box Omega x U" in c.message for c in res)
     a1, a2, b1, b2 = res
     # df1/du1 = 1.1 + 0.3 cos(2 y_{2,k}); the box contains y_2 = 0 and y_2 = pi/2
     assert a1.evidence["depends_on"] == ["y2_k"]
@@ -151,11 +152,13 @@ def test_assumptions_paper_numerical_known_values(paper_designs, paper_sims):
         assert_close(wit["value"], 1.1 + 0.3 * math.cos(2 * wit["x"][2]), rtol=1e-14,
                      what=f"df1/du1 at the {key} point")
         assert_close(wit["value"], expected, rtol=1e-12, what=f"{key} value")
-    assert a1.verdict is Verdict.PASS and abs(a1.margin - 0.8) < 1e-12
-    # max = 1.4 = bbar_1: at the boundary, decided with a rounding tolerance
-    assert a2.verdict is Verdict.PASS
-    assert abs(a2.margin) <= a2.tolerance < 1e-14
-    assert "boundary" in a2.message
+    assert a1.verdict is Verdict.PASS and a1.margin == 0.8
+    # max = 1.4 = bbar_1 exactly (11/10 + 3/10 * 1): the exact enclosure reaches bbar, <= holds
+    assert a2.verdict is Verdict.PASS and a2.margin == 0.0
+    assert a2.evidence["interval_proof"]["enclosure_exact"] == ["4/5", "7/5"]
+    assert "attained" in a2.message
+    # the sampled falsifier's view is kept (one rounding unit above 1.4)
+    assert abs(a2.evidence["max"] - 1.4) < 1e-15
     # df2/du2 = 1.3 constant
     assert b1.evidence["depends_on"] == [] and b1.evidence["exact"] is True
     assert b1.verdict is Verdict.PASS and b1.margin == 1.3
@@ -214,7 +217,9 @@ def test_assumptions_fail_with_witness_where_derivative_is_negative_or_too_big()
         "samples": 10})
     a1, a2 = check_assumptions(d)
     assert a1.verdict is Verdict.FAIL and a2.verdict is Verdict.FAIL
-    assert a1.evidence["witness"] == {"x": [-1.0], "u": [0.0], "value": -1.0}
+    wit = a1.evidence["witness"]
+    assert {k: wit[k] for k in ("x", "u", "value")} == {"x": [-1.0], "u": [0.0], "value": -1.0}
+    assert wit["enclosure_exact"] == ["-1", "-1"] and a1.kind == "proof"
     assert a1.margin == -1.0
     # df/du = 2 + u^2 on u in [-1, 2]: positive, max 6 > bbar = 3 at u = 2
     d = _toy(_plant_1d("toobig", lambda x, u: 2 * u[0] + u[0] ** 3 / 3), bbar=3.0,
@@ -233,9 +238,12 @@ def test_assumptions_undecided_where_derivative_is_not_finite():
         "omega_lower": [-1.0], "omega_upper": [1.0], "u_lower": [-1.0], "u_upper": [1.0],
         "samples": 0})
     a1, a2 = check_assumptions(d)
-    assert a1.verdict is Verdict.UNDECIDED and a2.verdict is Verdict.UNDECIDED
+    assert a1.verdict is Verdict.UNDECIDED
     assert a1.evidence["witness"]["x"][0] < 0
-    assert "not finite" in a1.message
+    assert "not finite" in a1.message and "not defined" in a1.message
+    # 1 + sqrt(x) > bbar = 1 wherever it is defined and x > 0: a proved violation
+    assert a2.verdict is Verdict.FAIL and a2.kind == "proof"
+    assert a2.evidence["witness"]["x"][0] > 0
     json.loads(fsmc_sym._io.to_json(a1.to_dict()))   # NaN witness value stays serializable
 
 
@@ -243,18 +251,29 @@ def test_assumptions_undecided_where_derivative_is_not_finite():
 # Lemma 1
 # ---------------------------------------------------------------------------
 
-def test_lemma1_undecided_on_the_diverging_paper_run(paper_designs, paper_sims):
+def test_lemma1_paper_run_g_unbounded_on_omega(paper_designs, paper_sims):
     d, sim = paper_designs["paper_numerical"], paper_sims["paper_numerical"]
     res = check_lemma1(d, sim)
     assert len(res) == 2
-    for c in res:
+    for i, c in enumerate(res):
         assert c.name == "lemma1_eps_h" and c.kind == "estimate"
-        assert c.verdict is Verdict.UNDECIDED
-        assert "underdetermined" in c.message
-        assert c.evidence["samples"] < c.evidence["n_rules"] == 81
-        assert c.evidence["lambda_source"].startswith("fallback")
-        assert c.evidence["fd_consistency"] < 1e-9     # f + d reproduces y_{k+r}
+        assert c.verdict is Verdict.FAIL and "unbounded" in c.message
+        unb = c.evidence["unbounded"]
+        # the witness lies on S_i = 0 (reference 0: S = c_1 y_k + c_2 y_k+1) inside Omega
+        x = np.array(unb["x"])
+        Ci = d.subsystems[i].C
+        o = 2 * i
+        assert abs(Ci[0] * x[o] + Ci[1] * x[o + 1]) <= 1e-9 * (1 + np.abs(x[o:o + 2]).max())
+        box = c.evidence["omega_box"]
+        assert np.all(x >= np.array(box["x_lower"]) - 1e-9) and np.all(
+            x <= np.array(box["x_upper"]) + 1e-9)
+        assert abs(unb["numerator"]) > 0
+        # the trajectory estimate is kept, and is underdetermined (6 samples, 81 rules)
+        tr = c.evidence["trajectory"]
+        assert tr["samples"] < 81 and "underdetermined" in tr["status"]
+        assert tr["fd_consistency"] < 1e-9     # f + d reproduces y_{k+r}
         _plain_json(c)
+    assert res[0].evidence["lambda_source"].startswith("fallback")
     lam = [[2.0, 3.0, 4.0], None]
     res = check_lemma1(d, sim, lam=lam)
     assert res[0].evidence["lambda"] == [2.0, 3.0, 4.0]
@@ -281,34 +300,58 @@ def _g_by_hand(sim, lam, bbar: float) -> tuple[list[int], list[float]]:
     return ks, gs
 
 
-@pytest.mark.parametrize("eps_h, switching, bl, verdict", [
-    (0.0, "sign", None, Verdict.FAIL),     # eps_h = 0 cannot exceed a positive error
-    (1.0, "sat", 10.0, Verdict.PASS),
-])
-def test_lemma1_estimate_on_a_well_sampled_design(eps_h, switching, bl, verdict):
-    d = _toy(eps_h=eps_h, switching=switching, bl=bl, steps=300)
+def _basis_1d(xs):
+    mu = np.exp(-0.5 * ((np.asarray(xs)[:, None] - np.array([-1.0, 0.0, 1.0])) / 0.5) ** 2)
+    return mu / mu.sum(1, keepdims=True)
+
+
+def _minimax_by_hand(P, g) -> float:
+    th = cp.Variable(P.shape[1])
+    prob = cp.Problem(cp.Minimize(cp.norm_inf(P @ th - g)))
+    prob.solve(solver=cp.CLARABEL)
+    return float(prob.value)
+
+
+def test_lemma1_trajectory_estimate_kept_and_unbounded_on_omega():
+    d = _toy(eps_h=1.0, switching="sat", bl=10.0, steps=300)
     sim = fsmc_sym.simulate(d)
     lam = [0.7, 1.3]
     (res,) = check_lemma1(d, sim, lam=[lam])
-    ev = res.evidence
-    assert ev["n_rules"] == 3 and ev["samples"] > 3 * ev["n_rules"]
-    # the samples are (11) read independently from the records (the last kept step
-    # has no y_{k+1} in the records: the state after it is in sim.states)
+    # Omega (the widened trajectory box) contains the surface S = 0: g is unbounded, FAIL
+    assert res.verdict is Verdict.FAIL and res.evidence["unbounded"] is not None
+    tr = res.evidence["trajectory"]
     ks, gs = _g_by_hand(sim, lam, 1.0)
-    assert ev["steps_used"][:len(ks)] == ks
-    assert_close(ev["g_samples"][:len(gs)], gs, rtol=1e-9, atol=1e-12, what="g samples")
-    # the estimate is the Chebyshev (minimax) error on the samples: re-solve with cvxpy
-    xs = sim.states[ev["steps_used"], 0]
-    mu = np.exp(-0.5 * ((xs[:, None] - np.array([-1.0, 0.0, 1.0])) / 0.5) ** 2)
-    P = mu / mu.sum(1, keepdims=True)
-    th = cp.Variable(3)
-    prob = cp.Problem(cp.Minimize(cp.norm_inf(P @ th - np.array(ev["g_samples"]))))
-    prob.solve(solver=cp.CLARABEL)
-    assert_close(ev["estimate"], prob.value, rtol=1e-5, atol=1e-8, what="minimax error")
-    assert ev["estimate"] <= ev["ls_max_residual"] + 1e-12
+    assert tr["steps_used"][:len(ks)] == ks
+    assert_close(tr["g_samples"][:len(gs)], gs, rtol=1e-9, atol=1e-12, what="g samples")
+    P = _basis_1d(sim.states[tr["steps_used"], 0])
+    assert_close(tr["estimate"], _minimax_by_hand(P, np.array(tr["g_samples"])), rtol=1e-5,
+                 atol=1e-8, what="trajectory minimax error")
+
+
+@pytest.mark.parametrize("eps_h, verdict", [(0.0, Verdict.FAIL), (1e3, Verdict.PASS)])
+def test_lemma1_estimate_on_omega_away_from_the_surface(eps_h, verdict):
+    # Omega = [2, 3] while the reference stays in [0, 0.5]: S = y - ybar >= 1.5, g is bounded
+    d = _toy(eps_h=eps_h, steps=60, verification={
+        "omega_lower": [2.0], "omega_upper": [3.0], "u_lower": [-1.0], "u_upper": [1.0],
+        "samples": 200})
+    sim = fsmc_sym.simulate(d)
+    lam = np.array([0.7, 1.3])
+    (res,) = check_lemma1(d, sim, lam=[lam])
+    ev = res.evidence
+    assert ev["unbounded"] is None and ev["samples"] > 3 * ev["n_rules"]
+    smp = omega_g_samples(d, sim, 0)
+    # (11) by hand for r = 1 at the drawn points: e_k = x - ybar_k, e_{k-1} = y_prev - ybar_{k-1},
+    # e_{k+1} = f(x, u) - ybar_{k+1}
+    x, u, yp, R = smp["x"][:, 0], smp["u"][:, 0], smp["y_prev"], smp["ref"]
+    ek, ekm1 = x - R[:, 1], yp - R[:, 0]
+    ekp1 = A_P * x + B_P * u - R[:, 2]
+    Sa = 0.5 * lam[0] * (ek ** 2 - ekm1 ** 2) - 0.5 * lam[1] * ek ** 2 - ekm1 * ek
+    g = (Sa + 0.5 * lam[1] * ekp1 ** 2) / ek + (A_P * x + B_P * u) - u
+    assert_close(smp["A"] @ lam + smp["b"], g, rtol=1e-10, atol=1e-12, what="g on Omega")
+    est = _minimax_by_hand(_basis_1d(x), g)
+    assert_close(ev["estimate"], est, rtol=1e-5, atol=1e-8, what="Omega minimax error")
     assert res.verdict is verdict
     assert_close(res.margin, eps_h - ev["estimate"], what="margin")
-    assert "estimate" in res.message
     _plain_json(res)
 
 

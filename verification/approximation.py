@@ -272,8 +272,9 @@ def omega_g_samples(design, sim_result, i: int, box: dict[str, Any] | None = Non
     Returns
     -------
     dict
-        ``A`` (N, r+1), ``b`` (N,), ``x`` (N, n) for the usable samples
-        (finite, ``|S| > S_THRESHOLD``), ``S``, ``n_drawn``, ``excluded``,
+        ``A`` (N, r+1), ``b`` (N,), ``x`` (N, n), ``u`` (N, m), ``y_prev``
+        (y_{i,k-1}), ``ref`` (rows ybar_{k-1}, ybar block at k, ybar_{k+r}) for
+        the usable samples (finite, ``|S| > S_THRESHOLD``), ``S``, ``n_drawn``, ``excluded``,
         ``s0`` (projected points on S = 0 inside Omega: ``An``, ``bn``, ``x``,
         ``u``) and ``box``.
     """
@@ -302,8 +303,8 @@ def omega_g_samples(design, sim_result, i: int, box: dict[str, Any] | None = Non
     parts = _g_parts(design, i, X, U, ym1, R)
     ok = (np.abs(parts["S"]) > S_THRESHOLD) & np.all(np.isfinite(parts["A"]), axis=1) \
         & np.isfinite(parts["b"])
-    out.update(A=parts["A"][ok], b=parts["b"][ok], x=X[ok], S=parts["S"][ok],
-               excluded={"small_S_or_not_finite": int((~ok).sum())})
+    out.update(A=parts["A"][ok], b=parts["b"][ok], x=X[ok], S=parts["S"][ok], u=U[ok],
+               y_prev=ym1[ok], ref=R[ok], excluded={"small_S_or_not_finite": int((~ok).sum())})
     # projection onto S = 0 by moving y_{i,k+r-1}
     C = np.asarray(s.C, dtype=float)
     out["s0"] = None

@@ -326,7 +326,7 @@ def _box_text(box: dict[str, Any], labels: list[str], deps: list[int]) -> str:
 
 
 def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResult,
-                    bbar_q, box_txt: str, ev: dict[str, Any]) -> CheckResult:
+                    bbar_q, box_txt: str, n: int) -> CheckResult:
     """Turn one branch-and-bound outcome into the verdict of Assumption ``which``."""
     name = f"assumption_{which}"
     cond = (f"df_{sub}/du_{sub} > 0" if which == 1
@@ -341,7 +341,12 @@ def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResul
     evid = dict(sampled.evidence) | {"interval_proof": pe, "box_text": box_txt}
     if proof.status == "proved":
         lo, hi = proof.enclosure
-        margin = float(lo) if which == 1 else float(min(lo, bbar_q - hi))
+        proved_margin = float(lo) if which == 1 else float(min(lo, bbar_q - hi))
+        # the sampled margin is an upper estimate of the true one, the proved one a lower
+        # bound: report the sampled value, never below what is proved
+        margin = max(proved_margin, sampled.margin if sampled.margin is not None
+                     else proved_margin)
+        evid["proved_margin"] = proved_margin
         rel = ("lower end > 0" if which == 1 else
                ("upper end = bbar exactly: the bound is attained and <= holds" if hi == bbar_q
                 else "inside (0, bbar]"))
@@ -352,7 +357,8 @@ def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResul
                            evid)
     if proof.status == "violated":
         w = proof.witness
-        evid["witness"] = w
+        vals = list(w["point"].values())
+        evid["witness"] = {"x": vals[:n], "u": vals[n:], "value": w["enclosure"][0]} | w
         val = w["enclosure"][0]
         margin = val if w["violates"] == "lower" else float(bbar_q) - val
         msg = (f"disproved: df_{sub}/du_{sub} = {val:.17g} (exact enclosure "
@@ -460,8 +466,8 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
             why = f"interval proof unavailable ({type(exc).__name__}: {exc})"
             results += [_note(r1, why), _note(r2, why)]
             continue
-        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, ev))
-        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, ev))
+        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n))
+        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n))
     return results
 
 

@@ -481,8 +481,13 @@ def _witness(prog, point, bounds, labels, t0, boxes) -> BoundProof | None:
     pbox = [Interval.point(q) for q in point]
     try:
         e = prog.run(pbox)
-    except EnclosureError:
-        return None
+    except EnclosureError as exc:
+        return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
+                          [{"point": {lab: float(q) for lab, q in zip(labels, point,
+                                                                      strict=True)},
+                            "enclosure": str(exc)}], 1,
+                          f"the function cannot be evaluated at a point of the box ({exc}): "
+                          f"not defined (or not finite) there")
     side = _violates(e, *bounds)
     if side is None:
         return None
@@ -499,11 +504,13 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
                       max_boxes, max_seconds, candidates, t0) -> BoundProof:
     bounds = (lower, lower_strict, upper, upper_strict)
     boxes = 0
+    undefined: BoundProof | None = None
     for cand in candidates:
         if all(b.lo <= q <= b.hi for b, q in zip(box, cand, strict=True)):
             hit = _witness(prog, cand, bounds, labels, t0, boxes)
-            if hit is not None:
+            if hit is not None and hit.status == "violated":
                 return hit
+            undefined = undefined or hit
     scale = [max(b.width, Fraction(1, 10**12)) for b in box]
     heap: list[tuple[float, int, list[Interval]]] = [(0.0, 0, box)]
     counter = 1
@@ -538,8 +545,11 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
             continue
         mid = [(x.lo + x.hi) / 2 for x in b]
         hit = _witness(prog, mid, bounds, labels, t0, boxes)
-        if hit is not None:
+        if hit is not None and hit.status == "violated":
             return hit
+        if hit is not None:  # not defined at the midpoint: keep it as the reason, do not split
+            undefined = undefined or hit
+            continue
         widths = [(b[j].width / scale[j], j) for j in active]
         if not widths or max(widths)[0] == 0:
             # a point box that is neither proved nor violated: cannot be decided
@@ -556,6 +566,9 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
         for part in (left, right):
             heapq.heappush(heap, (-float(w), counter, part))
             counter += 1
+    if undefined is not None:
+        undefined.boxes, undefined.seconds = boxes, time.perf_counter() - t0
+        return undefined
     enc = None if hull_lo is None else (hull_lo, hull_hi)
     return BoundProof("proved", boxes, time.perf_counter() - t0, enc,
                       reason=f"every one of the resolved boxes is enclosed in the required "
