@@ -354,3 +354,30 @@ def test_cli_require_proof(tmp_path):
     data = json.loads(js.read_text())
     assert all("kind" in c for c in data["checks"])
     assert "reaching_condition" in {c["name"] for c in data["checks"]}
+
+
+def test_rk4_arm_is_undecided_within_budget_and_says_why():
+    raw = tomllib.loads((ROOT / "examples" / "paper_arm_sine.toml").read_text())
+    raw["plant"]["options"] = {"discretization": "rk4"}
+    raw["verification"] = {"omega_lower": [-1, -1, -1, -1], "omega_upper": [1, 1, 1, 1],
+                           "u_lower": [-20, -20], "u_upper": [20, 20], "samples": 50,
+                           "interval_max_seconds": 0.3}
+    d = fsmc_sym.design_from_dict(raw)
+    a1 = check_assumptions(d)[0]
+    assert a1.verdict is Verdict.UNDECIDED and a1.kind == "proof"
+    assert "budget exhausted" in a1.message and "sampling says PASS" in a1.message
+    assert a1.evidence["interval_proof"]["unresolved"]
+    # with the proof disabled the sampled verdict stands, labelled as such
+    raw["verification"]["interval_max_boxes"] = 0
+    a1 = check_assumptions(fsmc_sym.design_from_dict(raw))[0]
+    assert a1.verdict is Verdict.PASS and a1.kind == "sampled" and "disabled" in a1.message
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("interval_max_boxes", -1, "interval_max_boxes must be >= 0"),
+    ("interval_max_boxes", 1.5, "interval_max_boxes must be an integer"),
+    ("interval_max_seconds", 0, "interval_max_seconds must be in"),
+])
+def test_interval_budget_settings_validated(tmp_path, key, value, match):
+    with pytest.raises(fsmc_sym.DesignError, match=match):
+        _design_text(tmp_path, PAPER + f"\n[verification]\n{key} = {value}\n")
