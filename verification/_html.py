@@ -336,6 +336,10 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     if unmet:
         why.append("Theorem 1's convergence guarantee therefore does not apply to this design "
                    "as given.")
+    for cl in claims:
+        if cl.key == "reaching" and cl.verdict == "NOT REPRODUCED":
+            why.append(f"A necessary condition of discrete-time reaching (not stated in the "
+                       f"paper) fails -- {cl.claim}: {cl.measured}.")
     bad_checks = [ch for ch in res.checks if not ch.passed]
     return {"head": head, "ok": res.passed and bool(eq.get("passed")), "designed": designed,
             "holds": holds, "fails": fails, "other": other, "why": why,
@@ -352,8 +356,7 @@ def _anchor(i: int) -> str:
 
 
 #: Claims that are hypotheses of Theorem 1 (design conditions), not closed-loop outcomes.
-_DESIGN_CLAIMS = ("sliding_hurwitz", "lemma2", "gains_16", "reaching", "eps_h", "assumptions",
-                  "class_1")
+_DESIGN_CLAIMS = ("sliding_hurwitz", "lemma2", "gains_16", "eps_h", "assumptions", "class_1")
 
 _TIMING_LABELS = {"simulation_vm": "VM simulation", "codegen_compile": "C generation + compile",
                   "simulation_c": "C simulation", "verification": "verification",
