@@ -147,26 +147,30 @@ def _exact_pivots(F: list[list[Fraction]]) -> tuple[bool, list[Fraction]]:
     Returns ``(positive_definite, pivots)``; elimination stops at the first
     pivot ``<= 0`` (which is then the last entry of ``pivots``). For a
     symmetric matrix all ``n`` pivots are positive iff it is positive definite
-    (they are the ratios of consecutive leading principal minors).
+    (they are the ratios of consecutive leading principal minors). The
+    arithmetic is exact (python-flint ``fmpq`` rationals, converted back to
+    :class:`~fractions.Fraction`).
     """
+    import flint
+
     n = len(F)
-    A = [row[:] for row in F]
+    A = [[flint.fmpq(Fraction(v).numerator, Fraction(v).denominator) for v in row] for row in F]
     pivots: list[Fraction] = []
     for k in range(n):
         p = A[k][k]
-        pivots.append(p)
+        pivots.append(Fraction(int(p.p), int(p.q)))
         if p <= 0:
             return False, pivots
+        row_k = A[k]
         for i in range(k + 1, n):
-            if A[i][k] == 0:
-                continue
-            f = A[i][k] / p
-            row_k = A[k]
             row_i = A[i]
+            if row_i[k] == 0:
+                continue
+            f = row_i[k] / p
             for j in range(k + 1, n):
                 if row_k[j] != 0:
                     row_i[j] -= f * row_k[j]
-            row_i[k] = Fraction(0)
+            row_i[k] = flint.fmpq(0)
     return True, pivots
 
 
