@@ -38,8 +38,11 @@ def main() -> None:
     print()
     for n in NAMES:
         cnt = data[n]["counts"]
-        print(f"- `{n}`: {cnt['PASS']} PASS, {cnt['FAIL']} FAIL, {cnt['UNDECIDED']} UNDECIDED "
-              f"(exit code {data[n]['exit_code']})")
+        kinds = data[n].get("pass_by_kind")
+        by = (" (" + ", ".join(f"{v} {k}" for k, v in kinds.items() if v or k != "numerical")
+              + ")") if kinds else ""
+        print(f"- `{n}`: {cnt['PASS']} PASS{by}, {cnt['FAIL']} FAIL, {cnt['UNDECIDED']} "
+              f"UNDECIDED (exit code {data[n]['exit_code']})")
 
 
 if __name__ == "__main__":
