@@ -2,15 +2,21 @@
 
 :func:`verify` runs, per subsystem where they apply:
 
-1. the sliding and reference polynomials (Schur stability; equations.md §3, §2);
-2. Lemma 2 -- an SDP in lambda (cvxpy + Clarabel) with an exact rational
-   certificate of D_i > 0 (§5);
+1. the sliding and reference polynomials (Schur stability, exact; equations.md §3, §2);
+2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (cvxpy +
+   Clarabel; lambda minimizes sup |g_i| of (11) on samples of Omega) with an
+   exact rational certificate (§5);
 3. the gain inequality (16) (§6), the discrete-time reaching condition (an
    upper bound of the switching gain the paper does not state; see
    :mod:`verification.reaching`), and synthesis hints respecting both;
-4. Assumptions 1-2 on a compact box (sampled + IPOPT refinement; §8);
+4. Assumptions 1-2 on a compact box: proved by interval branch-and-bound on
+   exact rationals, with the sampled + IPOPT search as a fast falsifier (§8);
 5. the structure of the plant class (1) (f_i depends on u_i only; §1);
-6. Lemma 1 and eps_h (least-squares estimate of the approximation error of (11));
+6. Lemma 1 and eps_h (minimax estimate of the approximation error of (11) on
+   samples of Omega; FAIL where g_i is unbounded on Omega);
+
+Checks of kind proof decide on exact rationals (equations.md §10,
+:mod:`fsmc_sym.exact`).
 7. the closed loop: simulation verdict, chattering, linearization at the target.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
