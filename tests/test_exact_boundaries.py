@@ -381,3 +381,20 @@ def test_rk4_arm_is_undecided_within_budget_and_says_why():
 def test_interval_budget_settings_validated(tmp_path, key, value, match):
     with pytest.raises(fsmc_sym.DesignError, match=match):
         _design_text(tmp_path, PAPER + f"\n[verification]\n{key} = {value}\n")
+
+
+@pytest.mark.parametrize("k2, verdict", [("0.45", Verdict.PASS), ("0.5", Verdict.FAIL)])
+def test_reaching_condition_sat_design(k2, verdict):
+    # y' = 0.5 y + 0.8 u, bbar = 1, C = [1], sat with phi = 2, eps_h = 0.2, k1 = 0.4:
+    # factor = 1 * 1 * (0.2 / 2 + 0.4 + k2 * 1) -> 0.95 (PASS) and 1.0 (FAIL: strict)
+    x, u = ca.SX.sym("x", 1), ca.SX.sym("u", 1)
+    plant = fsmc_sym.Plant.from_expressions("lin", [1], x, u, 0.5 * x[0] + 0.8 * u[0])
+    d = fsmc_sym.design_from_dict({
+        "plant": plant, "simulation": {"Ts": 0.1, "steps": 5, "x0": [0.0]},
+        "subsystems": [{"C": [1.0], "a": [-0.5], "bbar": 1.0, "alpha": 0.1, "beta": 0.5,
+                        "G": 1.0, "eps_h": 0.2, "k1": 0.4, "k2": float(k2),
+                        "switching": "sat", "boundary_layer": 2.0}]})
+    (r,) = check_reaching_condition(d)
+    assert r.verdict is verdict and "eps_h/phi" in r.title
+    assert Fraction(r.evidence["factor_exact"]) == Fraction(1, 10) + Fraction(4, 10) + \
+        Fraction(k2)

@@ -337,7 +337,6 @@ class _Program:
                 else None
             self.code.append((op, list(fn.instruction_input(k)), list(fn.instruction_output(k)),
                               const))
-        self.n_work = fn.sz_w()
 
     def run(self, box: Sequence[Interval]) -> Interval:
         w: dict[int, Interval] = {}
@@ -349,7 +348,7 @@ class _Program:
                 w[outs[0]] = box[self.offsets[ins[0]] + ins[1]]
             elif op == ca.OP_OUTPUT:
                 out = w[ins[0]]
-            elif len(ins) >= 2 and op not in _UNARY_WITH_TWO:
+            elif len(ins) >= 2:
                 w[outs[0]] = _binary(op, w[ins[0]], w[ins[1]])
             else:
                 w[outs[0]] = _unary(op, w[ins[0]])
@@ -357,8 +356,6 @@ class _Program:
             return Interval.point(0)  # structurally zero output
         return out
 
-
-_UNARY_WITH_TWO: set[int] = set()
 
 
 def enclose(fn: ca.Function, box: Sequence[Interval]) -> Interval:
