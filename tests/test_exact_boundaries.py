@@ -248,9 +248,18 @@ def test_interval_budget_gives_undecided_with_boxes():
     # is [a - b^2, b - a^2], above 1/4: the proof cannot close within the budget
     f = ca.Function("f", [x], [x[0] - x[0] ** 2 + 0 * x[1]])
     r = prove_bounds(f, [Interval(Fraction(0), Fraction(1))] * 2, upper=Fraction(1, 4),
-                     max_boxes=200)
+                     max_boxes=200, refine=False)
     assert r.status == "undecided" and "budget" in r.reason and r.unresolved
     assert r.n_unresolved >= 1
+    # the monotonicity test closes it: df/dx = 1 - 2x has a sign on each half, so the max
+    # lies on the face x = 1/2, where the value is 1/4 exactly
+    r = prove_bounds(f, [Interval(Fraction(0), Fraction(1))] * 2, upper=Fraction(1, 4),
+                     max_boxes=200)
+    assert r.status == "proved" and r.enclosure[1] == Fraction(1, 4)
+    # and the strict version is violated at x = 1/2
+    r = prove_bounds(f, [Interval(Fraction(0), Fraction(1))] * 2, upper=Fraction(1, 4),
+                     upper_strict=True, max_boxes=200)
+    assert r.status == "violated" and r.witness["point_exact"]["v0"] == "1/2"
 
 
 @pytest.mark.parametrize("name, option", [("paper_numerical", {"root": "cbrt"}),

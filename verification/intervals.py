@@ -29,7 +29,11 @@ its enclosure lies inside the required range; otherwise its midpoint is
 evaluated exactly (a point enclosure strictly outside the range is a witness:
 FAIL) and the box is bisected along its widest (relative) side, until no box
 is left (PASS), a witness is found (FAIL) or the budget of boxes and seconds
-is used up (UNDECIDED with the unresolved boxes).
+is used up (UNDECIDED with the unresolved boxes). A box whose naive enclosure
+does not decide is first re-enclosed with the mean-value form and the
+monotonicity test (the partial derivatives enclosed over the box): where
+df/dv_j has a constant sign the extremum lies on a face, which keeps an
+attained bound exact (e.g. x - x^2 <= 1/4 on [0, 1]).
 """
 
 from __future__ import annotations
@@ -321,12 +325,13 @@ def sx_function(fn: ca.Function) -> ca.Function:
 
 
 class _Program:
-    """The instruction list of an SX Function with one scalar output, pre-read once."""
+    """The instruction list of an SX Function (first output), pre-read once."""
 
-    def __init__(self, fn: ca.Function) -> None:
+    def __init__(self, fn: ca.Function, scalar: bool = True) -> None:
         fn = sx_function(fn)
-        if fn.n_out() != 1 or fn.nnz_out(0) != 1:
+        if scalar and (fn.n_out() != 1 or fn.nnz_out(0) != 1):
             raise ValueError("enclose: the Function must have one scalar output")
+        self.n_out = fn.nnz_out(0)
         self.offsets = [0]
         for j in range(fn.n_in()):
             self.offsets.append(self.offsets[-1] + fn.nnz_in(j))
@@ -338,23 +343,79 @@ class _Program:
             self.code.append((op, list(fn.instruction_input(k)), list(fn.instruction_output(k)),
                               const))
 
-    def run(self, box: Sequence[Interval]) -> Interval:
+    def run_all(self, box: Sequence[Interval]) -> list[Interval]:
+        """Enclosures of every nonzero of the first output (structural zeros are 0)."""
         w: dict[int, Interval] = {}
-        out: Interval | None = None
+        out = [Interval.point(0)] * self.n_out
         for op, ins, outs, const in self.code:
             if op == ca.OP_CONST:
                 w[outs[0]] = Interval.point(const)
             elif op == ca.OP_INPUT:
                 w[outs[0]] = box[self.offsets[ins[0]] + ins[1]]
             elif op == ca.OP_OUTPUT:
-                out = w[ins[0]]
+                if outs[0] == 0:
+                    out[outs[1]] = w[ins[0]]
             elif len(ins) >= 2:
                 w[outs[0]] = _binary(op, w[ins[0]], w[ins[1]])
             else:
                 w[outs[0]] = _unary(op, w[ins[0]])
-        if out is None:
-            return Interval.point(0)  # structurally zero output
         return out
+
+    def run(self, box: Sequence[Interval]) -> Interval:
+        return self.run_all(box)[0]
+
+
+class _Refined:
+    """Naive enclosure tightened by the mean-value form and the monotonicity test.
+
+    With G_j an enclosure of the partial derivative in entry j over the box B
+    and m its midpoint: f(B) is inside f(m) + sum_j G_j (B_j - m_j) (mean-value
+    theorem); where G_j >= 0 (<= 0) the maximum over B is attained on the upper
+    (lower) face in j, so the upper end is the enclosure over that face, and
+    symmetrically for the minimum. Each is intersected with the naive enclosure.
+    """
+
+    def __init__(self, fn: ca.Function, active: Sequence[int]) -> None:
+        self.prog = _Program(fn)
+        self.active = list(active)
+        self.grad = None
+        if not self.active:
+            return
+        fs = sx_function(fn)
+        ins = [ca.SX.sym(f"i{j}", fs.sparsity_in(j)) for j in range(fs.n_in())]
+        expr = fs(*ins)
+        flat = ca.vertcat(*[ca.vec(v) for v in ins])
+        J = ca.jacobian(expr, flat)
+        g = ca.vertcat(*[J[0, j] for j in self.active])
+        self.grad = _Program(ca.Function("grad", ins, [ca.densify(g)]), scalar=False)
+
+    def run(self, box: Sequence[Interval], mid_value: Interval | None) -> Interval:
+        e = self.prog.run(box)
+        if self.grad is None or mid_value is None:
+            return e
+        try:
+            G = self.grad.run_all(box)
+        except EnclosureError:
+            return e
+        mid = [(b.lo + b.hi) / 2 for b in box]
+        mv = mid_value
+        for g, j in zip(G, self.active, strict=True):
+            mv = mv + g * Interval(box[j].lo - mid[j], box[j].hi - mid[j])
+        lo, hi = max(e.lo, mv.lo), min(e.hi, mv.hi)
+        up, down = list(box), list(box)
+        changed = False
+        for g, j in zip(G, self.active, strict=True):
+            if g.lo >= 0:
+                up[j], down[j], changed = Interval.point(box[j].hi), Interval.point(box[j].lo), True
+            elif g.hi <= 0:
+                up[j], down[j], changed = Interval.point(box[j].lo), Interval.point(box[j].hi), True
+        if changed:
+            try:
+                hi = min(hi, self.prog.run(up).hi)
+                lo = max(lo, self.prog.run(down).lo)
+            except EnclosureError:
+                pass
+        return Interval(lo, hi) if lo <= hi else e
 
 
 
@@ -419,8 +480,8 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
                  lower_strict: bool = True, upper: Fraction | None = None,
                  upper_strict: bool = False, active: Sequence[int] | None = None,
                  labels: Sequence[str] | None = None, max_boxes: int = 20000,
-                 max_seconds: float = 10.0, candidates: Sequence[Sequence[Fraction]] = ()
-                 ) -> BoundProof:
+                 max_seconds: float = 10.0, candidates: Sequence[Sequence[Fraction]] = (),
+                 refine: bool = True) -> BoundProof:
     """Prove ``lower < fn <= upper`` (strictness configurable) on a box by branch and bound.
 
     Parameters
@@ -441,6 +502,10 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
         Budget.
     candidates : sequence of points
         Points evaluated first as potential witnesses (e.g. a sampled argmax).
+    refine : bool
+        Tighten a box's naive enclosure, when it does not decide, by the
+        mean-value form and the monotonicity test (partial derivatives enclosed
+        over the box, from the Function's SX Jacobian).
 
     Returns
     -------
@@ -453,8 +518,14 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
     t0 = time.perf_counter()
     try:
         prog = _Program(fn)
+        refined = None
+        if refine:
+            try:
+                refined = _Refined(fn, active)
+            except (RuntimeError, ValueError):
+                refined = None
         return _branch_and_bound(prog, list(box), lower, lower_strict, upper, upper_strict,
-                                 active, labels, max_boxes, max_seconds, candidates, t0)
+                                 active, labels, max_boxes, max_seconds, candidates, t0, refined)
     finally:
         _flint().ctx.prec = prev
 
@@ -475,6 +546,12 @@ def _holds(e: Interval, lower, lower_strict, upper, upper_strict) -> bool:
 
 
 def _witness(prog, point, bounds, labels, t0, boxes) -> BoundProof | None:
+    return _witness_and_value(prog, point, bounds, labels, t0, boxes)[0]
+
+
+def _witness_and_value(prog, point, bounds, labels, t0, boxes
+                       ) -> tuple[BoundProof | None, Interval | None]:
+    """(a violation or undefined-point outcome or None, the point enclosure or None)."""
     pbox = [Interval.point(q) for q in point]
     try:
         e = prog.run(pbox)
@@ -484,21 +561,21 @@ def _witness(prog, point, bounds, labels, t0, boxes) -> BoundProof | None:
                                                                       strict=True)},
                             "enclosure": str(exc)}], 1,
                           f"the function cannot be evaluated at a point of the box ({exc}): "
-                          f"not defined (or not finite) there")
+                          f"not defined (or not finite) there"), None
     side = _violates(e, *bounds)
     if side is None:
-        return None
+        return None, e
     wit = {"point": {lab: float(q) for lab, q in zip(labels, point, strict=True)},
            "point_exact": {lab: str(q) for lab, q in zip(labels, point, strict=True)},
            "enclosure": [float(e.lo), float(e.hi)],
            "enclosure_exact": [str(e.lo), str(e.hi)], "violates": side}
     return BoundProof("violated", boxes, time.perf_counter() - t0, witness=wit,
                       reason=f"the value at the witness point is enclosed in {e!r}, "
-                             f"outside the required range ({side} bound)")
+                             f"outside the required range ({side} bound)"), e
 
 
 def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, active, labels,
-                      max_boxes, max_seconds, candidates, t0) -> BoundProof:
+                      max_boxes, max_seconds, candidates, t0, refined=None) -> BoundProof:
     bounds = (lower, lower_strict, upper, upper_strict)
     boxes = 0
     undefined: BoundProof | None = None
@@ -541,12 +618,18 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
             hull_hi = e.hi if hull_hi is None else max(hull_hi, e.hi)
             continue
         mid = [(x.lo + x.hi) / 2 for x in b]
-        hit = _witness(prog, mid, bounds, labels, t0, boxes)
+        hit, mid_e = _witness_and_value(prog, mid, bounds, labels, t0, boxes)
         if hit is not None and hit.status == "violated":
             return hit
         if hit is not None:  # not defined at the midpoint: keep it as the reason, do not split
             undefined = undefined or hit
             continue
+        if refined is not None and e is not None:
+            e2 = refined.run(b, mid_e)
+            if _holds(e2, *bounds):
+                hull_lo = e2.lo if hull_lo is None else min(hull_lo, e2.lo)
+                hull_hi = e2.hi if hull_hi is None else max(hull_hi, e2.hi)
+                continue
         widths = [(b[j].width / scale[j], j) for j in active]
         if not widths or max(widths)[0] == 0:
             # a point box that is neither proved nor violated: cannot be decided
