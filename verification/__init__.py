@@ -2,13 +2,21 @@
 
 :func:`verify` runs, per subsystem where they apply:
 
-1. the sliding and reference polynomials (Schur stability; equations.md §3, §2);
-2. Lemma 2 -- an SDP in lambda (cvxpy + Clarabel) with an exact rational
-   certificate of D_i > 0 (§5);
-3. the gain inequality (16) (§6), and synthesis hints;
-4. Assumptions 1-2 on a compact box (sampled + IPOPT refinement; §8);
+1. the sliding and reference polynomials (Schur stability, exact; equations.md §3, §2);
+2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (cvxpy +
+   Clarabel; lambda minimizes sup |g_i| of (11) on samples of Omega) with an
+   exact rational certificate (§5);
+3. the gain inequality (16) (§6), the discrete-time reaching condition (an
+   upper bound of the switching gain the paper does not state; see
+   :mod:`verification.reaching`), and synthesis hints respecting both;
+4. Assumptions 1-2 on a compact box: proved by interval branch-and-bound on
+   exact rationals, with the sampled + IPOPT search as a fast falsifier (§8);
 5. the structure of the plant class (1) (f_i depends on u_i only; §1);
-6. Lemma 1 and eps_h (least-squares estimate of the approximation error of (11));
+6. Lemma 1 and eps_h (minimax estimate of the approximation error of (11) on
+   samples of Omega; FAIL where g_i is unbounded on Omega);
+
+Checks of kind proof decide on exact rationals (equations.md §10,
+:mod:`fsmc_sym.exact`).
 7. the closed loop: simulation verdict, chattering, linearization at the target.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
@@ -25,7 +33,17 @@ from typing import Any
 
 from .result import CheckResult, Verdict, VerificationResult
 
-__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions"]
+__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions",
+           "check_reaching_condition", "reaching_bound", "ReachingBound"]
+
+
+def __getattr__(name: str):
+    """Lazy re-exports (keeps ``import verification`` light)."""
+    if name in ("check_reaching_condition", "reaching_bound", "ReachingBound"):
+        from . import reaching
+
+        return getattr(reaching, name)
+    raise AttributeError(f"module 'verification' has no attribute {name!r}")
 
 
 def tool_versions() -> dict[str, str]:
@@ -58,6 +76,31 @@ def _guard(name: str, title: str, subsystem: int | None, fn: Callable[[], Any]
     return list(res)
 
 
+def _proved_sup(assum: list[CheckResult], m: int) -> list:
+    """The proved upper ends of df_i/du_i (Assumption 2 interval proofs), None if unproved."""
+    from fractions import Fraction
+
+    out: list = [None] * m
+    for c in assum:
+        ip = c.evidence.get("interval_proof") or {}
+        if c.name == "assumption_2" and c.subsystem and ip.get("enclosure_exact") and \
+                c.kind == "proof" and c.verdict is Verdict.PASS:
+            out[c.subsystem - 1] = Fraction(ip["enclosure_exact"][1])
+    return out
+
+
+def _omega_samples(design, sim_result) -> list | None:
+    """Samples of g_i (11) on Omega per subsystem (None when they cannot be drawn)."""
+    from .approximation import omega_g_samples
+    from .assumptions import omega_box
+
+    try:
+        box = omega_box(design, sim_result)
+        return [omega_g_samples(design, sim_result, i, box) for i in range(design.m)]
+    except (ValueError, RuntimeError):
+        return None
+
+
 def verify(design, *, sim_result=None) -> VerificationResult:
     """Run every verification check on a validated design.
 
@@ -75,12 +118,14 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     """
     from fsmc_sym.loop import simulate
 
-    from .approximation import check_lemma1
+    from ._exact import subsystem_exact
+    from .approximation import check_lemma1, g_affine_for_lemma2
     from .assumptions import check_assumptions
     from .closed_loop import check_closed_loop
     from .gains import check_gains, synthesize_gains
     from .lmi import check_lemma2
     from .polynomials import check_reference_polynomial, check_sliding_polynomial
+    from .reaching import check_reaching_condition
     from .structure import check_structure
 
     t0 = time.perf_counter()
@@ -90,31 +135,40 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     lambdas: list[list[float] | None] = []
     suggestions: dict[str, Any] = {}
     ver = design.verification
+    g_smp = _omega_samples(design, sim_result)
     for i, s in enumerate(design.subsystems, start=1):
+        q = subsystem_exact(design, i)
+        g_aff = g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None
         checks += _guard("sliding_polynomial", f"Sliding polynomial C_{i} Schur", i,
-                         lambda s=s, i=i: check_sliding_polynomial(s.C, subsystem=i))
+                         lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
         checks += _guard("reference_polynomial", f"Reference polynomial a_{i} Schur", i,
-                         lambda s=s, i=i: check_reference_polynomial(s.a, subsystem=i))
+                         lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
         l2 = _guard("lemma2", f"Lemma 2: D_{i} > 0", i,
-                    lambda s=s, i=i: check_lemma2(s.C, subsystem=i, eps=ver.lemma2_eps))
+                    lambda q=q, i=i, g=g_aff: check_lemma2(q["C"], subsystem=i,
+                                                           eps=ver.lemma2_eps, g_affine=g))
         checks += l2
         lam = l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
         lambdas.append(lam)
         checks += _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
-                         lambda s=s, i=i: check_gains(s.alpha, s.beta, s.G, s.k1, s.k2,
-                                                      subsystem=i))
+                         lambda q=q, i=i: check_gains(q["alpha"], q["beta"], q["G"], q["k1"],
+                                                      q["k2"], subsystem=i))
         try:
             suggestions[f"subsystem_{i}"] = synthesize_gains(
-                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1)
+                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1, bbar=s.bbar, c_r=s.C[-1],
+                eps_h=s.eps_h, switching=s.switching,
+                boundary_layer=s.boundary_layer if s.switching == "sat" else None)
         except Exception as exc:
             suggestions[f"subsystem_{i}"] = {"available": False,
                                              "error": f"{type(exc).__name__}: {exc}"}
     checks += _guard("structure", "Structure of class (1)", None,
                      lambda: check_structure(design.plant))
-    checks += _guard("assumption_1", "Assumptions 1-2 (sampled)", None,
-                     lambda: check_assumptions(design, sim_result))
+    assum = _guard("assumption_1", "Assumptions 1-2", None,
+                   lambda: check_assumptions(design, sim_result))
+    checks += assum
+    checks += _guard("reaching_condition", "Reaching condition", None,
+                     lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
     checks += _guard("lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
-                     lambda: check_lemma1(design, sim_result, lam=lambdas))
+                     lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
     checks += _guard("closed_loop_simulation", "Closed loop", None,
                      lambda: check_closed_loop(design, sim_result))
     return VerificationResult(design_name=design.name, input_hash=design.hash(),

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from fsmc_sym._io import atomic_write_text, to_json
+from fsmc_sym.exact import CONVENTION
 
 __all__ = ["Verdict", "CheckResult", "VerificationResult"]
 
@@ -31,6 +32,13 @@ class Verdict(str, enum.Enum):
 
 #: How strong the evidence behind a verdict is.
 KINDS = ("proof", "numerical", "sampled", "estimate", "simulation")
+
+#: How a PASS of each kind is counted in summaries.
+KIND_LABELS = {"proof": "proved", "sampled": "sampled", "estimate": "estimated",
+               "simulation": "simulated", "numerical": "numerical"}
+
+#: Checks of the closed loop (not hypotheses of Theorem 1): excluded from ``--require-proof``.
+SIMULATION_CHECKS = ("closed_loop_simulation", "chattering", "closed_loop_linearization")
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,31 @@ class VerificationResult:
             out[c.verdict.value] += 1
         return out
 
+    def pass_by_kind(self) -> dict[str, int]:
+        """Number of PASS verdicts per strength (proved, sampled, estimated, simulated, ...)."""
+        out = {label: 0 for label in KIND_LABELS.values()}
+        for c in self.checks:
+            if c.passed:
+                out[KIND_LABELS[c.kind]] += 1
+        return out
+
+    def counts_text(self) -> str:
+        """``"12 PASS (7 proved, ...), 2 FAIL, 5 UNDECIDED"``."""
+        c = self.counts()
+        k = self.pass_by_kind()
+        kinds = ", ".join(f"{n} {label}" for label, n in k.items() if n or label != "numerical")
+        return f"{c['PASS']} PASS ({kinds}), {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED"
+
+    def unproved_hypotheses(self) -> list[CheckResult]:
+        """Hypothesis checks (all but the closed-loop ones) that are not PASS of kind proof."""
+        return [c for c in self.checks if c.name not in SIMULATION_CHECKS
+                and not (c.passed and c.kind == "proof")]
+
+    @property
+    def proof_complete(self) -> bool:
+        """True when every hypothesis check (closed-loop checks excluded) is proved."""
+        return bool(self.checks) and not self.unproved_hypotheses()
+
     def by_name(self, name: str) -> list[CheckResult]:
         """All checks with a given machine name."""
         return [c for c in self.checks if c.name == name]
@@ -150,6 +183,9 @@ class VerificationResult:
             "passed": self.passed,
             "exit_code": self.exit_code,
             "counts": self.counts(),
+            "pass_by_kind": self.pass_by_kind(),
+            "proof_complete": self.proof_complete,
+            "number_convention": CONVENTION,
             "versions": self.versions,
             "elapsed_s": self.elapsed_s,
             "checks": [c.to_dict() for c in self.checks],
@@ -172,14 +208,26 @@ class VerificationResult:
                 why = h.get("reason") or h.get("error") or h.get("status")
                 lines.append(f"  {label}: no hint ({why})")
                 continue
+            if h.get("reaching") and h["reaching"].get("k2_max") is None:
+                lines.append(f"  {label}: {h['reaching']['message']}")
+                continue
             g = h.get("G_suggested") or {}
             gtxt = (f"G = {g.get('scale'):g} I" if g.get("form") == "scaled_identity"
                     else "G from the SDP (see JSON)")
-            lines.append(
-                f"  {label}: with {gtxt} (||G^-1|| = {h['norm_G_inv']:.4g}), (16) needs "
-                f"k2 > {h['k2_min']:.6g} (suggest k2 = {h['k2_suggested']:.6g}, any k1 > 0); "
-                f"beta = {h['beta_opt']:.4g} would lower the bound to "
-                f"{h['k2_min_at_beta_opt']:.6g}")
+            reach = h.get("reaching")
+            if reach is None:
+                sug = (f"suggest k2 = {h['k2_suggested']:.6g}, any k1 > 0"
+                       if h.get("k2_suggested") is not None else "no k2 suggested")
+                lines.append(
+                    f"  {label}: with {gtxt} (||G^-1|| = {h['norm_G_inv']:.4g}), (16) needs "
+                    f"k2 > {h['k2_min']:.6g} ({sug}); beta = {h['beta_opt']:.4g} would lower "
+                    f"the bound to {h['k2_min_at_beta_opt']:.6g}")
+                continue
+            if reach.get("compatible"):
+                sug = (f"suggest k1 = {h['k1_suggested']:.3g}, k2 = {h['k2_suggested']:.6g}")
+            else:
+                sug = "no k2 satisfies both"
+            lines.append(f"  {label}: with {gtxt}: {reach['message']} ({sug})")
         return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
 
     def table(self) -> str:
@@ -196,10 +244,7 @@ class VerificationResult:
             lines.append("  ".join(cells).rstrip())
             if j == 0:
                 lines.append("  ".join("-" * w for w in widths) + "  -------")
-        counts = self.counts()
         lines.append("")
-        lines.append(
-            f"{counts['PASS']} PASS, {counts['FAIL']} FAIL, {counts['UNDECIDED']} UNDECIDED"
-            f" -> {'PASS' if self.passed else 'NOT VERIFIED'}"
-        )
+        lines.append(f"{self.counts_text()} -> {'PASS' if self.passed else 'NOT VERIFIED'}")
+        lines.append(f"Numbers: {CONVENTION}.")
         return "\n".join(lines)
