@@ -1,14 +1,11 @@
-"""Adapter to the campaign engine (issue 10) and the reaching condition (issue 9).
+"""Adapter to the campaign engine (issue 10).
 
-``evaluate_runs`` and ``check_reaching_condition`` call the real functions
-(:mod:`fsmc_sym.campaign`, :func:`verification.check_reaching_condition`) when
-they are installed. Until then each has a TEMPORARY fallback, marked below,
-to be deleted once both are on ``main``:
-
-* runs are simulated one by one with :func:`fsmc_sym.loop.simulate` (the
-  CasADi VM) on the candidate design (:func:`tuning.params.apply_params`),
-  classified with the criteria of ``verification/closed_loop.py``;
-* the reaching condition is the one-step argument of issue 9, section 4.
+``evaluate_runs`` calls :func:`fsmc_sym.campaign.evaluate_runs` when it is
+installed. Until then it has a TEMPORARY fallback, marked below, to be deleted
+once the campaign engine is on ``main``: runs are simulated one by one with
+:func:`fsmc_sym.loop.simulate` (the CasADi VM) on the candidate design
+(:func:`tuning.params.apply_params`), classified with the criteria of
+``verification/closed_loop.py``.
 """
 
 from __future__ import annotations
@@ -20,8 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["campaign_available", "evaluate_runs", "check_reaching_condition",
-           "reaching_available", "vm_rollout", "open_client", "METRICS"]
+__all__ = ["campaign_available", "evaluate_runs", "vm_rollout", "open_client", "METRICS"]
 
 #: Per-run metric arrays of a batch (the campaign's BatchResult fields).
 METRICS = ("outcome", "diverged_step", "final_e", "final_S", "max_u", "ise", "chattering",
@@ -32,15 +28,6 @@ def campaign_available() -> bool:
     """Whether the campaign engine (issue 10) is installed."""
     try:
         from fsmc_sym import campaign  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def reaching_available() -> bool:
-    """Whether ``verification.check_reaching_condition`` (issue 9) is installed."""
-    try:
-        from verification import check_reaching_condition as _  # noqa: F401
     except ImportError:
         return False
     return True
@@ -105,15 +92,6 @@ def open_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     with LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
         yield client
-
-
-def check_reaching_condition(design) -> list:
-    """The ``reaching_condition`` checks of a design (one per subsystem)."""
-    if reaching_available():
-        from verification import check_reaching_condition as _real
-
-        return list(_real(design))
-    return _fallback_reaching_condition(design)
 
 
 #: Steps per VM rollout chunk of :func:`vm_rollout`.
@@ -216,37 +194,3 @@ def _fallback_metrics(design, res) -> dict[str, Any]:
     return {"outcome": "converged" if worst < tol else "bounded", "diverged_step": -1,
             "final_e": final_e, "final_S": final_S, "max_u": max_u, "ise": ise,
             "chattering": chat, "max_theta": max_theta}
-
-
-# ---------------------------------------------------------------------------
-# TEMPORARY FALLBACK (until issue 9's verification.check_reaching_condition is on main).
-# ---------------------------------------------------------------------------
-
-def _fallback_reaching_condition(design) -> list:
-    """One-step reaching argument of issue 9, section 4 (temporary, in floating point).
-
-    The switching term of (15) enters S_{k+1} as ``-c_r b (eps_h + K |S|) sgn(S)``
-    with ``K = k1 + k2 bbar`` and ``b = df/du in (0, bbar]``; even with an
-    equivalent control that lands on the surface, |S| grows unless
-    ``c_r bbar K < 1`` (sign) or ``c_r bbar (eps_h / phi_b + K) < 1`` (sat, worst
-    at the layer's edge). margin = 1 - factor. The same formulas as issue 9's
-    ``verification.reaching`` (which decides them exactly); replaced by it on merge.
-    """
-    from verification.result import CheckResult, Verdict
-
-    out = []
-    for i, s in enumerate(design.subsystems, start=1):
-        K = s.k1 + s.k2 * s.bbar
-        c_r = s.C[-1]
-        extra = s.eps_h / s.boundary_layer if s.switching == "sat" else 0.0
-        factor = c_r * s.bbar * (K + extra)
-        margin = 1.0 - factor
-        ok = c_r > 0 and margin > 0
-        out.append(CheckResult(
-            "reaching_condition", f"Discrete-time reaching condition, subsystem {i} "
-            "(tuning fallback)", Verdict.PASS if ok else Verdict.FAIL, i, margin, 0.0,
-            "numerical", f"c_r bbar ({'eps_h/phi + ' if extra else ''}k1 + k2 bbar) = "
-            f"{factor:.6g} " + ("<" if ok else ">=") + " 1 (one-step bound; tuning fallback)",
-            {"K": K, "bbar": s.bbar, "c_r": c_r, "switching": s.switching, "factor": factor,
-             "note": "temporary fallback of tuning._adapter until issue 9 lands"}))
-    return out

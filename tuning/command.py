@@ -240,9 +240,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                              or (workers is None and scheduler is None)
                              else f"Dask scheduler {scheduler}" if scheduler
                              else f"Dask LocalCluster, {workers} workers"),
-               "reaching_condition": (
-                   "verification.check_reaching_condition" if _adapter.reaching_available()
-                   else "fallback of tuning._adapter (issue 9 not merged)"),
+               "reaching_condition": "verification.check_reaching_condition",
                "status": status, "status_text": status_text,
                "best": None if best is None else best.to_dict(),
                "best_verification": best_ver,

@@ -14,7 +14,8 @@ requires it, the claim audit reports it separately.
 
 Checks that depend only on C, a and the plant (polynomials, Lemma 2, structure)
 are computed once per tune (:func:`static_checks`); the others per candidate
-(:func:`candidate_checks`), with the same functions and arguments as
+(:func:`candidate_checks`), with the same functions and the same exact values
+of the design's numbers (:meth:`fsmc_sym.Design.exact_value`) as
 :func:`verification.verify`.
 """
 
@@ -24,9 +25,9 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from verification.result import CheckResult, Verdict
+import numpy as np
 
-from . import _adapter
+from verification.result import CheckResult, Verdict
 
 __all__ = ["THEOREM1_HYPOTHESES", "TUNE_HYPOTHESES", "static_checks", "candidate_checks",
            "summarize"]
@@ -47,6 +48,26 @@ def _guard(name: str, subsystem: int | None, fn: Callable[[], Any]) -> list[Chec
     return [res] if isinstance(res, CheckResult) else list(res)
 
 
+def _exact(design, i: int) -> dict[str, Any]:
+    """Exact values of subsystem i's numbers (the file's decimals; equations.md section 10)."""
+    s = design.subsystems[i - 1]
+    p = f"subsystems[{i}]"
+    ev = design.exact_value
+    out: dict[str, Any] = {"C": [ev(f"{p}.C[{j}]", c) for j, c in enumerate(s.C)],
+                           "a": [ev(f"{p}.a[{j}]", c) for j, c in enumerate(s.a)]}
+    for name in ("alpha", "beta", "k1", "k2"):
+        out[name] = ev(f"{p}.{name}", getattr(s, name))
+    G = np.asarray(s.G, dtype=float)
+    if s.G_kind == "scalar":
+        out["G"] = ev(f"{p}.G", float(G))
+    elif s.G_kind == "diagonal":
+        out["G"] = [ev(f"{p}.G[{j}]", g) for j, g in enumerate(G.tolist())]
+    else:
+        out["G"] = [[ev(f"{p}.G[{r}][{c}]", g) for c, g in enumerate(row)]
+                    for r, row in enumerate(G.tolist())]
+    return out
+
+
 def static_checks(design) -> list[CheckResult]:
     """Checks that no tuned parameter changes: polynomials, Lemma 2, structure."""
     from verification.lmi import check_lemma2
@@ -55,12 +76,13 @@ def static_checks(design) -> list[CheckResult]:
 
     out: list[CheckResult] = []
     eps = design.verification.lemma2_eps
-    for i, s in enumerate(design.subsystems, start=1):
+    for i in range(1, design.m + 1):
+        q = _exact(design, i)
         out += _guard("sliding_polynomial", i,
-                      lambda s=s, i=i: check_sliding_polynomial(s.C, subsystem=i))
+                      lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
         out += _guard("reference_polynomial", i,
-                      lambda s=s, i=i: check_reference_polynomial(s.a, subsystem=i))
-        out += _guard("lemma2", i, lambda s=s, i=i: check_lemma2(s.C, subsystem=i, eps=eps))
+                      lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
+        out += _guard("lemma2", i, lambda q=q, i=i: check_lemma2(q["C"], subsystem=i, eps=eps))
     out += _guard("structure", None, lambda: check_structure(design.plant))
     return out
 
@@ -75,15 +97,16 @@ def candidate_checks(design, sim_result) -> list[CheckResult]:
     sim_result : fsmc_sym.SimulationResult
         Its nominal run (for the default box Omega of Assumptions 1-2).
     """
+    from verification import check_reaching_condition
     from verification.assumptions import check_assumptions
     from verification.gains import check_gains
 
     out: list[CheckResult] = []
-    for i, s in enumerate(design.subsystems, start=1):
-        out += _guard("gain_16", i, lambda s=s, i=i: check_gains(
-            s.alpha, s.beta, s.G, s.k1, s.k2, subsystem=i))
-    out += _guard("reaching_condition", None,
-                  lambda: _adapter.check_reaching_condition(design))
+    for i in range(1, design.m + 1):
+        q = _exact(design, i)
+        out += _guard("gain_16", i, lambda q=q, i=i: check_gains(
+            q["alpha"], q["beta"], q["G"], q["k1"], q["k2"], subsystem=i))
+    out += _guard("reaching_condition", None, lambda: check_reaching_condition(design))
     out += _guard("assumption_1", None, lambda: check_assumptions(design, sim_result))
     return out
 
