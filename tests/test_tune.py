@@ -21,6 +21,7 @@ import fsmc_sym
 from fsmc_sym.cli import main
 from fsmc_sym.errors import DesignError
 from tuning import (
+    _adapter,
     apply_params,
     claim_audit,
     contingency,
@@ -350,6 +351,22 @@ def test_tune_bad_space_file_exit_2(tmp_path, capsys):
     assert main(["tune", str(p), "--out", str(tmp_path / "o"),
                  "--space", str(tmp_path / "missing.toml")]) == 2
     assert "cannot read space file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _adapter.campaign_available(),
+                    reason="fsmc_sym.campaign (issue 10) is not installed: the tune runs "
+                           "in-process and does not contact a scheduler")
+def test_tune_unreachable_scheduler_exit_2(tmp_path, capsys):
+    import time
+
+    p = _design_file(tmp_path, tune={"k1": [0.05, 0.6], "samples": 2})
+    t0 = time.perf_counter()
+    rc = main(["tune", str(p), "--out", str(tmp_path / "o"), "--budget", "2",
+               "--scheduler", "tcp://127.0.0.1:9"])
+    assert rc == 2 and time.perf_counter() - t0 < 30
+    err = capsys.readouterr().err
+    assert "--scheduler 'tcp://127.0.0.1:9': cannot connect" in err and "Traceback" not in err
 
 
 @pytest.mark.slow
