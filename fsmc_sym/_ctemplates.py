@@ -110,6 +110,8 @@ class CContext:
     cflags: tuple[str, ...]
     stack_bytes: int = 0
     notes: tuple[str, ...] = field(default_factory=tuple)
+    real: str = "double"          # casadi_real: "double" or "float"
+    mode: str = "bitwise"         # "bitwise" or "fast"
 
     @property
     def P(self) -> str:
@@ -142,7 +144,13 @@ def c_double(v: float) -> str:
     return text
 
 
-def _initializer(values: Sequence[float], per_line: int = 6) -> str:
+def _float_lit(v: float) -> str:
+    from ._cpost import float_literal
+
+    return float_literal(v)
+
+
+def _initializer(values: Sequence[float], per_line: int = 6, real: str = "double") -> str:
     """Brace initializer, omitting the trailing (+0.0) zeros C fills in itself."""
     vals = [float(v) for v in values]
     last = -1
@@ -151,7 +159,8 @@ def _initializer(values: Sequence[float], per_line: int = 6) -> str:
             last = i
     if last < 0:
         return "{0.0}"
-    items = [c_double(v) for v in vals[:last + 1]]
+    lit = c_double if real == "double" else _float_lit
+    items = [lit(v) for v in vals[:last + 1]]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
     return "{\n  " + ",\n  ".join(lines) + "\n}"
 
@@ -322,8 +331,12 @@ def header(ctx: CContext) -> str:
         "as restated in equations.md. Expression graphs: " + ctx.graph.upper() + ".",
         "",
         "CONVENTIONS",
-        "  casadi_real is double, casadi_int is long long int (the generated .c files use the",
-        "  same defaults; define both identically everywhere if you change them).",
+        f"  casadi_real is {ctx.real}, casadi_int is long long int (the generated .c files use "
+        "the",
+        "  same types; do not redefine them: the literals and math functions of the generated",
+        f"  code are {ctx.real} ones). Code mode: {ctx.mode}"
+        + (" (the VM's summation order, bitwise equal to it)." if ctx.mode == "bitwise" else
+           " (reordered sums: within rounding of the VM, not bitwise)."),
         "  Every argument is a dense array; matrices are column-major (column j contiguous).",
         "  Outputs must not overlap inputs (use two buffers for z/z_next and w/w_next).",
         "  No generated function allocates heap memory. The CasADi API below takes caller-owned",
@@ -368,7 +381,8 @@ def header(ctx: CContext) -> str:
     doc += list(ctx.notes)
     out = [_comment_block(doc), "", f"#ifndef {guard}", f"#define {guard}", "",
            "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
-           "#ifndef casadi_real", "#define casadi_real double", "#endif", "",
+           "#ifndef casadi_real", f"#define casadi_real {ctx.real}", "#endif", "",
+           f"#define {P}_REAL_IS_{ctx.real.upper()} 1  /* the real type of this build */", "",
            "#ifndef casadi_int", "#define casadi_int long long int", "#endif", "",
            "/* Sizes and design constants */",
            f"#define {P}_N {ctx.n}            /* plant state length n */",
@@ -441,6 +455,9 @@ def api_source(ctx: CContext) -> str:
             continue
         R = f.role.upper()
         s = f"{p}_{f.role}"
+        if f.role != "controller":
+            out.append(f"#ifndef {P}_CONTROLLER_ONLY  /* -D{P}_CONTROLLER_ONLY: the controller "
+                       "alone, for a target */")
         out += [
             f"static const casadi_real* {s}_arg_[{P}_ALLOC_({P}_{R}_SZ_ARG)];",
             f"static casadi_real* {s}_res_[{P}_ALLOC_({P}_{R}_SZ_RES)];",
@@ -463,7 +480,10 @@ def api_source(ctx: CContext) -> str:
             "}",
             "",
         ]
+        if f.role != "controller":
+            out += [f"#endif /* {P}_CONTROLLER_ONLY */", ""]
     out += [
+        f"#ifndef {P}_CONTROLLER_ONLY",
         f"int {p}_run(const casadi_real* w0, casadi_real k0, long n_steps, casadi_real* W, "
         "casadi_real* REC) {",
         "  long j;",
@@ -476,10 +496,11 @@ def api_source(ctx: CContext) -> str:
         "  }",
         "  return 0;",
         "}",
+        f"#endif /* {P}_CONTROLLER_ONLY */",
         "",
-        f"const casadi_real {p}_x0[{P}_N] = {_initializer(ctx.x0)};",
-        f"const casadi_real {p}_xr0[{P}_N] = {_initializer(ctx.xr0)};",
-        f"const casadi_real {p}_z0[{P}_NZ] = {_initializer(ctx.z0)};",
+        f"const casadi_real {p}_x0[{P}_N] = {_initializer(ctx.x0, real=ctx.real)};",
+        f"const casadi_real {p}_xr0[{P}_N] = {_initializer(ctx.xr0, real=ctx.real)};",
+        f"const casadi_real {p}_z0[{P}_NZ] = {_initializer(ctx.z0, real=ctx.real)};",
         "",
     ]
     return "\n".join(out)
@@ -525,7 +546,7 @@ static int bad_block(const casadi_real* v, long n, double thr, int* nonfinite) {
       *nonfinite = 1;
       return 1;
     }
-    if (!(fabs(v[i]) <= thr)) bad = 1;
+    if (!(fabs((double)v[i]) <= thr)) bad = 1;
   }
   return bad;
 }
@@ -547,7 +568,7 @@ static void usage(FILE* f, const char* prog) {
           prog, (long)@P@_STEPS);
 }
 
-int main(int argc, char** argv) {
+static int demo_main(int argc, char** argv) {
   long steps = @P@_STEPS, repeat = 1, k, i, rep;
   int bench = 0, nonfinite = 0, diverged = 0;
   const double thr = @P@_DIVERGENCE_THRESHOLD;
@@ -596,7 +617,7 @@ int main(int argc, char** argv) {
     }
     t1 = clock();
     seconds = (double)(t1 - t0) / (double)CLOCKS_PER_SEC;
-    for (i = 0; i < @P@_NW; ++i) checksum += w[i];
+    for (i = 0; i < @P@_NW; ++i) checksum += (double)w[i];
     printf("steps=%ld repeat=%ld seconds=%.9g ns_per_step=%.6g checksum=%.17g\n", steps,
            repeat, seconds, 1e9 * seconds / ((double)steps * (double)repeat), checksum);
     return 0;
@@ -629,7 +650,7 @@ int main(int argc, char** argv) {
       break;
     }
     printf("%ld,%.17g", k, (double)k * @P@_TS);
-    for (i = 0; i < 6 * @P@_M; ++i) printf(",%.17g", rec[i]);
+    for (i = 0; i < 6 * @P@_M; ++i) printf(",%.17g", (double)rec[i]);
     printf("\n");
     tmp = w;
     w = w_next;
@@ -644,6 +665,12 @@ int main(int argc, char** argv) {
     }
   }
   return 0;
+}
+
+/* exit() rather than a return from main: with semihosting (the cross target under QEMU)
+   it is what ends the emulator with the demo's exit code. */
+int main(int argc, char** argv) {
+  exit(demo_main(argc, argv));
 }
 """
 

@@ -41,7 +41,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import _cpost
 from . import _ctemplates as T
+from . import _xbuild
+from .targets import Target, get_target, real_type
 from ._io import atomic_write_text, sha256_text, to_json
 from .controller import (
     adaptive_layout,
@@ -52,7 +55,7 @@ from .controller import (
     reference_function,
 )
 from .design import Design
-from .errors import CodegenError, DesignError
+from .errors import CodegenError, DesignError, TargetError
 from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
 
 __all__ = [
@@ -77,8 +80,9 @@ GENERATOR_VERSION = 1
 def _source_hash() -> str:
     """SHA-256 of this module and its templates: a changed generator invalidates builds."""
     here = Path(__file__).resolve().parent
-    text = "".join((here / n).read_text(encoding="utf-8") for n in ("codegen.py",
-                                                                     "_ctemplates.py"))
+    text = "".join((here / n).read_text(encoding="utf-8")
+                   for n in ("codegen.py", "_ctemplates.py", "_cpost.py", "_xbuild.py",
+                             "targets.py"))
     return sha256_text(text)
 
 
@@ -293,6 +297,10 @@ class Build:
     code_bytes: int = 0
     warnings: str = ""
     manifest: dict[str, Any] = field(default_factory=dict)
+    real: str = "double"
+    mode: str = "bitwise"
+    target: str = "host"
+    footprint: dict[str, Any] | None = None
 
     def path(self, role: str) -> Path:
         """Absolute path of a generated file by role (see :attr:`files`)."""
@@ -309,7 +317,10 @@ class Build:
         lines = [f"codegen {self.design_name} -> {self.out_dir}: {how}",
                  f"  {self.graph.upper()} graphs, CasADi {self.casadi_version}, "
                  f"{self.code_bytes / 1024:.1f} KiB of C; design hash {self.design_hash[:16]}",
-                 f"  compiler: {self.compiler}; flags: {' '.join(self.cflags)}"]
+                 f"  compiler: {self.compiler}; flags: {' '.join(self.cflags)}",
+                 f"  real type {self.real}, mode {self.mode}, target {self.target}"]
+        if self.footprint:
+            lines.append("  " + _xbuild.footprint_text(self.footprint))
         for f in self.functions.values():
             lines.append(f"  {f.signature()}  [sz_arg {f.sz_arg}, sz_res {f.sz_res}, "
                          f"sz_iw {f.sz_iw}, sz_w {f.sz_w}]")
@@ -318,7 +329,9 @@ class Build:
         lines.append(f"  header {self.files['header']}; sources "
                      f"{', '.join(self.files[r] for r in ('controller_gen', 'loop_gen', 'api'))}"
                      f"; main.c, Makefile, {MANIFEST}")
-        if self.compiled:
+        if self.compiled and self.library is None:
+            lines.append(f"  demo {self.demo.name} (run it: make -C {self.out_dir} qemu)")
+        elif self.compiled:
             lines.append(f"  library {self.library.name}; demo {self.demo.name} "
                          f"(or: cd {self.out_dir} && make && ./{DEMO_NAME} > out.csv)")
         else:
@@ -541,7 +554,7 @@ def _reusable(man: dict[str, Any] | None, root: Path, key: dict[str, Any], need_
     files = man.get("files")
     if not isinstance(files, dict):
         return False
-    if need_lib and not (man.get("library") and man.get("demo")):
+    if need_lib and not man.get("demo"):
         return False
     binaries = {man.get("library"), man.get("demo")}
     for name, meta in files.items():
@@ -562,13 +575,14 @@ def _build_from_manifest(man: dict[str, Any], root: Path, reused: bool) -> Build
     return Build(
         out_dir=root, design_name=man["design"], design_hash=man["design_hash"],
         prefix=man["prefix"], graph=man["graph"], files=dict(man["roles"]), functions=funcs,
-        library=lib, demo=demo, reused=reused, compiled=lib is not None, cc=man["cc"],
+        library=lib, demo=demo, reused=reused, compiled=demo is not None, cc=man["cc"],
         compiler=man["compiler"], cflags=tuple(man["cflags"]),
         casadi_version=man["casadi_version"],
         generate_time_s=0.0 if reused else float(man.get("generate_time_s", 0.0)),
         compile_time_s=0.0 if reused else float(man.get("compile_time_s", 0.0)),
         code_bytes=int(man.get("code_bytes", 0)), warnings=man.get("compiler_warnings", ""),
-        manifest=man)
+        manifest=man, real=man.get("real", "double"), mode=man.get("mode", "bitwise"),
+        target=(man.get("target") or {}).get("name", "host"), footprint=man.get("footprint"))
 
 
 # ---------------------------------------------------------------------------
@@ -576,8 +590,9 @@ def _build_from_manifest(man: dict[str, Any], root: Path, reused: bool) -> Build
 # ---------------------------------------------------------------------------
 
 def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = True,
-             force: bool = False, *, cc: str = "gcc", cflags: tuple[str, ...] | None = None,
-             jobs: int | None = None, blocked_dot: bool = False) -> Build:
+             force: bool = False, *, cc: str | None = None, cflags: tuple[str, ...] | None = None,
+             jobs: int | None = None, blocked_dot: bool = False, real: str | None = None,
+             mode: str | None = None, target: str | Target = "host") -> Build:
     """Generate (and compile) the C code of a design into ``out_dir``.
 
     Parameters
@@ -587,40 +602,59 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
         Build folder; created if missing. Only files named in the manifest are
         written (or removed) there; entries that are symbolic links are refused.
     compile : bool
-        Also compile the shared library ``lib<prefix>_<tag>.so`` and the demo
-        ``fsmc_demo`` (gcc, :data:`DEFAULT_CFLAGS`).
+        Also compile: on the host the shared library ``lib<prefix>_<tag>.so`` and
+        the demo ``fsmc_demo``; on a cross target the demo ELF ``fsmc_demo.elf``
+        and the controller object ``<prefix>_controller.o`` (with its footprint).
     force : bool
         Regenerate even if the existing build matches.
-    cc : str
-        C compiler command.
+    cc : str, optional
+        C compiler command (default: the target's, ``gcc`` on the host).
     cflags : tuple of str, optional
-        Compile flags (default :data:`DEFAULT_CFLAGS`); IEEE-breaking flags such
-        as ``-ffast-math`` are rejected.
+        Compile flags (default: :func:`default_cflags` of mode and target);
+        IEEE-breaking flags such as ``-ffast-math`` are rejected.
     jobs : int, optional
         Parallel compiler processes (default: the number of CPUs).
     blocked_dot : bool
-        Opt-in speed-up for large rule bases: CasADi's serial dot product (the
-        latency-bound part of MX code) is replaced by four partial sums. The
-        results then differ from the VM by rounding (not bitwise identical);
-        off by default.
+        Alias of ``mode="fast"`` (kept from earlier versions).
+    real : {"double", "float"}, optional
+        Real type of the C code (default ``design.codegen.real``).
+    mode : {"bitwise", "fast"}, optional
+        ``bitwise``: the VM's operations in its order, bit for bit. ``fast``:
+        blocked dot products (independent partial sums) and -O3; within 1e-12
+        relative of the VM in double. Default ``design.codegen.mode``.
+    target : {"host", "cortex-m4f"} or Target
+        Where the code runs (:mod:`fsmc_sym.targets`).
 
     Returns
     -------
     Build
         ``Build.reused`` is True when the manifest's design hash, generator and
-        CasADi versions, compiler and flags match and every file is present and
-        unchanged: then nothing is regenerated or recompiled.
+        CasADi versions, real type, mode, target, compiler and flags match and
+        every file is present and unchanged: then nothing is regenerated or
+        recompiled.
 
     Raises
     ------
     DesignError
         ``codegen.prefix`` is not a valid C identifier.
+    TargetError
+        Unknown target, real type or mode; cross compiler or C library missing
+        (the message names the Debian package); the controller does not fit the
+        target's memory (the message gives the footprint against it).
     CodegenError
         Unsafe output path, compiler missing or compilation failed.
     """
     prefix = validate_prefix(design.codegen.prefix)
-    cflags = tuple(DEFAULT_CFLAGS if cflags is None else cflags)
+    tgt = get_target(target)
+    real = real_type(design.codegen.real if real is None else real)
+    mode = "fast" if blocked_dot else (design.codegen.mode if mode is None else mode)
+    if mode not in ("bitwise", "fast"):
+        raise TargetError(f"unknown mode {mode!r}: expected 'bitwise' or 'fast'")
+    cc = tgt.cc if cc is None else cc
+    cflags = tuple(default_cflags(mode, tgt) if cflags is None else cflags)
     _check_flags(cflags)
+    if tgt.cross and compile:
+        _xbuild.check_toolchain(tgt, cc)
     root = _prepare_root(out_dir)
     design_hash = design.hash()
     if compile:
@@ -633,7 +667,8 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
     key: dict[str, Any] = {"generator_version": GENERATOR_VERSION,
                            "generator_source": _SOURCE_HASH, "design_hash": design_hash,
                            "casadi_version": ca.__version__, "prefix": prefix,
-                           "blocked_dot": bool(blocked_dot)}
+                           "blocked_dot": mode == "fast", "real": real, "mode": mode,
+                           "target": tgt.to_dict()}
     if compile:
         key.update({"cc": cc, "compiler": compiler, "cflags": list(cflags)})
     old = _read_manifest(root)
@@ -642,26 +677,37 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
 
     names = _file_names(prefix)
     tag = sha256_text(json.dumps([design_hash, list(cflags), cc, compiler, _SOURCE_HASH,
-                                  ca.__version__, bool(blocked_dot)]))[:12]
+                                  ca.__version__, mode, real, tgt.name]))[:12]
     lib_name = f"lib{prefix}_{tag}.so"
-    for nm in [*names.values(), MANIFEST, lib_name, DEMO_NAME]:
+    binaries = ([_xbuild.elf_name(DEMO_NAME), _xbuild.controller_object(prefix)] if tgt.cross
+                else [lib_name, DEMO_NAME])
+    for nm in [*names.values(), MANIFEST, *binaries]:
         _target(root, nm)
     work = Path(tempfile.mkdtemp(prefix=".fsmc-tmp-", dir=root))
     try:
         t0 = time.perf_counter()
         ctx, funcs, graph = _write_sources(design, work, names, lib_name, cflags, design_hash,
-                                           bool(blocked_dot))
+                                           mode, real)
+        if tgt.cross:
+            atomic_write_text(work / names["makefile"], _xbuild.makefile(ctx, tgt, cc, cflags))
         gen_time = time.perf_counter() - t0
         code_bytes = sum((work / names[r]).stat().st_size
                          for r in ("header", "controller_gen", "loop_gen", "api"))
-        comp_time, diags = 0.0, ""
+        comp_time, diags, footprint = 0.0, "", None
         if compile:
             sources = [names["controller_gen"], names["loop_gen"], names["api"]]
             # largest translation units first
             sources.sort(key=lambda s: -(work / s).stat().st_size)
-            comp_time, diags = _compile(work, sources, names["main"], lib_name, cc, cflags,
-                                        jobs or os.cpu_count() or 1)
-        installed = list(names.values()) + ([lib_name, DEMO_NAME] if compile else [])
+            if tgt.cross:
+                comp_time, diags, footprint = _xbuild.cross_compile(
+                    work, sources, names["main"], names["api"], names["controller_gen"],
+                    prefix, DEMO_NAME, cc, cflags, tgt)
+                footprint["state_bytes"] = _state_bytes(design, real)
+                _xbuild.check_fits(footprint, tgt, design.name)
+            else:
+                comp_time, diags = _compile(work, sources, names["main"], lib_name, cc, cflags,
+                                            jobs or os.cpu_count() or 1)
+        installed = list(names.values()) + (binaries if compile else [])
         files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
                       for nm in installed}
         man = {
@@ -674,16 +720,40 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
                       "nrec": ctx.nrec, "rules": [s.fuzzy.n_rules for s in design.subsystems]},
             "functions": {r: funcs[r].to_dict() for r in ROLES},
             "roles": names, "files": files_meta,
-            "library": lib_name if compile else None, "demo": DEMO_NAME if compile else None,
+            "library": (None if tgt.cross else lib_name) if compile else None,
+            "demo": binaries[0] if tgt.cross else DEMO_NAME if compile else None,
             "generate_time_s": gen_time, "compile_time_s": comp_time, "code_bytes": code_bytes,
-            "compiler_warnings": diags, "reductions": "blocked4" if blocked_dot else "serial",
-            "standalone_build": "make && ./" + DEMO_NAME + " > out.csv   (or: gcc -std=c99 -O2 "
-                                "-Wall -Wextra -Werror *.c -lm)",
+            "compiler_warnings": diags, "reductions": "blocked8" if mode == "fast" else "serial",
+            "footprint": footprint,
+            "standalone_build": ("make && make qemu" if tgt.cross else
+                                 "make && ./" + DEMO_NAME + " > out.csv   (or: gcc -std=c99 -O2 "
+                                 "-Wall -Wextra -Werror *.c -lm)"),
         }
+        if not compile:
+            man["demo"] = None
         _install(root, work, installed, old, man)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return _build_from_manifest(man, root, reused=False)
+
+
+def default_cflags(mode: str = "bitwise", target: str | Target = "host") -> tuple[str, ...]:
+    """Default compile flags of a mode and target.
+
+    The host's are :data:`DEFAULT_CFLAGS` (``-O3`` instead of ``-O2`` in fast
+    mode); a cross target drops ``-fPIC`` and adds its CPU/FPU flags.
+    """
+    tgt = get_target(target)
+    flags = [f if not (f == "-O2" and mode == "fast") else "-O3" for f in DEFAULT_CFLAGS]
+    if tgt.cross:
+        flags = [f for f in flags if f != "-fPIC"] + list(tgt.arch_flags)
+    return tuple(flags)
+
+
+def _state_bytes(design: Design, real: str) -> int:
+    """RAM the application holds for the controller: x, xr, z, z_next, u, S."""
+    size = 4 if real == "float" else 8
+    return size * (2 * design.n + 2 * adaptive_size(design) + 2 * design.m)
 
 
 def _install(root: Path, work: Path, installed: list[str], old: dict[str, Any] | None,
@@ -706,7 +776,7 @@ def _install(root: Path, work: Path, installed: list[str], old: dict[str, Any] |
 
 
 def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: str,
-                   cflags: tuple[str, ...], design_hash: str, blocked_dot: bool
+                   cflags: tuple[str, ...], design_hash: str, mode: str, real: str
                    ) -> tuple[T.CContext, dict[str, FunctionInfo], str]:
     prefix = design.codegen.prefix
     graphs = _graphs(design)
@@ -716,7 +786,7 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
     texts: dict[str, str] = {}
     for unit, roles in units.items():
         cg_name = names[unit][:-2]
-        cg = ca.CodeGenerator(cg_name, {"with_header": False, "casadi_real": "double",
+        cg = ca.CodeGenerator(cg_name, {"with_header": False, "casadi_real": real,
                                         "casadi_int": "long long int"})
         for r in roles:
             cg.add(graphs[r])
@@ -725,7 +795,10 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
         if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
             raise CodegenError(f"CasADi generated heap allocation in {names[unit]}")
         try:
-            texts[unit] = T.fix_generated(raw, names["header"], blocked_dot=blocked_dot)
+            text = _cpost.strict_tests(T.fix_generated(raw, names["header"]))
+            if mode == "fast":
+                text = _cpost.fast_reductions(text)
+            texts[unit] = _cpost.to_float(text) if real == "float" else text
         except ValueError as exc:
             raise CodegenError(str(exc)) from exc
     meanings = _meanings(design)
@@ -763,9 +836,9 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
         z0=tuple(initial_adaptive_state(design)), functions=tuple(cfuncs),
         gen_sources=(names["controller_gen"], names["loop_gen"]), api_source=names["api"],
         header=names["header"], lib_name=lib_name, demo_name=DEMO_NAME, cflags=cflags,
-        stack_bytes=max(_stack_estimate(t) for t in texts.values()),
-        notes=(("", "blocked_dot: dot products use 4 partial sums -- results differ from the "
-                    "CasADi VM by rounding.") if blocked_dot else ()))
+        stack_bytes=max(_stack_estimate(t) for t in texts.values()) // (2 if real == "float" else 1),
+        notes=(("", "fast mode: dot products use 8 partial sums -- results differ from the "
+                    "CasADi VM by rounding.") if mode == "fast" else ()), real=real, mode=mode)
     for unit, text in texts.items():
         atomic_write_text(work / names[unit], text)
     atomic_write_text(work / names["header"], T.header(ctx))
@@ -799,8 +872,9 @@ class CFunction:
     ``numpy.asarray`` of the CasADi Function's outputs would.
     """
 
-    def __init__(self, lib: ctypes.CDLL, name: str) -> None:
+    def __init__(self, lib: ctypes.CDLL, name: str, real: str = "double") -> None:
         self.name = name
+        self.dtype = np.float32 if real == "float" else np.float64
         ll = ctypes.c_longlong
         try:
             self._fn = getattr(lib, name)
@@ -834,7 +908,7 @@ class CFunction:
         self._arg = (ctypes.c_void_p * max(self.sz_arg, 1))()
         self._res = (ctypes.c_void_p * max(self.sz_res, 1))()
         self._iw = np.zeros(max(self.sz_iw, 1), dtype=np.int64)
-        self._w = np.zeros(max(self.sz_w, 1), dtype=np.float64)
+        self._w = np.zeros(max(self.sz_w, 1), dtype=self.dtype)
         self._lock = threading.Lock()
 
     def _arg_info(self, lib: ctypes.CDLL, io: str, i: int) -> tuple[str, int, int]:
@@ -862,8 +936,8 @@ class CFunction:
                 raise ValueError(f"{self.name}: input {nm} must have {r * c} entries "
                                  f"({r}x{c}), got shape {arr.shape}")
             flat = arr.reshape(-1, order="F") if arr.ndim == 2 else arr.reshape(-1)
-            bufs.append(np.ascontiguousarray(flat, dtype=np.float64))
-        outs = [np.empty(r * c, dtype=np.float64) for _, r, c in self.outputs]
+            bufs.append(np.ascontiguousarray(flat, dtype=self.dtype))
+        outs = [np.empty(r * c, dtype=self.dtype) for _, r, c in self.outputs]
         with self._lock:
             for i, b in enumerate(bufs):
                 self._arg[i] = b.ctypes.data
@@ -877,8 +951,8 @@ class CFunction:
                 self._release(mem)
         if rc != 0:
             raise CodegenError(f"{self.name} returned {rc}")
-        return tuple(o.reshape((r, c), order="F") for o, (_, r, c) in zip(outs, self.outputs,
-                                                                           strict=True))
+        return tuple(o.astype(np.float64).reshape((r, c), order="F")
+                     for o, (_, r, c) in zip(outs, self.outputs, strict=True))
 
 
 class CLibrary:
@@ -901,12 +975,15 @@ class CLibrary:
         self.build = build
         self.path = build.library
         self._lib = ctypes.CDLL(str(build.library))
-        self.functions = {r: CFunction(self._lib, build.functions[r].name) for r in ROLES}
+        self.functions = {r: CFunction(self._lib, build.functions[r].name, build.real)
+                          for r in ROLES}
+        self.dtype = np.float32 if build.real == "float" else np.float64
+        c_real = ctypes.c_float if build.real == "float" else ctypes.c_double
         for r, f in self.functions.items():
             setattr(self, r, f)
         self._run = getattr(self._lib, f"{build.prefix}_run")
         self._run.restype = ctypes.c_int
-        self._run.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_long, ctypes.c_void_p,
+        self._run.argtypes = [ctypes.c_void_p, c_real, ctypes.c_long, ctypes.c_void_p,
                               ctypes.c_void_p]
         self._run_lock = threading.Lock()
 
@@ -927,16 +1004,16 @@ class CLibrary:
         N = self.build.functions["rollout"].outputs[0][2] if steps is None else int(steps)
         if N < 1:
             raise ValueError(f"steps must be >= 1, got {N}")
-        w = np.ascontiguousarray(np.asarray(w0, dtype=np.float64).reshape(-1))
+        w = np.ascontiguousarray(np.asarray(w0, dtype=np.float64).reshape(-1), dtype=self.dtype)
         if w.size != nw:
             raise ValueError(f"w0 must have {nw} entries, got {w.size}")
-        W = np.empty((nw, N), dtype=np.float64, order="F")
-        R = np.empty((nrec, N), dtype=np.float64, order="F")
+        W = np.empty((nw, N), dtype=self.dtype, order="F")
+        R = np.empty((nrec, N), dtype=self.dtype, order="F")
         with self._run_lock, self.functions["step"]._lock:
             rc = self._run(w.ctypes.data, float(k0), N, W.ctypes.data, R.ctypes.data)
         if rc != 0:
             raise CodegenError(f"{self.build.prefix}_run returned {rc}")
-        return W, R
+        return W.astype(np.float64, order="F"), R.astype(np.float64, order="F")
 
     def __getitem__(self, role: str) -> CFunction:
         return self.functions[role]
@@ -960,21 +1037,23 @@ def load_library(build: Build) -> CLibrary:
 
 
 def simulate_c(design: Design, build_dir: str | os.PathLike[str] | None = None, *,
-               force: bool = False, cc: str = "gcc", cflags: tuple[str, ...] | None = None
-               ) -> SimulationResult:
+               force: bool = False, cc: str = "gcc", cflags: tuple[str, ...] | None = None,
+               real: str | None = None, mode: str | None = None) -> SimulationResult:
     """Simulate the closed loop with the compiled C rollout.
 
     Generates and compiles (or reuses) the build in ``build_dir`` (default
     ``fsmc_build/<design name>``), loads it and runs
     :func:`fsmc_sym.loop.simulate` with the C rollout, so the result is the same
     object as the VM backend's (``backend = "c"``), truncated at divergence in
-    the same way.
+    the same way. ``real`` and ``mode`` override the design's ``[codegen]``
+    (a float build computes in float32; its results are returned as float64).
     """
     out = default_build_dir(design) if build_dir is None else Path(build_dir)
-    build = generate(design, out, compile=True, force=force, cc=cc, cflags=cflags)
+    build = generate(design, out, compile=True, force=force, cc=cc, cflags=cflags, real=real,
+                     mode=mode)
     lib = load_library(build)
     res = simulate(design, rollout=lib.rollout, backend="c")
     res.metadata.update({"build_dir": str(build.out_dir), "library": str(build.library),
                          "design_hash": build.design_hash, "reused_build": build.reused,
-                         "graph": build.graph})
+                         "graph": build.graph, "real": build.real, "mode": build.mode})
     return res

@@ -245,10 +245,17 @@ class CodegenSettings:
         Expression graph type: ``"sx"`` (scalar, fastest for small rule
         bases), ``"mx"`` (vector operations, generated code size independent
         of 3^n) or ``"auto"`` (SX up to 81 rules per subsystem, else MX).
+    real : {"double", "float"}
+        Real type of the generated C (``casadi_real``), literals and math functions.
+    mode : {"bitwise", "fast"}
+        ``"bitwise"`` (the VM's summation order, bit for bit) or ``"fast"``
+        (reordered sums and -O3, within 1e-12 relative of the VM).
     """
 
     prefix: str = "fsmc"
     graph: str = "auto"
+    real: str = "double"
+    mode: str = "bitwise"
 
 
 @dataclass(frozen=True, eq=False)
@@ -610,13 +617,15 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
 
 
 def _codegen(raw: Any) -> CodegenSettings:
-    tbl = _table("codegen", raw, ("prefix", "graph"))
+    tbl = _table("codegen", raw, ("prefix", "graph", "real", "mode"))
     prefix = _str("codegen.prefix", tbl.get("prefix", "fsmc"))
     if not prefix.isidentifier() or not prefix.isascii() or len(prefix) > 40:
         raise DesignError(f"codegen.prefix must be a C identifier (letters, digits, _; at most "
                           f"40 characters), got {prefix!r}")
     graph = _str("codegen.graph", tbl.get("graph", "auto"), ("auto", "sx", "mx"))
-    return CodegenSettings(prefix, graph)
+    real = _str("codegen.real", tbl.get("real", "double"), ("double", "float"))
+    mode = _str("codegen.mode", tbl.get("mode", "bitwise"), ("bitwise", "fast"))
+    return CodegenSettings(prefix, graph, real, mode)
 
 
 def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,

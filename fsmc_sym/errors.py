@@ -6,7 +6,7 @@ reads like cvxpy's: what is wrong, where, and what to do.
 
 from __future__ import annotations
 
-__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError"]
+__all__ = ["DesignError", "PlantError", "CodegenError", "TargetError", "SimulationError"]
 
 
 class DesignError(ValueError):
@@ -23,6 +23,12 @@ class PlantError(ValueError):
 
 class CodegenError(RuntimeError):
     """C code generation or compilation failed."""
+
+
+class TargetError(CodegenError):
+    """A build target cannot be used: unknown target or real type, a missing cross
+    compiler or emulator (the message names the Debian package), or a design too large
+    for the target's memory. The command line exits with 2."""
 
 
 class SimulationError(RuntimeError):
