@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from .codegen import Build, generate, load_library, simulate_c
+from .codegen import Build, generate, load_library, run_target_demo, simulate_c
 from .controller import (
     adaptive_layout,
     controller_expressions,
@@ -33,7 +33,7 @@ from .design import (
     design_from_dict,
     load_design,
 )
-from .errors import CodegenError, DesignError, PlantError, SimulationError
+from .errors import CodegenError, DesignError, PlantError, SimulationError, TargetError
 from .fuzzy import dfls_update, fuzzy_basis, memberships
 from .loop import (
     RECORD_FIELDS,
@@ -45,6 +45,7 @@ from .loop import (
 )
 from .plant import BUILTIN_PLANTS, Plant, chain, make_plant, paper_numerical, two_link_arm
 from .reference import ReferenceSignal
+from .targets import TARGETS, Target, get_target
 
 try:
     __version__ = version("fsmc_sym")
@@ -62,3 +63,4 @@ __all__ = [
     "make_plant", "memberships", "paper_numerical", "reference_function", "simulate",
     "two_link_arm", "__version__",
 ]
+__all__ += ["TARGETS", "Target", "TargetError", "get_target", "run_target_demo"]  # issue 12

@@ -81,8 +81,8 @@ def cross_compile(work: Path, sources: list[str], main: str, api: str, ctrl_gen:
     diags.append(_run([cc, *flags, f"-D{P}_CONTROLLER_ONLY", "-c", "-o", "ctrl_api.o", api],
                       work, env))
     cobj = controller_object(prefix)
-    diags.append(_run([cc, *cflags, "-r", "-nostdlib", "-o", cobj, ctrl_gen[:-2] + ".o",
-                       "ctrl_api.o"], work, env))
+    diags.append(_run([cc, *cflags, "-r", "-nostdlib", "-Wl,--no-gc-sections", "-o", cobj,
+                       ctrl_gen[:-2] + ".o", "ctrl_api.o"], work, env))
     elf = elf_name(demo)
     diags.append(_run([cc, *cflags, *target.link_flags, "-o", elf, *objs, "-lm"], work, env))
     seconds = time.perf_counter() - t0
@@ -133,9 +133,16 @@ def run_demo(target: Target, elf: Path, timeout: float = 600.0, args: tuple[str,
     if args:
         cmd += ["-append", " ".join(args)]
     try:
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired as exc:
         raise TargetError(f"{target.runner[0]} did not finish within {timeout:g} s") from exc
+    # QEMU 7.2 writes the whole semihosting console (the demo's stdout and stderr) to its
+    # stderr: split it back into the CSV and the messages, as `make qemu` does.
+    demo = elf.name[:-4] if elf.name.endswith(".elf") else elf.name
+    lines = (p.stdout + p.stderr).splitlines(keepends=True)
+    msg = [ln for ln in lines if ln.startswith((demo + ": ", "qemu"))]
+    csv = [ln for ln in lines if not ln.startswith((demo + ": ", "qemu"))]
+    return subprocess.CompletedProcess(cmd, p.returncode, "".join(csv), "".join(msg))
 
 
 def makefile(ctx: Any, target: Target, cc: str, cflags: tuple[str, ...]) -> str:
@@ -167,13 +174,16 @@ def makefile(ctx: Any, target: Target, cc: str, cflags: tuple[str, ...]) -> str:
         f"\t$(CC) $(CFLAGS) -D{ctx.P}_CONTROLLER_ONLY -c -o $@ {ctx.api_source}\n"
         "\n"
         f"{cobj}: {ctrl[:-2]}.o ctrl_api.o\n"
-        "\t$(CC) $(CFLAGS) -r -nostdlib -o $@ $^\n"
+        "\t$(CC) $(CFLAGS) -r -nostdlib -Wl,--no-gc-sections -o $@ $^\n"
         "\n"
         f"%.o: %.c {ctx.header}\n"
         "\t$(CC) $(CFLAGS) -fstack-usage -c -o $@ $<\n"
         "\n"
+        "# QEMU 7.2 writes all semihosting console output (stdout and stderr of the demo) to\n"
+        "# its stderr: the CSV lines go back to stdout, the demo's messages to stderr.\n"
         f"qemu: {elf}\n"
-        f"\t{run}\n"
+        f"\t@{run} 2> qemu.out; rc=$$?; grep -v -e '^{ctx.demo_name}: ' -e '^qemu' qemu.out; "
+        f"grep -e '^{ctx.demo_name}: ' -e '^qemu' qemu.out >&2; rm -f qemu.out; exit $$rc\n"
         "\n"
         "clean:\n"
         f"\trm -f $(OBJS) main.o ctrl_api.o *.su {elf} {cobj}\n"

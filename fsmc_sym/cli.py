@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .design import Design, load_design
-from .errors import CodegenError, DesignError
+from .errors import CodegenError, DesignError, TargetError
 
 __all__ = ["main"]
 
@@ -54,7 +54,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
     design = _load(args)
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
-                     blocked_dot=args.blocked_dot)
+                     blocked_dot=args.blocked_dot, target=args.target, real=args.real,
+                     mode=args.mode)
     print(build.summary_text())
     return _EXIT_OK
 
@@ -128,7 +129,15 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true", help="regenerate even if the hash matches")
     c.add_argument("--blocked-dot", action="store_true",
                    help="use 4 partial sums in dot products (faster for large rule bases; "
-                        "results then differ from the VM by rounding, no longer bitwise)")
+                        "results then differ from the VM by rounding, no longer bitwise); "
+                        "an alias of --mode fast")
+    c.add_argument("--target", default="host", metavar="TARGET",
+                   help="host (default) or cortex-m4f (arm-none-eabi-gcc + picolibc; demo ELF "
+                        "for QEMU mps2-an386: make -C DIR qemu)")
+    c.add_argument("--real", default=None, metavar="TYPE",
+                   help="double or float (default: the design's codegen.real)")
+    c.add_argument("--mode", default=None, metavar="MODE",
+                   help="bitwise or fast (default: the design's codegen.mode)")
     c.set_defaults(func=_cmd_codegen)
 
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
@@ -161,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except DesignError as exc:
         print(f"fsmc: error: bad design: {exc}", file=sys.stderr)
+        return _EXIT_USAGE
+    except TargetError as exc:
+        print(f"fsmc: error: {exc}", file=sys.stderr)
         return _EXIT_USAGE
     except CodegenError as exc:
         print(f"fsmc: error: code generation failed: {exc}", file=sys.stderr)

@@ -41,10 +41,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from . import _cpost
+from . import _cpost, _xbuild
 from . import _ctemplates as T
-from . import _xbuild
-from .targets import Target, get_target, real_type
 from ._io import atomic_write_text, sha256_text, to_json
 from .controller import (
     adaptive_layout,
@@ -57,6 +55,7 @@ from .controller import (
 from .design import Design
 from .errors import CodegenError, DesignError, TargetError
 from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
+from .targets import Target, get_target, real_type
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -71,6 +70,8 @@ __all__ = [
     "simulate_c",
     "default_build_dir",
     "validate_prefix",
+    "default_cflags",
+    "run_target_demo",
 ]
 
 #: Bumped whenever the generated files change for the same design.
@@ -668,7 +669,7 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
                            "generator_source": _SOURCE_HASH, "design_hash": design_hash,
                            "casadi_version": ca.__version__, "prefix": prefix,
                            "blocked_dot": mode == "fast", "real": real, "mode": mode,
-                           "target": tgt.to_dict()}
+                           "target": json.loads(json.dumps(tgt.to_dict()))}
     if compile:
         key.update({"cc": cc, "compiler": compiler, "cflags": list(cflags)})
     old = _read_manifest(root)
@@ -746,7 +747,7 @@ def default_cflags(mode: str = "bitwise", target: str | Target = "host") -> tupl
     tgt = get_target(target)
     flags = [f if not (f == "-O2" and mode == "fast") else "-O3" for f in DEFAULT_CFLAGS]
     if tgt.cross:
-        flags = [f for f in flags if f != "-fPIC"] + list(tgt.arch_flags)
+        flags = [f for f in flags if f != "-fPIC"] + list(tgt.arch_flags) + list(tgt.libc_flags)
     return tuple(flags)
 
 
@@ -836,7 +837,8 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
         z0=tuple(initial_adaptive_state(design)), functions=tuple(cfuncs),
         gen_sources=(names["controller_gen"], names["loop_gen"]), api_source=names["api"],
         header=names["header"], lib_name=lib_name, demo_name=DEMO_NAME, cflags=cflags,
-        stack_bytes=max(_stack_estimate(t) for t in texts.values()) // (2 if real == "float" else 1),
+        stack_bytes=max(_stack_estimate(t) for t in texts.values())
+        // (2 if real == "float" else 1),
         notes=(("", "fast mode: dot products use 8 partial sums -- results differ from the "
                     "CasADi VM by rounding.") if mode == "fast" else ()), real=real, mode=mode)
     for unit, text in texts.items():
@@ -1057,3 +1059,25 @@ def simulate_c(design: Design, build_dir: str | os.PathLike[str] | None = None, 
                          "design_hash": build.design_hash, "reused_build": build.reused,
                          "graph": build.graph, "real": build.real, "mode": build.mode})
     return res
+
+
+def run_target_demo(build: Build, timeout: float = 600.0) -> subprocess.CompletedProcess:
+    """Run the demo ELF of a cross build on the target's emulator (``make qemu``).
+
+    Returns
+    -------
+    subprocess.CompletedProcess
+        ``stdout`` is the CSV (as printed by the host demo of the same
+        precision), ``stderr`` the demo's messages, ``returncode`` its exit code.
+
+    Raises
+    ------
+    TargetError
+        Not a cross build, no demo, or the emulator is missing (the message
+        names the Debian package) or does not finish within ``timeout`` seconds.
+    """
+    tgt = get_target(build.target) if isinstance(build.target, str) else build.target
+    if not tgt.cross or build.demo is None or not build.demo.is_file():
+        raise TargetError(f"build {build.out_dir} has no demo ELF for an emulated target "
+                          f"(target {build.target!r}, compiled: {build.compiled})")
+    return _xbuild.run_demo(tgt, build.demo, timeout=timeout)

@@ -57,6 +57,8 @@ class Target:
         Debian package that provides ``cc`` (named when it is missing).
     arch_flags : tuple of str
         Flags of every compile and link (CPU, FPU, ABI).
+    libc_flags : tuple of str
+        Flags selecting the C library (every compile and link).
     link_flags : tuple of str
         Extra flags of the demo link (C library, semihosting, memory map).
     flash_bytes, ram_bytes : int or None
@@ -79,6 +81,7 @@ class Target:
     runner: tuple[str, ...] = ()
     runner_package: str = ""
     libc_package: str = ""
+    libc_flags: tuple[str, ...] = ()
 
     def with_memory(self, flash_bytes: int | None, ram_bytes: int | None) -> Target:
         """The same target with other memory sizes (e.g. a smaller part)."""
@@ -92,7 +95,7 @@ class Target:
 # Memory map of QEMU's mps2-an386 (ARM AN386: Cortex-M4 on the MPS2 board): 4 MiB SSRAM1 at
 # 0x0 holds the image, 4 MiB SSRAM2/3 at 0x20000000 the data. The demo runs there; the
 # controller is checked against the microcontroller's memory below.
-_MPS2_LINK = ("--specs=picolibc.specs", "--oslib=semihost",
+_MPS2_LINK = ("--oslib=semihost",
               "-Wl,--defsym=__flash=0x00000000", "-Wl,--defsym=__flash_size=0x400000",
               "-Wl,--defsym=__ram=0x20000000", "-Wl,--defsym=__ram_size=0x400000",
               "-Wl,--defsym=__stack_size=0x10000")
@@ -109,7 +112,8 @@ TARGETS: dict[str, Target] = {
         runner=("qemu-system-arm", "-M", "mps2-an386", "-semihosting-config",
                 "enable=on,target=native", "-nographic", "-monitor", "none", "-serial", "none",
                 "-kernel", "{elf}"),
-        runner_package="qemu-system-arm", libc_package="picolibc-arm-none-eabi"),
+        runner_package="qemu-system-arm", libc_package="picolibc-arm-none-eabi",
+        libc_flags=("--specs=picolibc.specs",)),
 }
 
 

@@ -417,11 +417,11 @@ def test_reuse_and_regeneration(tmp_path):
 
 
 def test_blocked_dot_option_close_but_labelled(tmp_path):
-    """The opt-in blocked dot product stays within 1e-12 of the VM (not bitwise)."""
+    """blocked_dot (an alias of mode = "fast") stays within 1e-12 of the VM (not bitwise)."""
     design = fsmc_sym.design_from_dict(make_small_design_dict(order=2, graph="mx", steps=60))
     b = cg.generate(design, tmp_path / "bd", blocked_dot=True)
-    assert b.manifest["reductions"] == "blocked4"
-    assert "4 partial sums" in b.path("loop_gen").read_text()
+    assert b.manifest["reductions"] == "blocked8" and b.mode == "fast"
+    assert "8 partial sums" in b.path("loop_gen").read_text()
     lib = cg.load_library(b)
     W, R = _vm_rollout(design)
     Wc, Rc = lib.rollout(fsmc_sym.initial_state(design), 0.0)
