@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from .precision import float_rows
+
 __all__: list[str] = []
 
 #: Longest list shown in full in the evidence tables (the JSON holds everything).
@@ -510,6 +512,7 @@ def render_html(ctx: Mapping[str, Any]) -> str:
                    ["tolerance", _num(eq["rtol"])],
                    ["bitwise identical", str(eq["bitwise_identical"])],
                    ["verdict", _verdict_html("PASS" if eq["passed"] else "FAIL")]]
+        rows_eq += float_rows(eq)
         add(_table_html(["item", "value"], [[_esc(a), b if a == "verdict" else _esc(b)]
                                             for a, b in rows_eq]))
     add(f'<figure id="fig-equivalence"><img src="{_figure_uri(fig_dir, "equivalence")}" '
@@ -632,7 +635,7 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
             ["max absolute difference", _num(eq["max_abs_diff"], 4)],
             ["tolerance", _num(eq["rtol"])],
             ["bitwise identical", str(eq["bitwise_identical"])],
-            ["verdict", "PASS" if eq["passed"] else "FAIL"]])
+            ["verdict", "PASS" if eq["passed"] else "FAIL"], *float_rows(eq)])
     L += ["![C versus VM](figures/equivalence.png)", "",
           f"_{_CAPTIONS['equivalence']}_", ""]
 

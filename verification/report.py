@@ -637,10 +637,11 @@ def _run_c(design, vm, tmp: Path, build_dir: Path | None
     where = tmp / "c" if build_dir is None else build_dir
     t0 = time.perf_counter()
     try:
-        build = generate(design, where, compile=True, force=False)
+        # the VM computes in double: a float design is checked on its double build here
+        build = generate(design, where, compile=True, force=False, real="double")
         t_gen = time.perf_counter() - t0
         t1 = time.perf_counter()
-        c_res = simulate_c(design, build_dir=where)
+        c_res = simulate_c(design, build_dir=where, real="double")
         t_c = time.perf_counter() - t1
     except (CodegenError, OSError) as exc:
         eq = {"available": False, "passed": False, "bitwise_identical": False,
@@ -652,6 +653,16 @@ def _run_c(design, vm, tmp: Path, build_dir: Path | None
     eq["c_elapsed_s"] = float(c_res.elapsed_s)
     eq["vm_elapsed_s"] = float(vm.elapsed_s)
     eq["backend"] = getattr(c_res, "backend", "c")
+    if design.codegen.real == "float":     # issue 12: float32 next to the C-versus-VM check
+        from .precision import float_report_section
+
+        if build_dir is None:
+            with tempfile.TemporaryDirectory(prefix="fsmc-float-") as emb:
+                eq["float_vs_double"] = float_report_section(design, c_res, Path(emb))
+        else:
+            eq["float_vs_double"] = float_report_section(
+                design, c_res, where.parent / f"{where.name}_embedded")
+        eq["passed"] = bool(eq["passed"] and eq["float_vs_double"]["passed"])
     return eq, build, t_gen, t_c
 
 

@@ -1,0 +1,97 @@
+"""Float32 versus double closed loop, and the embedded footprint, for the report.
+
+A design with ``[codegen] real = "float"`` runs on the target in single precision.
+Its report keeps the C-versus-VM check on the double build (the VM computes in
+double) and adds, next to it, the deviation of the float build from the double
+build over the same run (:func:`float_vs_double`) and, when the Cortex-M4F
+toolchain is installed, the footprint of the float controller on that target.
+
+Bound (measured on every example and chain design, ``tests/test_embedded.py``):
+for a run that does not diverge, the float closed loop stays within
+:data:`FLOAT_RTOL` = 1e-3 relative of the double one (per step, infinity norm of
+the record and the state, over the infinity norm of the double values); for any
+run, the converged / diverged verdict and the divergence step are the same.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["FLOAT_RTOL", "float_vs_double", "float_report_section"]
+
+#: Largest relative deviation of a float run from the double run (non-diverging runs).
+FLOAT_RTOL = 1e-3
+
+
+def float_vs_double(double_res, float_res) -> dict[str, Any]:
+    """Compare a float C run with the double C run of the same design.
+
+    Returns
+    -------
+    dict
+        ``max_rel_diff``, ``steps_compared``, ``same_verdict`` (both diverged at
+        the same step or both completed), ``bounded`` (the double run did not
+        diverge), ``passed`` (same verdict, and within :data:`FLOAT_RTOL` when
+        bounded) and ``statement``.
+    """
+    from .report import compare_runs
+
+    cmp = compare_runs(double_res, float_res, rtol=FLOAT_RTOL)
+    same = (double_res.diverged_at == float_res.diverged_at
+            and double_res.n_steps == float_res.n_steps)
+    bounded = double_res.diverged_at is None
+    rel = float(cmp["max_rel_diff"])
+    passed = bool(same and (rel <= FLOAT_RTOL or not bounded))
+    verdict = ("both diverged at step " + str(double_res.diverged_at) if double_res.diverged_at
+               is not None and same else "both completed" if same else
+               f"DIFFERENT verdicts: double diverged at {double_res.diverged_at}, float at "
+               f"{float_res.diverged_at}")
+    bound = (f"<= {FLOAT_RTOL:g}" if rel <= FLOAT_RTOL else f"> {FLOAT_RTOL:g}") if bounded \
+        else "(no bound for a diverging run)"
+    return {"max_rel_diff": rel, "max_abs_diff": float(cmp["max_abs_diff"]),
+            "steps_compared": cmp["steps_compared"], "same_verdict": same, "bounded": bounded,
+            "rtol": FLOAT_RTOL, "passed": passed,
+            "statement": f"float32 versus double C: max relative difference {rel:.3g} {bound} "
+                         f"over {cmp['steps_compared']} steps; {verdict}"}
+
+
+def float_report_section(design, double_res, where: Path) -> dict[str, Any]:
+    """Build and run the float C of ``design``; compare with ``double_res``; footprint.
+
+    Returns the dict stored as ``equivalence["float_vs_double"]`` (with
+    ``footprint`` when the Cortex-M4F toolchain is installed, else
+    ``footprint_note`` saying why not).
+    """
+    from fsmc_sym.codegen import generate, simulate_c
+    from fsmc_sym.errors import CodegenError, TargetError
+
+    try:
+        f_res = simulate_c(design, build_dir=where / "float", real="float")
+    except (CodegenError, OSError) as exc:
+        return {"passed": False, "statement": f"float32 build NOT RUN: {exc}"}
+    out = float_vs_double(double_res, f_res)
+    try:
+        b = generate(design, where / "cortex-m4f", real="float", target="cortex-m4f")
+        out["footprint"] = b.footprint
+    except TargetError as exc:
+        out["footprint_note"] = f"Cortex-M4F footprint not measured: {exc}"
+    except (CodegenError, OSError) as exc:
+        out["footprint_note"] = f"Cortex-M4F build failed: {exc}"
+    return out
+
+
+def float_rows(eq: dict[str, Any]) -> list[list[str]]:
+    """Rows of the report's C-versus-VM table for a float design (empty otherwise)."""
+    fv = eq.get("float_vs_double")
+    if not fv:
+        return []
+    rows = [["float32 versus double C", fv.get("statement", "")],
+            ["float32 verdict", "PASS" if fv.get("passed") else "FAIL"]]
+    if fv.get("footprint"):
+        from fsmc_sym._xbuild import footprint_text
+
+        rows.append(["float32 footprint", footprint_text(fv["footprint"])])
+    elif fv.get("footprint_note"):
+        rows.append(["float32 footprint", fv["footprint_note"]])
+    return rows
