@@ -158,7 +158,7 @@ def _initializer(values: Sequence[float], per_line: int = 6, real: str = "double
         if v != 0.0 or math.copysign(1.0, v) < 0:
             last = i
     if last < 0:
-        return "{0.0}"
+        return "{0.0}" if real == "double" else "{0.0f}"
     lit = c_double if real == "double" else _float_lit
     items = [lit(v) for v in vals[:last + 1]]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]

@@ -81,7 +81,9 @@ def cross_compile(work: Path, sources: list[str], main: str, api: str, ctrl_gen:
     diags.append(_run([cc, *flags, f"-D{P}_CONTROLLER_ONLY", "-c", "-o", "ctrl_api.o", api],
                       work, env))
     cobj = controller_object(prefix)
-    diags.append(_run([cc, *cflags, "-r", "-nostdlib", "-Wl,--no-gc-sections", "-o", cobj,
+    # a relocatable link without the C library's specs (they add its linker script)
+    rflags = [f for f in cflags if not f.startswith("--specs")]
+    diags.append(_run([cc, *rflags, "-r", "-nostdlib", "-o", cobj,
                        ctrl_gen[:-2] + ".o", "ctrl_api.o"], work, env))
     elf = elf_name(demo)
     diags.append(_run([cc, *cflags, *target.link_flags, "-o", elf, *objs, "-lm"], work, env))
@@ -174,7 +176,8 @@ def makefile(ctx: Any, target: Target, cc: str, cflags: tuple[str, ...]) -> str:
         f"\t$(CC) $(CFLAGS) -D{ctx.P}_CONTROLLER_ONLY -c -o $@ {ctx.api_source}\n"
         "\n"
         f"{cobj}: {ctrl[:-2]}.o ctrl_api.o\n"
-        "\t$(CC) $(CFLAGS) -r -nostdlib -Wl,--no-gc-sections -o $@ $^\n"
+        f"\t$(CC) {' '.join(f for f in cflags if not f.startswith('--specs'))} -r -nostdlib "
+        "-o $@ $^\n"
         "\n"
         f"%.o: %.c {ctx.header}\n"
         "\t$(CC) $(CFLAGS) -fstack-usage -c -o $@ $<\n"
