@@ -125,6 +125,60 @@ DOT_FAST = """casadi_real casadi_dot(casadi_int n, const casadi_real* x, const c
 }"""
 
 
+_SCALE_RE = re.compile(
+    r"^  for \(i=0, rr=(?P<A>w\d+), cs=(?P<P>w\d+); i<(?P<N>\d+); \+\+i\) \(\*rr\+\+\)  = "
+    r"\((?P<s>w\d+)\*\(\*cs\+\+\)\);\n"
+    r"(?P<c1>  /\*[^\n]*\*/\n)?"
+    r"  for \(i=0, rr=(?P<B>w\d+), cr=(?P<T>w\w+), cs=(?P=A); i<(?P=N); \+\+i\) "
+    r"\(\*rr\+\+\)  = \(\(\*cr\+\+\)\+\(\*cs\+\+\)\);\n"
+    r"(?P<c2>  /\*[^\n]*\*/\n)?"
+    r"  if \(res\[(?P<R>\d+)\]\) casadi_copy\((?P=B), (?P=N), res\[(?P=R)\]\+(?P<off>\d+)\);\n",
+    re.M)
+
+
+def _dead_after(body: str, var: str) -> bool:
+    """Whether ``var`` (a CasADi work vector) is overwritten before it is read again."""
+    m = re.search(rf"\b{var}\b", body)
+    if m is None:
+        return True
+    line = body[body.rfind("\n", 0, m.start()) + 1: body.find("\n", m.start())]
+    if re.match(rf"\s*casadi_clear\({var}, ", line):
+        return True
+    # a loop writing var that does not also read it
+    if re.match(rf"\s*for \(i=0, rr={var}\b", line) and not re.search(
+            rf"c[rs]={var}\b", line):
+        return True
+    return bool(re.match(rf"\s*casadi_copy\(\w+, \d+, {var}\);", line))
+
+
+def fuse_axpy(src: str) -> str:
+    """Fuse CasADi's ``A = s*P; B = T + A; out = B`` passes into one (fast mode).
+
+    The same operations on every entry (``out[i] = T[i] + s*P[i]``), in one pass
+    over memory instead of three, when the temporaries A and B are dead
+    afterwards (overwritten before any read; checked in the rest of the function).
+    """
+    out, pos = [], 0
+    for m in _SCALE_RE.finditer(src):
+        end_fn = src.find("\n}\n", m.end())
+        rest = src[m.end(): end_fn if end_fn >= 0 else len(src)]
+        A, B = m.group("A"), m.group("B")
+        if not (_dead_after(rest, A) and _dead_after(rest, B)) or m.group("T") == A:
+            continue
+        N, R, off, T, P, sc = (m.group(k) for k in ("N", "R", "off", "T", "P", "s"))
+        out.append(src[pos:m.start()])
+        out.append(f"  /* fsmc_sym fast mode: {A} = {sc}*{P}; {B} = {T}+{A}; output[{R}] = {B} "
+                   f"fused into one pass */\n"
+                   f"  (void){A}; (void){B};\n"
+                   f"  if (res[{R}]) {{\n"
+                   f"    casadi_real* fs_o = res[{R}]+{off};\n"
+                   f"    for (i=0; i<{N}; ++i) fs_o[i] = {T}[i]+({sc}*{P}[i]);\n"
+                   f"  }}\n")
+        pos = m.end()
+    out.append(src[pos:])
+    return "".join(out)
+
+
 def fast_reductions(src: str) -> str:
     """Replace the serial dot product by the blocked one (fast mode).
 
@@ -133,6 +187,7 @@ def fast_reductions(src: str) -> str:
     ValueError
         If the file has a ``casadi_dot`` of an unexpected form (a new CasADi).
     """
+    src = fuse_axpy(src)
     if DOT_SERIAL in src:
         return src.replace(DOT_SERIAL, DOT_FAST)
     if "casadi_dot(" in src:

@@ -1,0 +1,323 @@
+"""Embedded benchmark of fsmc_sym.codegen: fast mode, float32, Cortex-M4F footprint and QEMU.
+
+Measures, in one run (medians of interleaved rounds; the machine is shared, so the
+fastest round is printed too):
+
+1. chain_n8 (4 x 6561 rules): the generated controller step in fast mode (and in
+   bitwise mode) against the hand-written C implementation of the same step in
+   ``bench/handwritten/chain_controller.c`` (Kronecker basis, closed-form substeps,
+   partial sums), both compiled with the same flags into one program and checked
+   against each other along a closed-loop run; target fast <= 1.5 x hand-written;
+2. the paper's numerical controller (examples/paper_numerical.toml, 2 x 81 rules)
+   step on the host, double/float, bitwise/fast; target <= 0.3 us;
+3. n = 10 (chain, 5 subsystems of order 2: 59,049 rules per subsystem): generate +
+   compile time (target <= 60 s) and the controller / closed-loop step time;
+4. the Cortex-M4F footprint (flash, RAM, stack of the controller object) of the
+   paper's numerical controller and the chain designs, float and double (target for
+   the paper's controller in float: <= 32 KiB flash, <= 4 KiB RAM), and the QEMU run of
+   the demo against the host CSV.
+
+Writes its own section of bench/results.md between the markers
+``<!-- bench_embedded:begin -->`` / ``<!-- bench_embedded:end -->`` (other sections
+are kept). Usage::
+
+    python bench/bench_embedded.py [--rounds 9] [--skip-n10] [--out bench/results.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+sys.path.insert(0, str(BENCH))
+sys.path.insert(0, str(BENCH.parent))
+
+import fsmc_sym  # noqa: E402
+from _sections import write_section  # noqa: E402
+from fsmc_sym import codegen as cg  # noqa: E402
+
+ROOT = BENCH.parent
+HAND = BENCH / "handwritten"
+SECTION = "bench_embedded"
+
+
+def _c_array(vals) -> str:
+    return "{" + ", ".join(repr(float(v)) for v in vals) + "}"
+
+
+def hand_params(design: fsmc_sym.Design) -> str:
+    """``hand_params.h`` of a chain design with one shared fuzzy basis and scalar G."""
+    subs = design.subsystems
+    fz = subs[0].fuzzy
+    if any(s.fuzzy != fz for s in subs) or fz.membership != "gaussian":
+        raise SystemExit("hand-written controller: needs one shared Gaussian fuzzy basis")
+    if any(np.ndim(s.G) != 0 and not np.allclose(s.G, s.G.flat[0] * np.eye(len(s.G)))
+           for s in subs):
+        raise SystemExit("hand-written controller: needs a scalar G")
+    r = subs[0].r
+    kinds = {"constant": 0, "step": 1, "sine": 2, "cosine": 3}
+
+    def arr(name, vals):
+        return f"static const double {name}[{len(vals)}] = {_c_array(vals)};"
+
+    ginv = [float(np.asarray(s.ginv).reshape(-1)[0]) for s in subs]
+    lines = [
+        "/* hand_params.h -- written by bench/bench_embedded.py from design "
+        f"{design.name!r} */",
+        f"#define HM {design.m}", f"#define HR {r}", f"#define HN {design.n}",
+        f"#define HRULES {fz.n_rules}", f"#define HT_TS {design.Ts!r}",
+        f"#define HT_SUBSTEPS {fz.substeps}",
+        arr("HT_PHI", fz.phi), arr("HT_SIGMA", fz.sigma),
+        f"static const double HT_C[{design.m}][{r}] = {{"
+        + ", ".join(_c_array(s.C) for s in subs) + "};",
+        f"static const double HT_A[{design.m}][{r}] = {{"
+        + ", ".join(_c_array(s.a) for s in subs) + "};",
+        arr("HT_BBAR", [s.bbar for s in subs]), arr("HT_ALPHA", [s.alpha for s in subs]),
+        arr("HT_BETA", [s.beta for s in subs]), arr("HT_GINV", ginv),
+        arr("HT_EPS", [s.eps_h for s in subs]), arr("HT_K1", [s.k1 for s in subs]),
+        arr("HT_K2", [s.k2 for s in subs]),
+        arr("HT_BL", [s.boundary_layer if s.switching == "sat" else 1.0 for s in subs]),
+        f"static const int HT_SAT[{design.m}] = {{"
+        + ", ".join("1" if s.switching == "sat" else "0" for s in subs) + "};",
+        f"static const int HT_REF_KIND[{design.m}] = {{"
+        + ", ".join(str(kinds[s.reference.kind]) for s in subs) + "};",
+        arr("HT_REF_VALUE", [s.reference.value for s in subs]),
+        arr("HT_REF_AMP", [s.reference.amplitude for s in subs]),
+        arr("HT_REF_OMEGA", [s.reference.omega for s in subs]),
+        arr("HT_REF_PHASE", [s.reference.phase for s in subs]),
+        arr("HT_REF_OFFSET", [s.reference.offset for s in subs]),
+        arr("HT_REF_START", [s.reference.start for s in subs]),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def build_driver(build: cg.Build, hand: bool, work: Path) -> Path:
+    """Compile the timing driver with the generated sources (and the hand-written step)."""
+    d = build.out_dir
+    srcs = [str(d / build.files[r]) for r in ("controller_gen", "loop_gen", "api")]
+    extra = []
+    if hand:
+        (work / "hand_params.h").write_text(hand_params(FSMC_DESIGNS[str(d)]))
+        extra = [str(HAND / "chain_controller.c"), "-DWITH_HAND", f"-I{work}"]
+    exe = work / f"drv_{d.name}"
+    flags = [f for f in build.cflags if f != "-fPIC"]
+    subprocess.run(["gcc", *flags, f"-I{d}", "-o", str(exe), str(HAND / "bench_controller.c"),
+                    *srcs, *extra, "-lm"], check=True)
+    return exe
+
+
+def run_driver(exe: Path, reps: int, rounds: int) -> dict[str, float]:
+    out = subprocess.run([str(exe), str(reps), str(rounds)], capture_output=True, text=True,
+                         check=True, timeout=3600)
+    return {k: float(v) for k, v in (kv.split("=") for kv in out.stdout.split())}
+
+
+FSMC_DESIGNS: dict[str, fsmc_sym.Design] = {}
+
+
+def gen(design, out: Path, **kw) -> cg.Build:
+    b = cg.generate(design, out, **kw)
+    FSMC_DESIGNS[str(b.out_dir)] = design
+    return b
+
+
+def chain_design(subsystems: int, order: int, steps: int) -> fsmc_sym.Design:
+    """chain_n8.toml with another number of subsystems (n = subsystems x order)."""
+    import tomllib
+
+    raw = tomllib.loads((ROOT / "examples" / "chain_n8.toml").read_text())
+    n = subsystems * order
+    raw["name"] = f"chain_n{n}"
+    raw["plant"]["options"] = {"subsystems": subsystems, "order": order, "coupling": 0.2}
+    raw["simulation"]["steps"] = steps
+    raw["simulation"]["x0"] = [(0.2 if j % 2 == 0 else -0.1) / (1 + j // 2) for j in range(n)]
+    base = raw["subsystems"][0]
+    raw["subsystems"] = [dict(base) for _ in range(subsystems)]
+    return fsmc_sym.design_from_dict(raw)
+
+
+def _us(ns: float) -> str:
+    return f"{ns / 1000:.3g}"
+
+
+def _table(head, rows) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
+            *("| " + " | ".join(map(str, r)) + " |" for r in rows)]
+
+
+def bench_chain_n8(work: Path, rounds: int) -> tuple[list[str], dict]:
+    d8 = fsmc_sym.load_design(ROOT / "examples" / "chain_n8.toml")
+    fast = gen(d8, work / "n8_fast", mode="fast")
+    bit = gen(d8, work / "n8_bit", mode="bitwise")
+    rf = run_driver(build_driver(fast, True, work), 300, rounds)
+    rb = run_driver(build_driver(bit, False, work), 300, rounds)
+    ratio = rf["gen_ns"] / rf["hand_ns"]
+    lines = _table(
+        ["chain_n8 controller step (4 x 6561 rules)", "median µs", "fastest µs", "flags"],
+        [["generated, fast mode", _us(rf["gen_ns"]), _us(rf["gen_min"]), " ".join(fast.cflags)],
+         ["hand-written (bench/handwritten/chain_controller.c)", _us(rf["hand_ns"]),
+          _us(rf["hand_min"]), "same"],
+         ["generated, bitwise mode (= VM)", _us(rb["gen_ns"]), _us(rb["gen_min"]),
+          " ".join(bit.cflags)]])
+    lines += ["", f"fast / hand-written = {ratio:.2f} (medians of {rounds} interleaved rounds "
+                  f"in one process); the two agree to {rf['check_max_rel']:.2g} relative over "
+                  f"{int(rf['check_steps'])} closed-loop steps."]
+    return lines, {"ratio": ratio, "fast": rf["gen_ns"], "hand": rf["hand_ns"],
+                   "bit": rb["gen_ns"]}
+
+
+def bench_paper(work: Path, rounds: int) -> tuple[list[str], dict]:
+    dp = fsmc_sym.load_design(ROOT / "examples" / "paper_numerical.toml")
+    rows, res = [], {}
+    for real in ("double", "float"):
+        for mode in ("bitwise", "fast"):
+            b = gen(dp, work / f"pn_{real}_{mode}", real=real, mode=mode)
+            r = run_driver(build_driver(b, False, work), 200000, rounds)
+            res[(real, mode)] = r["gen_ns"]
+            rows.append([real, mode, _us(r["gen_ns"]), _us(r["gen_min"])])
+    return _table(["paper_numerical controller step (2 x 81 rules, SX)", "mode", "median µs",
+                   "fastest µs"], rows), res
+
+
+def bench_n10(work: Path, rounds: int) -> tuple[list[str], dict]:
+    d10 = chain_design(5, 2, 20)
+    t0 = time.perf_counter()
+    b = gen(d10, work / "n10_fast", mode="fast", jobs=2)
+    total = time.perf_counter() - t0
+    r = run_driver(build_driver(b, False, work), 5, rounds)
+    demo = subprocess.run([str(b.demo), "--bench", "--steps", "20", "--repeat", "3"],
+                          capture_output=True, text=True, check=True)
+    step_ns = float(dict(kv.split("=") for kv in demo.stdout.split())["ns_per_step"])
+    lines = _table(["n = 10 (chain, 5 x 59,049 rules), fast mode", "value"], [
+        ["generate (CasADi graphs + C text)", f"{b.generate_time_s:.1f} s"],
+        ["compile (gcc, 2 jobs)", f"{b.compile_time_s:.1f} s"],
+        ["generate + compile, wall", f"{total:.1f} s"],
+        ["C code", f"{b.code_bytes / 1024:.0f} KiB"],
+        ["controller step (median / fastest)", f"{_us(r['gen_ns'])} / {_us(r['gen_min'])} µs"],
+        ["closed-loop step (demo --bench)", f"{_us(step_ns)} µs"]])
+    return lines, {"total": total, "ctrl": r["gen_ns"], "step": step_ns}
+
+
+def bench_footprint(work: Path) -> tuple[list[str], dict]:
+    if shutil.which("arm-none-eabi-gcc") is None:
+        return ["Cortex-M4F: not measured (arm-none-eabi-gcc missing: Debian packages "
+                "gcc-arm-none-eabi, picolibc-arm-none-eabi)"], {}
+    rows, res = [], {}
+    designs = [("examples/paper_numerical", None), ("examples/chain_n4", None),
+               ("examples/chain_n6", None), ("examples/chain_n8", None)]
+    for rel, _ in designs:
+        d = fsmc_sym.load_design(ROOT / f"{rel}.toml")
+        for real in ("float", "double"):
+            try:
+                b = gen(d, work / f"m4_{d.name}_{real}", real=real, target="cortex-m4f")
+            except fsmc_sym.TargetError as exc:
+                rows.append([d.name, real, "--", "--", "--", "--", f"does not fit: {exc}"])
+                continue
+            c = b.footprint["controller"]
+            res[(d.name, real)] = c
+            rows.append([d.name, real, c["flash"], c["ram"], c["stack"],
+                         b.footprint["state_bytes"], f"{b.compile_time_s:.1f} s"])
+    return _table(["design (Cortex-M4F controller object)", "real", "flash B (text+data)",
+                   "RAM B (data+bss)", "stack B (bound)", "state B (x, xr, z, z_next, u, S)",
+                   "cross compile"], rows), res
+
+
+def bench_qemu(work: Path) -> list[str]:
+    if shutil.which("qemu-system-arm") is None or shutil.which("arm-none-eabi-gcc") is None:
+        return ["QEMU: not run (Debian packages qemu-system-arm, gcc-arm-none-eabi, "
+                "picolibc-arm-none-eabi)"]
+    d = fsmc_sym.load_design(BENCH / "designs" / "numerical_bounded.toml")
+    rows = []
+    for real in ("float", "double"):
+        host = gen(d, work / f"qh_{real}", real=real)
+        h = subprocess.run([str(host.demo)], capture_output=True, text=True, check=True).stdout
+        b = gen(d, work / f"qm_{real}", real=real, target="cortex-m4f")
+        t0 = time.perf_counter()
+        q = cg.run_target_demo(b)
+        dt = time.perf_counter() - t0
+        A = np.loadtxt(h.splitlines()[1:], delimiter=",")
+        B = np.loadtxt(q.stdout.splitlines()[1:], delimiter=",")
+        same = h == q.stdout
+        rel = float(np.max(np.max(np.abs(A - B), axis=1) / np.max(np.abs(A), axis=1)))
+        rows.append([real, A.shape[0], "yes" if same else "no", f"{rel:.3g}",
+                     f"{(A != B).sum()} of {A.size}", f"{dt:.1f} s"])
+    return _table(["numerical_bounded demo under qemu-system-arm -M mps2-an386", "steps",
+                   "CSV identical to host", "max relative difference per row",
+                   "entries differing", "QEMU run"], rows)
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                cpu = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout
+    return f"{cpu}, {os.cpu_count()} cores; {gcc.splitlines()[0] if gcc else 'gcc ?'}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rounds", type=int, default=9, help="interleaved timing rounds (median)")
+    ap.add_argument("--skip-n10", action="store_true", help="skip the n = 10 build")
+    ap.add_argument("--out", default=str(BENCH / "results.md"), help="markdown file")
+    args = ap.parse_args(argv)
+    rounds = max(1, min(args.rounds, 63))
+    t_start = time.perf_counter()
+    work = Path(tempfile.mkdtemp(prefix="fsmc_bench_emb_"))
+    try:
+        l8, r8 = bench_chain_n8(work, rounds)
+        lp, rp = bench_paper(work, rounds)
+        l10, r10 = ([], {}) if args.skip_n10 else bench_n10(work, rounds)
+        lf, rf = bench_footprint(work)
+        lq = bench_qemu(work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    best_paper = min(rp.values())
+    pf = rf.get(("paper_numerical", "float"))
+    targets = [
+        ["chain_n8 controller step, fast mode <= 1.5 x hand-written C",
+         f"{_us(r8['fast'])} µs vs {_us(r8['hand'])} µs = {r8['ratio']:.2f} x",
+         "PASS" if r8["ratio"] <= 1.5 else "FAIL"],
+        ["paper numerical controller step <= 0.3 µs",
+         f"{_us(rp[('double', 'bitwise')])} µs (double, bitwise); best {_us(best_paper)} µs",
+         "PASS" if rp[("double", "bitwise")] <= 300 else "FAIL"],
+    ]
+    if r10:
+        targets.append(["n = 10 (59,049 rules/subsystem) generates + compiles <= 60 s",
+                        f"{r10['total']:.1f} s; controller step {_us(r10['ctrl'])} µs",
+                        "PASS" if r10["total"] <= 60 else "FAIL"])
+    if pf:
+        ok = pf["flash"] <= 32768 and pf["ram"] <= 4096
+        targets.append(["paper numerical controller, float, Cortex-M4F: <= 32 KiB flash, "
+                        "<= 4 KiB RAM",
+                        f"flash {pf['flash']} B, RAM {pf['ram']} B (+ stack <= {pf['stack']} B)",
+                        "PASS" if ok else "FAIL"])
+    md = ["## Embedded: fast mode, float32, Cortex-M4F (bench/bench_embedded.py)", "",
+          f"Machine: {_machine()}; CasADi {fsmc_sym.codegen.ca.__version__}. Run time "
+          f"{time.perf_counter() - t_start:.0f} s. Shared machine: medians of interleaved "
+          "rounds, fastest round beside them.", "",
+          *_table(["target", "measured", "verdict"], targets), "", *l8, "", *lp, "",
+          *(l10 + [""] if l10 else []), *lf, "", *lq, ""]
+    text = "\n".join(md)
+    print(text)
+    write_section(args.out, SECTION, text)
+    print(f"wrote section {SECTION} of {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
