@@ -461,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
           f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n{tab2b}\n\n"
           f"## n = 8: the 50 µs target\n\n{tab3}\n\n{notes}")
     print(md)
-    from _sections import keep_sections   # other benchmarks' sections of results.md
+    from _sections import keep_sections  # other benchmarks' sections of results.md
 
     atomic_write_text(args.out, keep_sections(args.out, md))
     print(f"wrote {args.out}", file=sys.stderr)

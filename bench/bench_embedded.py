@@ -1,7 +1,7 @@
 """Embedded benchmark of fsmc_sym.codegen: fast mode, float32, Cortex-M4F footprint and QEMU.
 
-Measures, in one run (medians of interleaved rounds; the machine is shared, so the
-fastest round is printed too):
+Measures, in one run (CPU time of the timing process, medians of interleaved rounds;
+the machine is shared, so the fastest round is printed too):
 
 1. chain_n8 (4 x 6561 rules): the generated controller step in fast mode (and in
    bitwise mode) against the hand-written C implementation of the same step in
@@ -42,8 +42,9 @@ BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 sys.path.insert(0, str(BENCH.parent))
 
-import fsmc_sym  # noqa: E402
 from _sections import write_section  # noqa: E402
+
+import fsmc_sym  # noqa: E402
 from fsmc_sym import codegen as cg  # noqa: E402
 
 ROOT = BENCH.parent
@@ -308,10 +309,12 @@ def main(argv: list[str] | None = None) -> int:
                         "PASS" if ok else "FAIL"])
     md = ["## Embedded: fast mode, float32, Cortex-M4F (bench/bench_embedded.py)", "",
           f"Machine: {_machine()}; CasADi {fsmc_sym.codegen.ca.__version__}. Run time "
-          f"{time.perf_counter() - t_start:.0f} s. Shared machine: medians of interleaved "
-          "rounds, fastest round beside them.", "",
+          f"{time.perf_counter() - t_start:.0f} s. Shared machine: step times are CPU time of the "
+          "timing process (clock_gettime(CLOCK_PROCESS_CPUTIME_ID), like `fsmc_demo --bench`'s "
+          "clock()), medians of interleaved rounds with the fastest round beside them; build "
+          "times are wall time.", "",
           *_table(["target", "measured", "verdict"], targets), "", *l8, "", *lp, "",
-          *(l10 + [""] if l10 else []), *lf, "", *lq, ""]
+          *([*l10, ""] if l10 else []), *lf, "", *lq, ""]
     text = "\n".join(md)
     print(text)
     write_section(args.out, SECTION, text)

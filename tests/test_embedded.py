@@ -17,6 +17,7 @@ the host or a Cortex-M4F (``target``). What must hold (issue 12):
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -223,13 +224,20 @@ def test_cortex_m4f_qemu_prints_the_host_csv(tmp_path, real, rtol):
 
 
 @needs_arm
-def test_paper_numerical_float_footprint(tmp_path):
-    design = fsmc_sym.load_design(EXAMPLES_DIR / "paper_numerical.toml")
-    b = cg.generate(design, tmp_path / "pn", real="float", target="cortex-m4f")
-    c = b.footprint["controller"]
-    assert c["flash"] <= 32 * 1024, c
+def test_paper_numerical_float_footprint(tmp_path, capsys):
+    """fsmc codegen --target cortex-m4f --real float: <= 32 KiB flash, <= 4 KiB RAM."""
+    out = tmp_path / "pn"
+    assert cli_main(["codegen", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+                     "--target", "cortex-m4f", "--real", "float"]) == 0
+    text = capsys.readouterr().out
+    assert "controller on cortex-m4f: flash" in text and "stack" in text
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["real"] == "float" and man["target"]["name"] == "cortex-m4f"
+    c = man["footprint"]["controller"]
+    assert 0 < c["flash"] <= 32 * 1024, c
     assert c["ram"] <= 4 * 1024, c
-    assert "flash" in b.summary_text() and "stack" in b.summary_text()
+    assert 0 < c["stack"] < 4 * 1024 and not c["stack_dynamic"], c
+    assert (out / "fsmc_controller.o").is_file() and (out / "fsmc_demo.elf").is_file()
 
 
 def test_targets_table_and_errors(tmp_path, monkeypatch):

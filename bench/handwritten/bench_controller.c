@@ -5,6 +5,7 @@
  *
  *   ./bench_controller [REPS [ROUNDS]]
  * prints: check_steps=.. check_max_rel=.. gen_ns=<median> gen_min=.. hand_ns=.. hand_min=..
+ *         step_ns=.. step_min=.. (the closed-loop step <prefix>_step_eval, for scale)
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
@@ -27,7 +28,7 @@ static double uh[FSMC_M], Sh[FSMC_M], zh[FSMC_NZ];
 
 static double now(void) {
   struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);   /* CPU time: the machine is shared */
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
@@ -39,8 +40,8 @@ static int cmp(const void* a, const void* b) {
 int main(int argc, char** argv) {
   long reps = argc > 1 ? atol(argv[1]) : 1000, r;
   int rounds = argc > 2 ? atoi(argv[2]) : 7, j, k, i;
-  double gen[64], hand[64], maxrel = 0.0, t0;
-  int check_steps = 20;
+  double gen[64], hand[64], step[64], maxrel = 0.0, t0;
+  int check_steps = argc > 3 ? atoi(argv[3]) : 20;
   casadi_real *wa = w, *wb = w2, *tmp;
   if (rounds > 64) rounds = 64;
   for (i = 0; i < FSMC_N; ++i) w[i] = fsmc_x0[i];
@@ -65,6 +66,16 @@ int main(int argc, char** argv) {
     }
 #endif
     if (fsmc_step_eval(wa, (casadi_real)k, wb, rec) != 0) return 1;
+    {   /* a diverging design (the paper's): stop the check at its first exploding step */
+      int bad = 0;
+      for (i = 0; i < FSMC_NW; ++i) bad |= !(fabs((double)wb[i]) <= 1e3);
+      if (bad) {   /* time from the initial state instead */
+        for (i = 0; i < FSMC_N; ++i) wa[i] = fsmc_x0[i];
+        for (i = 0; i < FSMC_N; ++i) wa[FSMC_N + i] = fsmc_xr0[i];
+        for (i = 0; i < FSMC_NZ; ++i) wa[2 * FSMC_N + i] = fsmc_z0[i];
+        break;
+      }
+    }
     tmp = wa;
     wa = wb;
     wb = tmp;
@@ -73,12 +84,15 @@ int main(int argc, char** argv) {
     const casadi_real* x = wa;
     t0 = now();
     for (r = 0; r < reps; ++r)
-      fsmc_controller_eval(x, x + FSMC_N, x + 2 * FSMC_N, (casadi_real)r, ug, Sg, zg);
+      fsmc_controller_eval(x, x + FSMC_N, x + 2 * FSMC_N, (casadi_real)(r % 1000), ug, Sg, zg);
     gen[j] = 1e9 * (now() - t0) / (double)reps;
+    t0 = now();
+    for (r = 0; r < reps; ++r) fsmc_step_eval(x, (casadi_real)(r % 1000), wb, rec);
+    step[j] = 1e9 * (now() - t0) / (double)reps;
 #ifdef WITH_HAND
     t0 = now();
     for (r = 0; r < reps; ++r)
-      hand_controller(x, x + FSMC_N, x + 2 * FSMC_N, (double)r, uh, Sh, zh);
+      hand_controller(x, x + FSMC_N, x + 2 * FSMC_N, (double)(r % 1000), uh, Sh, zh);
     hand[j] = 1e9 * (now() - t0) / (double)reps;
 #else
     hand[j] = 0.0;
@@ -86,8 +100,10 @@ int main(int argc, char** argv) {
   }
   qsort(gen, (size_t)rounds, sizeof(double), cmp);
   qsort(hand, (size_t)rounds, sizeof(double), cmp);
+  qsort(step, (size_t)rounds, sizeof(double), cmp);
+  check_steps = k;
   printf("check_steps=%d check_max_rel=%.3g gen_ns=%.6g gen_min=%.6g hand_ns=%.6g "
-         "hand_min=%.6g\n", check_steps, maxrel, gen[rounds / 2], gen[0], hand[rounds / 2],
-         hand[0]);
+         "hand_min=%.6g step_ns=%.6g step_min=%.6g\n", check_steps, maxrel, gen[rounds / 2], gen[0],
+         hand[rounds / 2], hand[0], step[rounds / 2], step[0]);
   return 0;
 }
