@@ -179,6 +179,84 @@ def fuse_axpy(src: str) -> str:
     return "".join(out)
 
 
+_CHAIN_RE = re.compile(r"^  (a\d+)=\(\1\+(a\d+)\);$")
+_SXVAR_RE = re.compile(r"\ba\d+\b")
+#: Independent partial sums per SX accumulation chain (fast mode).
+SX_LANES = 4
+_MIN_CHAIN = 8
+
+
+def _split_chains(lines: list[str], tag: str) -> list[str]:
+    """Split SX accumulation chains ``A=(A+T);`` into :data:`SX_LANES` partial sums."""
+    open_: dict[str, list[int]] = {}
+    chains: list[list[int]] = []
+
+    def close(v: str) -> None:
+        ch = open_.pop(v, None)
+        if ch and len(ch) >= _MIN_CHAIN:
+            chains.append(ch)
+
+    for i, ln in enumerate(lines):
+        m = _CHAIN_RE.match(ln)
+        if m:
+            acc, t = m.group(1), m.group(2)
+            close(t)
+            open_.setdefault(acc, []).append(i)
+            continue
+        for v in set(_SXVAR_RE.findall(ln)):
+            close(v)
+    for v in list(open_):
+        close(v)
+    if not chains:
+        return lines
+    repl: dict[int, list[str]] = {}
+    for c, ch in enumerate(chains):
+        acc = _CHAIN_RE.match(lines[ch[0]]).group(1)
+        used: list[str] = []
+        for j, i in enumerate(ch):
+            t = _CHAIN_RE.match(lines[i]).group(2)
+            lane = j % SX_LANES
+            if lane == 0:
+                repl[i] = [lines[i]]
+                continue
+            name = f"fs_{tag}{c}_{lane}"
+            if name not in used:
+                used.append(name)
+                repl[i] = [f"  casadi_real {name}={t};"]
+            else:
+                repl[i] = [f"  {name}=({name}+{t});"]
+        parts = [acc, *used]
+        while len(parts) > 1:           # pairwise: ((a+b)+(c+d))
+            parts = [f"({parts[k]}+{parts[k + 1]})" if k + 1 < len(parts) else parts[k]
+                     for k in range(0, len(parts), 2)]
+        expr = parts[0]
+        expr = expr[1:-1] if expr.startswith("(") else expr
+        repl[ch[-1]].append(f"  {acc}=({expr}); /* fsmc_sym fast mode: {len(ch)} terms in "
+                            f"{SX_LANES} partial sums */")
+    out: list[str] = []
+    for i, ln in enumerate(lines):
+        out.extend(repl.get(i, [ln]))
+    return out
+
+
+def split_sx_sums(src: str) -> str:
+    """Fast mode for SX code: long accumulation chains become independent partial sums.
+
+    CasADi writes an SX dot product (Theta'p over 3^n rules, eq. (17)) as one chain
+    ``a=(a+t1); a=(a+t2); ...`` of dependent additions; with :data:`SX_LANES`
+    interleaved accumulators the additions overlap in the pipeline. A chain is
+    only split between two other uses of its accumulator, so every read of the
+    accumulator sees the complete sum (reassociated: within rounding).
+    """
+    out, pos = [], 0
+    for n, m in enumerate(re.finditer(r"^static int casadi_f\d+\(.*?\n\}\n", src, re.S | re.M)):
+        out.append(src[pos:m.start()])
+        out.append("\n".join(_split_chains(m.group(0).split("\n"), f"{n}c")))
+        pos = m.end()
+    out.append(src[pos:])
+    return "".join(out)
+
+
 def fast_reductions(src: str) -> str:
     """Replace the serial dot product by the blocked one (fast mode).
 
@@ -187,7 +265,7 @@ def fast_reductions(src: str) -> str:
     ValueError
         If the file has a ``casadi_dot`` of an unexpected form (a new CasADi).
     """
-    src = fuse_axpy(src)
+    src = split_sx_sums(fuse_axpy(src))
     if DOT_SERIAL in src:
         return src.replace(DOT_SERIAL, DOT_FAST)
     if "casadi_dot(" in src:

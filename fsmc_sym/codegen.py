@@ -55,7 +55,7 @@ from .controller import (
 from .design import Design
 from .errors import CodegenError, DesignError, TargetError
 from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
-from .targets import Target, get_target, real_type
+from .targets import TARGETS, Target, get_target, real_type
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -332,6 +332,10 @@ class Build:
                      f"; main.c, Makefile, {MANIFEST}")
         if self.compiled and self.library is None:
             lines.append(f"  demo {self.demo.name} (run it: make -C {self.out_dir} qemu)")
+            tgt = get_target(self.target) if self.target in TARGETS else None
+            if tgt and tgt.runner and shutil.which(tgt.runner[0]) is None:
+                lines.append(f"  note: {tgt.runner[0]} not found; install the Debian package "
+                             f"{tgt.runner_package!r} to run the demo")
         elif self.compiled:
             lines.append(f"  library {self.library.name}; demo {self.demo.name} "
                          f"(or: cd {self.out_dir} && make && ./{DEMO_NAME} > out.csv)")

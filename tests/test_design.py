@@ -261,7 +261,7 @@ BAD_CASES: list[tuple[str, Callable[[dict], None], str]] = [
     ("unknown-verification-key", _set("verification", {"tolerance": 1.0}),
      "re:^verification has an unknown key 'tolerance'; allowed keys: omega_lower"),
     ("unknown-codegen-key", _set("codegen.language", "c"),
-     "codegen has an unknown key 'language'; allowed keys: prefix, graph"),
+     "codegen has an unknown key 'language'; allowed keys: prefix, graph, real, mode"),
     # wrong types; strings are never evaluated
     ("string-expression-k1", _sub(1, k1="1+1"), "subsystems[1].k1 must be a number, got str '1+1'"),
     ("numeric-string-k2", _sub(2, k2="0.6"), "subsystems[2].k2 must be a number, got str '0.6'"),

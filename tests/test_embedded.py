@@ -186,6 +186,20 @@ def test_fast_mode_within_1e12_of_vm_same_api(tmp_path):
     assert np.array_equal(Wb, ref)
 
 
+def test_fast_mode_sx_partial_sums_within_1e12_of_vm(tmp_path):
+    """SX code: the Theta'p chains over 3^n rules become 4 partial sums (not bitwise)."""
+    design = fsmc_sym.design_from_dict(make_small_design_dict(order=2, graph="sx", steps=80))
+    b = cg.generate(design, tmp_path / "sxfast", mode="fast")
+    assert "in 4 partial sums" in b.path("controller_gen").read_text()
+    vm = fsmc_sym.simulate(design)
+    W, R = cg.load_library(b).run(vm.states[0], 0.0, vm.n_steps)
+    ref = vm.states[1:].T
+    rel = np.max(np.abs(W - ref)) / np.max(np.abs(ref))
+    assert 0 < rel <= 1e-12, rel
+    assert np.max(np.abs(R[4 * design.m:5 * design.m].T - vm.u)) <= 1e-12 * np.max(
+        np.abs(vm.u))
+
+
 # ---------------------------------------------------------------------------
 # Cortex-M4F
 # ---------------------------------------------------------------------------
