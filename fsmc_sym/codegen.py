@@ -21,6 +21,11 @@ then moved into place file by file; an unchanged design reuses the build),
 compiles it with gcc and :func:`load_library` loads it back with :mod:`ctypes`, so
 that :func:`simulate_c` runs the rollout in compiled C and returns the same
 :class:`~fsmc_sym.loop.SimulationResult` as the CasADi virtual machine.
+
+``real`` (double / float32), ``mode`` (bitwise / fast: reordered sums) and
+``target`` (host / cortex-m4f, :mod:`fsmc_sym.targets`) choose the build; the
+float and fast text transforms are in :mod:`fsmc_sym._cpost`, the cross build
+(ELF for QEMU, controller object, footprint) in :mod:`fsmc_sym._xbuild`.
 """
 
 from __future__ import annotations
