@@ -334,6 +334,8 @@ def test_report_of_a_float_design_shows_float_vs_double(tmp_path):
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "float32 versus double C: max relative difference" in md
     assert "bitwise identical: C and VM agree exactly" in md      # the double build vs the VM
+    assert "float32 versus double C: max relative difference" in (
+        tmp_path / "rep" / "index.html").read_text()
     fv = rep.equivalence["float_vs_double"]
     assert fv["passed"] and 0 < fv["max_rel_diff"] <= FLOAT_RTOL
     if _HAVE_ARM:
