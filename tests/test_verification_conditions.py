@@ -14,6 +14,7 @@ import clarabel
 import cvxpy as cp
 import numpy as np
 import pytest
+from conftest import assert_close
 
 from fsmc_sym._io import to_json
 from verification import gains, lmi, polynomials
@@ -363,15 +364,38 @@ def test_lemma2_optimal_without_point(monkeypatch):
     assert res.verdict is Verdict.UNDECIDED and res.margin is None
 
 
-def test_lemma2_nonpositive_c_fails_without_solve(monkeypatch):
-    def boom(problem, solver):
-        raise AssertionError("the solver must not be called")
+@pytest.mark.parametrize("C", [[-0.5, 1.0], [0.1, -1.0], [0.0, 1.0], [0.2, 1.2, 1.0]])
+def test_lemma2_decides_only_D_positive_definite(C):
+    # Lemma 2 holds for every real C: the Hurwitz premise is the sliding polynomial's business
+    res = check_lemma2(C)
+    assert res.verdict is Verdict.PASS and res.kind == "proof"
+    an = res.evidence["analytic_certificate"]
+    # lambda_j = 1, lambda_r = 1 + sum c_j^2: Schur complement exactly 1 (computed here)
+    lam_r = 1 + sum(Fraction(repr(c)) ** 2 for c in C)
+    assert an["lambda"][-1] == float(lam_r) and an["schur_complement"] == 1.0
+    assert an["positive_definite"] is True
+    assert "every real C" in res.evidence["finding"]
 
-    monkeypatch.setattr(lmi, "_solve_problem", boom)
-    res = check_lemma2([0.1, -1.0])
-    assert res.verdict is Verdict.FAIL and res.evidence["nonpositive_indices"] == [2]
-    assert set(res.evidence) >= REQUIRED_LEMMA2_KEYS
-    assert check_lemma2([0.0, 1.0]).verdict is Verdict.FAIL
+
+def test_lemma2_lambda_minimizes_sup_g_on_samples():
+    # g_k = A_k lambda + b_k; the SDP minimizes max |g| subject to D >= 2 eps I
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(50, 3))
+    b = rng.normal(size=50) + 5.0
+    C = [0.1, 1.0]
+    res = check_lemma2(C, g_affine=(A, b))
+    assert res.verdict is Verdict.PASS and res.kind == "proof"
+    lam = np.array(res.evidence["lambda"])
+    val = res.evidence["criterion_value"]
+    assert_close(val, np.max(np.abs(A @ lam + b)), rtol=1e-5, what="sup |g| at lambda")
+    # independent check: no certified lambda on a coarse random search does better
+    D = lambda lm: lemma2_matrix(lm, C)  # noqa: E731
+    for _ in range(300):
+        cand = np.exp(rng.uniform(-3, 3, size=3))
+        if np.linalg.eigvalsh(D(cand))[0] > 1e-5:
+            assert np.max(np.abs(A @ cand + b)) >= val * (1 - 1e-4)
+    robust = check_lemma2(C)
+    assert robust.evidence.get("criterion_value") is None
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 1.0], [np.inf], [], [[1.0]]])
@@ -446,12 +470,13 @@ def test_gains_boundary_exact_for_diagonal_G(G):
 
 
 def test_gains_boundary_paper_values():
-    bound = Fraction(0.3) / (2 * Fraction(0.1)) + Fraction(0.1) / 2  # exact binary inputs
-    k2 = float(bound)
+    # decimals: 0.3 / 0.2 + 0.1 / 2 = 1.55 exactly; (16) is strict, so k2 = 1.55 FAILS
+    k2 = 1.55
     assert check_gains(0.3, 0.1, 1.0, 0.8, k2 + 1e-9).verdict is Verdict.PASS
     assert check_gains(0.3, 0.1, 1.0, 0.8, k2 - 1e-9).verdict is Verdict.FAIL
-    exact_at = check_gains(0.3, 0.1, 1.0, 0.8, k2).verdict
-    assert exact_at is (Verdict.PASS if Fraction(k2) > bound else Verdict.FAIL)
+    at = check_gains(0.3, 0.1, 1.0, 0.8, k2)
+    assert at.verdict is Verdict.FAIL and at.kind == "proof"
+    assert check_gains(0.3, 0.1, 1.0, 0.8, Fraction(155, 100) + Fraction(1, 10**30)).passed
 
 
 def test_gains_full_G_exact_fallback():
@@ -463,8 +488,12 @@ def test_gains_full_G_exact_fallback():
     assert check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-13).verdict is Verdict.PASS
     assert check_gains(0.25, 0.5, G, 1.0, 0.5 - 1e-13).verdict is Verdict.FAIL
     far = check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-9)
-    assert far.verdict is Verdict.PASS and far.kind == "numerical"
-    assert far.evidence["method"] == "numpy.linalg.eigvalsh"
+    assert far.verdict is Verdict.PASS and far.kind == "proof"
+    assert far.evidence["method"].startswith("exact rational")
+    # above exact_max_dim a far-from-boundary comparison is numerical
+    num = check_gains(0.25, 0.5, G, 1.0, 0.5 + 1e-9, exact_max_dim=1)
+    assert num.verdict is Verdict.PASS and num.kind == "numerical"
+    assert num.evidence["method"] == "numpy.linalg.eigvalsh"
     # without the exact fallback the near-boundary comparison is UNDECIDED
     und = check_gains(0.25, 0.5, G, 1.0, 0.5, exact_max_dim=1)
     assert und.verdict is Verdict.UNDECIDED and "exact_max_dim" in und.message
@@ -474,7 +503,7 @@ def test_gains_ill_conditioned_G_undecided():
     Q, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
     G = Q @ np.diag([1.0, 1.0, 1e-14]) @ Q.T
     G = 0.5 * (G + G.T)
-    res = check_gains(0.25, 0.5, G, 1.0, 1e20)
+    res = check_gains(0.25, 0.5, G, 1.0, 1e20, exact_max_dim=1)
     assert res.verdict is Verdict.UNDECIDED and "cond" in res.message
     assert res.evidence["cond_G"] > 1e12
     # a diagonal G is exact whatever its conditioning: 1/4 + 1/(4e-14) > 1e12 -> FAIL
@@ -606,5 +635,8 @@ def test_gains_singular_full_G():
     assert res.verdict is Verdict.FAIL and res.kind == "proof"
     assert res.evidence["exact"]["G_min_pivot"] == 0.0
     # too large for the exact re-check: UNDECIDED, not a guess
-    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3)
+    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3, exact_max_dim=32)
     assert res.verdict is Verdict.UNDECIDED and "lambda_min(G)" in res.message
+    # within exact_max_dim (default 128) it is decided exactly
+    res = check_gains(0.25, 0.5, np.ones((40, 40)), 1.0, 1e3)
+    assert res.verdict is Verdict.FAIL and res.kind == "proof"

@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from fsmc_sym.exact import CONVENTION
+
 from .precision import float_rows
 
 __all__: list[str] = []
@@ -306,9 +308,9 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     eq = ctx["equivalence"]
     sim = ctx["sim"]
     claims = ctx["claims"]
-    c = res.counts()
+
     verdict = "VERIFIED" if res.passed else "NOT VERIFIED"
-    head = (f"{verdict}: {c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED "
+    head = (f"{verdict}: {res.counts_text()} "
             f"checks; C versus VM: {eq.get('statement', '?')}; exit code {ctx['exit_code']}.")
     d = ctx["design"]
     designed = (f"A discrete-time adaptive fuzzy sliding-mode controller (15), (17) for the "
@@ -336,6 +338,10 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     if unmet:
         why.append("Theorem 1's convergence guarantee therefore does not apply to this design "
                    "as given.")
+    for cl in claims:
+        if cl.key == "reaching" and cl.verdict == "NOT REPRODUCED":
+            why.append(f"A necessary condition of discrete-time reaching (not stated in the "
+                       f"paper) fails -- {cl.claim}: {cl.measured}.")
     bad_checks = [ch for ch in res.checks if not ch.passed]
     return {"head": head, "ok": res.passed and bool(eq.get("passed")), "designed": designed,
             "holds": holds, "fails": fails, "other": other, "why": why,
@@ -472,9 +478,9 @@ def render_html(ctx: Mapping[str, Any]) -> str:
                       _verdict_html(cl.verdict)] for cl in ctx["claims"]]))
 
     # checks
-    c = res.counts()
+
     add('<h2 id="checks">Verification checks</h2>')
-    add(f"<p>{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. The margin is "
+    add(f"<p>{_esc(res.counts_text())}. Numbers: {_esc(CONVENTION)}. The margin is "
         "the signed distance to the boundary of the condition (positive = holds); the kind "
         "says how strong the evidence is (proof, numerical, sampled, estimate, simulation). "
         "Every check with its complete evidence (including solver wall times, left out "
@@ -607,9 +613,9 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
                    [[cl.claim, cl.source, cl.measured, _verdict_md(cl.verdict)]
                     for cl in ctx["claims"]])
 
-    c = res.counts()
+
     L += ["## Verification checks", "",
-          f"{c['PASS']} PASS, {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED. Margin: signed "
+          f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
           "distance to the boundary of the condition (positive = holds). Full evidence: "
           "verification.json.", ""]
     L += _table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
