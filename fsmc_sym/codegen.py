@@ -655,16 +655,8 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
         Unsafe output path, compiler missing or compilation failed.
     """
     prefix = validate_prefix(design.codegen.prefix)
-    tgt = get_target(target)
-    real = real_type(design.codegen.real if real is None else real)
-    mode = "fast" if blocked_dot else (design.codegen.mode if mode is None else mode)
-    if mode not in ("bitwise", "fast"):
-        raise TargetError(f"unknown mode {mode!r}: expected 'bitwise' or 'fast'")
-    cc = tgt.cc if cc is None else cc
-    cflags = tuple(default_cflags(mode, tgt) if cflags is None else cflags)
-    _check_flags(cflags)
-    if tgt.cross and compile:
-        _xbuild.check_toolchain(tgt, cc)
+    tgt, real, mode, cc, cflags = _resolve(design, target, real, mode, blocked_dot, cc, cflags,
+                                           compile)
     root = _prepare_root(out_dir)
     design_hash = design.hash()
     if compile:
@@ -705,18 +697,8 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
                          for r in ("header", "controller_gen", "loop_gen", "api"))
         comp_time, diags, footprint = 0.0, "", None
         if compile:
-            sources = [names["controller_gen"], names["loop_gen"], names["api"]]
-            # largest translation units first
-            sources.sort(key=lambda s: -(work / s).stat().st_size)
-            if tgt.cross:
-                comp_time, diags, footprint = _xbuild.cross_compile(
-                    work, sources, names["main"], names["api"], names["controller_gen"],
-                    prefix, DEMO_NAME, cc, cflags, tgt)
-                footprint["state_bytes"] = _state_bytes(design, real)
-                _xbuild.check_fits(footprint, tgt, design.name)
-            else:
-                comp_time, diags = _compile(work, sources, names["main"], lib_name, cc, cflags,
-                                            jobs or os.cpu_count() or 1)
+            comp_time, diags, footprint = _compile_for(design, work, names, lib_name, cc,
+                                                       cflags, tgt, real, jobs)
         installed = list(names.values()) + (binaries if compile else [])
         files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
                       for nm in installed}
@@ -745,6 +727,41 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return _build_from_manifest(man, root, reused=False)
+
+
+def _resolve(design: Design, target: str | Target, real: str | None, mode: str | None,
+             blocked_dot: bool, cc: str | None, cflags: tuple[str, ...] | None, compile: bool
+             ) -> tuple[Target, str, str, str, tuple[str, ...]]:
+    """Target, real type, mode, compiler and flags of a build (checked)."""
+    tgt = get_target(target)
+    real = real_type(design.codegen.real if real is None else real)
+    mode = "fast" if blocked_dot else (design.codegen.mode if mode is None else mode)
+    if mode not in ("bitwise", "fast"):
+        raise TargetError(f"unknown mode {mode!r}: expected 'bitwise' or 'fast'")
+    cc = tgt.cc if cc is None else cc
+    cflags = tuple(default_cflags(mode, tgt) if cflags is None else cflags)
+    _check_flags(cflags)
+    if tgt.cross and compile:
+        _xbuild.check_toolchain(tgt, cc)
+    return tgt, real, mode, cc, cflags
+
+
+def _compile_for(design: Design, work: Path, names: dict[str, str], lib_name: str, cc: str,
+                 cflags: tuple[str, ...], tgt: Target, real: str, jobs: int | None
+                 ) -> tuple[float, str, dict[str, Any] | None]:
+    """Compile for the host (library + demo) or a cross target (ELF, object, footprint)."""
+    sources = [names["controller_gen"], names["loop_gen"], names["api"]]
+    sources.sort(key=lambda s: -(work / s).stat().st_size)     # largest units first
+    if not tgt.cross:
+        comp_time, diags = _compile(work, sources, names["main"], lib_name, cc, cflags,
+                                    jobs or os.cpu_count() or 1)
+        return comp_time, diags, None
+    comp_time, diags, footprint = _xbuild.cross_compile(
+        work, sources, names["main"], names["api"], names["controller_gen"],
+        design.codegen.prefix, DEMO_NAME, cc, cflags, tgt)
+    footprint["state_bytes"] = _state_bytes(design, real)
+    _xbuild.check_fits(footprint, tgt, design.name)
+    return comp_time, diags, footprint
 
 
 def default_cflags(mode: str = "bitwise", target: str | Target = "host") -> tuple[str, ...]:
