@@ -137,8 +137,10 @@ def test_float_closed_loop_within_bound_of_double(tmp_path, rel):
     design = fsmc_sym.load_design(REPO_ROOT / f"{rel}.toml")
     dres = cg.simulate_c(design, tmp_path / "d", real="double")
     fres = cg.simulate_c(design, tmp_path / "f", real="float")
-    cmp = float_vs_double(dres, fres)
+    cmp = float_vs_double(dres, fres, design)
     assert cmp["same_verdict"], cmp["statement"]
+    conv = cmp["convergence_verdicts"]
+    assert conv[0] == conv[1] and conv[0] in ("PASS", "FAIL")
     assert fres.diverged_at == dres.diverged_at and fres.n_steps == dres.n_steps
     if dres.diverged_at is None:
         assert cmp["max_rel_diff"] <= FLOAT_RTOL, cmp["statement"]
