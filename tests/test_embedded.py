@@ -202,6 +202,28 @@ def test_fast_mode_sx_partial_sums_within_1e12_of_vm(tmp_path):
         np.abs(vm.u))
 
 
+FAST_VARIANTS = {
+    "mx-triangular-sign-substeps3": dict(order=2, graph="mx", membership="triangular",
+                                         switching="sign", substeps=3),
+    "mx-diagonal-G": dict(order=2, graph="mx", G=[1.0 + 0.01 * j for j in range(81)]),
+    "mx-full-G": dict(order=1, graph="mx", G=(np.eye(9) + 0.05 * np.ones((9, 9))).tolist()),
+    "sx-diagonal-G-substeps2": dict(order=2, graph="sx", substeps=2,
+                                    G=[2.0 - 0.01 * j for j in range(81)]),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(FAST_VARIANTS))
+def test_fast_mode_variants_within_1e12_of_vm(tmp_path, variant):
+    """The fast-mode text transforms on other graph shapes (sets, G, substeps, SX/MX)."""
+    design = fsmc_sym.design_from_dict(make_small_design_dict(steps=60,
+                                                              **FAST_VARIANTS[variant]))
+    b = cg.generate(design, tmp_path / "v", mode="fast")
+    vm = fsmc_sym.simulate(design)
+    W, _ = cg.load_library(b).run(vm.states[0], 0.0, vm.n_steps)
+    ref = vm.states[1:].T
+    assert np.max(np.abs(W - ref)) <= 1e-12 * np.max(np.abs(ref))
+
+
 # ---------------------------------------------------------------------------
 # Cortex-M4F
 # ---------------------------------------------------------------------------
