@@ -10,18 +10,29 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ._files import file_mode, pid_tag
+
 __all__: list[str] = []
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file + rename)."""
+    """Write ``data`` to ``path`` atomically (temporary file + rename).
+
+    The file gets the mode of the file it replaces, or ``0o666 & ~umask`` for a
+    new file (like any other program), not the 0600 of the temporary file. The
+    temporary is named ``.fsmc-tmp-p<pid>-<name>.*`` so that a later run can
+    remove it if this process is killed before the rename.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    mode = file_mode(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".fsmc-tmp-{pid_tag()}{path.name[:60]}.", suffix=".tmp",
+                               dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
+            os.fchmod(fh.fileno(), mode)
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:

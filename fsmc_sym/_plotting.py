@@ -6,6 +6,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from ._escape import mathtext
 from ._io import atomic_write_bytes
 
 _KINDS = {
@@ -26,11 +27,11 @@ def plot_result(res, ax=None, kind: str = "outputs") -> Figure:
     if ax is None:
         fig = Figure(figsize=(7.0, 2.3 * m + 0.6), layout="constrained")
         axes = [fig.add_subplot(m, 1, i + 1) for i in range(m)]
-        fig.suptitle(f"{res.design_name}: {title}")
+        fig.suptitle(f"{mathtext(res.design_name)}: {title}")
     else:
         fig = ax.figure
         axes = [ax] * m
-        ax.set_title(f"{res.design_name}: {title}")
+        ax.set_title(f"{mathtext(res.design_name)}: {title}")
     t = res.t
     for i, a in enumerate(axes):
         if kind == "outputs":

@@ -2,34 +2,60 @@
 
 Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
 1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
-the run diverged, or code generation failed); 2 a bad design file or bad
-arguments.
+the run diverged, or code generation failed); 2 a bad design file, bad
+arguments or an output path that cannot be used (always with a message, never
+a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM.
+
+Outputs are checked before any work (:mod:`fsmc_sym._files`); a command that
+fails or is stopped leaves no half-written output folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
+from . import limits
+from ._escape import path_component
+from ._files import check_output_dir, check_output_file, remove_created
+from ._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from .design import Design, load_design
-from .errors import CodegenError, DesignError
+from .errors import CodegenError, DesignError, PathError
 
 __all__ = ["main"]
 
 _EXIT_OK, _EXIT_FAIL, _EXIT_USAGE = 0, 1, 2
 
 
-def _load(args: argparse.Namespace) -> Design:
-    design = load_design(args.design)
+def _load(args: argparse.Namespace, *, codegen: bool = False) -> Design:
+    design = load_design(args.design, allow_plant_module=args.allow_plant_module)
     if getattr(args, "steps", None) is not None:
+        nw = 2 * design.n + sum(1 + s.fuzzy.n_rules for s in design.subsystems)
+        limits.check_steps(args.steps, nw, field="--steps", codegen=codegen)
         design = design.with_steps(args.steps)
     return design
 
 
+def _outputs(args: argparse.Namespace, dirs: dict[str, object] | None = None,
+             files: dict[str, object] | None = None) -> None:
+    """Check every output before any work; remember the folders created for them."""
+    for what, path in (dirs or {}).items():
+        if path is not None:
+            args._created += check_output_dir(path, what)
+    for what, path in (files or {}).items():
+        if path is not None:
+            args._created += check_output_file(path, what)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    design = _load(args)
-    out = Path(args.out or Path("out") / design.name)
+    from ._files import staged_dir
+
+    design = _load(args, codegen=args.backend == "c")
+    out = Path(args.out) if args.out else Path("out") / path_component(design.name)
+    _outputs(args, {"--out": out,
+                    "--build-dir": args.build_dir if args.backend == "c" else None})
     if args.backend == "c":
         from .codegen import simulate_c
 
@@ -38,11 +64,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from .loop import simulate
 
         res = simulate(design)
-    out.mkdir(parents=True, exist_ok=True)
-    res.to_csv(out / "trajectory.csv")
-    res.to_npz(out / "trajectory.npz")
-    if not args.no_figures:
-        res.save_figures(out)
+    with staged_dir(out) as stage:     # the files appear together, or not at all
+        res.to_csv(stage / "trajectory.csv")
+        res.to_npz(stage / "trajectory.npz")
+        if not args.no_figures:
+            res.save_figures(stage)
     print(res.summary_text())
     print(f"  wrote {out / 'trajectory.csv'}, trajectory.npz"
           + ("" if args.no_figures else ", outputs/sliding/inputs/adaptive .png/.svg"))
@@ -52,7 +78,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from .codegen import generate
 
-    design = _load(args)
+    design = _load(args, codegen=True)
+    _outputs(args, {"--out": args.out})
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
                      blocked_dot=args.blocked_dot)
     print(build.summary_text())
@@ -63,6 +90,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from verification import verify
 
     design = _load(args)
+    _outputs(args, files={"--json": args.json})
     result = verify(design)
     print(result.table())
     hints = result.suggestions_text()
@@ -78,7 +106,15 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from verification.report import write_report
 
-    design = _load(args)
+    design = _load(args, codegen=True)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise PathError(f"--out must be a folder, got the existing file {str(out)!r}")
+    build = Path(args.build_dir) if args.build_dir else None
+    if build is not None and (build.resolve() == out.resolve()
+                              or out.resolve() in build.resolve().parents):
+        build = None                   # write_report says what it does with it
+    _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
     rep = write_report(design, args.out, build_dir=args.build_dir)
     print(rep.summary_text())
     return rep.exit_code
@@ -92,12 +128,21 @@ def _parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok / all checks PASS; 1 a check FAILED or is UNDECIDED; "
                "2 bad design file or arguments. See README.md for the design-file format.",
     )
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"fsmc (fsmc_sym) {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def design_arg(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("design", metavar="DESIGN.toml", help="design file")
-        sp.add_argument("--steps", type=int, metavar="N",
-                        help="override the design's number of closed-loop steps")
+        sp.add_argument("--steps", type=_steps, metavar="N",
+                        help=f"override the design's number of closed-loop steps (1 to "
+                             f"{limits.MAX_STEPS})")
+        sp.add_argument("--allow-plant-module", action="store_true",
+                        help="allow the design's plant.module (a user plant "
+                             "'package.module:function', found via PYTHONPATH): this imports "
+                             "and RUNS that Python code; without this flag such a design is "
+                             "refused")
 
     s = sub.add_parser("simulate", help="simulate the closed loop; write CSV, NPZ and figures",
                        description="Simulate the closed loop of a design and write "
@@ -125,7 +170,9 @@ def _parser() -> argparse.ArgumentParser:
     design_arg(c)
     c.add_argument("--out", metavar="DIR", required=True, help="output folder for the C code")
     c.add_argument("--no-compile", action="store_true", help="generate only, do not compile")
-    c.add_argument("--force", action="store_true", help="regenerate even if the hash matches")
+    c.add_argument("--force", action="store_true",
+                   help="regenerate even if the hash matches, and write into a folder that "
+                        "holds files fsmc did not write (overwriting them)")
     c.add_argument("--blocked-dot", action="store_true",
                    help="use 4 partial sums in dot products (faster for large rule bases; "
                         "results then differ from the VM by rounding, no longer bitwise)")
@@ -153,19 +200,69 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _steps(text: str) -> int:
+    """``--steps``: a whole number written with digits (``1000``, not ``1e3``)."""
+    t = text.strip().replace("_", "")
+    if not t.isdigit() or not t.isascii():
+        raise argparse.ArgumentTypeError(f"expected a whole number of steps such as 1000, got "
+                                         f"{text!r}")
+    if len(t) > 12:
+        raise argparse.ArgumentTypeError(f"must be <= {limits.MAX_STEPS}, got {text!r}")
+    n = int(t)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"fsmc: error: {message}", file=sys.stderr)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fsmc`` console script; returns the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
+    args._created = []
     try:
-        return int(args.func(args))
+        with handle_signals():
+            try:
+                return int(args.func(args))
+            except BaseException:
+                remove_created(args._created)     # no empty output folder is left behind
+                raise
     except DesignError as exc:
-        print(f"fsmc: error: bad design: {exc}", file=sys.stderr)
-        return _EXIT_USAGE
+        return _fail(f"bad design: {exc}", _EXIT_USAGE)
     except CodegenError as exc:
-        print(f"fsmc: error: code generation failed: {exc}", file=sys.stderr)
-        return _EXIT_FAIL
+        return _fail(f"code generation failed: {exc}", _EXIT_FAIL)
+    except PathError as exc:                  # also verification.report.ReportError
+        return _fail(str(exc), _EXIT_USAGE)
+    except KeyboardInterrupt:
+        return _fail("interrupted (Ctrl-C / SIGINT); temporary files removed", EXIT_SIGINT)
+    except Terminated:
+        return _fail("terminated (SIGTERM); temporary files removed", EXIT_SIGTERM)
+    except MemoryError:
+        return _fail("out of memory: the design is too large for this machine (see 'Security "
+                     "and limits' in the README)", _EXIT_USAGE)
+    except RecursionError:
+        return _fail("the design is nested too deeply", _EXIT_USAGE)
+    except OSError as exc:
+        where = f" {exc.filename!r}" if exc.filename else ""
+        return _fail(f"cannot read or write{where}: {exc.strerror or exc}", _EXIT_USAGE)
+
+
+def _drop_working_folder_from_path() -> None:
+    """``python -m`` puts the working folder first on sys.path: take it out again, so
+    that later imports (a user plant module, lazily imported packages) never come
+    from the working folder implicitly; they come from PYTHONPATH and the installed
+    packages, as with the ``fsmc`` console script."""
+    if sys.flags.safe_path or not sys.path:
+        return
+    first = sys.path[0]
+    if first in ("", ".") or os.path.abspath(first) == os.getcwd():
+        sys.path.pop(0)
 
 
 if __name__ == "__main__":  # pragma: no cover
+    _drop_working_folder_from_path()
     sys.exit(main())

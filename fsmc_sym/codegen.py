@@ -42,6 +42,8 @@ import casadi as ca
 import numpy as np
 
 from . import _ctemplates as T
+from . import limits
+from ._files import pid_tag, remove_stale
 from ._io import atomic_write_text, sha256_text, to_json
 from .controller import (
     adaptive_layout,
@@ -52,7 +54,7 @@ from .controller import (
     reference_function,
 )
 from .design import Design
-from .errors import CodegenError, DesignError
+from .errors import CodegenError, DesignError, PathError
 from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
 
 __all__ = [
@@ -71,7 +73,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the generated files change for the same design.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 
 def _source_hash() -> str:
@@ -154,6 +156,29 @@ def _prepare_root(out_dir: str | os.PathLike[str]) -> Path:
     except OSError as exc:
         raise CodegenError(f"cannot create output folder {str(p)!r}: {exc}") from exc
     return p.resolve()
+
+
+def _check_foreign(root: Path, old: dict[str, Any] | None, names: list[str]) -> None:
+    """Refuse a non-empty folder that is not an fsmc build, or files fsmc did not write.
+
+    A file to be overwritten must be one the previous build's manifest lists;
+    anything else (the user's own Makefile or main.c) is only overwritten with
+    ``force``. Other files of the folder (``make`` outputs) are left alone.
+    """
+    entries = sorted(e.name for e in root.iterdir() if not e.name.startswith(".fsmc-tmp-"))
+    if not entries:
+        return
+    hint = "; use an empty or new folder, or --force (force=True) to overwrite"
+    if old is None:
+        shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+        raise PathError(f"output folder {str(root)!r} is not empty and is not an fsmc build "
+                        f"(no {MANIFEST} written by fsmc codegen); it holds {shown}{hint}")
+    listed = old.get("files") if isinstance(old.get("files"), dict) else {}
+    for nm in names:
+        p = root / nm
+        if nm != MANIFEST and p.exists() and nm not in listed:
+            raise PathError(f"{str(p)!r} was not written by fsmc codegen (not in {MANIFEST}); "
+                            f"refusing to overwrite it{hint}")
 
 
 def _target(root: Path, name: str) -> Path:
@@ -471,18 +496,25 @@ def _run_parallel(cmds: list[list[str]], cwd: Path, env: dict[str, str], jobs: i
     pending = list(cmds)
     running: list[tuple[list[str], subprocess.Popen]] = []
     diags, failed = [], []
-    while pending or running:
-        while pending and len(running) < jobs:
-            c = pending.pop(0)
-            running.append((c, subprocess.Popen(c, cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                                stderr=subprocess.PIPE, text=True)))
-        c, proc = running.pop(0)
-        out, err = proc.communicate()
-        text = (out or "") + (err or "")
-        if text.strip():
-            diags.append(text.strip())
-        if proc.returncode != 0:
-            failed.append((c, proc.returncode, text))
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                c = pending.pop(0)
+                running.append((c, subprocess.Popen(c, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                                    stderr=subprocess.PIPE, text=True)))
+            c, proc = running[0]
+            out, err = proc.communicate()
+            running.pop(0)
+            text = (out or "") + (err or "")
+            if text.strip():
+                diags.append(text.strip())
+            if proc.returncode != 0:
+                failed.append((c, proc.returncode, text))
+    except BaseException:          # Ctrl-C, SIGTERM: no compiler is left running
+        for _, proc in running:
+            proc.kill()
+            proc.wait()
+        raise
     return "\n".join(diags), failed
 
 
@@ -619,6 +651,8 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
         Unsafe output path, compiler missing or compilation failed.
     """
     prefix = validate_prefix(design.codegen.prefix)
+    limits.check_steps(design.steps, 2 * design.n + adaptive_size(design),
+                       field="simulation.steps (or --steps)", codegen=True)
     cflags = tuple(DEFAULT_CFLAGS if cflags is None else cflags)
     _check_flags(cflags)
     root = _prepare_root(out_dir)
@@ -637,6 +671,8 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
     if compile:
         key.update({"cc": cc, "compiler": compiler, "cflags": list(cflags)})
     old = _read_manifest(root)
+    if old is not None and old.get("generator") != "fsmc_sym.codegen":
+        old = None
     if not force and _reusable(old, root, key, compile):
         return _build_from_manifest(old, root, reused=True)
 
@@ -646,7 +682,10 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
     lib_name = f"lib{prefix}_{tag}.so"
     for nm in [*names.values(), MANIFEST, lib_name, DEMO_NAME]:
         _target(root, nm)
-    work = Path(tempfile.mkdtemp(prefix=".fsmc-tmp-", dir=root))
+    if not force:
+        _check_foreign(root, old, [*names.values(), MANIFEST, lib_name, DEMO_NAME])
+    remove_stale(root, ".fsmc-tmp-")    # temporaries of earlier runs that were killed
+    work = Path(tempfile.mkdtemp(prefix=f".fsmc-tmp-{pid_tag()}", dir=root))
     try:
         t0 = time.perf_counter()
         ctx, funcs, graph = _write_sources(design, work, names, lib_name, cflags, design_hash,
@@ -772,8 +811,6 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
     atomic_write_text(work / names["api"], T.api_source(ctx))
     atomic_write_text(work / names["main"], T.main_source(ctx))
     atomic_write_text(work / names["makefile"], T.makefile(ctx))
-    for nm in names.values():
-        os.chmod(work / nm, 0o644)     # mkstemp creates 0600 files
     return ctx, funcs, graph
 
 

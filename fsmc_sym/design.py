@@ -24,10 +24,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import limits
+from ._files import read_design_text
 from ._io import sha256_text, to_json
 from .errors import DesignError, PlantError
 from .fuzzy import MEMBERSHIPS
-from .plant import Plant, make_plant
+from .plant import Plant, make_plant, split_user_plant_name
 from .reference import SIGNAL_KINDS, ReferenceSignal
 
 __all__ = [
@@ -310,7 +312,9 @@ class Design:
     def with_steps(self, steps: int) -> Design:
         """A copy of the design with another horizon."""
         steps = _int("simulation.steps", steps, 1)
-        return replace(self, simulation=replace(self.simulation, steps=steps))
+        new = replace(self, simulation=replace(self.simulation, steps=steps))
+        limits.check_design(new)
+        return new
 
     def to_dict(self) -> dict[str, Any]:
         """A plain, JSON-serializable summary of the validated design."""
@@ -454,7 +458,7 @@ _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1",
 _REF_KEYS = ("kind", "value", "amplitude", "omega", "phase", "offset", "start")
 
 
-def _plant(raw: Any, Ts: float) -> tuple[PlantSpec, Plant]:
+def _plant(raw: Any, Ts: float, allow_module: bool = False) -> tuple[PlantSpec, Plant]:
     if isinstance(raw, Plant):
         return PlantSpec(name=None, module=f"<python object {raw.name}>"), raw
     tbl = _table("plant", raw, ("name", "module", "options"))
@@ -467,6 +471,16 @@ def _plant(raw: Any, Ts: float) -> tuple[PlantSpec, Plant]:
     options = tbl.get("options", {})
     if not isinstance(options, Mapping):
         raise DesignError(f"plant.options must be a table, got {_type_name(options)}")
+    if module is not None and not allow_module:
+        try:
+            split_user_plant_name(module)
+        except PlantError as exc:
+            raise DesignError(f"plant: {exc}") from exc
+        raise DesignError(f"plant.module = {module!r} names a user plant module: loading it "
+                          f"imports and runs that Python code, which a design file may not do "
+                          f"on its own; allow it with --allow-plant-module (Python: "
+                          f"load_design(..., allow_plant_module=True)); the module is found "
+                          f"via PYTHONPATH")
     try:
         plant = make_plant(name=name, module=module, Ts=Ts, options=options)
     except PlantError as exc:
@@ -620,7 +634,7 @@ def _codegen(raw: Any) -> CodegenSettings:
 
 
 def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
-                     source: str | None = None) -> Design:
+                     source: str | None = None, allow_plant_module: bool = False) -> Design:
     """Validate a design given as a dictionary (the parsed TOML).
 
     Parameters
@@ -633,6 +647,10 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
         Name used when ``raw`` has no ``name``.
     source : str, optional
         Where the design came from (for messages and reports).
+    allow_plant_module : bool
+        Allow ``plant.module`` (a user plant ``"package.module:function"``, found
+        via ``sys.path`` / PYTHONPATH): importing and calling it runs that code.
+        Without it such a design is refused.
 
     Returns
     -------
@@ -644,14 +662,16 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
         On the first invalid field, naming it.
     """
     top = _table("design", raw, _TOP_KEYS, ("plant", "simulation", "subsystems"))
-    dname = _str("name", top.get("name", name or "design"))
+    limits.check_raw(top)
+    dname = limits.check_name(_str("name", top.get("name", name or "design")))
     desc = _str("description", top.get("description", ""))
     sim = _table("simulation", top["simulation"],
                  ("Ts", "steps", "x0", "xr0", "divergence_threshold"), ("Ts", "steps", "x0"))
     Ts = _num("simulation.Ts", sim["Ts"], lo=0.0, lo_open=True)
     steps = _int("simulation.steps", sim["steps"], 1)
-    spec, plant = _plant(top["plant"], Ts)
+    spec, plant = _plant(top["plant"], Ts, allow_plant_module)
     n, m = plant.n, plant.m
+    limits.check_plant(n, m)
     x0 = _vec("simulation.x0", sim["x0"], n)
     xr0 = _vec("simulation.xr0", sim["xr0"], n) if "xr0" in sim else (0.0,) * n
     thr = _num("simulation.divergence_threshold", sim.get("divergence_threshold", 1e8),
@@ -666,16 +686,22 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
                           f"{plant.name!r}), got {len(subs_raw)}")
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
-    return Design(
+    design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
         verification=_verification(top.get("verification", {}), n, m),
         codegen=_codegen(top.get("codegen", {})), source=source,
     )
+    limits.check_design(design)
+    return design
 
 
-def load_design(path: str | Path) -> Design:
+def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design:
     """Load and validate a TOML design file.
+
+    The file must be a regular UTF-8 file within the limits of
+    :mod:`fsmc_sym.limits`; a design file never runs code, unless
+    ``allow_plant_module`` allows its ``plant.module`` (see :func:`design_from_dict`).
 
     Raises
     ------
@@ -683,12 +709,14 @@ def load_design(path: str | Path) -> Design:
         If the file cannot be read, is not valid TOML, or a field is invalid.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DesignError(f"cannot read design file {str(path)!r}: {exc.strerror}") from exc
+    text = read_design_text(path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
-    return design_from_dict(raw, name=path.stem, source=str(path))
+    except RecursionError as exc:
+        raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
+                          f"{limits.MAX_NESTING} levels)") from exc
+    limits.check_nesting(raw, str(path))
+    return design_from_dict(raw, name=path.stem, source=str(path),
+                            allow_plant_module=allow_plant_module)

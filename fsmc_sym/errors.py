@@ -6,7 +6,7 @@ reads like cvxpy's: what is wrong, where, and what to do.
 
 from __future__ import annotations
 
-__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError"]
+__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError", "PathError"]
 
 
 class DesignError(ValueError):
@@ -27,3 +27,9 @@ class CodegenError(RuntimeError):
 
 class SimulationError(RuntimeError):
     """A simulation could not be run (not raised for a diverging run)."""
+
+
+class PathError(ValueError):
+    """An output path cannot be used: it is a file where a folder is needed (or the
+    reverse), cannot be created or written, or holds files fsmc did not write.
+    """

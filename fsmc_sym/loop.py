@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ._io import atomic_write_bytes, atomic_write_text
+from ._signals import call_interruptibly, cancelled
 from .controller import (
     adaptive_layout,
     adaptive_size,
@@ -309,7 +310,7 @@ def _vm_rollout(design: Design, N: int) -> RolloutFn:
 
     def rollout(w: np.ndarray, k0: float) -> tuple[np.ndarray, np.ndarray]:
         Ws, Rs, done = [], [], 0
-        while done < N:
+        while done < N and not cancelled():
             size = min(VM_CHUNK, N - done)
             if size not in cache:
                 cache[size] = closed_loop_rollout(design, size, step=step)
@@ -320,6 +321,8 @@ def _vm_rollout(design: Design, N: int) -> RolloutFn:
             w = W[:, -1]
             if not (np.all(np.isfinite(W)) and np.all(np.abs(W) <= thr)):
                 break  # diverged inside this chunk: result_from_arrays truncates
+        if not Ws:    # stopped (signal) before the first chunk; the caller has raised
+            return np.zeros((w.size, 0)), np.zeros((6 * design.m, 0))
         return np.hstack(Ws), np.hstack(Rs)
 
     return rollout
@@ -354,9 +357,12 @@ def simulate(design: Design, steps: int | None = None, *,
     if rollout is None:
         rollout = _vm_rollout(design, N)
     w0 = initial_state(design) if w0 is None else np.asarray(w0, dtype=float)
+    def run() -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(all="ignore"):
+            return rollout(w0, 0.0)
+
     t0 = time.perf_counter()
-    with np.errstate(all="ignore"):
-        W, R = rollout(w0, 0.0)
+    W, R = call_interruptibly(run)     # Ctrl-C / SIGTERM are seen at once (_signals)
     elapsed = time.perf_counter() - t0
     return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed,
                               steps_requested=N)

@@ -362,22 +362,33 @@ BUILTIN_PLANTS: dict[str, Callable[..., Plant]] = {
 }
 
 
-def load_user_plant(spec: str) -> Callable[..., Plant]:
-    """Import a user plant constructor named ``"package.module:function"``.
-
-    The module is imported by name; no string is evaluated.
-    """
+def split_user_plant_name(spec: Any) -> tuple[str, str]:
+    """``"package.module:function"`` -> ``(module, function)``, checked, nothing imported."""
     if not isinstance(spec, str) or spec.count(":") != 1:
         raise PlantError(f"a user plant must be named 'package.module:function', got {spec!r}")
     mod_name, fn_name = spec.split(":")
     if not all(part.isidentifier() for part in mod_name.split(".")) or not fn_name.isidentifier():
         raise PlantError(f"a user plant must be named 'package.module:function' with Python "
                          f"identifiers, got {spec!r}")
+    return mod_name, fn_name
+
+
+def load_user_plant(spec: str) -> Callable[..., Plant]:
+    """Import a user plant constructor named ``"package.module:function"``.
+
+    The module is imported by name (found via ``sys.path``, i.e. PYTHONPATH and the
+    installed packages); no string is evaluated. Importing and calling it runs
+    the user's code.
+    """
+    mod_name, fn_name = split_user_plant_name(spec)
     try:
         module = importlib.import_module(mod_name)
     except ImportError as exc:
         raise PlantError(f"cannot import module {mod_name!r} of user plant {spec!r}: "
-                         f"{exc}") from exc
+                         f"{exc} (a user plant module is found via PYTHONPATH)") from exc
+    except (Exception, SystemExit) as exc:
+        raise PlantError(f"importing module {mod_name!r} of user plant {spec!r} failed: "
+                         f"{type(exc).__name__}: {exc}") from exc
     fn = getattr(module, fn_name, None)
     if not callable(fn):
         raise PlantError(f"module {mod_name!r} has no callable {fn_name!r} (user plant {spec!r})")
@@ -407,6 +418,8 @@ def make_plant(name: str | None = None, module: str | None = None, Ts: float = 0
     except TypeError as exc:
         raise PlantError(f"user plant {module!r} rejected its arguments (Ts, **options): {exc}") \
             from exc
+    except (Exception, SystemExit) as exc:
+        raise PlantError(f"user plant {module!r} failed: {type(exc).__name__}: {exc}") from exc
     if not isinstance(plant, Plant):
         raise PlantError(f"user plant {module!r} must return fsmc_sym.Plant, "
                          f"got {type(plant).__name__}")

@@ -178,16 +178,18 @@ def test_user_plant_module(tmp_path, monkeypatch, small_design_dict):
     monkeypatch.syspath_prepend(str(tmp_path))
     raw = small_design_dict()
     raw["plant"] = {"module": "fsmc_test_userplant:make", "options": {"gain": 2.0}}
-    d = design_from_dict(raw)
+    with pytest.raises(DesignError, match=r"fsmc_test_userplant:make.*--allow-plant-module"):
+        design_from_dict(raw)          # a design file never runs code without the opt-in
+    d = design_from_dict(raw, allow_plant_module=True)
     assert d.plant.name == "toy" and d.plant_spec.module == "fsmc_test_userplant:make"
     assert_close(np.array(d.plant.step_function()([1.0, 2.0], [0.5, 0.25])).ravel(),
                  [1.5, 1.5], rtol=0, atol=0, what="user plant step")
     raw["plant"] = {"module": "fsmc_test_userplant:not_a_plant"}
     with pytest.raises(DesignError, match=r"must return fsmc_sym\.Plant, got int"):
-        design_from_dict(raw)
+        design_from_dict(raw, allow_plant_module=True)
     raw["plant"] = {"module": "fsmc_test_userplant:make", "options": {"speed": 1}}
     with pytest.raises(DesignError, match="rejected its arguments"):
-        design_from_dict(raw)
+        design_from_dict(raw, allow_plant_module=True)
 
 
 # ---------------------------------------------------------------------------
@@ -421,8 +423,10 @@ def _check_message(exc: DesignError, expected: str, prefix: str = "") -> None:
 
 @pytest.mark.parametrize(("case", "mutate", "expected"), BAD_CASES, ids=[c[0] for c in BAD_CASES])
 def test_bad_design_dict_rejected(case, mutate, expected):
+    # allow_plant_module: the plant-module cases check the module's own messages (without
+    # the opt-in every plant.module is refused: tests/test_hostile.py)
     with pytest.raises(DesignError) as info:
-        design_from_dict(_apply(mutate))
+        design_from_dict(_apply(mutate), allow_plant_module=True)
     _check_message(info.value, expected)
 
 
@@ -431,7 +435,7 @@ def test_bad_design_file_rejected(case, mutate, expected, tmp_path):
     path = tmp_path / f"{case}.toml"
     path.write_text(to_toml(_apply(mutate)))
     with pytest.raises(DesignError) as info:
-        load_design(path)
+        load_design(path, allow_plant_module=True)
     _check_message(info.value, expected)
 
 

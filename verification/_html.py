@@ -16,9 +16,13 @@ from __future__ import annotations
 import base64
 import html
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
+
+from fsmc_sym._escape import markdown_text
 
 __all__: list[str] = []
 
@@ -117,9 +121,21 @@ def _esc(s: Any) -> str:
     return html.escape(str(s), quote=True)
 
 
+class _Raw(str):
+    """Markdown written by this module (bold verdicts, links, code): not escaped again."""
+
+
 def _md(s: Any) -> str:
-    """Text safe in a Markdown table cell."""
-    return str(s).replace("|", "\\|").replace("\n", " ")
+    """Text shown literally in Markdown (also in a table cell): no raw HTML, no markup."""
+    return s if isinstance(s, _Raw) else markdown_text(s)
+
+
+def _md_code(s: str) -> str:
+    """A Markdown code span holding ``s`` literally (fence longer than any backtick run)."""
+    s = " ".join(str(s).splitlines())
+    run = max((len(m) for m in re.findall("`+", s)), default=0)
+    fence = "`" * (run + 1)
+    return f"{fence} {s} {fence}" if run else f"{fence}{s}{fence}"
 
 
 def _vclass(verdict: str) -> str:
@@ -131,7 +147,7 @@ def _verdict_html(verdict: str) -> str:
 
 
 def _verdict_md(verdict: str) -> str:
-    return f"**{verdict}**"
+    return _Raw(f"**{_md(verdict)}**")
 
 
 def _is_timing(key: str) -> bool:
@@ -200,14 +216,14 @@ def _ev_md(obj: Any, indent: int = 0) -> list[str]:
     if isinstance(obj, Mapping):
         for k, v in obj.items():
             if _is_scalar(v) or (isinstance(v, list) and all(_is_scalar(x) for x in v)):
-                lines.append(f"{pad}- {k}: {_ev_inline(v)}")
+                lines.append(f"{pad}- {_md(k)}: {_ev_inline(v)}")
             else:
-                lines.append(f"{pad}- {k}:")
+                lines.append(f"{pad}- {_md(k)}:")
                 lines += _ev_md(v, indent + 1)
     elif isinstance(obj, list):
         for v in obj:
             if isinstance(v, Mapping):
-                lines.append(f"{pad}- " + ", ".join(f"{k}: {_ev_inline(x)}"
+                lines.append(f"{pad}- " + ", ".join(f"{_md(k)}: {_ev_inline(x)}"
                                                      for k, x in v.items()))
             else:
                 lines.append(f"{pad}- {_ev_inline(v)}")
@@ -220,9 +236,9 @@ def _ev_inline(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_ev_inline(x) for x in v) + "]"
     if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{k}: {_ev_inline(x)}" for k, x in v.items()) + "}"
+        return "{" + ", ".join(f"{_md(k)}: {_ev_inline(x)}" for k, x in v.items()) + "}"
     if isinstance(v, str):
-        return v
+        return _md(v)
     return f"`{_num(v)}`"
 
 
@@ -574,22 +590,23 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
     res = ctx["verification"]
     eq = ctx["equivalence"]
     bl = _bottom_line(ctx)
-    L: list[str] = [f"# FSMC verification report: {d.name}", ""]
+    L: list[str] = [f"# FSMC verification report: {_md(d.name)}", ""]
     if d.description:
-        L += [f"_{d.description}_", ""]
-    L += ["## Summary", "", f"**{bl['head']}**", "",
-          f"**What was designed.** {bl['designed']}", ""]
+        L += [f"_{_md(d.description)}_", ""]
+    L += ["## Summary", "", f"**{_md(bl['head'])}**", "",
+          f"**What was designed.** {_md(bl['designed'])}", ""]
     for title, key in (("What holds", "holds"), ("What does not hold", "fails"),
                        ("Not decided", "other")):
         if bl[key]:
             L += [f"**{title}.**", ""]
-            L += [f"- {cl.claim}: {_verdict_md(cl.verdict)} -- {cl.measured}" for cl in bl[key]]
+            L += [f"- {_md(cl.claim)}: {_verdict_md(cl.verdict)} -- {_md(cl.measured)}"
+                  for cl in bl[key]]
             L.append("")
     if bl["why"] or bl["bad_checks"]:
-        L += ["**Why.**", "", *[f"- {w}" for w in bl["why"]], ""]
+        L += ["**Why.**", "", *[f"- {_md(w)}" for w in bl["why"]], ""]
         if bl["bad_checks"]:
             L += ["Checks that did not pass:", ""]
-            L += [f"- {_verdict_md(ch.verdict.value)} {_check_label(ch)}: {ch.message}"
+            L += [f"- {_verdict_md(ch.verdict.value)} {_md(_check_label(ch))}: {_md(ch.message)}"
                   for ch in bl["bad_checks"]]
             L.append("")
 
@@ -622,7 +639,7 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
         cap = _CAPTIONS[kind].replace("<sub>", "_").replace("</sub>", "")
         L += [f"![{_TITLES[kind]}](figures/{kind}.png)", "", f"_{cap}_", ""]
 
-    L += ["## C versus VM", "", f"**{eq.get('statement', '')}**", ""]
+    L += ["## C versus VM", "", f"**{_md(eq.get('statement', ''))}**", ""]
     if eq.get("available"):
         L += _table_md(["item", "value"], [
             ["steps compared", str(eq["steps_compared"])],
@@ -638,19 +655,19 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
 
     L += ["## Evidence of each check", ""]
     for i, ch in enumerate(res.checks):
-        L += [f"### {i + 1}. {_check_label(ch)} -- {ch.verdict.value}", "", ch.message, "",
-              f"name `{ch.name}`, kind {ch.kind}, margin {_num(ch.margin)}, tolerance "
+        L += [f"### {i + 1}. {_md(_check_label(ch))} -- {ch.verdict.value}", "", _md(ch.message),
+              "", f"name `{ch.name}`, kind {ch.kind}, margin {_num(ch.margin)}, tolerance "
               f"{_num(ch.tolerance)}", ""]
         L += [*_ev_md(_shorten(ch.evidence)), ""]
     if res.suggestions:
         L += ["### Synthesis hints (not verdicts)", "", *_ev_md(_shorten(res.suggestions))]
         L.append("")
 
-    L += ["## Generated C", ""] + [f"- {s}" for s in _c_summary(ctx)] + [""]
+    L += ["## Generated C", ""] + [f"- {_md(s)}" for s in _c_summary(ctx)] + [""]
     if ctx["c_files"]:
         L += _table_md(["file", "bytes", "sha256 (first 16 hex)"],
-                       [[f"[c/{f['path']}](c/{f['path']})", str(f["bytes"]),
-                         f"`{f['sha256']}`"] for f in ctx["c_files"]])
+                       [[_Raw(f"[{_md('c/' + f['path'])}](c/{quote(f['path'])})"),
+                         str(f["bytes"]), _Raw(f"`{f['sha256']}`")] for f in ctx["c_files"]])
 
     vers = ctx["versions"]
     order = ["casadi", "cvxpy", "clarabel", "compiler", "numpy", "python", "fsmc_sym"]
@@ -659,6 +676,6 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
     L += _table_md(["stage", "seconds"],
                    [[_TIMING_LABELS.get(k, k), f"{v:.2f}"] for k, v in ctx["timings"].items()]
                    + [["total", f"{ctx['elapsed_s']:.1f}"]])
-    L += [f"Generated on {ctx['generated']} by `{_reproduce_cmd(ctx)}` "
+    L += [f"Generated on {ctx['generated']} by {_md_code(_reproduce_cmd(ctx))} "
           f"(exit code {ctx['exit_code']}).", ""]
     return "\n".join(L)

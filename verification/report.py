@@ -18,9 +18,11 @@
    ``report.json``, the figures (PNG and SVG) and the generated C sources
    (``c/``, without compiled binaries).
 
-The report is built in a sibling temporary folder ``DIR.tmp-XXXX`` and moved
-into place only when complete; a run that fails leaves a previous report in
-``DIR`` untouched. Every number in the report comes from the run.
+The report is built in a sibling temporary folder ``DIR.tmp-p<pid>-XXXX`` and
+moved into place only when complete; a run that fails (or is stopped by Ctrl-C
+or SIGTERM) leaves a previous report in ``DIR`` untouched and removes its
+temporary folder, and the temporaries of runs that were killed outright are
+removed by the next run. Every number in the report comes from the run.
 """
 
 from __future__ import annotations
@@ -40,7 +42,10 @@ from typing import Any
 
 import numpy as np
 
+from fsmc_sym._escape import mathtext
+from fsmc_sym._files import pid_tag, remove_stale
 from fsmc_sym._io import atomic_write_bytes, atomic_write_text, to_json
+from fsmc_sym.errors import PathError
 from fsmc_sym.loop import RECORD_FIELDS
 from verification.result import CheckResult, Verdict, VerificationResult
 
@@ -71,7 +76,7 @@ REPRODUCED, NOT_REPRODUCED, UNDECIDED, NOT_CHECKED = (
     "REPRODUCED", "NOT REPRODUCED", "UNDECIDED", "NOT CHECKED")
 
 
-class ReportError(ValueError):
+class ReportError(PathError):
     """A bad argument of :func:`write_report` (e.g. an output folder that is not a report)."""
 
 
@@ -441,9 +446,9 @@ def equivalence_figure(equivalence: dict[str, Any], design_name: str):
     ax.set_ylabel("|C - VM| / |VM|")
     ax.grid(True, alpha=0.3, which="both")
     if not equivalence.get("available"):
-        ax.text(0.5, 0.5, "C backend not run:\n" + str(equivalence.get("error", "?")),
+        ax.text(0.5, 0.5, "C backend not run:\n" + mathtext(equivalence.get("error", "?")),
                 transform=ax.transAxes, ha="center", va="center", wrap=True)
-        ax.set_title(f"{design_name}: C versus VM -- not available")
+        ax.set_title(f"{mathtext(design_name)}: C versus VM -- not available")
         return fig
     ps = equivalence["per_step"]
     k = np.asarray(ps["k"], dtype=float)
@@ -466,7 +471,7 @@ def equivalence_figure(equivalence: dict[str, Any], design_name: str):
                    label=f"tolerance {equivalence['rtol']:g}")
         ax.axhline(eps, color="gray", ls=":", lw=0.8, label="machine epsilon")
         ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{design_name}: C versus VM, max relative difference "
+    ax.set_title(f"{mathtext(design_name)}: C versus VM, max relative difference "
                  f"{equivalence['max_rel_diff']:.3g}", fontsize=10)
     return fig
 
@@ -612,7 +617,7 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
     """Replace ``out`` by ``tmp``: rename the old report away, rename the new in, delete old."""
     old = None
     if out.exists():
-        old = out.with_name(f"{out.name}.old-{secrets.token_hex(4)}")
+        old = out.with_name(f"{out.name}.old-{pid_tag()}{secrets.token_hex(4)}")
         os.rename(out, old)
     try:
         os.rename(tmp, out)
@@ -702,7 +707,9 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
             raise ReportError(f"build_dir must not be inside out_dir (the old report is "
                               f"deleted); got {str(build_dir)!r} inside {str(out)!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
+    for kind in ("tmp", "old"):   # left by earlier runs that were killed (SIGKILL)
+        remove_stale(out.parent, f"{out.name}.{kind}-")
+    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-{pid_tag()}", dir=out.parent))
     timings: dict[str, float] = {}
     try:
         t0 = time.perf_counter()

@@ -1,0 +1,118 @@
+"""Prompt, clean stops on Ctrl-C (SIGINT) and SIGTERM.
+
+* :func:`handle_signals` (used by the ``fsmc`` command line) turns SIGTERM into a
+  :class:`Terminated` exception, so that ``finally`` blocks and ``except
+  BaseException`` clean-ups run (temporary folders of reports and builds are
+  removed) exactly as for Ctrl-C's :class:`KeyboardInterrupt`. A second signal
+  while the first is being handled ends the process at once (``os._exit``).
+* :func:`call_interruptibly` runs a long computation (a CasADi rollout, a
+  compiled C rollout through ctypes; both release the GIL) in a worker thread
+  while the main thread waits, so the main thread sees a signal at once instead
+  of after the computation. The worker is told to stop (:func:`cancelled`) and
+  stops at its next check (between rollout chunks).
+
+Exit codes of the command line: 130 after SIGINT, 143 after SIGTERM.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+__all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled", "EXIT_SIGINT",
+           "EXIT_SIGTERM"]
+
+EXIT_SIGINT = 128 + signal.SIGINT
+EXIT_SIGTERM = 128 + signal.SIGTERM
+
+T = TypeVar("T")
+
+
+class Terminated(BaseException):
+    """Raised in the main thread when the process receives SIGTERM."""
+
+    def __init__(self, signum: int = signal.SIGTERM) -> None:
+        super().__init__(f"terminated by signal {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+_state = threading.local()
+_cancel = threading.Event()
+_received: list[int] = []
+
+
+def cancelled() -> bool:
+    """Whether a stop was requested (checked by long computations between chunks)."""
+    ev = getattr(_state, "cancel", None)
+    return _cancel.is_set() or (ev is not None and ev.is_set())
+
+
+def _handler(signum: int, frame: Any) -> None:
+    _cancel.set()
+    _received.append(signum)
+    if len(_received) > 1:            # second signal: the clean-up itself hangs
+        os._exit(128 + signum)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def handle_signals() -> Iterator[None]:
+    """Install the SIGINT/SIGTERM handlers for the duration (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        cur = signal.getsignal(sig)
+        if cur is signal.SIG_IGN:      # e.g. started with nohup or in the background
+            continue
+        old[sig] = cur
+        signal.signal(sig, _handler)
+    _cancel.clear()
+    _received.clear()
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """``fn(*args, **kwargs)`` in a worker thread, the main thread waiting for it.
+
+    The main thread stays responsive to signals: KeyboardInterrupt (or
+    :class:`Terminated`) is raised here at once, the worker is asked to stop
+    (:func:`cancelled` becomes true) and, being a daemon thread, never delays the
+    exit of the process. Called from another thread it simply calls ``fn``.
+    """
+    if threading.current_thread() is not threading.main_thread() or \
+            getattr(_state, "inside", False):
+        return fn(*args, **kwargs)
+    box: dict[str, Any] = {}
+    stop = threading.Event()
+
+    def run() -> None:
+        _state.inside = True
+        _state.cancel = stop
+        try:
+            box["value"] = fn(*args, **kwargs)
+        except BaseException as exc:  # re-raised in the caller's thread
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name="fsmc-worker", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        stop.set()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]

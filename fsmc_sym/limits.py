@@ -1,0 +1,246 @@
+"""Every size limit of the toolkit, in one place, and the checks that enforce them.
+
+A design file is data, but some of its numbers decide how much work and memory
+a run takes: the state dimension n gives 3^n fuzzy rules per subsystem (10),
+``substeps`` the repetitions of the adaptive law (17) per plant step, ``steps``
+the length of the stored trajectory. Each such number has a limit here; a value
+beyond it is refused before any work with a :class:`~fsmc_sym.errors.DesignError`
+that names the field, the limit and the value found (exit code 2 in the CLI).
+
+The limits were chosen from measurements on a 2-core machine (see the README,
+"Security and limits"): every design inside them loads in well under a second
+and simulates with less than about 0.5 GB of memory.
+
+:data:`LIMITS` lists them (name, value, what it bounds, why) for the README table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import DesignError
+
+__all__ = [
+    "Limit",
+    "LIMITS",
+    "MAX_FILE_BYTES",
+    "MAX_NESTING",
+    "MAX_NAME_CHARS",
+    "MAX_STATES",
+    "MAX_TOTAL_RULES",
+    "MAX_FULL_G_RULES",
+    "MAX_SUBSTEPS",
+    "MAX_RK4_SUBSTEPS",
+    "MAX_STEPS",
+    "MAX_TRAJECTORY_VALUES",
+    "MAX_CODEGEN_STEPS",
+    "MAX_SAMPLES",
+    "check_nesting",
+    "check_name",
+    "check_raw",
+    "check_plant",
+    "check_steps",
+    "check_design",
+]
+
+#: Largest design file read (bytes). A full 729 x 729 G matrix is about 7 MB of TOML,
+#: parsed in about 1.3 s.
+MAX_FILE_BYTES = 8 * 1024 * 1024
+#: Deepest nesting of tables and arrays in a design file (a design needs 4).
+MAX_NESTING = 16
+#: Longest design name (characters); it appears in titles, headers and folder names.
+MAX_NAME_CHARS = 200
+#: Largest state dimension n (= number of fuzzy inputs): 3^9 = 19683 rules per subsystem.
+MAX_STATES = 9
+#: Largest total number of rules over all subsystems (sum of 3^n): the size of the
+#: adaptive state and of the expression graphs (measured: 3 x 3^9 rules build and
+#: simulate 20 steps in 0.7 s with 300 MB; 5 x 3^10 took 3.4 s and 1.3 GB).
+MAX_TOTAL_RULES = 60_000
+#: Largest rule count for a full (dense) G matrix: M^2 entries in the file, M^3 work.
+MAX_FULL_G_RULES = 729
+#: Largest number of DFLS repetitions per plant step (fuzzy.substeps): each adds a
+#: few operations per subsystem to every step's graph.
+MAX_SUBSTEPS = 1000
+#: Largest ``rk4_substeps`` option of the two_link_arm plant: each adds four
+#: evaluations of the arm dynamics to the plant graph.
+MAX_RK4_SUBSTEPS = 1000
+#: Largest number of closed-loop steps of a simulation (simulation.steps, --steps).
+MAX_STEPS = 1_000_000
+#: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 400 MB).
+MAX_TRAJECTORY_VALUES = 50_000_000
+#: Largest rollout horizon compiled into C (codegen, the C backend): the generated
+#: rollout holds one constant per step (100 000 steps: 0.9 MB of C, 5 s to build).
+MAX_CODEGEN_STEPS = 100_000
+#: Largest number of random sample points of the verification (verification.samples).
+MAX_SAMPLES = 1_000_000
+
+
+@dataclass(frozen=True)
+class Limit:
+    """One documented limit (for the README table)."""
+
+    name: str
+    value: int
+    field: str
+    why: str
+
+
+#: Every limit with the field it bounds and the reason, in README order.
+LIMITS: tuple[Limit, ...] = (
+    Limit("MAX_FILE_BYTES", MAX_FILE_BYTES, "design file size (bytes)",
+          "a full 729 x 729 G is about 7 MB of TOML (1.3 s to parse)"),
+    Limit("MAX_NESTING", MAX_NESTING, "nesting of tables/arrays", "a design needs 4"),
+    Limit("MAX_NAME_CHARS", MAX_NAME_CHARS, "name (characters)",
+          "used in titles, C comments and folder names"),
+    Limit("MAX_STATES", MAX_STATES, "state dimension n (plant)",
+          "3^n rules per subsystem: 19683 at n = 9"),
+    Limit("MAX_TOTAL_RULES", MAX_TOTAL_RULES, "sum of 3^n over the subsystems",
+          "3 x 3^9 rules: 0.7 s and 300 MB for 20 steps; 5 x 3^10: 3.4 s and 1.3 GB"),
+    Limit("MAX_FULL_G_RULES", MAX_FULL_G_RULES, "rules of a full (matrix) G",
+          "M^2 numbers in the file, M^3 work to check it"),
+    Limit("MAX_SUBSTEPS", MAX_SUBSTEPS, "fuzzy.substeps",
+          "the repetitions of (17) are unrolled into every step's graph"),
+    Limit("MAX_RK4_SUBSTEPS", MAX_RK4_SUBSTEPS, "plant.options.rk4_substeps",
+          "unrolled into the plant graph"),
+    Limit("MAX_STEPS", MAX_STEPS, "simulation.steps, --steps", "length of a run"),
+    Limit("MAX_TRAJECTORY_VALUES", MAX_TRAJECTORY_VALUES,
+          "steps x closed-loop state length", "the stored trajectory: 400 MB"),
+    Limit("MAX_CODEGEN_STEPS", MAX_CODEGEN_STEPS, "steps of codegen / --backend c",
+          "one C constant per step in the rollout (100 000: 0.9 MB of C, 5 s)"),
+    Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples", "sample points in Omega"),
+)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _too_big(field: str, value: int, limit: int, what: str = "") -> DesignError:
+    extra = f" ({what})" if what else ""
+    return DesignError(f"{field} must be <= {limit}{extra}, got {value}; see 'Security and "
+                       f"limits' in the README")
+
+
+def check_nesting(obj: Any, where: str = "design") -> None:
+    """Refuse tables/arrays nested deeper than :data:`MAX_NESTING` (iterative walk)."""
+    stack: list[tuple[Any, int]] = [(obj, 1)]
+    while stack:
+        cur, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise DesignError(f"{where}: tables and arrays are nested more than {MAX_NESTING} "
+                              f"levels deep (a design file needs 4)")
+        if isinstance(cur, Mapping):
+            stack.extend((v, depth + 1) for v in cur.values()
+                         if isinstance(v, (Mapping, list, tuple)))
+        elif isinstance(cur, (list, tuple)):
+            stack.extend((v, depth + 1) for v in cur if isinstance(v, (Mapping, list, tuple)))
+
+
+def check_name(value: str) -> str:
+    """The design name, refused if too long or holding control characters."""
+    if len(value) > MAX_NAME_CHARS:
+        raise DesignError(f"name must have at most {MAX_NAME_CHARS} characters, got "
+                          f"{len(value)}")
+    bad = [c for c in value if (ord(c) < 32 and c not in "\t\n") or 0x7f <= ord(c) < 0xa0]
+    if bad:
+        raise DesignError(f"name must not contain control characters (other than tab and "
+                          f"newline), got {bad[0]!r} in {value[:40]!r}")
+    return value
+
+
+def _fuzzy_tables(raw: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    out = [("fuzzy", raw.get("fuzzy"))]
+    subs = raw.get("subsystems")
+    if isinstance(subs, Sequence) and not isinstance(subs, (str, bytes)):
+        for i, s in enumerate(subs):
+            if isinstance(s, Mapping):
+                out.append((f"subsystems[{i + 1}].fuzzy", s.get("fuzzy")))
+    return [(p, t) for p, t in out if isinstance(t, Mapping)]
+
+
+def check_raw(raw: Mapping[str, Any]) -> None:
+    """Limits that can be checked on the parsed file before any plant is built.
+
+    Only well-typed values are checked here (a value of the wrong type is left to
+    the field validators, which say what is expected).
+
+    Raises
+    ------
+    DesignError
+        Naming the field, the limit and the value.
+    """
+    if not isinstance(raw, Mapping):
+        return
+    sim = raw.get("simulation")
+    if isinstance(sim, Mapping) and _is_int(sim.get("steps")) and sim["steps"] > MAX_STEPS:
+        raise _too_big("simulation.steps", sim["steps"], MAX_STEPS)
+    for path, tbl in _fuzzy_tables(raw):
+        v = tbl.get("substeps")
+        if _is_int(v) and v > MAX_SUBSTEPS:
+            raise _too_big(f"{path}.substeps", v, MAX_SUBSTEPS)
+    plant = raw.get("plant")
+    if isinstance(plant, Mapping) and isinstance(plant.get("options"), Mapping):
+        opts = plant["options"]
+        v = opts.get("rk4_substeps")
+        if _is_int(v) and v > MAX_RK4_SUBSTEPS:
+            raise _too_big("plant.options.rk4_substeps", v, MAX_RK4_SUBSTEPS)
+        if plant.get("name") == "chain":
+            m, r = opts.get("subsystems", 2), opts.get("order", 2)
+            if _is_int(m) and _is_int(r) and m >= 1 and r >= 1 and m * r > MAX_STATES:
+                raise DesignError(f"plant.options: the chain plant has n = subsystems x order "
+                                  f"= {m} x {r} = {m * r} states, more than the limit "
+                                  f"{MAX_STATES} (3^n fuzzy rules per subsystem); see "
+                                  f"'Security and limits' in the README")
+    ver = raw.get("verification")
+    if isinstance(ver, Mapping) and _is_int(ver.get("samples")) and \
+            ver["samples"] > MAX_SAMPLES:
+        raise _too_big("verification.samples", ver["samples"], MAX_SAMPLES)
+    subs = raw.get("subsystems")
+    if isinstance(subs, Sequence) and not isinstance(subs, (str, bytes)):
+        if len(subs) > MAX_STATES:
+            raise _too_big("the number of [[subsystems]]", len(subs), MAX_STATES,
+                           "each subsystem has at least one state")
+        for i, s in enumerate(subs):
+            G = s.get("G") if isinstance(s, Mapping) else None
+            if isinstance(G, list) and G and isinstance(G[0], list) and \
+                    len(G) > MAX_FULL_G_RULES:
+                raise _too_big(f"subsystems[{i + 1}].G (a full matrix: rows)", len(G),
+                               MAX_FULL_G_RULES, "use a scalar or a diagonal for more rules")
+
+
+def check_plant(n: int, m: int) -> None:
+    """Limits on the plant's size (n states, m subsystems: m 3^n rules in all)."""
+    if n > MAX_STATES:
+        raise DesignError(f"plant: the state dimension n must be <= {MAX_STATES} (3^n fuzzy "
+                          f"rules per subsystem), got n = {n}; see 'Security and limits' in "
+                          f"the README")
+    total = m * 3 ** n
+    if total > MAX_TOTAL_RULES:
+        raise DesignError(f"plant: {m} subsystems x 3^{n} rules = {total} rules in all, more "
+                          f"than the limit {MAX_TOTAL_RULES}; see 'Security and limits' in "
+                          f"the README")
+
+
+def check_steps(steps: int, state_size: int, *, field: str = "simulation.steps",
+                codegen: bool = False) -> None:
+    """Limits on a horizon: :data:`MAX_STEPS`, the stored trajectory, and for C code
+    :data:`MAX_CODEGEN_STEPS`."""
+    if steps > MAX_STEPS:
+        raise _too_big(field, steps, MAX_STEPS)
+    if steps * state_size > MAX_TRAJECTORY_VALUES:
+        raise DesignError(f"{field} = {steps} with a closed-loop state of {state_size} values "
+                          f"stores {steps * state_size} values, more than the limit "
+                          f"{MAX_TRAJECTORY_VALUES} (8 bytes each); use at most "
+                          f"{MAX_TRAJECTORY_VALUES // state_size} steps")
+    if codegen and steps > MAX_CODEGEN_STEPS:
+        raise _too_big(field, steps, MAX_CODEGEN_STEPS,
+                       "the limit of the generated C rollout; the compiled demo runs any "
+                       "horizon with --steps")
+
+
+def check_design(design: Any) -> None:
+    """Limits of a validated design (its horizon against its state size)."""
+    nw = 2 * design.n + sum(1 + s.fuzzy.n_rules for s in design.subsystems)
+    check_steps(design.steps, nw)

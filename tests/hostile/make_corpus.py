@@ -1,0 +1,117 @@
+"""Writes the hostile design files of this folder (run: python tests/hostile/make_corpus.py).
+
+Each file is one broken or hostile input; ``cases.toml`` beside it says which
+command runs it, the expected exit code and a fragment of the expected message.
+The files are committed; this script documents how they were made (several are
+not text, so they could not be written by hand).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+BASE = """name = "@NAME@"
+
+[plant]
+name = "chain"
+options = { subsystems = @M@, order = @R@, coupling = 0.2 }
+
+[simulation]
+Ts = 0.1
+steps = @STEPS@
+x0 = @X0@
+
+[fuzzy]
+membership = "gaussian"
+phi = 1.0
+substeps = @SUBSTEPS@
+@SUBS@@EXTRA@"""
+
+SUB = """
+[[subsystems]]
+C = @C@
+a = @A@
+reference = { kind = "constant", value = 0.1 }
+bbar = 1.25
+alpha = 0.01
+beta = 0.1
+G = @G@
+eps_h = 0.01
+k1 = 0.2
+k2 = 0.2
+switching = "sat"
+boundary_layer = 0.2
+"""
+
+
+def design(name: str = "hostile", m: int = 2, r: int = 1, steps: int = 20, substeps: int = 1,
+           G: str = "1.0", extra: str = "", subs: int | None = None,
+           sub_extra: str = "") -> str:
+    """TOML text of a small, valid chain design with the given changes."""
+    C = "[1.0]" if r == 1 else "[" + ", ".join(["0.5"] * (r - 1) + ["1.0"]) + "]"
+    A = "[-0.5]" if r == 1 else "[" + ", ".join(["0.01"] * r) + "]"
+    body = "".join(SUB.replace("@C@", C).replace("@A@", A).replace("@G@", G)
+                   + (sub_extra if i == 1 else "") for i in range(m if subs is None else subs))
+    return (BASE.replace("@NAME@", name).replace("@M@", str(m)).replace("@R@", str(r))
+            .replace("@STEPS@", str(steps)).replace("@X0@", "[" + ", ".join(["0.2"] * (m * r))
+                                                      + "]")
+            .replace("@SUBSTEPS@", str(substeps)).replace("@SUBS@", body)
+            .replace("@EXTRA@", extra))
+
+
+def plant_module(spec: str) -> str:
+    return design().replace('name = "chain"\noptions = { subsystems = 2, order = 1, '
+                            'coupling = 0.2 }', f'module = "{spec}"')
+
+
+def main() -> None:
+    files: dict[str, bytes] = {}
+    ok = design()
+    files["valid.toml"] = ok.encode()
+    # encodings and binary content
+    files["latin1.toml"] = ok.replace('name = "hostile"',
+                                      'name = "hostile"\ndescription = "caf\u00e9"'
+                                      ).encode("latin-1")
+    files["utf16.toml"] = ok.encode("utf-16")
+    files["utf16le_nobom.toml"] = ok.encode("utf-16-le")
+    files["bom.toml"] = b"\xef\xbb\xbf" + ok.encode()
+    files["binary.toml"] = bytes(range(256)) * 4
+    files["empty.toml"] = b""
+    files["not_toml.toml"] = b"this is not = = toml\n"
+    # nesting
+    files["nesting_1000.toml"] = ("x = " + "[" * 1000 + "]" * 1000 + "\n").encode()
+    files["nesting_50.toml"] = ("x = " + "[" * 50 + "]" * 50 + "\n").encode()
+    files["nesting_inline_1000.toml"] = ("x = " + "{a = " * 1000 + "1" + "}" * 1000
+                                         + "\n").encode()
+    # sizes
+    files["rules_3pow20.toml"] = design(m=20, r=1).encode()
+    files["subsystems_100.toml"] = design(m=2, subs=100).encode()
+    files["n12.toml"] = design(m=4, r=3).encode()
+    files["rules_total.toml"] = design(m=9, r=1).encode()
+    files["substeps_1e9.toml"] = design(substeps=10 ** 9).encode()
+    files["substeps_override.toml"] = design(sub_extra="fuzzy = { substeps = 5000 }\n").encode()
+    files["rk4_substeps_1e6.toml"] = ok.replace(
+        'name = "chain"\noptions = { subsystems = 2, order = 1, coupling = 0.2 }',
+        'name = "two_link_arm"\noptions = { discretization = "rk4", rk4_substeps = 1000000 }'
+    ).encode()
+    files["steps_1e9.toml"] = design(steps=10 ** 9).encode()
+    files["steps_1e23.toml"] = design(steps=10 ** 18).encode()
+    files["trajectory_too_long.toml"] = design(m=2, r=3, steps=900_000).encode()
+    files["full_G_730.toml"] = design(G="[" + ", ".join(["[1.0]"] * 730) + "]").encode()
+    files["samples_1e9.toml"] = design(extra="\n[verification]\nsamples = 1000000000\n"
+                                       ).encode()
+    files["name_long.toml"] = design(name="n" * 300).encode()
+    files["name_nul.toml"] = design(name="a\\u0000b").encode()
+    files["name_escape_seq.toml"] = design(name="\\u001b[31mred").encode()
+    # plant modules: never imported without --allow-plant-module
+    for spec in ("this:s", "time:sleep", "sys:exit", "builtins:input", "os:system",
+                 "math:sqrt", "evil_fsmc_plant:make"):
+        files[f"module_{spec.replace(':', '_')}.toml"] = plant_module(spec).encode()
+    for name, data in files.items():
+        (HERE / name).write_bytes(data)
+
+
+if __name__ == "__main__":
+    main()
