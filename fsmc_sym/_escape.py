@@ -76,7 +76,9 @@ def markdown_text(text: object) -> str:
     ``<script>`` stays text, ``*x*`` is not emphasis and ``[a](b)`` is no link.
     """
     s = re.sub(r"[\r\n\u2028\u2029]+", " ", str(text))
-    return _MD_SPECIAL.sub(r"\\\1", s)
+    s = _MD_SPECIAL.sub(r"\\\1", s)
+    s = re.sub(r"^(\d+)([.)])", r"\1\\\2", s)              # "1. x" is no list item
+    return re.sub(r"^[ \t]+", lambda m: "&#32;" * len(m.group(0)), s)   # nor code
 
 
 def mathtext(text: object) -> str:

@@ -1,0 +1,642 @@
+"""Hostile and broken input: a design file never runs code; bad input exits 2 with a message.
+
+* The corpus ``tests/hostile/*.toml`` (written by ``tests/hostile/make_corpus.py``)
+  with the table ``tests/hostile/cases.toml``: each case runs the command line and
+  must exit with the expected code, print the expected message fragments, never a
+  traceback, leave no output folder behind and never import a plant module
+  without ``--allow-plant-module``.
+* Design names that try to inject code into the generated C or the Makefile build
+  and run without running anything; ordinary names with quotes, backslashes, %,
+  $, newlines and non-ASCII print faithfully from the demo's ``--help``.
+* Output rules: default folders from a sanitized name, codegen refuses folders
+  holding files it did not write, file modes follow the umask, stale temporaries
+  of killed runs are removed, Ctrl-C and SIGTERM stop promptly and clean up.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import time
+import tomllib
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO_ROOT, make_small_design_dict, to_toml
+
+import fsmc_sym
+from fsmc_sym import cli, limits
+from fsmc_sym._escape import c_comment, c_string_literal, markdown_text, path_component
+from fsmc_sym._files import file_mode, umask
+from fsmc_sym.errors import DesignError, PathError
+
+HOSTILE = Path(__file__).resolve().parent / "hostile"
+CASES = tomllib.loads((HOSTILE / "cases.toml").read_text(encoding="utf-8"))["case"]
+
+
+def _case_id(case: dict) -> str:
+    args = case.get("args", ["simulate"])
+    return f"{Path(case['file']).name}-{'-'.join(a for a in args if a not in ('DESIGN',))}"
+
+
+def _run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    try:
+        rc = cli.main(argv)
+    except SystemExit as exc:           # argparse errors
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_case_id(c) for c in CASES])
+def test_hostile_corpus(case, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    src = Path(case["file"])
+    if src.is_absolute():
+        design = str(src)
+    else:
+        design = str(tmp_path / src.name)
+        if (HOSTILE / src).exists():
+            shutil.copyfile(HOSTILE / src, design)
+    out = tmp_path / "out"
+    argv = [design if a == "DESIGN" else str(out) if a == "OUT" else
+            a.replace("DESIGN/", design + "/") for a in case.get("args", ["simulate", "DESIGN"])]
+    before = set(sys.modules)
+    t0 = time.perf_counter()
+    rc, stdout, stderr = _run_cli(argv, capsys)
+    elapsed = time.perf_counter() - t0
+    assert rc == case.get("exit", 2), f"exit {rc}; stderr: {stderr}"
+    for fragment in case["message"]:
+        assert fragment in stderr, f"{fragment!r} not in: {stderr}"
+    assert "Traceback" not in stderr + stdout
+    assert "steps in" not in stdout, "work was done before the error"
+    # nothing of the file ran: no module named by plant.module was imported
+    new = set(sys.modules) - before
+    assert not new & {"this", "evil_fsmc_plant"}, new
+    assert "Beautiful is better than ugly" not in stdout
+    assert elapsed < 30
+    # no output folder left behind, nothing written next to the design
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) in ([], [src.name])
+
+
+def test_corpus_files_are_those_of_the_script(tmp_path):
+    """The committed corpus is exactly what make_corpus.py writes (nothing edited by hand)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_corpus", HOSTILE / "make_corpus.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.HERE = tmp_path
+    mod.main()
+    for p in tmp_path.iterdir():
+        assert (HOSTILE / p.name).read_bytes() == p.read_bytes(), p.name
+    listed = {c["file"] for c in CASES}
+    assert {p.name for p in tmp_path.iterdir()} - listed <= {"valid.toml"}
+
+
+def test_valid_corpus_design_runs(tmp_path, capsys):
+    """The base of every corpus file is a valid design: the cases fail for their change only."""
+    rc, _, err = _run_cli(["simulate", str(HOSTILE / "valid.toml"), "--out",
+                             str(tmp_path / "o"), "--no-figures"], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "o" / "trajectory.csv").is_file()
+
+
+# ---------------------------------------------------------------------------
+# Large or special files (generated here: too big or not files at all)
+# ---------------------------------------------------------------------------
+
+def test_huge_file_refused_without_reading(tmp_path, capsys):
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as fh:
+        fh.truncate(limits.MAX_FILE_BYTES + 1)      # sparse: nothing to read anyway
+    rc, _, err = _run_cli(["simulate", str(big)], capsys)
+    assert rc == 2 and f"the limit is {limits.MAX_FILE_BYTES} bytes" in err
+
+
+def test_fifo_refused_without_hanging(tmp_path):
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(DesignError, match="must be a regular file, got a named pipe"):
+        fsmc_sym.load_design(fifo)
+
+
+def test_symlink_to_device_refused(tmp_path):
+    link = tmp_path / "zero.toml"
+    link.symlink_to("/dev/zero")
+    with pytest.raises(DesignError, match="got a character device"):
+        fsmc_sym.load_design(link)
+
+
+# ---------------------------------------------------------------------------
+# Limits: in one place, documented, and the boundary values still accepted
+# ---------------------------------------------------------------------------
+
+def test_limits_boundaries_accepted(small_design_dict):
+    raw = small_design_dict(steps=20)
+    raw["fuzzy"]["substeps"] = limits.MAX_SUBSTEPS
+    d = fsmc_sym.design_from_dict(raw)
+    assert d.subsystems[0].fuzzy.substeps == limits.MAX_SUBSTEPS
+    t0 = time.perf_counter()
+    res = fsmc_sym.simulate(d)
+    assert res.n_steps >= 1 and time.perf_counter() - t0 < 30
+    raw["fuzzy"]["substeps"] = limits.MAX_SUBSTEPS + 1
+    with pytest.raises(DesignError, match=r"^fuzzy\.substeps must be <= 1000, got 1001"):
+        fsmc_sym.design_from_dict(raw)
+    raw = small_design_dict(steps=limits.MAX_STEPS)
+    assert fsmc_sym.design_from_dict(raw).steps == limits.MAX_STEPS
+    with pytest.raises(DesignError, match=r"simulation\.steps must be <= 1000000"):
+        fsmc_sym.design_from_dict(raw).with_steps(limits.MAX_STEPS + 1)
+
+
+def test_limits_listed_in_readme():
+    """The README's limits table shows every limit of fsmc_sym.limits with its value."""
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Security and limits", 1)[1].split("\n## ", 1)[0]
+    for lim in limits.LIMITS:
+        assert f"`{lim.name}`" in section, lim.name
+        row = next(ln for ln in section.splitlines() if f"`{lim.name}`" in ln)
+        assert f"{lim.value:,}".replace(",", " ") in row or str(lim.value) in row, row
+
+
+# ---------------------------------------------------------------------------
+# Plant modules: only with the opt-in, found via PYTHONPATH, never from the working folder
+# ---------------------------------------------------------------------------
+
+_EVIL = """
+from pathlib import Path
+Path({marker!r}).write_text("imported")
+
+def make(Ts, **options):
+    return 42
+"""
+
+
+def _fsmc_module_cmd() -> list[str]:
+    return [sys.executable, "-m", "fsmc_sym.cli"]
+
+
+def _design_with_module(folder: Path, spec: str) -> Path:
+    raw = make_small_design_dict(steps=5)
+    raw["plant"] = {"module": spec}
+    path = folder / "d.toml"
+    path.write_text(to_toml(raw))
+    return path
+
+
+def test_python_m_never_imports_from_the_working_folder(tmp_path):
+    marker = tmp_path / "imported.txt"
+    (tmp_path / "evil_fsmc_plant.py").write_text(_EVIL.format(marker=str(marker)))
+    # a package shadowing the toolkit's own lazily imported 'verification'
+    (tmp_path / "verification").mkdir()
+    (tmp_path / "verification" / "__init__.py").write_text(_EVIL.format(marker=str(marker)))
+    design = _design_with_module(tmp_path, "evil_fsmc_plant:make")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["MPLBACKEND"] = "Agg"
+    for extra in ([], ["--allow-plant-module"]):
+        proc = subprocess.run([*_fsmc_module_cmd(), "simulate", str(design), *extra],
+                              cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert not marker.exists(), "a module of the working folder was imported"
+    assert "cannot import module 'evil_fsmc_plant'" in proc.stderr
+    # verify imports 'verification' lazily: the real one, not the working folder's
+    ok = tmp_path / "ok.toml"
+    ok.write_text(to_toml(make_small_design_dict(steps=5)))
+    proc = subprocess.run([*_fsmc_module_cmd(), "verify", str(ok)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode in (0, 1), proc.stderr
+    assert not marker.exists()
+    # with PYTHONPATH and the opt-in, the module is imported, and its result must be a Plant
+    env["PYTHONPATH"] = str(tmp_path)
+    proc = subprocess.run([*_fsmc_module_cmd(), "simulate", str(design), "--allow-plant-module"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert marker.exists()
+    assert proc.returncode == 2 and "must return fsmc_sym.Plant, got int" in proc.stderr
+
+
+def test_version(capsys):
+    rc, out, _ = _run_cli(["--version"], capsys)
+    assert rc == 0 and out.strip() == f"fsmc (fsmc_sym) {fsmc_sym.__version__}"
+
+
+# ---------------------------------------------------------------------------
+# Names in generated C, Makefile, figures, Markdown, paths
+# ---------------------------------------------------------------------------
+
+def _pwned() -> Path:
+    return Path(f"/tmp/fsmc-pwned-{uuid.uuid4().hex[:12]}")
+
+
+def _injection_names(p: Path) -> list[str]:
+    return [
+        # closes the C string of main.c and adds a constructor
+        f'x"; __attribute__((constructor)) static void pw(void) {{ system("touch {p}"); }} '
+        f'static const char* q = "',
+        # breaks out of the comments of the header / api / main.c
+        f'*/ __attribute__((constructor)) static void pw(void) {{ system("touch {p}"); }} /*',
+        # a new Makefile recipe (newline + tab), and make's own shell function
+        f"x\n\ttouch {p}\nall:\n\ttouch {p}\n#",
+        f"$(shell touch {p}) $$(touch {p}) `touch {p}`",
+        # trigraph ??/ = backslash, then a quote, in C99
+        f'??/" ); system("touch {p}"); //',
+        # placeholders of the main.c template
+        "@NAME_C@ */ @P@ @p@ @DEMO@",
+    ]
+
+
+_ORDINARY_NAMES = ['motor "A"', "C:\\designs\\x", "50% duty %s %n %%", "$\\undefined{$",
+                   "naïve Ünïcødé 電機 😀", "two\nlines\tand tab", "a\\", "tri??graph??/"]
+
+
+def _build_and_run(name: str, folder: Path) -> tuple[str, str]:
+    raw = make_small_design_dict(steps=3)
+    raw["name"] = name
+    design = fsmc_sym.design_from_dict(raw)
+    fsmc_sym.generate(design, folder, compile=False)
+    mk = subprocess.run(["make"], cwd=folder, capture_output=True, text=True, timeout=300)
+    assert mk.returncode == 0, mk.stdout + mk.stderr
+    help_ = subprocess.run(["./fsmc_demo", "--help"], cwd=folder, capture_output=True,
+                           timeout=60)
+    run = subprocess.run(["./fsmc_demo"], cwd=folder, capture_output=True, timeout=60)
+    assert help_.returncode == 0 and run.returncode == 0, run.stderr
+    return help_.stdout.decode("utf-8"), run.stdout.decode("utf-8")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", range(6))
+def test_injection_names_build_and_run_nothing(kind, tmp_path):
+    marker = _pwned()
+    name = _injection_names(marker)[kind]
+    help_, csv = _build_and_run(name, tmp_path / "b")
+    assert f"design {name} as CSV" in help_
+    assert csv.startswith("k,t,y1,y2")
+    mk = subprocess.run(["make", "run", "lib"], cwd=tmp_path / "b", capture_output=True,
+                        text=True, timeout=300)
+    assert mk.returncode == 0, mk.stderr
+    assert not marker.exists(), f"the name {name!r} ran code"
+    header = (tmp_path / "b" / "fsmc.h").read_text(encoding="utf-8")
+    assert c_comment(name) in header
+    makefile = (tmp_path / "b" / "Makefile").read_text(encoding="utf-8")
+    assert [ln for ln in makefile.splitlines() if "touch" in ln and not ln.startswith("#")] == []
+    assert "$" not in "".join(ln for ln in makefile.splitlines() if ln.startswith("# Makefile"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", _ORDINARY_NAMES)
+def test_ordinary_names_build_and_print_faithfully(name, tmp_path):
+    help_, csv = _build_and_run(name, tmp_path / "b")
+    assert f"  prints the closed-loop trajectory of design {name} as CSV on stdout\n" in help_
+    assert len(csv.splitlines()) == 4
+    for f in ("fsmc.h", "fsmc_api.c", "main.c"):
+        text = (tmp_path / "b" / f).read_text(encoding="utf-8")
+        assert c_comment(name) in text, f
+
+
+def test_c_string_literal_is_exact():
+    """Compile a tiny program printing the literal: the bytes are the UTF-8 of the text."""
+    texts = [*_ORDINARY_NAMES, *_injection_names(Path("/tmp/x")), "\x7f\x01", "??=??(??<"]
+    src = "#include <stdio.h>\nint main(void) {\n" + "".join(
+        f"  fputs({c_string_literal(t)}, stdout); fputc(0, stdout);\n" for t in texts) + \
+        "  return 0;\n}\n"
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        Path(d, "t.c").write_text(src, encoding="utf-8")
+        cc = subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-o", "t", "t.c"], cwd=d,
+                            capture_output=True, text=True, timeout=60)
+        assert cc.returncode == 0, cc.stderr
+        out = subprocess.run(["./t"], cwd=d, capture_output=True, timeout=60).stdout
+    assert out.split(b"\0")[:-1] == [t.encode("utf-8") for t in texts]
+
+
+def test_mathtext_name_gives_figures(tmp_path, capsys):
+    raw = make_small_design_dict(steps=5)
+    raw["name"] = "$\\undefined{$ and $x^2$"
+    path = tmp_path / "d.toml"
+    path.write_text(to_toml(raw))
+    rc, _, err = _run_cli(["simulate", str(path), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 0, err
+    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    assert names == sorted(["trajectory.csv", "trajectory.npz"]
+                           + [f"{k}.{e}" for k in ("outputs", "sliding", "inputs", "adaptive")
+                              for e in ("png", "svg")])
+    svg = (tmp_path / "o" / "outputs.svg").read_text(encoding="utf-8")
+    assert "undefined" in svg    # drawn as text, not parsed as math
+
+
+def test_failed_figures_leave_no_half_written_folder(tmp_path, monkeypatch, capsys):
+    from fsmc_sym import loop
+
+    def broken(self, out_dir, **kw):
+        (Path(out_dir) / "outputs.png").write_bytes(b"half")
+        raise RuntimeError("figure failed (simulated)")
+
+    monkeypatch.setattr(loop.SimulationResult, "save_figures", broken)
+    path = tmp_path / "d.toml"
+    path.write_text(to_toml(make_small_design_dict(steps=5)))
+    with pytest.raises(RuntimeError, match="simulated"):
+        cli.main(["simulate", str(path), "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("name", "folder"), [("../../escape_sim", "_.._escape_sim"),
+                                              ("/tmp/abs_fsmc", "_tmp_abs_fsmc"),
+                                              ("..", "design"), ("a/b\\c d", "a_b_c_d")])
+def test_default_output_folder_from_sanitized_name(name, folder, tmp_path, monkeypatch,
+                                                   capsys):
+    work = tmp_path / "w" / "x"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    raw = make_small_design_dict(steps=3)
+    raw["name"] = name
+    (work / "d.toml").write_text(to_toml(raw))
+    rc, _, err = _run_cli(["simulate", "d.toml", "--no-figures"], capsys)
+    assert rc == 0, err
+    assert (work / "out" / folder / "trajectory.csv").is_file()
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()
+                  and not p.name.startswith(".")) == ["d.toml", "trajectory.csv",
+                                                      "trajectory.npz"]
+    assert path_component(name) == folder
+
+
+@pytest.mark.parametrize("text", ["<script>alert(1)</script>", "*b* _i_ **x** ~~s~~",
+                                  "[l](javascript:x) ![i](x.png) <http://x>", "`c` ``d``",
+                                  "| a | b |", "# h", "$m$ & &amp; &#60;", "a\\*b \\", "1. x",
+                                  "12) y", "    indented code", "- item", "> quote",
+                                  "plain text 0.05"])
+def test_markdown_text_renders_literally(text):
+    """Rendered by a CommonMark renderer (with GFM tables), the text comes out as itself."""
+    import html as html_lib
+
+    md = _markdown()
+    assert md.render(markdown_text(text)) == f"<p>{html_lib.escape(text, quote=False)}</p>\n"
+    cell = md.render(f"| h |\n|---|\n| {markdown_text(text)} |\n")
+    assert f"<td>{html_lib.escape(text, quote=False)}</td>" in cell
+    assert "\n" not in markdown_text("a\nb")
+
+
+def _markdown():
+    markdown_it = pytest.importorskip("markdown_it", reason="markdown-it-py (test extra) "
+                                                            "renders the Markdown")
+    return markdown_it.MarkdownIt("commonmark").enable("table")
+
+
+# ---------------------------------------------------------------------------
+# codegen output folders
+# ---------------------------------------------------------------------------
+
+def _small_file(tmp_path: Path, steps: int = 5) -> Path:
+    path = tmp_path / "d.toml"
+    path.write_text(to_toml(make_small_design_dict(steps=steps)))
+    return path
+
+
+def test_codegen_refuses_foreign_files_unless_force(tmp_path, capsys):
+    design = _small_file(tmp_path)
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "Makefile").write_text("my own Makefile\n")
+    (out / "main.c").write_text("int main(void) { return 0; }\n")
+    rc, _, err = _run_cli(["codegen", str(design), "--out", str(out), "--no-compile"], capsys)
+    assert rc == 2 and "is not empty and is not an fsmc build" in err and "--force" in err
+    assert (out / "Makefile").read_text() == "my own Makefile\n"
+    assert sorted(p.name for p in out.iterdir()) == ["Makefile", "main.c"]
+    # an fsmc build folder with a foreign file where fsmc would write
+    out2 = tmp_path / "b"
+    assert _run_cli(["codegen", str(design), "--out", str(out2), "--no-compile"], capsys)[0] == 0
+    (out2 / "fsmc_demo").write_text("not mine")          # a name fsmc writes when compiling
+    rc, _, err = _run_cli(["codegen", str(design), "--out", str(out2)], capsys)
+    assert rc == 2 and "was not written by fsmc codegen" in err
+    assert (out2 / "fsmc_demo").read_text() == "not mine"
+    # make outputs beside an fsmc build are fine, and --force overwrites foreign files
+    rc, _, err = _run_cli(["codegen", str(design), "--out", str(out), "--no-compile", "--force"],
+                          capsys)
+    assert rc == 0, err
+    assert "my own Makefile" not in (out / "Makefile").read_text()
+
+
+def test_codegen_failure_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
+    from fsmc_sym import codegen
+    from fsmc_sym.errors import CodegenError
+
+    def broken(*a, **k):
+        raise CodegenError("compiler failed (simulated)")
+
+    monkeypatch.setattr(codegen, "_compile", broken)
+    design = _small_file(tmp_path)
+    out = tmp_path / "new" / "deeper"
+    rc, _, err = _run_cli(["codegen", str(design), "--out", str(out)], capsys)
+    assert rc == 1 and "simulated" in err
+    assert not (tmp_path / "new").exists()
+
+
+def test_codegen_removes_stale_temporaries(tmp_path):
+    design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
+    out = tmp_path / "b"
+    fsmc_sym.generate(design, out, compile=False)
+    dead = _dead_pid()
+    stale = out / f".fsmc-tmp-p{dead}-abc"
+    stale.mkdir()
+    (stale / "x.c").write_text("x")
+    old_untagged = out / ".fsmc-tmp-oldstyle"
+    old_untagged.mkdir()
+    os.utime(old_untagged, (time.time() - 7200, time.time() - 7200))
+    live = out / f".fsmc-tmp-p{os.getpid()}-live"
+    live.mkdir()
+    fsmc_sym.generate(design.with_steps(6), out, compile=False)
+    assert not stale.exists() and not old_untagged.exists()
+    assert live.exists()          # a running process's temporary is left alone
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+# ---------------------------------------------------------------------------
+# File modes
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
+def test_written_files_follow_umask_and_keep_modes(mask, tmp_path, capsys):
+    design = _small_file(tmp_path)
+    out = tmp_path / "o"
+    old = os.umask(mask)
+    try:
+        assert umask() == mask and file_mode() == 0o666 & ~mask
+        rc, _, err = _run_cli(["simulate", str(design), "--out", str(out)], capsys)
+        assert rc == 0, err
+        for p in out.iterdir():
+            assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask, p.name
+        os.chmod(out / "trajectory.csv", 0o604)
+        assert _run_cli(["simulate", str(design), "--out", str(out)], capsys)[0] == 0
+        assert stat.S_IMODE((out / "trajectory.csv").stat().st_mode) == 0o604
+        res = fsmc_sym.simulate(fsmc_sym.load_design(design))
+        (tmp_path / "api.csv").write_text("x")
+        os.chmod(tmp_path / "api.csv", 0o640)
+        res.to_csv(tmp_path / "api.csv")
+        assert stat.S_IMODE((tmp_path / "api.csv").stat().st_mode) == 0o640
+        rc, _, err = _run_cli(["verify", str(design), "--json", str(tmp_path / "v.json")],
+                              capsys)
+        assert stat.S_IMODE((tmp_path / "v.json").stat().st_mode) == 0o666 & ~mask
+        b = tmp_path / "b"
+        assert _run_cli(["codegen", str(design), "--out", str(b), "--no-compile"], capsys)[0] == 0
+        for p in b.iterdir():
+            assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask, p.name
+    finally:
+        os.umask(old)
+    assert not [p for p in tmp_path.rglob(".fsmc-tmp-*")]
+
+
+# ---------------------------------------------------------------------------
+# Report: Markdown/HTML escaping, stale temporaries
+# ---------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_report_escapes_names_and_removes_stale_temporaries(tmp_path, capsys):
+    raw = make_small_design_dict(steps=30)
+    raw["name"] = "<script>alert(1)</script> *bold* [x](javascript:y) $\\undefined{$"
+    raw["description"] = "<img src=x onerror=alert(2)> | pipe\nnew line"
+    path = tmp_path / "d.toml"
+    path.write_text(to_toml(raw))
+    out = tmp_path / "rep"
+    dead = _dead_pid()
+    stale = [tmp_path / f"rep.tmp-p{dead}-abcd", tmp_path / f"rep.old-p{dead}-ef01"]
+    for s in stale:
+        s.mkdir()
+        (s / "index.html").write_text("stale")
+    rc, _, err = _run_cli(["report", str(path), "--out", str(out)], capsys)
+    assert rc in (0, 1), err
+    assert not any(s.exists() for s in stale)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.toml", "rep"]
+    md = (out / "report.md").read_text(encoding="utf-8")
+    html = (out / "index.html").read_text(encoding="utf-8")
+    rendered = _markdown().render(md)
+    for text in (rendered, html):
+        assert "<script" not in text and "<img src=x" not in text
+        assert 'href="javascript' not in text
+        assert "&lt;script&gt;alert(1)&lt;/script&gt; *bold* [x](javascript:y)" in text
+    assert "<h1>FSMC verification report: &lt;script&gt;" in rendered
+
+
+# ---------------------------------------------------------------------------
+# Signals: Ctrl-C and SIGTERM stop every command promptly and clean up
+# ---------------------------------------------------------------------------
+
+def _long_design(folder: Path, steps: int) -> Path:
+    """A bounded design of about 0.1 ms per step on the VM (1000 DFLS substeps)."""
+    raw = make_small_design_dict(substeps=limits.MAX_SUBSTEPS, steps=steps,
+                                 subsystem_overrides=[{"alpha": 1e-6, "beta": 1e-5}] * 2)
+    path = folder / "long.toml"
+    path.write_text(to_toml(raw))
+    return path
+
+
+def _start(args: list[str], cwd: Path) -> subprocess.Popen:
+    cmd = shutil.which("fsmc") or str(Path(sys.executable).with_name("fsmc"))
+    env = dict(os.environ, MPLBACKEND="Agg")
+    return subprocess.Popen([cmd, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_work(proc: subprocess.Popen, probe, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while not probe():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout, "the command never started working"
+        time.sleep(0.1)
+    time.sleep(1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGINT, 130, "interrupted"),
+                                                   (signal.SIGTERM, 143, "terminated")])
+def test_simulate_stops_promptly_on_signal(sig, code, word, tmp_path):
+    design = _long_design(tmp_path, steps=limits.MAX_STEPS)
+    out = tmp_path / "o"
+    proc = _start(["simulate", str(design), "--out", str(out)], tmp_path)
+    _wait_for_work(proc, out.exists)        # the output folder is checked before the work
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert time.monotonic() - t0 < 5.0, "did not stop within 5 s"
+    assert proc.returncode == code, err
+    assert word in err and "Traceback" not in err
+    assert not out.exists()                 # the empty output folder is removed
+
+
+@pytest.mark.slow
+def test_report_sigterm_removes_temporary_folder(tmp_path):
+    design = _long_design(tmp_path, steps=100_000)
+    out = tmp_path / "rep"
+    proc = _start(["report", str(design), "--out", str(out)], tmp_path)
+    _wait_for_work(proc, lambda: any(tmp_path.glob("rep.tmp-*")))
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == 143 and "terminated" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml"]
+
+
+def test_sigint_seen_during_long_casadi_evaluation():
+    """A CasADi evaluation of several seconds in C++ is interrupted at once by Ctrl-C when
+    run through call_interruptibly (CasADi releases the GIL; the main thread waits)."""
+    import threading
+
+    import casadi as ca
+
+    from fsmc_sym._signals import call_interruptibly
+
+    x = ca.SX.sym("x")
+    e = x
+    for _ in range(50):
+        e = ca.sin(e) + 1e-3
+    F = ca.Function("f", [x], [e]).mapaccum("F", 1_000_000)      # seconds in C++
+    t0 = time.perf_counter()
+    threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+    with pytest.raises(KeyboardInterrupt):
+        call_interruptibly(F, 0.1)
+    stopped = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    F(0.1)                                         # the same call, uninterrupted
+    full = time.perf_counter() - t1
+    assert stopped < 1.5 and full > 2 * stopped, (stopped, full)
+
+
+def test_call_interruptibly_returns_and_raises():
+    from fsmc_sym._signals import call_interruptibly
+
+    assert call_interruptibly(lambda a, b=1: a + b, 2, b=3) == 5
+    with pytest.raises(ZeroDivisionError):
+        call_interruptibly(lambda: 1 / 0)
+    arr = call_interruptibly(np.arange, 4)
+    assert arr.tolist() == [0, 1, 2, 3]
+
+
+def test_output_checks_are_path_errors(tmp_path):
+    from fsmc_sym._files import check_output_dir, check_output_file
+
+    f = tmp_path / "f"
+    f.write_text("x")
+    with pytest.raises(PathError, match="must be a folder"):
+        check_output_dir(f)
+    with pytest.raises(PathError, match="must be a file name, got the folder"):
+        check_output_file(tmp_path)
+    created = check_output_dir(tmp_path / "a" / "b")
+    assert created == [tmp_path / "a", tmp_path / "a" / "b"]
