@@ -55,8 +55,9 @@ MAX_NAME_CHARS = 200
 #: Largest state dimension n (= number of fuzzy inputs): 3^9 = 19683 rules per subsystem.
 MAX_STATES = 9
 #: Largest total number of rules over all subsystems (sum of 3^n): the size of the
-#: adaptive state and of the expression graphs (measured: 3 x 3^9 rules build and
-#: simulate 20 steps in 0.7 s with 300 MB; 5 x 3^10 took 3.4 s and 1.3 GB).
+#: adaptive state and of the expression graphs (``python bench/bench_limits.py
+#: --beyond``: 3 x 3^9 rules simulate 20 steps in 1.0 s with 300 MB; 9 x 3^9 take 4 s
+#: and 790 MB, 5 x 3^10 5.5 s and 1.3 GB).
 MAX_TOTAL_RULES = 60_000
 #: Largest rule count for a full (dense) G matrix: M^2 entries in the file, M^3 work.
 MAX_FULL_G_RULES = 729
@@ -97,7 +98,8 @@ LIMITS: tuple[Limit, ...] = (
     Limit("MAX_STATES", MAX_STATES, "state dimension n (plant)",
           "3^n rules per subsystem: 19683 at n = 9"),
     Limit("MAX_TOTAL_RULES", MAX_TOTAL_RULES, "sum of 3^n over the subsystems",
-          "3 x 3^9 rules: 0.7 s and 300 MB for 20 steps; 5 x 3^10: 3.4 s and 1.3 GB"),
+          "3 x 3^9 rules: 20 steps in 1.0 s, 300 MB; 9 x 3^9: 4 s, 790 MB; 5 x 3^10: "
+          "5.5 s, 1.3 GB (bench/bench_limits.py)"),
     Limit("MAX_FULL_G_RULES", MAX_FULL_G_RULES, "rules of a full (matrix) G",
           "M^2 numbers in the file, M^3 work to check it"),
     Limit("MAX_SUBSTEPS", MAX_SUBSTEPS, "fuzzy.substeps",

@@ -162,7 +162,7 @@ def test_limits_listed_in_readme():
     section = text.split("## Security and limits", 1)[1].split("\n## ", 1)[0]
     for lim in limits.LIMITS:
         assert f"`{lim.name}`" in section, lim.name
-        row = next(ln for ln in section.splitlines() if f"`{lim.name}`" in ln)
+        row = next(ln for ln in section.splitlines() if ln.startswith(f"| `{lim.name}` |"))
         assert f"{lim.value:,}".replace(",", " ") in row or str(lim.value) in row, row
 
 

@@ -1,0 +1,76 @@
+#!/usr/bin/env python
+"""Cost of designs at and beyond the size limits of fsmc_sym.limits (a script, not a test).
+
+For chain designs of growing size (m subsystems x relative degree r, n = m r states,
+m 3^n rules in all) it measures, each in a fresh process, the time to validate the
+design, to simulate 20 steps on the CasADi VM, and the peak memory (max RSS). Sizes
+beyond the limits are built with the limits switched off (``--beyond``), to show why
+they are there. Prints a Markdown table.
+
+Usage::
+
+    python bench/bench_limits.py [--beyond]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, "tests")
+from fsmc_sym import limits
+if sys.argv[3] == "1":      # --beyond: measure what the limits refuse
+    limits.check_plant = lambda n, m: None
+    limits.check_raw = lambda raw: None
+import fsmc_sym
+from conftest import make_small_design_dict
+m, r = int(sys.argv[1]), int(sys.argv[2])
+raw = make_small_design_dict(order=r, steps=20)
+raw["plant"]["options"] = {"subsystems": m, "order": r, "coupling": 0.2}
+raw["simulation"]["x0"] = [0.2] * (m * r)
+raw["subsystems"] = [dict(raw["subsystems"][0], C=[0.5] * (r - 1) + [1.0], a=[0.01] * r)
+                     for _ in range(m)]
+t = time.perf_counter(); d = fsmc_sym.design_from_dict(raw); t_design = time.perf_counter() - t
+t = time.perf_counter(); fsmc_sym.simulate(d); t_sim = time.perf_counter() - t
+print(json.dumps({"design_s": t_design, "simulate_s": t_sim,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+SIZES = [(2, 2), (4, 2), (8, 1), (3, 3), (9, 1), (5, 2)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--beyond", action="store_true", help="also sizes beyond the limits")
+    args = ap.parse_args()
+    from fsmc_sym import limits
+
+    print("| m x r | n | rules (m 3^n) | within limits | validate [s] | simulate 20 steps [s] "
+          "| max RSS [MB] |")
+    print("|---|---|---|---|---|---|---|")
+    for m, r in SIZES:
+        n = m * r
+        total = m * 3 ** n
+        ok = n <= limits.MAX_STATES and total <= limits.MAX_TOTAL_RULES
+        if not ok and not args.beyond:
+            print(f"| {m} x {r} | {n} | {total} | no | (refused) | | |")
+            continue
+        proc = subprocess.run([sys.executable, "-c", CHILD, str(m), str(r),
+                               "0" if ok else "1"], capture_output=True, text=True,
+                              timeout=1800)
+        if proc.returncode != 0:
+            print(f"| {m} x {r} | {n} | {total} | {'yes' if ok else 'no'} | failed: "
+                  f"{proc.stderr.strip().splitlines()[-1]} | | |")
+            continue
+        res = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(f"| {m} x {r} | {n} | {total} | {'yes' if ok else 'no'} | "
+              f"{res['design_s']:.3f} | {res['simulate_s']:.2f} | {res['rss_mb']:.0f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
