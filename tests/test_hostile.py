@@ -377,9 +377,10 @@ def test_markdown_text_renders_literally(text):
     import html as html_lib
 
     md = _markdown()
-    assert md.render(markdown_text(text)) == f"<p>{html_lib.escape(text, quote=False)}</p>\n"
+    esc = html_lib.escape(text, quote=False).replace('"', "&quot;")
+    assert md.render(markdown_text(text)) == f"<p>{esc}</p>\n"
     cell = md.render(f"| h |\n|---|\n| {markdown_text(text)} |\n")
-    assert f"<td>{html_lib.escape(text, quote=False)}</td>" in cell
+    assert f"<td>{esc}</td>" in cell
     assert "\n" not in markdown_text("a\nb")
 
 
@@ -640,3 +641,39 @@ def test_output_checks_are_path_errors(tmp_path):
         check_output_file(tmp_path)
     created = check_output_dir(tmp_path / "a" / "b")
     assert created == [tmp_path / "a", tmp_path / "a" / "b"]
+
+
+# ---------------------------------------------------------------------------
+# Properties of the escapes
+# ---------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=60))
+def test_path_component_is_one_safe_component(text):
+    s = path_component(text)
+    assert s and "/" not in s and "\\" not in s and not s.startswith(".")
+    assert len(s) <= 80 and s.isascii() and Path(s).name == s
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126), max_size=40))
+def test_markdown_text_renders_any_ascii_literally(text):
+    import html as html_lib
+
+    md = _markdown()
+    rendered = md.render(markdown_text(text))
+    # leading spaces are kept (as entities), trailing ones dropped by Markdown
+    shown = text.rstrip(" ") or text
+    expected = html_lib.escape(shown, quote=False).replace('"', "&quot;")
+    assert rendered == (f"<p>{expected}</p>\n" if text else "")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=60))
+def test_c_comment_never_closes_the_comment(text):
+    s = c_comment(text)
+    assert "*/" not in s and "/*" not in s and "\n" not in s and "\r" not in s
