@@ -126,7 +126,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Design, simulate, code-generate and verify discrete-time adaptive fuzzy "
                     "sliding-mode controllers (FSMC) from TOML design files.",
         epilog="Exit codes: 0 ok / all checks PASS; 1 a check FAILED or is UNDECIDED; "
-               "2 bad design file or arguments. See README.md for the design-file format.",
+               "2 bad design file, arguments or output path; 130 Ctrl-C; 143 SIGTERM. A design "
+               "file never runs code (see --allow-plant-module). See README.md for the "
+               "design-file format and 'Security and limits'.",
     )
     from . import __version__
 
@@ -208,10 +210,7 @@ def _steps(text: str) -> int:
                                          f"{text!r}")
     if len(t) > 12:
         raise argparse.ArgumentTypeError(f"must be <= {limits.MAX_STEPS}, got {text!r}")
-    n = int(t)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
+    return int(t)          # 0: simulation.steps says it must be >= 1
 
 
 def _fail(message: str, code: int) -> int:
