@@ -33,7 +33,7 @@ from .design import (
     design_from_dict,
     load_design,
 )
-from .errors import CodegenError, DesignError, PlantError, SimulationError
+from .errors import CodegenError, DesignError, PathError, PlantError, SimulationError
 from .fuzzy import dfls_update, fuzzy_basis, memberships
 from .loop import (
     RECORD_FIELDS,
@@ -61,4 +61,5 @@ __all__ = [
     "dfls_update", "fuzzy_basis", "initial_adaptive_state", "initial_state", "load_design",
     "make_plant", "memberships", "paper_numerical", "reference_function", "simulate",
     "two_link_arm", "__version__",
+    "PathError",
 ]
