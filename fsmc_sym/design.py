@@ -497,6 +497,9 @@ def _fuzzy(path: str, raw: Mapping[str, Any], n: int) -> FuzzySettings:
         sigma = _scalar_or_vec(f"{path}.sigma", raw["sigma"], n, lo=0.0, lo_open=True)
     else:
         sigma = tuple(p / 2 for p in phi)
+        if 0.0 in sigma:
+            raise DesignError(f"{path}.phi is too small: its default Gaussian width phi / 2 "
+                              f"underflows to 0, got phi = {min(phi)!r}")
     substeps = _int(f"{path}.substeps", raw.get("substeps", 1), 1)
     M = 3 ** n
     theta0 = _scalar_or_vec(f"{path}.theta0", raw.get("theta0", 0.0), M)

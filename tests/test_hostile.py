@@ -677,3 +677,39 @@ def test_markdown_text_renders_any_ascii_literally(text):
 def test_c_comment_never_closes_the_comment(text):
     s = c_comment(text)
     assert "*/" not in s and "/*" not in s and "\n" not in s and "\r" not in s
+
+
+# ---------------------------------------------------------------------------
+# Numbers at the ends of the float range: a result or exit 2, never a traceback
+# ---------------------------------------------------------------------------
+
+_EXTREMES = [("simulation", "Ts", 1e-300), ("simulation", "Ts", 1e300),
+             ("simulation", "x0", [1e308, -1e308]), ("simulation", "divergence_threshold", 1e308),
+             ("simulation", "divergence_threshold", 5e-324), ("fuzzy", "phi", 1e308),
+             ("fuzzy", "sigma", 5e-324), ("fuzzy", "ghat0", 1e308), ("fuzzy", "theta0", 1e308),
+             ("verification", "seed", 10 ** 30), ("verification", "omega_margin", 1e308),
+             ("sub", "bbar", 5e-324), ("sub", "bbar", 1e308), ("sub", "alpha", 1e308),
+             ("sub", "beta", 5e-324), ("sub", "G", 5e-324), ("sub", "G", 1e308),
+             ("sub", "k2", 1e308), ("sub", "eps_h", 1e308), ("sub", "boundary_layer", 5e-324),
+             ("sub", "C", [1e308]), ("sub", "a", [1e308]), ("sub", "G", -1.0),
+             ("sub", "reference", {"kind": "sine", "amplitude": 1e308, "omega": 1e308}),
+             ("sub", "reference", {"kind": "step", "amplitude": 1, "start": 1e308})]
+
+
+@pytest.mark.parametrize(("section", "key", "value"), _EXTREMES,
+                         ids=[f"{s}.{k}={v!r}"[:40] for s, k, v in _EXTREMES])
+def test_extreme_numbers_give_a_result(section, key, value, tmp_path, capsys):
+    raw = make_small_design_dict(steps=20)
+    if section == "sub":
+        raw["subsystems"][0][key] = value
+    else:
+        raw.setdefault(section, {})[key] = value
+    path = tmp_path / "d.toml"
+    path.write_text(to_toml(raw))
+    rc, out, err = _run_cli(["simulate", str(path), "--out", str(tmp_path / "o"),
+                             "--no-figures"], capsys)
+    assert rc in (0, 2), err
+    assert "Traceback" not in out + err
+    if rc == 0:
+        assert (tmp_path / "o" / "trajectory.csv").is_file()
+        assert "steps in" in out

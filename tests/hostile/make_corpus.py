@@ -105,6 +105,8 @@ def main() -> None:
     files["name_long.toml"] = design(name="n" * 300).encode()
     files["name_nul.toml"] = design(name="a\\u0000b").encode()
     files["name_escape_seq.toml"] = design(name="\\u001b[31mred").encode()
+    # numbers at the ends of the float range
+    files["phi_underflow.toml"] = ok.replace("phi = 1.0", "phi = 5e-324").encode()
     # plant modules: never imported without --allow-plant-module
     for spec in ("this:s", "time:sleep", "sys:exit", "builtins:input", "os:system",
                  "math:sqrt", "evil_fsmc_plant:make"):
