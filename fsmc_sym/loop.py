@@ -289,8 +289,9 @@ def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndar
 def theta_norms(design: Design, states: np.ndarray) -> np.ndarray:
     """|Theta_i| (2-norm) of each subsystem for each row of stacked states w."""
     z0 = 2 * design.n
-    cols = [np.linalg.norm(states[:, z0 + off + 1:z0 + off + 1 + M], axis=1)
-            for off, M in adaptive_layout(design)]
+    with np.errstate(all="ignore"):     # |Theta| of entries near 1e308 is inf, not a warning
+        cols = [np.linalg.norm(states[:, z0 + off + 1:z0 + off + 1 + M], axis=1)
+                for off, M in adaptive_layout(design)]
     return np.column_stack(cols) if cols else np.zeros((states.shape[0], 0))
 
 
