@@ -25,11 +25,13 @@ that :func:`simulate_c` runs the rollout in compiled C and returns the same
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -500,8 +502,10 @@ def _run_parallel(cmds: list[list[str]], cwd: Path, env: dict[str, str], jobs: i
         while pending or running:
             while pending and len(running) < jobs:
                 c = pending.pop(0)
+                # own process group: a stop kills the compiler driver and its cc1/as/ld
                 running.append((c, subprocess.Popen(c, cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                                    stderr=subprocess.PIPE, text=True)))
+                                                    stderr=subprocess.PIPE, text=True,
+                                                    start_new_session=True)))
             c, proc = running[0]
             out, err = proc.communicate()
             running.pop(0)
@@ -512,7 +516,8 @@ def _run_parallel(cmds: list[list[str]], cwd: Path, env: dict[str, str], jobs: i
                 failed.append((c, proc.returncode, text))
     except BaseException:          # Ctrl-C, SIGTERM: no compiler is left running
         for _, proc in running:
-            proc.kill()
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         raise
     return "\n".join(diags), failed

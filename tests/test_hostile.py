@@ -595,6 +595,47 @@ def test_report_sigterm_removes_temporary_folder(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml"]
 
 
+@pytest.mark.slow
+def test_codegen_sigterm_kills_the_compiler_and_cleans_up(tmp_path):
+    """SIGTERM while gcc compiles (n = 6 with SX graphs: about 12 s of compiling): exit 143
+    at once, no temporary folder, no empty output folder, no compiler left running."""
+    sub = {"C": [0.5, 1.0], "a": [0.01, 0.01]}
+    raw = make_small_design_dict(order=2, steps=5, graph="sx", subsystem_overrides=[sub] * 2)
+    raw["plant"]["options"]["subsystems"] = 3
+    raw["simulation"]["x0"] = [0.2] * 6
+    raw["subsystems"].append(dict(raw["subsystems"][0]))
+    design = tmp_path / "sx6.toml"
+    design.write_text(to_toml(raw))
+    out = tmp_path / "b"
+    proc = _start(["codegen", str(design), "--out", str(out)], tmp_path)
+    _wait_for_work(proc, lambda: _processes_in(out))      # gcc is running in the build
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == 143 and "terminated" in err and "Traceback" not in err, err
+    assert not out.exists()
+    assert _processes_in(out) == [], "a compiler of the stopped build is still running"
+
+
+def _processes_in(folder: Path) -> list[int]:
+    """Processes whose working folder is inside ``folder`` (the compilers of a build)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cwd = os.readlink(d / "cwd")
+        except OSError:
+            continue
+        if cwd.startswith(str(folder) + os.sep) or cwd == str(folder):
+            found.append(int(d.name))
+    return found
+
+
 def test_sigint_seen_during_long_casadi_evaluation():
     """A CasADi evaluation of several seconds in C++ is interrupted at once by Ctrl-C when
     run through call_interruptibly (CasADi releases the GIL; the main thread waits)."""
