@@ -107,6 +107,30 @@ def main() -> None:
     files["name_escape_seq.toml"] = design(name="\\u001b[31mred").encode()
     # numbers at the ends of the float range
     files["phi_underflow.toml"] = ok.replace("phi = 1.0", "phi = 5e-324").encode()
+    # wrong types and shapes, through the whole command line
+    swaps = {
+        "steps_string.toml": ("steps = 20", 'steps = "20; rm -rf /"'),
+        "steps_float.toml": ("steps = 20", "steps = 20.5"),
+        "steps_bool.toml": ("steps = 20", "steps = true"),
+        "steps_negative.toml": ("steps = 20", "steps = -5"),
+        "ts_nan.toml": ("Ts = 0.1", "Ts = nan"),
+        "ts_inf.toml": ("Ts = 0.1", "Ts = inf"),
+        "x0_table.toml": ("x0 = [0.2, 0.2]", "x0 = { a = 1 }"),
+        "x0_nested.toml": ("x0 = [0.2, 0.2]", "x0 = [[0.2], [0.2]]"),
+        "plant_string.toml": ('[plant]\nname = "chain"\noptions = { subsystems = 2, order = 1, '
+                              'coupling = 0.2 }', 'plant = "chain"'),
+        "plant_unknown.toml": ('name = "chain"', 'name = "__import__(\'os\').system(\'id\')"'),
+        "option_injection.toml": ("coupling = 0.2", 'coupling = "__import__(\'os\')"'),
+        "membership_unknown.toml": ('membership = "gaussian"', 'membership = "eval"'),
+        "reference_kind_code.toml": ('kind = "constant"', 'kind = "expression"'),
+        "unknown_top_key.toml": ('name = "hostile"', 'name = "hostile"\n__class__ = 1'),
+        "duplicate_key.toml": ('name = "hostile"', 'name = "hostile"\nname = "again"'),
+        "prefix_injection.toml": ("substeps = 1\n", 'substeps = 1\n\n[codegen]\nprefix = '
+                                  '"x; system(\\"id\\"); int y"\n'),
+    }
+    for fname, (a, b) in swaps.items():
+        assert a in ok, fname
+        files[fname] = ok.replace(a, b, 1).encode()
     # plant modules: never imported without --allow-plant-module
     for spec in ("this:s", "time:sleep", "sys:exit", "builtins:input", "os:system",
                  "math:sqrt", "evil_fsmc_plant:make"):
