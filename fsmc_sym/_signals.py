@@ -3,7 +3,9 @@
 * :func:`handle_signals` (used by the ``fsmc`` command line) turns SIGTERM into a
   :class:`Terminated` exception, so that ``finally`` blocks and ``except
   BaseException`` clean-ups run (temporary folders of reports and builds are
-  removed) exactly as for Ctrl-C's :class:`KeyboardInterrupt`. A second signal
+  removed) exactly as for Ctrl-C's :class:`KeyboardInterrupt`. SIGINT is handled
+  even when it was ignored at start (background jobs of a shell), so that an
+  explicit ``kill -INT`` stops the command. A second signal
   while the first is being handled ends the process at once (``os._exit``).
 * :func:`call_interruptibly` runs a long computation (a CasADi rollout, a
   compiled C rollout through ctypes; both release the GIL) in a worker thread
@@ -69,10 +71,9 @@ def handle_signals() -> Iterator[None]:
         return
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
-        cur = signal.getsignal(sig)
-        if cur is signal.SIG_IGN:      # e.g. started with nohup or in the background
-            continue
-        old[sig] = cur
+        # also when ignored: a shell starts background jobs with SIGINT ignored, and a
+        # `kill -INT` sent to one must still stop it (SIGHUP, which nohup ignores, is kept)
+        old[sig] = signal.getsignal(sig)
         signal.signal(sig, _handler)
     _cancel.clear()
     _received.clear()

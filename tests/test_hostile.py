@@ -542,11 +542,16 @@ def _long_design(folder: Path, steps: int) -> Path:
     return path
 
 
-def _start(args: list[str], cwd: Path) -> subprocess.Popen:
+def _start(args: list[str], cwd: Path, *, sigint_ignored: bool = False) -> subprocess.Popen:
     cmd = shutil.which("fsmc") or str(Path(sys.executable).with_name("fsmc"))
     env = dict(os.environ, MPLBACKEND="Agg")
+
+    def ignore_sigint() -> None:        # what a shell does for a background job (cmd &)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     return subprocess.Popen([cmd, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ignore_sigint if sigint_ignored else None)
 
 
 def _wait_for_work(proc: subprocess.Popen, probe, timeout: float = 60.0) -> None:
@@ -576,6 +581,22 @@ def test_simulate_stops_promptly_on_signal(sig, code, word, tmp_path):
     assert proc.returncode == code, err
     assert word in err and "Traceback" not in err
     assert not out.exists()                 # the empty output folder is removed
+
+
+@pytest.mark.slow
+def test_verify_in_background_job_stops_on_sigint(tmp_path):
+    """A background job starts with SIGINT ignored; `kill -INT` must still stop fsmc."""
+    design = _long_design(tmp_path, steps=limits.MAX_STEPS)
+    js = tmp_path / "j" / "v.json"
+    proc = _start(["verify", str(design), "--json", str(js)], tmp_path, sigint_ignored=True)
+    _wait_for_work(proc, js.parent.exists)
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert not js.parent.exists()
 
 
 @pytest.mark.slow
