@@ -43,11 +43,56 @@ print(json.dumps({"design_s": t_design, "simulate_s": t_sim,
 SIZES = [(2, 2), (4, 2), (8, 1), (3, 3), (9, 1), (5, 2)]
 
 
+def bench_one(what: str) -> None:
+    """``file``: parse time of a design file with a full G at MAX_FULL_G_RULES;
+    ``codegen`` / ``codegen_beyond``: C code of a rollout of MAX_CODEGEN_STEPS (5x) steps."""
+    import resource
+    import tempfile
+    import time
+    import tomllib
+
+    sys.path.insert(0, "tests")
+    from fsmc_sym import limits
+
+    def rss() -> float:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    if what == "file":
+        M = limits.MAX_FULL_G_RULES
+        row = "[" + ", ".join(["0.123456789012345"] * M) + "]"
+        text = "G = [\n" + ",\n".join([row] * M) + "]\n"
+        t = time.perf_counter()
+        tomllib.loads(text)
+        print(f"- a full {M} x {M} G (17 digits): {len(text) / 2 ** 20:.1f} MiB of TOML, parsed "
+              f"in {time.perf_counter() - t:.2f} s, max RSS {rss():.0f} MB (MAX_FILE_BYTES = "
+              f"{limits.MAX_FILE_BYTES / 2 ** 20:.0f} MiB)")
+        return
+    from conftest import make_small_design
+
+    import fsmc_sym
+
+    if what == "codegen_beyond":
+        limits.MAX_CODEGEN_STEPS *= 5
+    N = limits.MAX_CODEGEN_STEPS
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        b = fsmc_sym.generate(make_small_design(steps=N), d, compile=True)
+        print(f"- codegen of a {N}-step rollout (small design): {b.code_bytes / 1e6:.2f} MB "
+              f"of C, generated and compiled in {time.perf_counter() - t:.1f} s, max RSS "
+              f"{rss():.0f} MB{' (beyond the limit)' if what == 'codegen_beyond' else ''}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--beyond", action="store_true", help="also sizes beyond the limits")
+    ap.add_argument("--only", choices=("file", "codegen", "codegen_beyond"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.only:
+        bench_one(args.only)
+        return
     from fsmc_sym import limits
+
 
     print("| m x r | n | rules (m 3^n) | within limits | validate [s] | simulate 20 steps [s] "
           "| max RSS [MB] |")
@@ -70,6 +115,11 @@ def main() -> None:
         print(f"| {m} x {r} | {n} | {total} | {'yes' if ok else 'no'} | "
               f"{res['design_s']:.3f} | {res['simulate_s']:.2f} | {res['rss_mb']:.0f} |",
               flush=True)
+    print()
+    for what in ("file", "codegen", "codegen_beyond"):   # each in a fresh process (max RSS)
+        proc = subprocess.run([sys.executable, __file__, "--only", what], capture_output=True,
+                              text=True, timeout=1800)
+        print(proc.stdout.strip() or proc.stderr.strip().splitlines()[-1])
 
 
 if __name__ == "__main__":

@@ -45,9 +45,9 @@ __all__ = [
     "check_design",
 ]
 
-#: Largest design file read (bytes). A full 729 x 729 G matrix is about 7 MB of TOML,
-#: parsed in about 1.3 s.
-MAX_FILE_BYTES = 8 * 1024 * 1024
+#: Largest design file read (bytes). A full 729 x 729 G written with 17 digits is
+#: 9.6 MiB of TOML, parsed in 1.5 s with 76 MB (bench/bench_limits.py).
+MAX_FILE_BYTES = 16 * 1024 * 1024
 #: Deepest nesting of tables and arrays in a design file (a design needs 4).
 MAX_NESTING = 16
 #: Longest design name (characters); it appears in titles, headers and folder names.
@@ -56,8 +56,8 @@ MAX_NAME_CHARS = 200
 MAX_STATES = 9
 #: Largest total number of rules over all subsystems (sum of 3^n): the size of the
 #: adaptive state and of the expression graphs (``python bench/bench_limits.py
-#: --beyond``: 3 x 3^9 rules simulate 20 steps in 1.0 s with 300 MB; 9 x 3^9 take 4 s
-#: and 790 MB, 5 x 3^10 5.5 s and 1.3 GB).
+#: --beyond``: 3 x 3^9 rules simulate 20 steps in 0.6 s with 300 MB; 9 x 3^9 take 2.2 s
+#: and 790 MB, 5 x 3^10 4.3 s and 1.3 GB).
 MAX_TOTAL_RULES = 60_000
 #: Largest rule count for a full (dense) G matrix: M^2 entries in the file, M^3 work.
 MAX_FULL_G_RULES = 729
@@ -72,8 +72,10 @@ MAX_STEPS = 1_000_000
 #: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 400 MB).
 MAX_TRAJECTORY_VALUES = 50_000_000
 #: Largest rollout horizon compiled into C (codegen, the C backend): the generated
-#: rollout holds one constant per step (100 000 steps: 0.9 MB of C, 5 s to build).
-MAX_CODEGEN_STEPS = 100_000
+#: rollout holds one constant per step, and CasADi's code generation grows faster than
+#: the horizon (bench/bench_limits.py: 20 000 steps 0.9 s and 160 MB, 100 000 steps
+#: 4.6 s and 1.1 GB).
+MAX_CODEGEN_STEPS = 20_000
 #: Largest number of random sample points of the verification (verification.samples).
 MAX_SAMPLES = 1_000_000
 
@@ -91,15 +93,15 @@ class Limit:
 #: Every limit with the field it bounds and the reason, in README order.
 LIMITS: tuple[Limit, ...] = (
     Limit("MAX_FILE_BYTES", MAX_FILE_BYTES, "design file size (bytes)",
-          "a full 729 x 729 G is about 7 MB of TOML (1.3 s to parse)"),
+          "a full 729 x 729 G with 17 digits is 9.6 MiB of TOML: 1.5 s, 76 MB to parse"),
     Limit("MAX_NESTING", MAX_NESTING, "nesting of tables/arrays", "a design needs 4"),
     Limit("MAX_NAME_CHARS", MAX_NAME_CHARS, "name (characters)",
           "used in titles, C comments and folder names"),
     Limit("MAX_STATES", MAX_STATES, "state dimension n (plant)",
           "3^n rules per subsystem: 19683 at n = 9"),
     Limit("MAX_TOTAL_RULES", MAX_TOTAL_RULES, "sum of 3^n over the subsystems",
-          "3 x 3^9 rules: 20 steps in 1.0 s, 300 MB; 9 x 3^9: 4 s, 790 MB; 5 x 3^10: "
-          "5.5 s, 1.3 GB (bench/bench_limits.py)"),
+          "3 x 3^9 rules: 20 steps in 0.6 s, 300 MB; 9 x 3^9: 2.2 s, 790 MB; 5 x 3^10: "
+          "4.3 s, 1.3 GB"),
     Limit("MAX_FULL_G_RULES", MAX_FULL_G_RULES, "rules of a full (matrix) G",
           "M^2 numbers in the file, M^3 work to check it"),
     Limit("MAX_SUBSTEPS", MAX_SUBSTEPS, "fuzzy.substeps",
@@ -110,7 +112,8 @@ LIMITS: tuple[Limit, ...] = (
     Limit("MAX_TRAJECTORY_VALUES", MAX_TRAJECTORY_VALUES,
           "steps x closed-loop state length", "the stored trajectory: 400 MB"),
     Limit("MAX_CODEGEN_STEPS", MAX_CODEGEN_STEPS, "steps of codegen / --backend c",
-          "one C constant per step in the rollout (100 000: 0.9 MB of C, 5 s)"),
+          "one C constant per step in the rollout; 20 000 steps: 0.9 s and 160 MB, "
+          "100 000: 4.6 s and 1.1 GB"),
     Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples", "sample points in Omega"),
 )
 
