@@ -65,18 +65,23 @@ def makefile_comment(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.+-]", "_", text)[:80] or "_"
 
 
-_MD_SPECIAL = re.compile(r"([\\`*_\[\]{}()<>#+!|~&$-])")
+#: Characters that are markup anywhere in a line (CommonMark + GFM tables, strikethrough,
+#: and the $ of math extensions); the others (- + > = . ) #) only at the start of a line.
+_MD_SPECIAL = re.compile(r"([\\`*_\[\]<&|~$#])")
 
 
 def markdown_text(text: object) -> str:
     """Inline Markdown that renders as exactly ``text`` (on one line).
 
-    Every ASCII punctuation character that Markdown could read as markup is
-    backslash-escaped (CommonMark: any ASCII punctuation may be escaped), so
-    ``<script>`` stays text, ``*x*`` is not emphasis and ``[a](b)`` is no link.
+    ASCII punctuation that Markdown could read as markup is backslash-escaped
+    (CommonMark: any ASCII punctuation may be escaped) -- inline markup characters
+    everywhere, block markers (``-``, ``+``, ``>``, ``=``, ``1.``) at the start -- so
+    ``<script>`` stays text, ``*x*`` is not emphasis and ``[a](b)`` is no link, while
+    ordinary text (``cortex-m4f``, ``0.05``) stays readable in the raw file.
     """
     s = re.sub(r"[\r\n\u2028\u2029]+", " ", str(text))
     s = _MD_SPECIAL.sub(r"\\\1", s)
+    s = re.sub(r"^([-+>=])", r"\\\1", s)                   # no list item, quote, heading
     s = re.sub(r"^(\d+)([.)])", r"\1\\\2", s)              # "1. x" is no list item
     return re.sub(r"^[ \t]+", lambda m: "&#32;" * len(m.group(0)), s)   # nor code
 

@@ -22,7 +22,7 @@ from ._escape import path_component
 from ._files import check_output_dir, check_output_file, remove_created
 from ._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from .design import Design, load_design
-from .errors import CodegenError, DesignError, PathError
+from .errors import CodegenError, DesignError, PathError, TargetError
 
 __all__ = ["main"]
 
@@ -81,7 +81,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     design = _load(args, codegen=True)
     _outputs(args, {"--out": args.out})
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
-                     blocked_dot=args.blocked_dot)
+                     blocked_dot=args.blocked_dot, target=args.target, real=args.real,
+                     mode=args.mode)
     print(build.summary_text())
     return _EXIT_OK
 
@@ -181,7 +182,15 @@ def _parser() -> argparse.ArgumentParser:
                         "holds files fsmc did not write (overwriting them)")
     c.add_argument("--blocked-dot", action="store_true",
                    help="use 4 partial sums in dot products (faster for large rule bases; "
-                        "results then differ from the VM by rounding, no longer bitwise)")
+                        "results then differ from the VM by rounding, no longer bitwise); "
+                        "an alias of --mode fast")
+    c.add_argument("--target", default="host", metavar="TARGET",
+                   help="host (default) or cortex-m4f (arm-none-eabi-gcc + picolibc; demo ELF "
+                        "for QEMU mps2-an386: make -C DIR qemu)")
+    c.add_argument("--real", default=None, metavar="TYPE",
+                   help="double or float (default: the design's codegen.real)")
+    c.add_argument("--mode", default=None, metavar="MODE",
+                   help="bitwise or fast (default: the design's codegen.mode)")
     c.set_defaults(func=_cmd_codegen)
 
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
@@ -240,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise
     except DesignError as exc:
         return _fail(f"bad design: {exc}", _EXIT_USAGE)
+    except TargetError as exc:
+        return _fail(str(exc), _EXIT_USAGE)
     except CodegenError as exc:
         return _fail(f"code generation failed: {exc}", _EXIT_FAIL)
     except PathError as exc:                  # also verification.report.ReportError
