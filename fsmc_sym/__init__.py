@@ -33,7 +33,7 @@ from .design import (
     design_from_dict,
     load_design,
 )
-from .errors import CodegenError, DesignError, PlantError, SimulationError, TargetError
+from .errors import CodegenError, DesignError, PathError, PlantError, SimulationError, TargetError
 from .fuzzy import dfls_update, fuzzy_basis, memberships
 from .loop import (
     RECORD_FIELDS,
@@ -62,5 +62,6 @@ __all__ = [
     "dfls_update", "fuzzy_basis", "initial_adaptive_state", "initial_state", "load_design",
     "make_plant", "memberships", "paper_numerical", "reference_function", "simulate",
     "two_link_arm", "__version__",
+    "PathError",
 ]
 __all__ += ["TARGETS", "Target", "TargetError", "get_target", "run_target_demo"]  # issue 12

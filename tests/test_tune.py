@@ -350,7 +350,7 @@ def test_tune_bad_space_file_exit_2(tmp_path, capsys):
     assert "k7 is not a tunable parameter" in capsys.readouterr().err
     assert main(["tune", str(p), "--out", str(tmp_path / "o"),
                  "--space", str(tmp_path / "missing.toml")]) == 2
-    assert "cannot read space file" in capsys.readouterr().err
+    assert "space file: cannot read design file" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -99,9 +99,11 @@ def resolve_space(design, space_path: str | Path | None) -> TuneSpace:
     if space_path is not None:
         return load_space(space_path, design.m)
     if design.source is not None:
+        from fsmc_sym._files import read_design_text
+
         try:
-            raw = tomllib.loads(Path(design.source).read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raw = tomllib.loads(read_design_text(design.source))
+        except tomllib.TOMLDecodeError as exc:
             raise DesignError(f"cannot re-read {design.source!r} for its [tune] table: "
                               f"{exc}") from exc
         if "tune" in raw:
@@ -118,11 +120,12 @@ def candidate_design(design, cand: Candidate, name: str | None = None):
             f"{k} = {v:g}" for k, v in cand.params.items()) + f", switching = {cand.switching}"))
 
 
-def _verify_file(path: Path):
+def _verify_file(path: Path, design):
+    """``fsmc verify`` of a written design file (a user plant module was allowed already)."""
     from fsmc_sym.design import load_design
     from verification import verify
 
-    res = verify(load_design(path))
+    res = verify(load_design(path, allow_plant_module=design.plant_spec.module is not None))
     res.to_json(path.with_suffix(".verification.json"))
     return res
 
@@ -145,7 +148,7 @@ def _write_counterexamples(design, run: TuneRun, out: Path) -> list[dict[str, An
         write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: it "
                      f"meets every checkable\nhypothesis ({', '.join(THEOREM1_HYPOTHESES)}) "
                      f"and diverges.")
-        res = _verify_file(path)
+        res = _verify_file(path, design)
         hyp = _verdicts(res, THEOREM1_HYPOTHESES)
         cl = res.by_name("closed_loop_simulation")
         diverged = bool(cl) and bool(cl[0].evidence.get("diverged"))
@@ -264,7 +267,7 @@ def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path
     path = out / "best.toml"
     write_design(d, path, comment=f"fsmc tune of {design.name}: the best candidate "
                  f"({best.index}); see tune.json")
-    res = _verify_file(path)
+    res = _verify_file(path, design)
     g16 = _verdicts(res, ["gain_16"])["gain_16"]
     conv = _verdicts(res, ["closed_loop_simulation"])["closed_loop_simulation"]
     ver = {"file": "best.toml", "verification": "best.verification.json", "gain_16": g16,

@@ -270,15 +270,17 @@ def load_space(path: str | Path, m: int) -> TuneSpace:
     DesignError
         If the file cannot be read, is not TOML, or the table is invalid.
     """
+    from fsmc_sym._files import read_design_text
+
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise DesignError(f"cannot read space file {str(path)!r}: {exc.strerror}") from exc
+        text = read_design_text(path)
+    except DesignError as exc:
+        raise DesignError(f"space file: {exc}") from exc
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise DesignError(f"{path}: not UTF-8 text: {exc.reason}") from exc
     if "tune" in raw:
         extra = [k for k in raw if k != "tune"]
         if extra:
