@@ -286,6 +286,8 @@ class Design:
     verification: VerificationSettings = field(default_factory=VerificationSettings)
     codegen: CodegenSettings = field(default_factory=CodegenSettings)
     source: str | None = None
+    #: The validated ``[campaign]`` table (fsmc_sym._campaign_spec.CampaignSpec) or None.
+    campaign: Any = None
 
     @property
     def m(self) -> int:
@@ -447,7 +449,7 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen")
+             "verification", "codegen", "campaign")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
              "switching", "boundary_layer", "fuzzy")
@@ -666,12 +668,17 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
                           f"{plant.name!r}), got {len(subs_raw)}")
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
-    return Design(
+    design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
         verification=_verification(top.get("verification", {}), n, m),
         codegen=_codegen(top.get("codegen", {})), source=source,
     )
+    if "campaign" in top:
+        from ._campaign_spec import campaign_from_table
+
+        design = replace(design, campaign=campaign_from_table(top["campaign"], design))
+    return design
 
 
 def load_design(path: str | Path) -> Design:

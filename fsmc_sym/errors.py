@@ -6,7 +6,7 @@ reads like cvxpy's: what is wrong, where, and what to do.
 
 from __future__ import annotations
 
-__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError"]
+__all__ = ["DesignError", "PlantError", "CodegenError", "SimulationError", "CampaignError"]
 
 
 class DesignError(ValueError):
@@ -27,3 +27,8 @@ class CodegenError(RuntimeError):
 
 class SimulationError(RuntimeError):
     """A simulation could not be run (not raised for a diverging run)."""
+
+
+class CampaignError(ValueError):
+    """A campaign cannot run as asked: unreachable scheduler, a folder holding another
+    campaign, bad sizes (fsmc_sym.campaign)."""

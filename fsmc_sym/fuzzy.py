@@ -172,7 +172,10 @@ def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
     (theta_next, ghat_next)
     """
     gp = _ginv_times(ginv, p)
-    if pp is not None and (np.isscalar(ginv) or np.ndim(ginv) == 0):
+    if pp is not None and isinstance(ginv, (ca.SX, ca.MX)) and ginv.is_scalar():
+        w = ginv * pp                      # symbolic g^-1 (campaign builds)
+    elif pp is not None and not isinstance(ginv, (ca.SX, ca.MX)) and \
+            (np.isscalar(ginv) or np.ndim(ginv) == 0):
         w = float(ginv) * pp               # p' G^-1 p = g^-1 p'p
     else:
         w = ca.dot(p, gp)                  # p' G^-1 p
@@ -195,7 +198,13 @@ def _clip01(v):
 
 
 def _ginv_times(ginv, p):
-    """G^-1 p for a scalar, diagonal (1-D) or full (2-D) G^-1."""
+    """G^-1 p for a scalar, diagonal (1-D) or full (2-D) G^-1.
+
+    A CasADi G^-1 (campaign builds with a symbolic G scale) is 1 x 1 or M x 1
+    (multiplied entrywise) or M x M (matrix product).
+    """
+    if isinstance(ginv, (ca.SX, ca.MX)):
+        return ginv * p if ginv.size2() == 1 else ca.mtimes(ginv, p)
     if np.isscalar(ginv) or np.ndim(ginv) == 0:
         g = float(ginv)
         return p if g == 1.0 else g * p  # 1.0 * p == p exactly: skip a 3^n pass

@@ -124,8 +124,11 @@ class Plant:
         """
         m = len(tuple(r))
         d = ca.SX.zeros(m, 1) if d is None else d
-        ffun = ca.Function(f"{name}_f", [x, u], [ca.vertcat(f)], ["x", "u"], ["f"])
-        dfun = ca.Function(f"{name}_d", [x], [ca.vertcat(d)], ["x"], ["d"])
+        # options given as SX symbols (campaign builds, fsmc_sym._params) stay free variables
+        opts = {"allow_free": True} if any(_symbolic(v) for v in (options or {}).values()) \
+            else {}
+        ffun = ca.Function(f"{name}_f", [x, u], [ca.vertcat(f)], ["x", "u"], ["f"], opts)
+        dfun = ca.Function(f"{name}_d", [x], [ca.vertcat(d)], ["x"], ["d"], opts)
         return cls(name, tuple(r), ffun, dfun, description, dict(options or {}))
 
     @property
@@ -197,13 +200,22 @@ def _choice(plant: str, key: str, value: Any, choices: Sequence[str]) -> str:
     return value
 
 
+def _symbolic(value: Any) -> bool:
+    """A CasADi SX scalar: a campaign build varies this option (fsmc_sym._params)."""
+    return isinstance(value, ca.SX) and value.is_scalar()
+
+
 def _finite(plant: str, key: str, value: Any) -> float:
+    if _symbolic(value):
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise PlantError(f"plant {plant!r}: option {key} must be a finite number, got {value!r}")
     return float(value)
 
 
 def _positive(plant: str, key: str, value: Any) -> float:
+    if _symbolic(value):
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or value <= 0:
         raise PlantError(f"plant {plant!r}: option {key} must be a finite number > 0, "

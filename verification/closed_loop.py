@@ -44,6 +44,7 @@ import numpy as np
 from fsmc_sym.controller import adaptive_layout, graph_type, initial_adaptive_state
 from fsmc_sym.fuzzy import fuzzy_basis
 from fsmc_sym.loop import closed_loop_step
+from fsmc_sym.outcome import RATE_LIMIT, chattering_metrics, chatters, classify, tail_steps
 
 from .result import CheckResult, Verdict
 from .structure import _state_labels
@@ -59,8 +60,6 @@ __all__ = [
 
 #: Minimum number of steps in the last half of the run for the chattering verdict.
 MIN_HALF_STEPS = 20
-#: Sign-change rate above which the increments of u "alternate".
-RATE_LIMIT = 0.5
 #: The full closed-loop Jacobian (evidence only) is formed up to this many states.
 FULL_JACOBIAN_LIMIT = 600
 
@@ -80,33 +79,6 @@ def _fmax(a: np.ndarray) -> float | None:
 # ---------------------------------------------------------------------------
 # (a) simulation verdict and chattering
 # ---------------------------------------------------------------------------
-
-def chattering_metrics(u: np.ndarray) -> dict[str, Any]:
-    """Chattering index of one control signal (use the last half of a run).
-
-    Parameters
-    ----------
-    u : numpy.ndarray (N,)
-        Control samples.
-
-    Returns
-    -------
-    dict
-        ``steps`` (N), ``sign_changes`` (count of j with du_j du_{j+1} < 0),
-        ``sign_change_rate`` (count / (N - 2), in [0, 1]), ``total_variation``
-        (sum |du|) and ``mean_abs_increment`` (TV / (N - 1)).
-    """
-    u = np.asarray(u, dtype=float).ravel()
-    du = np.diff(u)
-    prod = du[:-1] * du[1:]
-    changes = int(np.count_nonzero(prod < 0))
-    pairs = max(du.size - 1, 0)
-    tv = float(np.sum(np.abs(du)))
-    return {"steps": int(u.size), "sign_changes": changes,
-            "sign_change_rate": changes / pairs if pairs else 0.0,
-            "total_variation": tv,
-            "mean_abs_increment": tv / du.size if du.size else 0.0}
-
 
 def check_closed_loop_simulation(design, sim_result=None) -> CheckResult:
     """Convergence and boundedness of the simulated closed loop (see module docstring)."""
@@ -130,7 +102,7 @@ def check_closed_loop_simulation(design, sim_result=None) -> CheckResult:
         return CheckResult("closed_loop_simulation", title, Verdict.FAIL, None, None, tol,
                            "simulation", f"diverged at step {res.diverged_at} of "
                            f"{res.steps_requested}: {res.reason}", ev)
-    tail = max(1, math.ceil(0.1 * N))
+    tail = tail_steps(N)
     e_tail = np.abs(res.e[N - tail:])
     S_tail = np.abs(res.S[N - tail:])
     ev["tail_steps"] = tail
@@ -138,7 +110,7 @@ def check_closed_loop_simulation(design, sim_result=None) -> CheckResult:
     ev["tail_max_abs_S"] = S_tail.max(axis=0).tolist()
     worst = float(max(e_tail.max(), S_tail.max()))
     margin = tol - worst
-    if margin > 0:
+    if classify(False, worst, tol) == "converged":
         return CheckResult("closed_loop_simulation", title, Verdict.PASS, None, margin, tol,
                            "simulation", f"bounded over {N} steps; max |e|, |S| over the last "
                            f"{tail} steps = {worst:.3g} < {tol:g}", ev)
@@ -173,7 +145,7 @@ def check_chattering(design, sim_result=None) -> list[CheckResult]:
         ev.update(met)
         rate, amp = met["sign_change_rate"], met["mean_abs_increment"]
         margin = max((RATE_LIMIT - rate) / RATE_LIMIT, (tol - amp) / tol)
-        chat = rate > RATE_LIMIT and amp > tol
+        chat = chatters(rate, amp, tol)
         note = f"; the run diverged at step {res.diverged_at}" if res.diverged else ""
         text = (f"increments of u_{sub} change sign in {100 * rate:.0f}% of the last {half} "
                 f"steps, mean |du| = {amp:.3g} (floor {tol:g}){note}")

@@ -1,0 +1,768 @@
+"""Campaigns: thousands of closed-loop runs over initial states and parameters.
+
+Each run is the closed loop of :mod:`fsmc_sym.loop` -- plant (1), reference
+model (2), law (15), adaptive law (17) -- evaluated in compiled C by
+``<prefix>_run_batch`` of a *campaign build* (:mod:`fsmc_sym._cbatch`), where
+the varied parameters are arguments instead of constants. Per run it returns
+the outcome (converged / bounded / diverged, criteria of
+:mod:`fsmc_sym.outcome`, as ``fsmc verify``), the diverged step, final |e|,
+final |S|, max |u|, ISE, the chattering index and max |Theta|.
+
+* :func:`run_batch` -- K runs in-process, one C call;
+* :func:`evaluate_runs` -- the same in chunks, in-process or on Dask
+  (``workers`` local processes, an existing ``scheduler``, or a ``client``);
+* :func:`run_campaign` -- a sampled campaign (``[campaign]`` table,
+  :class:`CampaignSpec`) written to a folder as one Parquet file per chunk,
+  resumable, with ``summary.json`` and figures (:class:`CampaignResult`).
+
+Run i's sample depends only on (seed, i) (``numpy.random.default_rng([seed,
+i])``; Latin hypercube permutations from ``(seed, dimension)``), so the table
+is the same for any number of workers and any chunking. Dask workers compile
+the generated C sent with each task (cached by its hash), so they need only
+the installed package and a C compiler.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._campaign_spec import CampaignSpec
+from ._cbatch import METRICS, batch_sources, load_batch_library
+from ._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
+from ._params import ParamRef, check_values, parse_param
+from .design import Design
+from .errors import CampaignError, DesignError
+from .outcome import OUTCOMES, chattering_window, tail_steps
+
+__all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evaluate_runs",
+           "run_campaign", "load_campaign", "sample_runs"]
+
+#: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
+IN_PROCESS_LIMIT = 20_000
+#: Seconds to wait for an existing scheduler.
+SCHEDULER_TIMEOUT = 10
+_CHUNKS = "chunks"
+_META = "campaign.json"
+_SUMMARY = "summary.json"
+_TABLE = "runs.parquet"
+_METRIC_COLS = ("outcome", "diverged_step", "steps_kept", "final_e", "final_S", "max_u",
+                "ise", "chattering", "chatters", "max_theta")
+
+
+# ---------------------------------------------------------------------------
+# Result of a batch
+# ---------------------------------------------------------------------------
+
+@dataclass
+class BatchResult:
+    """Per-run metrics of a batch (arrays of length K).
+
+    Attributes
+    ----------
+    outcome : numpy.ndarray of str
+        ``"converged"``, ``"bounded"`` or ``"diverged"``.
+    diverged_step : numpy.ndarray of int
+        First bad step (-1 if none; N when only the state after the last step is bad).
+    steps_kept : numpy.ndarray of int
+    final_e, final_S : numpy.ndarray
+        max_i |e_i|, |S_i| at the last kept step.
+    max_u, ise, chattering, max_theta : numpy.ndarray
+        max |u| over the kept steps; ISE = Ts sum_k sum_i e_i^2; max_i of the
+        sign-change rate of du_i over the last N // 2 steps (NaN if diverged);
+        max over steps and subsystems of |Theta_i|.
+    chatters : numpy.ndarray of bool
+        The chattering criterion of ``fsmc verify`` (rate > 0.5 and mean |du| > tol).
+    run : numpy.ndarray of int
+        Run indices.
+    inputs : dict of numpy.ndarray
+        Per-run initial states ``x0[j]``, ``xr0[j]`` and parameter values.
+    """
+
+    outcome: np.ndarray
+    diverged_step: np.ndarray
+    steps_kept: np.ndarray
+    final_e: np.ndarray
+    final_S: np.ndarray
+    max_u: np.ndarray
+    ise: np.ndarray
+    chattering: np.ndarray
+    chatters: np.ndarray
+    max_theta: np.ndarray
+    run: np.ndarray
+    inputs: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def from_metrics(cls, M: np.ndarray, run: np.ndarray, inputs: Mapping[str, np.ndarray]
+                     ) -> BatchResult:
+        """From the (K, len(METRICS)) matrix of ``<prefix>_run_batch``."""
+        col = {name: M[:, j] for j, name in enumerate(METRICS)}
+        return cls(outcome=np.asarray(OUTCOMES, dtype=object)[col["outcome"].astype(int)]
+                   .astype(str),
+                   diverged_step=col["diverged_step"].astype(np.int64),
+                   steps_kept=col["steps_kept"].astype(np.int64),
+                   final_e=col["final_e"], final_S=col["final_S"], max_u=col["max_u"],
+                   ise=col["ise"], chattering=col["chattering"],
+                   chatters=col["chatters"] != 0, max_theta=col["max_theta"],
+                   run=np.asarray(run, dtype=np.int64),
+                   inputs={k: np.asarray(v, dtype=float) for k, v in inputs.items()})
+
+    def __len__(self) -> int:
+        return int(self.outcome.shape[0])
+
+    def counts(self) -> dict[str, int]:
+        """Number of runs per outcome (every outcome listed)."""
+        return {o: int(np.count_nonzero(self.outcome == o)) for o in OUTCOMES}
+
+    def to_table(self):
+        """A :class:`pyarrow.Table`: run, the inputs, the metrics."""
+        import pyarrow as pa
+
+        cols: dict[str, Any] = {"run": pa.array(self.run, pa.int64())}
+        for k, v in self.inputs.items():
+            cols[k] = pa.array(v, pa.float64())
+        for k in _METRIC_COLS:
+            cols[k] = pa.array(getattr(self, k))
+        return pa.table(cols)
+
+    def to_pandas(self):
+        """The table as a :class:`pandas.DataFrame` (needs pandas, not a dependency)."""
+        try:
+            import pandas  # noqa: F401
+        except ImportError as exc:
+            raise ImportError("BatchResult.to_pandas needs pandas (pip install pandas); "
+                              "to_table() returns a pyarrow.Table without it") from exc
+        return self.to_table().to_pandas()
+
+    @classmethod
+    def from_table(cls, table) -> BatchResult:
+        """Inverse of :meth:`to_table`."""
+        d = {k: table.column(k).to_numpy(zero_copy_only=False) for k in table.column_names}
+        inputs = {k: d[k] for k in table.column_names if k not in (*_METRIC_COLS, "run")}
+        return cls(**{k: d[k] for k in _METRIC_COLS}, run=d["run"], inputs=inputs)
+
+
+# ---------------------------------------------------------------------------
+# Inputs
+# ---------------------------------------------------------------------------
+
+def _matrix(name: str, v: Any, n: int) -> np.ndarray | None:
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 1 and a.size == n:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != n:
+        raise DesignError(f"{name} must be an array of shape (K, {n}), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise DesignError(f"{name} must be finite")
+    return a
+
+
+def _prepare(design: Design, x0: Any, xr0: Any, params: Mapping[str, Any] | None
+             ) -> tuple[np.ndarray, np.ndarray, list[ParamRef], np.ndarray]:
+    n = design.n
+    X0, XR0 = _matrix("x0", x0, n), _matrix("xr0", xr0, n)
+    params = dict(params or {})
+    refs = [parse_param(k, design) for k in params]
+    sizes = {("x0", X0.shape[0]) if X0 is not None else None,
+             ("xr0", XR0.shape[0]) if XR0 is not None else None} - {None}
+    pv = {}
+    for k, v in params.items():
+        a = np.asarray(v, dtype=float).reshape(-1)
+        pv[k] = a
+        sizes.add((k, a.size))
+    Ks = {s for _, s in sizes}
+    if len(Ks) > 1:
+        raise DesignError("the per-run inputs must have the same number of runs K, got "
+                          + ", ".join(f"{k}: {s}" for k, s in sorted(sizes)))
+    K = Ks.pop() if Ks else 1
+    if K < 1:
+        raise DesignError("a batch needs at least one run, got K = 0")
+    check_values(refs, pv)
+    if X0 is None:
+        X0 = np.tile(np.asarray(design.simulation.x0, dtype=float), (K, 1))
+    if XR0 is None:
+        XR0 = np.tile(np.asarray(design.simulation.xr0, dtype=float), (K, 1))
+    P = np.column_stack([pv[r.name] for r in refs]) if refs else np.zeros((K, 0))
+    return X0, XR0, refs, P
+
+
+_PAYLOADS: dict[tuple[str, tuple[str, ...]], dict[str, Any]] = {}
+
+
+def _payload(design: Design, refs: list[ParamRef]) -> dict[str, Any]:
+    key = (design.hash(), tuple(r.name for r in refs))
+    if key not in _PAYLOADS:
+        _PAYLOADS[key] = batch_sources(design, refs)
+    return _PAYLOADS[key]
+
+
+def _settings(design: Design, steps: int | None) -> dict[str, Any]:
+    N = design.steps if steps is None else steps
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+        raise DesignError(f"steps must be an integer >= 1, got {N!r}")
+    N = int(N)
+    return {"steps": N, "tail": tail_steps(N), "half": chattering_window(N),
+            "tol": design.verification.convergence_tol,
+            "thr": design.simulation.divergence_threshold, "Ts": design.Ts}
+
+
+def _inputs(design: Design, X0: np.ndarray, XR0: np.ndarray, refs: list[ParamRef],
+            P: np.ndarray) -> dict[str, np.ndarray]:
+    cols = {f"x0[{j}]": X0[:, j] for j in range(design.n)}
+    cols.update({f"xr0[{j}]": XR0[:, j] for j in range(design.n)})
+    cols.update({r.name: P[:, j] for j, r in enumerate(refs)})
+    return cols
+
+
+def run_batch(design: Design, *, x0: Any = None, xr0: Any = None,
+              params: Mapping[str, Any] | None = None, steps: int | None = None,
+              build_dir: str | os.PathLike[str] | None = None) -> BatchResult:
+    """K closed-loop runs in one call of the compiled ``<prefix>_run_batch``.
+
+    Parameters
+    ----------
+    design : Design
+    x0, xr0 : array (K, n), optional
+        Initial plant / reference states (default: the design's, for every run).
+    params : mapping of name -> array (K,), optional
+        Per-run values of parameters (``"k1"``, ``"k2[1]"``, ``"plant.coupling"``, ...).
+    steps : int, optional
+        Horizon (default ``design.steps``).
+    build_dir : path, optional
+        Cache folder of the compiled campaign build (default :func:`fsmc_sym._cbatch.cache_root`).
+
+    Returns
+    -------
+    BatchResult
+        K is inferred from the inputs (1 when none is given).
+    """
+    X0, XR0, refs, P = _prepare(design, x0, xr0, params)
+    st = _settings(design, steps)
+    lib = load_batch_library(_payload(design, refs), build_dir)
+    M = lib.run_batch(X0, XR0, P, **st)
+    return BatchResult.from_metrics(M, np.arange(X0.shape[0]), _inputs(design, X0, XR0,
+                                                                       refs, P))
+
+
+def _eval_chunk(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.ndarray,
+                settings: dict[str, Any], build_dir: str | None = None) -> np.ndarray:
+    """A Dask task: metrics of one chunk (pure; compiles the build on first use)."""
+    lib = load_batch_library(payload, build_dir)
+    return lib.run_batch(X0, XR0, P, **settings)
+
+
+# ---------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _executor(workers: int | None, scheduler: str | None, client: Any
+              ) -> Iterator[tuple[Any, int]]:
+    """(Dask client or None, number of workers); closes what it started."""
+    given = sum(x is not None for x in (workers, scheduler, client))
+    if given > 1:
+        raise CampaignError("give at most one of workers, scheduler and client")
+    if client is not None:
+        yield client, max(1, len(client.scheduler_info().get("workers", {})))
+        return
+    if workers is None and scheduler is None:
+        yield None, 1
+        return
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if not isinstance(scheduler, str) or "://" not in scheduler:
+            raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
+                                f"{scheduler!r}")
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+        try:
+            c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler} within "
+                                f"{SCHEDULER_TIMEOUT} s: {type(exc).__name__}: "
+                                f"{str(exc)[:200]}") from None
+        try:
+            info = c.scheduler_info().get("workers", {})
+            yield c, max(1, len(info))
+        finally:
+            c.close()
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        c = Client(cluster)
+        try:
+            yield c, workers
+        finally:
+            c.close()
+    finally:
+        cluster.close()
+
+
+def _progress(total: int, quiet: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", disable=quiet or not sys.stderr.isatty(),
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def _run_chunks(payload: dict[str, Any], chunks: list[tuple[int, Callable[[], tuple]]],
+                settings: dict[str, Any], client: Any, on_done: Callable, quiet: bool,
+                total: int, build_dir: str | None) -> None:
+    """Evaluate chunks (index, make_inputs) and call on_done(index, inputs, metrics)."""
+    bar = _progress(total, quiet)
+    try:
+        if client is None:
+            for idx, make in chunks:
+                X0, XR0, P = make()
+                M = _eval_chunk(payload, X0, XR0, P, settings, build_dir)
+                on_done(idx, M)
+                bar.update(M.shape[0])
+            return
+        from distributed import as_completed
+
+        futs = {}
+        for idx, make in chunks:
+            X0, XR0, P = make()
+            f = client.submit(_eval_chunk, payload, X0, XR0, P, settings, None,
+                              retries=2, pure=False)
+            futs[f] = idx
+        for fut in as_completed(list(futs)):
+            M = fut.result()
+            on_done(futs[fut], M)
+            bar.update(M.shape[0])
+    finally:
+        bar.close()
+
+
+def _chunk_size(total: int, workers: int, given: int | None) -> int:
+    if given is not None:
+        if isinstance(given, bool) or not isinstance(given, int) or given < 1:
+            raise CampaignError(f"chunk_size must be an integer >= 1, got {given!r}")
+        return given
+    return int(min(1000, max(1, math.ceil(total / (8 * max(workers, 1))))))
+
+
+def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None = None,
+                  workers: int | None = None, scheduler: str | None = None, client: Any = None,
+                  chunk_size: int | None = None,
+                  build_dir: str | os.PathLike[str] | None = None,
+                  quiet: bool = True) -> BatchResult:
+    """Like :func:`run_batch`, in chunks, in-process or on Dask.
+
+    Parameters
+    ----------
+    runs : mapping of column -> array (K,)
+        ``"x0[0]"`` .. ``"x0[n-1]"`` (missing coordinates: the design's x0),
+        optional ``"xr0[j]"``, and parameter names.
+    workers : int, optional
+        Start a local Dask cluster of this many processes (one thread each).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:port``).
+    client : distributed.Client, optional
+        Use this client.
+    chunk_size : int, optional
+        Runs per task.
+
+    Returns
+    -------
+    BatchResult
+        Rows in the order of ``runs`` (run = 0 .. K-1).
+    """
+    n = design.n
+    cols = dict(runs)
+    lens = {k: np.asarray(v).reshape(-1).size for k, v in cols.items()}
+    if not lens:
+        raise DesignError("runs must give at least one column (x0[j], xr0[j] or a parameter)")
+    if len(set(lens.values())) > 1:
+        raise DesignError("every column of runs must have the same length, got "
+                          + ", ".join(f"{k}: {v}" for k, v in lens.items()))
+    K = next(iter(lens.values()))
+
+    def state(key: str, default) -> np.ndarray:
+        A = np.tile(np.asarray(default, dtype=float), (K, 1))
+        for j in range(n):
+            c = f"{key}[{j}]"
+            if c in cols:
+                A[:, j] = np.asarray(cols.pop(c), dtype=float).reshape(-1)
+        return A
+
+    X0 = state("x0", design.simulation.x0)
+    XR0 = state("xr0", design.simulation.xr0)
+    bad = [k for k in cols if k.startswith(("x0[", "xr0["))]
+    if bad:
+        raise DesignError(f"runs column {bad[0]!r}: state index out of range 0..{n - 1}")
+    X0, XR0, refs, P = _prepare(design, X0, XR0, cols)
+    st = _settings(design, steps)
+    payload = _payload(design, refs)
+    bdir = None if build_dir is None else str(build_dir)
+    M = np.empty((K, len(METRICS)))
+    with _executor(workers, scheduler, client) as (cl, nw):
+        cs = _chunk_size(K, nw, chunk_size)
+        if cl is None and chunk_size is None and K <= IN_PROCESS_LIMIT:
+            cs = K
+        chunks = [(i, (lambda a=a, b=b: (X0[a:b], XR0[a:b], P[a:b])))
+                  for i, (a, b) in enumerate((a, min(a + cs, K)) for a in range(0, K, cs))]
+
+        def done(idx: int, Mi: np.ndarray) -> None:
+            M[idx * cs: idx * cs + Mi.shape[0]] = Mi
+
+        _run_chunks(payload, chunks, st, cl, done, quiet, K, bdir)
+    return BatchResult.from_metrics(M, np.arange(K), _inputs(design, X0, XR0, refs, P))
+
+
+# ---------------------------------------------------------------------------
+# Sampling
+# ---------------------------------------------------------------------------
+
+def _lhs_perm(seed: int, dim: int, total: int) -> np.ndarray:
+    return np.random.default_rng([seed, 1 << 32, dim]).permutation(total)
+
+
+def sample_runs(spec: CampaignSpec, design: Design, start: int, stop: int,
+                total: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
+    """The samples of runs ``start .. stop-1``: columns ``x0[j]``, ``xr0[j]``, parameters.
+
+    Run i depends only on (seed, i) (and, for ``"lhs"``, on the number of runs).
+    """
+    total = spec.samples if total is None else total
+    seed = spec.seed if seed is None else seed
+    dims = spec.dimensions(design)
+    idx = np.arange(start, stop)
+    K, d = idx.size, len(dims)
+    if spec.sampling == "grid":
+        shape = spec.grid_points or (1,) * d
+        G = np.array(np.unravel_index(idx, shape)).T if d else np.zeros((K, 0))
+        U = np.where(np.array(shape) > 1, G / np.maximum(np.array(shape) - 1, 1), 0.5)
+    else:
+        U = np.empty((K, d))
+        for r, i in enumerate(idx):
+            U[r] = np.random.default_rng([seed, int(i)]).random(d)
+        if spec.sampling == "lhs":
+            for j in range(d):
+                U[:, j] = (_lhs_perm(seed, j, total)[idx] + U[:, j]) / total
+    cols: dict[str, np.ndarray] = {}
+    for key in ("x0", "xr0"):
+        fixed = spec.fixed_state(design, key)
+        for j, v in enumerate(fixed):
+            cols[f"{key}[{j}]"] = np.full(K, float(v))
+    for j, (name, lo, hi) in enumerate(dims):
+        cols[name] = lo + (hi - lo) * U[:, j]
+    return cols
+
+
+# ---------------------------------------------------------------------------
+# Campaign folder
+# ---------------------------------------------------------------------------
+
+def _write_parquet(path: Path, table) -> None:
+    import io
+
+    import pyarrow.parquet as pq
+
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _read_chunk(path: Path, a: int, b: int):
+    import pyarrow.parquet as pq
+
+    try:
+        t = pq.read_table(path)
+    except (OSError, ValueError):
+        return None
+    if t.num_rows != b - a or "run" not in t.column_names:
+        return None
+    r = t.column("run").to_numpy()
+    if r[0] != a or r[-1] != b - 1:
+        return None
+    return t
+
+
+def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"campaign folder {str(out)!r} exists and is not a folder")
+    old = None
+    mp = out / _META
+    if mp.is_file():
+        try:
+            old = json.loads(mp.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = {}
+    if old is not None and not force:
+        if old.get("design_hash") != meta["design_hash"]:
+            raise CampaignError(f"{str(out)!r} holds a campaign of another design "
+                                f"({old.get('design', '?')!r}, hash "
+                                f"{str(old.get('design_hash'))[:16]}); use --force to replace "
+                                f"it or choose another --out")
+        if not resume:
+            raise CampaignError(f"{str(out)!r} already holds a campaign of this design; use "
+                                f"--resume to continue it or --force to start over")
+        for k in ("spec_hash", "samples", "steps", "seed", "chunk_size"):
+            if old.get(k) != meta[k]:
+                raise CampaignError(f"cannot resume {str(out)!r}: its campaign has {k} = "
+                                    f"{old.get(k)!r}, this one {meta[k]!r}; use --force to "
+                                    f"start over")
+    if force and old is not None:
+        shutil.rmtree(out / _CHUNKS, ignore_errors=True)
+        for nm in (_SUMMARY, _TABLE):
+            with contextlib.suppress(FileNotFoundError):
+                (out / nm).unlink()
+    (out / _CHUNKS).mkdir(parents=True, exist_ok=True)
+    for p in (out / _CHUNKS).iterdir():
+        if p.name.startswith("."):            # temp files of an interrupted write
+            with contextlib.suppress(OSError):
+                p.unlink()
+    if old is None or force:
+        atomic_write_text(mp, to_json(meta) + "\n")
+
+
+def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
+                 spec: CampaignSpec | None = None, samples: int | None = None,
+                 steps: int | None = None, seed: int | None = None, workers: int | None = None,
+                 scheduler: str | None = None, client: Any = None, resume: bool = False,
+                 force: bool = False, quiet: bool = False, chunk_size: int | None = None,
+                 on_chunk: Callable[[int, int], None] | None = None) -> CampaignResult:
+    """Run a sampled campaign into ``out_dir`` (Parquet per chunk, resumable).
+
+    Parameters
+    ----------
+    design : Design
+    out_dir : path
+        Campaign folder: ``campaign.json`` (settings, design hash), ``chunks/`` (one
+        Parquet file per chunk, written atomically), ``runs.parquet`` (all runs) and
+        ``summary.json`` (runs, counts per outcome, runs/s, workers, elapsed, hash).
+    spec : CampaignSpec, optional
+        Default: the design's ``[campaign]`` table.
+    samples, steps, seed : int, optional
+        Override the spec's.
+    workers, scheduler, client
+        Execution (see :func:`evaluate_runs`); default in-process.
+    resume : bool
+        Continue a campaign in ``out_dir``: finished chunks are kept, the rest run.
+    force : bool
+        Replace a campaign (of any design) in ``out_dir``.
+    quiet : bool
+        No progress bar (it is shown only on a terminal anyway).
+    chunk_size : int, optional
+        Runs per chunk (default from the spec, else from the size).
+    on_chunk : callable, optional
+        ``on_chunk(chunks_done, chunks_total)`` after each chunk is written.
+
+    Raises
+    ------
+    DesignError
+        No spec, bad overrides.
+    CampaignError
+        The folder holds another campaign, the scheduler is unreachable.
+    """
+    spec = spec if spec is not None else design.campaign
+    if spec is None:
+        raise DesignError("the design has no [campaign] table (and no spec was given); add "
+                          "one, see the README section 'Campaigns'")
+    if samples is not None:
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise DesignError(f"--samples must be an integer >= 1, got {samples!r}")
+        if spec.sampling == "grid" and samples != spec.samples:
+            raise DesignError(f"--samples cannot be set for sampling = 'grid' (the grid has "
+                              f"{spec.samples} points: the product of grid_points)")
+        spec = replace(spec, samples=samples)
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
+        spec = replace(spec, seed=seed)
+    N = spec.samples
+    st = _settings(design, steps if steps is not None else spec.steps)
+    refs = [parse_param(p[0], design) for p in spec.parameters]
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    with _executor(workers, scheduler, client) as (cl, nw):
+        cs = chunk_size or spec.chunk_size
+        meta = {"generator": "fsmc_sym.campaign", "design": design.name,
+                "design_hash": design.hash(), "spec": spec.to_dict(),
+                "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
+                "steps": st["steps"], "seed": spec.seed,
+                "chunk_size": _chunk_size(N, nw, cs)}
+        if resume and cs is None and (out / _META).is_file():
+            with contextlib.suppress(OSError, ValueError):
+                meta["chunk_size"] = json.loads((out / _META).read_text())["chunk_size"]
+        _prepare_dir(out, meta, resume, force)
+        cs = meta["chunk_size"]
+        bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
+        paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
+        tables: dict[int, Any] = {}
+        if resume:
+            for i, (a, b) in enumerate(bounds):
+                if paths[i].is_file():
+                    t = _read_chunk(paths[i], a, b)
+                    if t is not None:
+                        tables[i] = t
+        todo = [i for i in range(len(bounds)) if i not in tables]
+        samples_of: dict[int, dict[str, np.ndarray]] = {}
+
+        def make(i: int):
+            a, b = bounds[i]
+            cols = sample_runs(spec, design, a, b, N)
+            samples_of[i] = cols
+            X0 = np.column_stack([cols[f"x0[{j}]"] for j in range(design.n)])
+            XR0 = np.column_stack([cols[f"xr0[{j}]"] for j in range(design.n)])
+            P = np.column_stack([cols[r.name] for r in refs]) if refs else \
+                np.zeros((b - a, 0))
+            return X0, XR0, P
+
+        def done(i: int, M: np.ndarray) -> None:
+            a, b = bounds[i]
+            res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
+            t = res.to_table()
+            _write_parquet(paths[i], t)
+            tables[i] = t
+            if on_chunk is not None:
+                on_chunk(len(tables), len(bounds))
+
+        payload = _payload(design, refs)
+        _run_chunks(payload, [(i, (lambda i=i: make(i))) for i in todo], st, cl, done,
+                    quiet, sum(bounds[i][1] - bounds[i][0] for i in todo), None)
+        workers_used = nw if cl is not None else 0
+    import pyarrow as pa
+
+    table = pa.concat_tables([tables[i] for i in range(len(bounds))])
+    elapsed = time.perf_counter() - t0
+    _write_parquet(out / _TABLE, table)
+    res = BatchResult.from_table(table)
+    ran = sum(bounds[i][1] - bounds[i][0] for i in todo)
+    summary = {"design": design.name, "design_hash": meta["design_hash"], "runs": N,
+               "runs_this_session": ran, "resumed_chunks": len(bounds) - len(todo),
+               "counts": res.counts(), "steps": st["steps"], "seed": spec.seed,
+               "sampling": spec.sampling, "parameters": [list(p) for p in spec.parameters],
+               "varied": [list(d) for d in spec.dimensions(design)],
+               "chunks": len(bounds), "chunk_size": cs,
+               "workers": workers_used, "execution": ("in-process" if cl is None else
+                                                      "scheduler" if scheduler else
+                                                      "client" if client is not None
+                                                      else "local-cluster"),
+               "elapsed_s": elapsed, "runs_per_s": ran / elapsed if elapsed > 0 else None,
+               "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
+    atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
+    return CampaignResult(out, table, summary, spec)
+
+
+# ---------------------------------------------------------------------------
+# Result of a campaign
+# ---------------------------------------------------------------------------
+
+@dataclass
+class CampaignResult:
+    """A finished campaign: the per-run table, the summary, figures.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+    table : pyarrow.Table
+        One row per run: ``run``, the sample (``x0[j]``, ``xr0[j]``, parameters) and
+        the metrics of :class:`BatchResult`.
+    summary : dict
+        The content of ``summary.json``.
+    spec : CampaignSpec or None
+    """
+
+    out_dir: Path
+    table: Any
+    summary: dict[str, Any]
+    spec: CampaignSpec | None = None
+
+    @property
+    def runs(self) -> BatchResult:
+        """The table as a :class:`BatchResult`."""
+        return BatchResult.from_table(self.table)
+
+    def counts(self) -> dict[str, int]:
+        """Runs per outcome."""
+        return self.runs.counts()
+
+    def varied(self) -> list[str]:
+        """Columns that vary, in the order of the spec."""
+        return [d[0] for d in self.summary.get("varied", [])]
+
+    def plot_region(self, ax=None, x: str | None = None, y: str | None = None):
+        """Region of attraction: the runs over two state coordinates, coloured by outcome."""
+        from ._campaign_plots import plot_scatter
+
+        st = [c for c in self.varied() if c.startswith(("x0[", "xr0["))]
+        ps = (self.spec.plot_state if self.spec is not None else None) or st
+        return plot_scatter(self, ax, x or (ps[0] if ps else None),
+                            y or (ps[1] if len(ps) > 1 else None), "Region of attraction")
+
+    def plot_outcome_map(self, ax=None, x: str | None = None, y: str | None = None):
+        """Outcome map over two parameters (or any two varied columns)."""
+        from ._campaign_plots import plot_scatter
+
+        pn = [p[0] for p in self.summary.get("parameters", [])]
+        pp = (self.spec.plot_parameters if self.spec is not None else None) or pn or \
+            self.varied()
+        return plot_scatter(self, ax, x or (pp[0] if pp else None),
+                            y or (pp[1] if len(pp) > 1 else None), "Outcome map")
+
+    def plot_histograms(self, ax=None):
+        """Histograms of final |e| and of the chattering index."""
+        from ._campaign_plots import plot_histograms
+
+        return plot_histograms(self, ax)
+
+    def save_figures(self, out_dir: str | os.PathLike[str] | None = None,
+                     formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
+        """Save ``region``, ``outcome_map`` (when two parameters vary) and ``histograms``."""
+        from ._plotting import save_figure
+
+        out = Path(out_dir) if out_dir is not None else self.out_dir / "figures"
+        figs = {}
+        st = [c for c in self.varied() if c.startswith(("x0[", "xr0["))]
+        if len(st) >= 2 or (self.spec is not None and self.spec.plot_state):
+            figs["region"] = self.plot_region()
+        if len(self.summary.get("parameters", [])) >= 2:
+            figs["outcome_map"] = self.plot_outcome_map()
+        elif not figs and len(self.varied()) >= 2:
+            figs["outcome_map"] = self.plot_outcome_map(x=self.varied()[0],
+                                                        y=self.varied()[1])
+        figs["histograms"] = self.plot_histograms()
+        paths = []
+        for name, fig in figs.items():
+            for fmt in formats:
+                paths.append(save_figure(fig, out / f"{name}.{fmt}"))
+        return paths
+
+
+def load_campaign(out_dir: str | os.PathLike[str]) -> CampaignResult:
+    """Read a finished campaign folder (``runs.parquet`` and ``summary.json``)."""
+    import pyarrow.parquet as pq
+
+    out = Path(out_dir)
+    try:
+        summary = json.loads((out / _SUMMARY).read_text(encoding="utf-8"))
+        meta = json.loads((out / _META).read_text(encoding="utf-8"))
+        table = pq.read_table(out / _TABLE)
+    except (OSError, ValueError) as exc:
+        raise CampaignError(f"{str(out)!r} is not a finished campaign folder (needs "
+                            f"{_META}, {_SUMMARY} and {_TABLE}): {exc}") from None
+    sd = meta.get("spec", {})
+    spec = CampaignSpec(**{k: (tuple(tuple(p) for p in v) if k == "parameters" else
+                               tuple(v) if isinstance(v, list) else v)
+                           for k, v in sd.items()})
+    return CampaignResult(out, table, summary, spec)
