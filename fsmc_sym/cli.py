@@ -1,4 +1,4 @@
-"""The ``fsmc`` command line: simulate, codegen, verify, report.
+"""The ``fsmc`` command line: simulate, codegen, verify, report, campaign.
 
 Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
 1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .design import Design, load_design
-from .errors import CodegenError, DesignError
+from .errors import CampaignError, CodegenError, DesignError
 
 __all__ = ["main"]
 
@@ -76,12 +76,37 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from verification.report import write_report
+    from verification.report import ReportError, write_report
 
     design = _load(args)
-    rep = write_report(design, args.out, build_dir=args.build_dir)
+    try:
+        rep = write_report(design, args.out, build_dir=args.build_dir,
+                           campaign_dir=args.campaign)
+    except ReportError as exc:
+        print(f"fsmc: error: {exc}", file=sys.stderr)
+        return _EXIT_USAGE
     print(rep.summary_text())
     return rep.exit_code
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign import run_campaign
+
+    design = load_design(args.design)      # --steps goes to the campaign, not the design hash
+    res = run_campaign(design, args.out, samples=args.samples, steps=args.steps,
+                       seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                       resume=args.resume, force=args.force, quiet=args.quiet)
+    s = res.summary
+    figs = res.save_figures()
+    counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items())
+    print(f"campaign {s['design']}: {s['runs']} runs of {s['steps']} steps ({counts}); "
+          f"{s['runs_this_session']} run now in {s['elapsed_s']:.2f} s "
+          f"({s['runs_per_s'] or 0:.0f} runs/s, {s['execution']}"
+          + (f", {s['workers']} workers" if s["workers"] else "") + ")"
+          + (f"; {s['resumed_chunks']} chunks kept from before" if s["resumed_chunks"] else ""))
+    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json, {len(figs)} figures in "
+          f"{Path(args.out) / 'figures'}")
+    return _EXIT_OK
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -149,7 +174,33 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", required=True, help="report folder")
     r.add_argument("--build-dir", metavar="DIR", default=None,
                    help="where to build the C code (default DIR/c)")
+    r.add_argument("--campaign", metavar="DIR", default=None,
+                   help="add the figures, counts and settings of a finished campaign folder")
     r.set_defaults(func=_cmd_report)
+
+    g = sub.add_parser("campaign", help="run thousands of closed loops over initial states and "
+                                        "parameters (compiled C, optionally on Dask)",
+                       description="Sample the design's [campaign] table (x0/xr0 boxes, "
+                                   "parameter ranges) and run every sample as a closed loop in "
+                                   "compiled C; write one Parquet file per chunk, runs.parquet, "
+                                   "summary.json and figures into DIR. Run i depends only on "
+                                   "(seed, i).")
+    design_arg(g)
+    g.add_argument("--out", metavar="DIR", required=True, help="campaign folder")
+    g.add_argument("--samples", type=int, metavar="N", help="number of runs (overrides the "
+                                                            "table)")
+    g.add_argument("--seed", type=int, metavar="S", help="sampling seed (overrides the table)")
+    ex = g.add_mutually_exclusive_group()
+    ex.add_argument("--workers", type=int, metavar="W",
+                    help="start a local Dask cluster of W worker processes")
+    ex.add_argument("--scheduler", metavar="ADDRESS",
+                    help="use an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted campaign in DIR (finished chunks are kept)")
+    g.add_argument("--force", action="store_true",
+                   help="replace a campaign (of any design) in DIR")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_campaign)
     return p
 
 
@@ -162,9 +213,16 @@ def main(argv: list[str] | None = None) -> int:
     except DesignError as exc:
         print(f"fsmc: error: bad design: {exc}", file=sys.stderr)
         return _EXIT_USAGE
+    except CampaignError as exc:
+        print(f"fsmc: error: {exc}", file=sys.stderr)
+        return _EXIT_USAGE
     except CodegenError as exc:
         print(f"fsmc: error: code generation failed: {exc}", file=sys.stderr)
         return _EXIT_FAIL
+    except KeyboardInterrupt:
+        print("fsmc: interrupted (finished chunks are kept; continue a campaign with "
+              "--resume)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

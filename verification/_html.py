@@ -516,6 +516,9 @@ def render_html(ctx: Mapping[str, Any]) -> str:
         f'alt="C versus VM"><figcaption>{_CAPTIONS["equivalence"]} '
         "(figures/equivalence.svg, figures/equivalence.png)</figcaption></figure>")
 
+    for part in _campaign_html(ctx):
+        add(part)
+
     # evidence
     add('<h2 id="evidence">Evidence of each check</h2>')
     for i, ch in enumerate(res.checks):
@@ -555,6 +558,47 @@ def render_html(ctx: Mapping[str, Any]) -> str:
         "verification.json, report.json, figures/, c/.</p>")
     add("</body></html>\n")
     return "\n".join(p for p in parts if p)
+
+
+def _campaign_rows(c: Mapping[str, Any]) -> list[list[str]]:
+    s = c["summary"]
+    rows = [["runs", str(s["runs"])]]
+    rows += [[f"runs {k}", str(v)] for k, v in s["counts"].items()]
+    rows += [["steps per run", str(s["steps"])], ["sampling", f"{s['sampling']} (seed "
+                                                             f"{s['seed']})"]]
+    rows += [[f"varied {name}", f"[{_num(lo)}, {_num(hi)}]"] for name, lo, hi in s["varied"]]
+    rows += [["execution", f"{s['execution']}, {s['workers']} workers"],
+             ["runs/s (last session)", _num(s["runs_per_s"], 4)],
+             ["design hash", str(s["design_hash"])[:16]]]
+    return rows
+
+
+def _campaign_html(ctx: Mapping[str, Any]) -> list[str]:
+    """The campaign section (``fsmc report --campaign DIR``), or nothing."""
+    c = ctx.get("campaign")
+    if not c:
+        return []
+    out = ['<h2 id="campaign">Campaign</h2>',
+           "<p>Closed-loop runs of the compiled campaign build over sampled initial states "
+           "and parameters (simulation: each outcome is a sampled result, not a proof).</p>",
+           _table_html(["item", "value"], [[_esc(a), _esc(b)] for a, b in _campaign_rows(c)])]
+    for name in c["figures"]:
+        uri = _figure_uri(ctx["figure_dir"], name)
+        out.append(f'<figure id="fig-{_esc(name)}"><img src="{uri}" alt="{_esc(name)}">'
+                   f"<figcaption>{_esc(name)} (figures/{_esc(name)}.svg, "
+                   f"figures/{_esc(name)}.png)</figcaption></figure>")
+    return out
+
+
+def _campaign_md(ctx: Mapping[str, Any]) -> list[str]:
+    c = ctx.get("campaign")
+    if not c:
+        return []
+    L = ["## Campaign", "", "Closed-loop runs of the compiled campaign build over sampled "
+         "initial states and parameters (simulation: sampled results, not a proof).", ""]
+    L += _table_md(["item", "value"], _campaign_rows(c))
+    L += [f"![{name}](figures/{name}.png)" for name in c["figures"]] + [""]
+    return L
 
 
 # ---------------------------------------------------------------------------
@@ -636,6 +680,7 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
     L += ["![C versus VM](figures/equivalence.png)", "",
           f"_{_CAPTIONS['equivalence']}_", ""]
 
+    L += _campaign_md(ctx)
     L += ["## Evidence of each check", ""]
     for i, ch in enumerate(res.checks):
         L += [f"### {i + 1}. {_check_label(ch)} -- {ch.verdict.value}", "", ch.message, "",

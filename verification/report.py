@@ -655,8 +655,40 @@ def _run_c(design, vm, tmp: Path, build_dir: Path | None
     return eq, build, t_gen, t_c
 
 
+def _load_campaign(design, campaign_dir):
+    """The finished campaign in ``campaign_dir`` (None if not given); ReportError if bad."""
+    if campaign_dir is None:
+        return None
+    from fsmc_sym.campaign import load_campaign
+    from fsmc_sym.errors import CampaignError
+
+    try:
+        camp = load_campaign(campaign_dir)
+    except CampaignError as exc:
+        raise ReportError(f"--campaign: {exc}") from None
+    if camp.summary.get("design_hash") != design.hash():
+        raise ReportError(f"--campaign {str(campaign_dir)!r} is a campaign of another design "
+                          f"({camp.summary.get('design')!r})")
+    return camp
+
+
+def _campaign_figures(camp, fig_dir: Path) -> dict[str, Any]:
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
+        paths = camp.save_figures(fig_dir / "_campaign")
+    names = []
+    for p in paths:
+        target = fig_dir / f"campaign_{p.name}"
+        os.replace(p, target)
+        if p.suffix == ".png":
+            names.append(target.stem)
+    shutil.rmtree(fig_dir / "_campaign", ignore_errors=True)
+    return {"summary": camp.summary, "figures": names}
+
+
 def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
-                 sim_result=None) -> Report:
+                 sim_result=None, campaign_dir=None) -> Report:
     """Simulate, code-generate, compare C with the VM, verify, and write a report.
 
     Parameters
@@ -674,6 +706,9 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
         ``out_dir/c`` either way; compiled binaries are not.
     sim_result : fsmc_sym.SimulationResult, optional
         A VM run of the design to reuse (default: simulated here).
+    campaign_dir : path, optional
+        A finished campaign folder (``fsmc campaign``) of this design: its counts,
+        settings and figures are added (``figures/campaign_*``).
 
     Returns
     -------
@@ -694,6 +729,7 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
     t_start = time.perf_counter()
     out = Path(out_dir)
     _check_out_dir(out)
+    camp = _load_campaign(design, campaign_dir)
     if build_dir is not None:
         build_dir = Path(build_dir)
         if build_dir.resolve() == (out / "c").resolve():
@@ -728,6 +764,7 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
         efig = equivalence_figure(eq, design.name)
         for fmt in ("png", "svg"):
             _save_fig(efig, fig_dir / f"equivalence.{fmt}")
+        campaign_ctx = _campaign_figures(camp, fig_dir) if camp is not None else None
         timings["figures"] = time.perf_counter() - t0
 
         # generated C: keep the sources, drop binaries, no absolute paths
@@ -772,6 +809,7 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
             "out_name": _display_source(str(out)) or out.name,
             "figure_dir": fig_dir,
             "figure_kinds": (*FIGURE_KINDS, "equivalence"),
+            "campaign": campaign_ctx,
         }
         atomic_write_text(tmp / "report.md", render_markdown(ctx))
         atomic_write_text(tmp / "index.html", render_html(ctx))
