@@ -7,13 +7,22 @@ The data flow is one-directional::
 Public API (re-exported here): :func:`load_design`, :func:`design_from_dict`,
 :class:`Design`, :class:`Plant`, :func:`make_plant`, :func:`simulate`,
 :class:`SimulationResult`, the graph builders, C code generation
-(:func:`generate`, :func:`simulate_c`, :func:`load_library`) and the errors.
+(:func:`generate`, :func:`simulate_c`, :func:`load_library`), campaigns
+(:func:`run_batch`, :func:`evaluate_runs`, :func:`run_campaign`) and the errors.
 """
 
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .campaign import (
+    BatchResult,
+    CampaignResult,
+    CampaignSpec,
+    evaluate_runs,
+    run_batch,
+    run_campaign,
+)
 from .codegen import Build, generate, load_library, simulate_c
 from .controller import (
     adaptive_layout,
@@ -33,7 +42,7 @@ from .design import (
     design_from_dict,
     load_design,
 )
-from .errors import CodegenError, DesignError, PlantError, SimulationError
+from .errors import CampaignError, CodegenError, DesignError, PlantError, SimulationError
 from .fuzzy import dfls_update, fuzzy_basis, memberships
 from .loop import (
     RECORD_FIELDS,
@@ -53,6 +62,8 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 __all__ = [
     "Build", "generate", "load_library", "simulate_c",
+    "BatchResult", "CampaignError", "CampaignResult", "CampaignSpec", "evaluate_runs",
+    "run_batch", "run_campaign",
     "BUILTIN_PLANTS", "RECORD_FIELDS", "CodegenError", "CodegenSettings", "Design",
     "DesignError", "FuzzySettings", "Plant", "PlantError", "PlantSpec", "ReferenceSignal",
     "SimulationError", "SimulationResult", "SimulationSettings", "SubsystemDesign",

@@ -51,8 +51,8 @@ __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evalua
 
 #: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
 IN_PROCESS_LIMIT = 20_000
-#: Seconds to wait for an existing scheduler.
-SCHEDULER_TIMEOUT = 10
+#: Seconds to wait for an existing scheduler (the error comes well within 10 s).
+SCHEDULER_TIMEOUT = 5
 _CHUNKS = "chunks"
 _META = "campaign.json"
 _SUMMARY = "summary.json"
@@ -516,7 +516,7 @@ def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> 
         if not resume:
             raise CampaignError(f"{str(out)!r} already holds a campaign of this design; use "
                                 f"--resume to continue it or --force to start over")
-        for k in ("spec_hash", "samples", "steps", "seed", "chunk_size"):
+        for k in ("samples", "steps", "seed", "chunk_size", "spec_hash"):
             if old.get(k) != meta[k]:
                 raise CampaignError(f"cannot resume {str(out)!r}: its campaign has {k} = "
                                     f"{old.get(k)!r}, this one {meta[k]!r}; use --force to "

@@ -125,8 +125,8 @@ def test_batch_bitwise_equal_to_separate_rollouts(chain4):
     assert {"bounded", "diverged"} <= set(batch.outcome)
     names = list(params)
     refs = [_params.parse_param(nm, chain4) for nm in names]
-    from fsmc_sym.campaign import _payload
     from fsmc_sym._cbatch import load_batch_library
+    from fsmc_sym.campaign import _payload
 
     lib = load_batch_library(_payload(chain4, refs))
     sep_c, sep_vm = [], []
