@@ -155,8 +155,14 @@ def _parameters(raw: Any, design: Any) -> tuple[tuple[str, float, float], ...]:
     if not isinstance(raw, Mapping):
         raise DesignError(f"campaign.parameters must be a table of name = [lo, hi], got "
                           f"{type(raw).__name__}")
-    out = []
+    flat: dict[str, Any] = {}
     for name, rng in raw.items():
+        if name == "plant" and isinstance(rng, Mapping):   # TOML: plant.coupling = [..]
+            flat.update({f"plant.{k}": v for k, v in rng.items()})
+        else:
+            flat[name] = rng
+    out = []
+    for name, rng in flat.items():
         path = f"campaign.parameters.{name}"
         ref = parse_param(name, design)
         if isinstance(rng, (str, bytes, Mapping)) or not isinstance(rng, Sequence) or \

@@ -236,3 +236,38 @@ def test_cli_unreachable_scheduler_exits_2_quickly(tmp_path, capsys):
         capsys, ["campaign", str(DESIGN), "--out", str(tmp_path / "c"), "--scheduler",
                  "localhost"])
     assert not (tmp_path / "c" / "runs.parquet").exists()
+
+
+@pytest.mark.slow
+def test_report_with_campaign(tmp_path, capsys):
+    """fsmc report DESIGN --campaign DIR adds the counts, settings and figures."""
+    from conftest import make_small_design_dict, to_toml
+
+    raw = make_small_design_dict(steps=60)
+    raw["campaign"] = {"samples": 50, "sampling": "lhs", "x0_lower": [-1, -1],
+                       "x0_upper": [1, 1], "parameters": {"k1": [0.0, 0.5],
+                                                          "plant.coupling": [0.0, 0.4]}}
+    src = tmp_path / "small.toml"
+    src.write_text(to_toml(raw))
+    camp = tmp_path / "camp"
+    assert main(["campaign", str(src), "--out", str(camp), "--quiet"]) == 0
+    counts = load_campaign(camp).summary["counts"]
+    rep = tmp_path / "rep"
+    assert main(["report", str(src), "--out", str(rep), "--campaign", str(camp)]) in (0, 1)
+    html = (rep / "index.html").read_text()
+    md = (rep / "report.md").read_text()
+    assert '<h2 id="campaign">Campaign</h2>' in html and "## Campaign" in md
+    for k, v in counts.items():
+        assert f"| runs {k} | {v} |" in md
+    assert "| varied plant.coupling | [0, 0.4] |" in md
+    for name in ("campaign_region", "campaign_outcome_map", "campaign_histograms"):
+        assert (rep / "figures" / f"{name}.svg").is_file()
+        assert f"figures/{name}.png" in md
+    # a campaign of another design is refused with exit 2, the old report kept
+    other = tmp_path / "other.toml"
+    other.write_text(to_toml({**raw, "name": "other"}))
+    assert main(["report", str(other), "--out", str(rep), "--campaign", str(camp)]) == 2
+    assert "another design" in capsys.readouterr().err
+    assert (rep / "index.html").read_text() == html
+    assert main(["report", str(src), "--out", str(rep), "--campaign",
+                 str(tmp_path / "nothing")]) == 2
