@@ -276,6 +276,20 @@ def _machine() -> str:
 # Main
 # ---------------------------------------------------------------------------
 
+def _keep_sections(path: str, md: str) -> str:
+    """``md`` plus the sections other scripts wrote into ``path`` between
+    ``<!-- section:NAME begin -->`` and ``<!-- section:NAME end -->`` (bench_campaign.py)."""
+    import re
+
+    try:
+        old = Path(path).read_text(encoding="utf-8")
+    except OSError:
+        return md
+    kept = re.findall(r"<!-- section:[\w-]+ begin -->.*?<!-- section:[\w-]+ end -->\n?", old,
+                      re.S)
+    return md.rstrip("\n") + "\n\n" + "\n".join(kept) if kept else md
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
@@ -461,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
           f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n{tab2b}\n\n"
           f"## n = 8: the 50 µs target\n\n{tab3}\n\n{notes}")
     print(md)
-    atomic_write_text(args.out, md)
+    atomic_write_text(args.out, _keep_sections(args.out, md))
     print(f"wrote {args.out}", file=sys.stderr)
     import shutil
 

@@ -49,7 +49,7 @@ __all__ = ["METRICS", "BATCH_VERSION", "batch_sources", "BatchLibrary", "load_ba
 METRICS = ("outcome", "diverged_step", "steps_kept", "final_e", "final_S", "max_u", "ise",
            "chattering", "chatters", "max_theta")
 #: Bumped whenever the generated batch C changes for the same design.
-BATCH_VERSION = 1
+BATCH_VERSION = 2
 _SRC_HASH = sha256_text(Path(__file__).read_text(encoding="utf-8"))
 
 
@@ -167,33 +167,46 @@ int @p@_prun(const casadi_real* w0, const casadi_real* p, long n_steps, casadi_r
   return 0;
 }
 
+/* 1 if some |v[i]| > thr or v[i] is non-finite (NaN fails the comparison; thr is finite). */
 static int bad_(const casadi_real* v, long n, casadi_real thr) {
   long i;
-  for (i = 0; i < n; ++i) {
-    if (!isfinite(v[i]) || !(fabs(v[i]) <= thr)) return 1;
-  }
-  return 0;
+  int ok = 1;
+  for (i = 0; i < n; ++i) ok &= (fabs(v[i]) <= thr);
+  return !ok;
 }
 
-/* |Theta_i| of every subsystem, maximum over i (4 interleaved partial sums). */
-static casadi_real theta_max_(const casadi_real* w) {
+/* One pass over w: *bad = bad_(w), and the maximum over i of |Theta_i| (2-norm with 4
+   interleaved partial sums). */
+static casadi_real scan_(const casadi_real* w, casadi_real thr, int* bad) {
   long i, l, n;
-  casadi_real best = 0, r0, r1, r2, r3, v;
+  int ok = 1;
+  casadi_real best = 0, r0, r1, r2, r3, v, a0, a1, a2, a3;
   const casadi_real* t;
+  for (i = 0; i < 2 * @P@_N; ++i) ok &= (fabs(w[i]) <= thr);
   for (i = 0; i < @P@_M; ++i) {
     t = w + 2 * @P@_N + zoff_[i] + 1;
     n = zlen_[i];
+    ok &= (fabs(t[-1]) <= thr);
     r0 = r1 = r2 = r3 = 0;
     for (l = 0; l + 3 < n; l += 4) {
-      r0 += t[l] * t[l];
-      r1 += t[l + 1] * t[l + 1];
-      r2 += t[l + 2] * t[l + 2];
-      r3 += t[l + 3] * t[l + 3];
+      a0 = t[l];
+      a1 = t[l + 1];
+      a2 = t[l + 2];
+      a3 = t[l + 3];
+      ok &= (fabs(a0) <= thr) & (fabs(a1) <= thr) & (fabs(a2) <= thr) & (fabs(a3) <= thr);
+      r0 += a0 * a0;
+      r1 += a1 * a1;
+      r2 += a2 * a2;
+      r3 += a3 * a3;
     }
-    for (; l < n; ++l) r0 += t[l] * t[l];
+    for (; l < n; ++l) {
+      ok &= (fabs(t[l]) <= thr);
+      r0 += t[l] * t[l];
+    }
     v = sqrt((r0 + r1) + (r2 + r3));
-    if (i == 0 || v > best || v != v) best = v;
+    if (i == 0 || v > best) best = v;
   }
+  *bad = !ok;
   return best;
 }
 
@@ -224,7 +237,9 @@ int @p@_run_batch(long K, long n_steps, const casadi_real* X0, const casadi_real
     fe = nan;
     fs = nan;
     for (k = 0; k < n_steps; ++k) {
-      if (k > 0 && bad_(w, @P@_NW, thr)) {
+      int wbad;
+      a = scan_(w, thr, &wbad);
+      if (k > 0 && wbad) {
         dstep = k;
         break;
       }
@@ -235,7 +250,6 @@ int @p@_run_batch(long K, long n_steps, const casadi_real* X0, const casadi_real
         break;
       }
       /* kept step k: rec = [y, ybar, e, S, u, ghat] */
-      a = theta_max_(w);
       if (k == 0 || a > maxth) maxth = a;
       fe = 0;
       fs = 0;

@@ -15,8 +15,8 @@ final |S|, max |u|, ISE, the chattering index and max |Theta|.
   :class:`CampaignSpec`) written to a folder as one Parquet file per chunk,
   resumable, with ``summary.json`` and figures (:class:`CampaignResult`).
 
-Run i's sample depends only on (seed, i) (``numpy.random.default_rng([seed,
-i])``; Latin hypercube permutations from ``(seed, dimension)``), so the table
+Run i's sample depends only on (seed, i) (a counter-based hash, :func:`uniforms`;
+Latin hypercube permutations from ``(seed, dimension)``), so the table
 is the same for any number of workers and any chunking. Dask workers compile
 the generated C sent with each task (cached by its hash), so they need only
 the installed package and a C compiler.
@@ -31,6 +31,7 @@ import os
 import shutil
 import sys
 import time
+import weakref
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -200,10 +201,19 @@ def _prepare(design: Design, x0: Any, xr0: Any, params: Mapping[str, Any] | None
 
 
 _PAYLOADS: dict[tuple[str, tuple[str, ...]], dict[str, Any]] = {}
+_HASHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _design_hash(design: Design) -> str:
+    """design.hash(), cached per (frozen) design object."""
+    h = _HASHES.get(design)
+    if h is None:
+        h = _HASHES[design] = design.hash()
+    return h
 
 
 def _payload(design: Design, refs: list[ParamRef]) -> dict[str, Any]:
-    key = (design.hash(), tuple(r.name for r in refs))
+    key = (_design_hash(design), tuple(r.name for r in refs))
     if key not in _PAYLOADS:
         _PAYLOADS[key] = batch_sources(design, refs)
     return _PAYLOADS[key]
@@ -262,6 +272,18 @@ def _eval_chunk(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.
     """A Dask task: metrics of one chunk (pure; compiles the build on first use)."""
     lib = load_batch_library(payload, build_dir)
     return lib.run_batch(X0, XR0, P, **settings)
+
+
+def _build_here(payload: dict[str, Any]) -> str:
+    load_batch_library(payload)
+    return payload["key"]
+
+
+def prepare_workers(client: Any, design: Design, params: tuple[str, ...] = ()) -> None:
+    """Compile and load the campaign build on every worker of ``client`` now (tasks do it
+    on first use anyway; this takes it out of a timing)."""
+    refs = [parse_param(p, design) for p in params]
+    client.run(_build_here, _payload(design, refs))
 
 
 # ---------------------------------------------------------------------------
@@ -432,8 +454,41 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
 # Sampling
 # ---------------------------------------------------------------------------
 
+_PERMS: dict[tuple[int, int, int], np.ndarray] = {}
+
+
 def _lhs_perm(seed: int, dim: int, total: int) -> np.ndarray:
-    return np.random.default_rng([seed, 1 << 32, dim]).permutation(total)
+    """The stratum of each run in dimension ``dim``: a permutation from (seed, dim)."""
+    key = (seed, dim, total)
+    if key not in _PERMS:
+        if len(_PERMS) > 64:
+            _PERMS.clear()
+        _PERMS[key] = np.random.default_rng([seed, 1 << 32, dim]).permutation(total)
+    return _PERMS[key]
+
+
+def _mix(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finalizer on uint64 arrays (wrapping arithmetic)."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def uniforms(seed: int, idx: np.ndarray, d: int) -> np.ndarray:
+    """U[0, 1) numbers (len(idx), d): entry (r, j) a hash of (seed, idx[r], j) only.
+
+    Counter-based (splitmix64 of the seed, the run index and the coordinate), so run
+    i's sample is the same whatever the chunking, and vectorized.
+    """
+    with np.errstate(over="ignore"):
+        base = _mix(_mix(np.uint64(seed) ^ np.uint64(0x5EED)) ^ idx.astype(np.uint64))
+        cols = [_mix(base ^ _mix(np.uint64(j + 1) * np.uint64(0xD1B54A32D192ED03)))
+                for j in range(d)]
+    if not cols:
+        return np.zeros((idx.size, 0))
+    bits = np.column_stack(cols) >> np.uint64(11)
+    return bits.astype(np.float64) * (1.0 / (1 << 53))
 
 
 def sample_runs(spec: CampaignSpec, design: Design, start: int, stop: int,
@@ -452,9 +507,7 @@ def sample_runs(spec: CampaignSpec, design: Design, start: int, stop: int,
         G = np.array(np.unravel_index(idx, shape)).T if d else np.zeros((K, 0))
         U = np.where(np.array(shape) > 1, G / np.maximum(np.array(shape) - 1, 1), 0.5)
     else:
-        U = np.empty((K, d))
-        for r, i in enumerate(idx):
-            U[r] = np.random.default_rng([seed, int(i)]).random(d)
+        U = uniforms(seed, idx, d)
         if spec.sampling == "lhs":
             for j in range(d):
                 U[:, j] = (_lhs_perm(seed, j, total)[idx] + U[:, j]) / total
@@ -597,7 +650,7 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
     with _executor(workers, scheduler, client) as (cl, nw):
         cs = chunk_size or spec.chunk_size
         meta = {"generator": "fsmc_sym.campaign", "design": design.name,
-                "design_hash": design.hash(), "spec": spec.to_dict(),
+                "design_hash": _design_hash(design), "spec": spec.to_dict(),
                 "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
                 "steps": st["steps"], "seed": spec.seed,
                 "chunk_size": _chunk_size(N, nw, cs)}
