@@ -25,6 +25,9 @@ does:
     positive exactly when the control does not chatter. Fewer than 20 steps
     in the last half (a run that diverged early): UNDECIDED.
 
+The convergence and chattering criteria live in :mod:`fsmc_sym.outcome`, shared with
+campaigns (:mod:`fsmc_sym.campaign`).
+
 ``closed_loop_linearization`` (kind ``"numerical"``)
     Local stability of an equilibrium at the target, from the CasADi
     Jacobian of :func:`fsmc_sym.loop.closed_loop_step`. See
