@@ -271,3 +271,26 @@ def test_report_with_campaign(tmp_path, capsys):
     assert (rep / "index.html").read_text() == html
     assert main(["report", str(src), "--out", str(rep), "--campaign",
                  str(tmp_path / "nothing")]) == 2
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_finished_chunks(tmp_path):
+    """SIGINT mid-campaign: exit 130 with a message (no traceback), finished chunks kept,
+    no temporary files left."""
+    out = tmp_path / "c"
+    p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", "3000", "--steps",
+              "1500", "--quiet")
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:
+        if chunks.is_dir() and list(chunks.glob("chunk-*.parquet")):
+            break
+        time.sleep(0.02)
+    assert p.poll() is None, "the campaign finished before it could be interrupted"
+    p.send_signal(signal.SIGINT)
+    _o, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err and "Traceback" not in err
+    assert list(chunks.glob("chunk-*.parquet"))
+    assert not [q for q in chunks.iterdir() if q.name.startswith(".")]
+    assert not (out / "runs.parquet").exists()
