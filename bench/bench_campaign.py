@@ -155,19 +155,23 @@ def _section(res: dict, elapsed: float) -> str:
     L += ["", "## Dask per-task overhead", "",
           f"{o['tasks']} tasks of one run of one step on one local worker: "
           f"{o['dask_per_task'] * 1e3:.2f} ms per task, against {o['local_per_call'] * 1e3:.3f} "
-          f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task. "
-          f"A chunk should therefore hold at least ~{max(1, o['overhead'] * 50 * 1e3):.0f} ms "
-          "of work (the default chunking gives 8 chunks per worker, at most 1000 runs).", ""]
+          f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task. To "
+          f"keep it below 2 % a chunk should hold at least {o['overhead'] * 50 * 1e3:.0f} ms "
+          "of work (default chunking: 8 chunks per worker, at most 1000 runs each).", ""]
     n8 = res["chain_n8"]
+    chunk_s = 100 * n8["batch"]
     L += ["## chain_n8 (4 x 6561 rules, MX)", "",
-          "| execution | runs/s (100 steps) | s per run |", "|---|---|---|",
-          f"| in-process batch (K={n8['K']}) | {1 / n8['batch']:.3g} | {n8['batch']:.3g} |",
-          f"| 2 local workers ({4 * n8['K']} runs) | {n8['w2']:.3g} | {1 / n8['w2']:.3g} |",
-          "",
-          f"Campaign build of chain_n8: generated and compiled in {n8['build_s']:.1f} s. At "
-          f"~{n8['batch'] * 1e3:.0f} ms per run a 10^5-run study takes "
-          f"{1e5 * n8['batch'] / 3600:.1f} h on one core: that is where a cluster "
-          "(`--scheduler`) pays; the per-task overhead above is negligible against it.", "",
+          "| execution | runs/s (100 steps) | s per run | speed-up |", "|---|---|---|---|",
+          f"| in-process batch (K={n8['K']}) | {1 / n8['batch']:.3g} | {n8['batch']:.3g} | "
+          "1.0x |",
+          f"| 2 local workers ({4 * n8['K']} runs) | {n8['w2']:.3g} | {1 / n8['w2']:.3g} | "
+          f"{n8['w2'] * n8['batch']:.2f}x |", "",
+          f"Campaign build of chain_n8 (fresh cache): generated and compiled in "
+          f"{n8['build_s']:.1f} s. At {n8['batch'] * 1e3:.1f} ms per run a 10^5-run study "
+          f"takes {1e5 * n8['batch'] / 3600:.2f} h on one core; a chunk of 100 runs is "
+          f"{chunk_s:.2f} s of work against {o['overhead'] * 1e3:.1f} ms of task overhead "
+          f"({100 * o['overhead'] / chunk_s:.1f} %): this is where more cores "
+          "(`--scheduler`) pay.", "",
           "Notes: the `simulate_c` loop repeats the build check (design hash, manifest, file "
           "hashes) and the Python post-processing of each run, as a user's loop would; the "
           "rollout loop calls the compiled rollout directly with a per-run w0. The batch "
@@ -190,6 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer runs")
     ap.add_argument("--out", default=str(BENCH / "results.md"))
     args = ap.parse_args(argv)
+    import tempfile
+
+    # a fresh build cache: compile times are measured, and workers compile from source
+    os.environ["FSMC_CACHE"] = tempfile.mkdtemp(prefix="fsmc_bench_cache_")
     rep = max(1, args.repeats)
     q = args.quick
     t0 = time.perf_counter()
@@ -207,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     print("[4] chain_n8", file=sys.stderr)
     n8 = fs.load_design(REPO / "examples/chain_n8.toml").with_steps(100)
     tb = time.perf_counter()
-    run_batch(n8, x0=_x0(n8, 1))
+    run_batch(n8, x0=_x0(n8, 1), steps=1)
     build_s = time.perf_counter() - tb
     K8 = 6 if q else 20
     t8 = _median(lambda: run_batch(n8, x0=_x0(n8, K8)), rep) / K8
