@@ -197,7 +197,17 @@ def main(argv: list[str] | None = None) -> int:
     import tempfile
 
     # a fresh build cache: compile times are measured, and workers compile from source
-    os.environ["FSMC_CACHE"] = tempfile.mkdtemp(prefix="fsmc_bench_cache_")
+    cache = tempfile.mkdtemp(prefix="fsmc_bench_cache_")
+    os.environ["FSMC_CACHE"] = cache
+    try:
+        return _run(args)
+    finally:
+        import shutil
+
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def _run(args: argparse.Namespace) -> int:
     rep = max(1, args.repeats)
     q = args.quick
     t0 = time.perf_counter()

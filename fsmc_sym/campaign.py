@@ -631,17 +631,7 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
     if spec is None:
         raise DesignError("the design has no [campaign] table (and no spec was given); add "
                           "one, see the README section 'Campaigns'")
-    if samples is not None:
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            raise DesignError(f"--samples must be an integer >= 1, got {samples!r}")
-        if spec.sampling == "grid" and samples != spec.samples:
-            raise DesignError(f"--samples cannot be set for sampling = 'grid' (the grid has "
-                              f"{spec.samples} points: the product of grid_points)")
-        spec = replace(spec, samples=samples)
-    if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
-        spec = replace(spec, seed=seed)
+    spec = _override(spec, samples, seed)
     N = spec.samples
     st = _settings(design, steps if steps is not None else spec.steps)
     refs = [parse_param(p[0], design) for p in spec.parameters]
@@ -661,13 +651,7 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
         cs = meta["chunk_size"]
         bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
         paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
-        tables: dict[int, Any] = {}
-        if resume:
-            for i, (a, b) in enumerate(bounds):
-                if paths[i].is_file():
-                    t = _read_chunk(paths[i], a, b)
-                    if t is not None:
-                        tables[i] = t
+        tables = _finished_chunks(paths, bounds) if resume else {}
         todo = [i for i in range(len(bounds)) if i not in tables]
         samples_of: dict[int, dict[str, np.ndarray]] = {}
 
@@ -691,30 +675,57 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
                 on_chunk(len(tables), len(bounds))
 
         payload = _payload(design, refs)
+        ran = sum(bounds[i][1] - bounds[i][0] for i in todo)
+        t_run = time.perf_counter()
         _run_chunks(payload, [(i, (lambda i=i: make(i))) for i in todo], st, cl, done,
-                    quiet, sum(bounds[i][1] - bounds[i][0] for i in todo), None)
+                    quiet, ran, None)
+        t_run = time.perf_counter() - t_run
+        execution = ("in-process" if cl is None else "scheduler" if scheduler else
+                     "client" if client is not None else "local-cluster")
         workers_used = nw if cl is not None else 0
     import pyarrow as pa
 
     table = pa.concat_tables([tables[i] for i in range(len(bounds))])
-    elapsed = time.perf_counter() - t0
     _write_parquet(out / _TABLE, table)
-    res = BatchResult.from_table(table)
-    ran = sum(bounds[i][1] - bounds[i][0] for i in todo)
     summary = {"design": design.name, "design_hash": meta["design_hash"], "runs": N,
                "runs_this_session": ran, "resumed_chunks": len(bounds) - len(todo),
-               "counts": res.counts(), "steps": st["steps"], "seed": spec.seed,
-               "sampling": spec.sampling, "parameters": [list(p) for p in spec.parameters],
+               "counts": BatchResult.from_table(table).counts(), "steps": st["steps"],
+               "seed": spec.seed, "sampling": spec.sampling,
+               "parameters": [list(p) for p in spec.parameters],
                "varied": [list(d) for d in spec.dimensions(design)],
-               "chunks": len(bounds), "chunk_size": cs,
-               "workers": workers_used, "execution": ("in-process" if cl is None else
-                                                      "scheduler" if scheduler else
-                                                      "client" if client is not None
-                                                      else "local-cluster"),
-               "elapsed_s": elapsed, "runs_per_s": ran / elapsed if elapsed > 0 else None,
+               "chunks": len(bounds), "chunk_size": cs, "workers": workers_used,
+               "execution": execution, "elapsed_s": time.perf_counter() - t0,
+               "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
                "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
     atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
+
+
+def _override(spec: CampaignSpec, samples: int | None, seed: int | None) -> CampaignSpec:
+    """The spec with --samples / --seed applied (DesignError for bad values)."""
+    if samples is not None:
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise DesignError(f"--samples must be an integer >= 1, got {samples!r}")
+        if spec.sampling == "grid" and samples != spec.samples:
+            raise DesignError(f"--samples cannot be set for sampling = 'grid' (the grid has "
+                              f"{spec.samples} points: the product of grid_points)")
+        spec = replace(spec, samples=samples)
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
+        spec = replace(spec, seed=seed)
+    return spec
+
+
+def _finished_chunks(paths: list[Path], bounds: list[tuple[int, int]]) -> dict[int, Any]:
+    """The chunk files of an earlier session that are complete (others are rerun)."""
+    out = {}
+    for i, (a, b) in enumerate(bounds):
+        if paths[i].is_file():
+            t = _read_chunk(paths[i], a, b)
+            if t is not None:
+                out[i] = t
+    return out
 
 
 # ---------------------------------------------------------------------------
