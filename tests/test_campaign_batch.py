@@ -283,3 +283,23 @@ def test_run_batch_bad_inputs(chain4):
         run_batch(chain4, params={"alpha": [0.0]})
     with pytest.raises(DesignError, match="steps must be an integer >= 1"):
         run_batch(chain4, steps=0)
+
+
+def test_parametric_step_arm_plant_options_bitwise():
+    """plant.p1 / plant.p3 of the arm as step arguments: the same numbers as the constants."""
+    from fsmc_sym.loop import closed_loop_step
+
+    d = fs.load_design(EXAMPLES_DIR / "paper_arm_step.toml")
+    refs = [_params.parse_param(nm, d) for nm in ("plant.p1", "plant.p3", "k1[2]")]
+    vals = [3.1, 0.2, 0.5]
+    step_p = _params.parametric_step(d, refs)
+    step_c = closed_loop_step(_params.apply_params(d, refs, vals))
+    w = initial_state(d)
+    for k in range(6):
+        a, b = step_p(w, k, vals), step_c(w, k)
+        assert np.array_equal(np.asarray(a[0]), np.asarray(b[0])), k
+        assert np.array_equal(np.asarray(a[1]), np.asarray(b[1])), k
+        w = np.asarray(a[0]).ravel()
+    assert not np.array_equal(w, initial_state(d))
+    with pytest.raises(DesignError, match="structural"):
+        _params.parse_param("plant.discretization", d)
