@@ -37,8 +37,9 @@ SAMPLINGS = ("uniform", "lhs", "grid")
 _KEYS = ("samples", "sampling", "seed", "steps", "x0_lower", "x0_upper", "xr0_lower",
          "xr0_upper", "grid_points", "chunk_size", "plot_state", "plot_parameters",
          "parameters")
-#: Upper limit of runs per campaign (a size guard: the table is held in memory).
-MAX_RUNS = 50_000_000
+#: Upper limit of runs per campaign (a size guard: the final table is held in memory,
+#: about 200 bytes per run).
+MAX_RUNS = 5_000_000
 
 
 def _num(path: str, v: Any) -> float:

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ._campaign_spec import CampaignSpec
+from ._campaign_spec import MAX_RUNS, CampaignSpec
 from ._cbatch import METRICS, batch_sources, load_batch_library
 from ._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
 from ._params import ParamRef, check_values, parse_param
@@ -706,6 +706,9 @@ def _override(spec: CampaignSpec, samples: int | None, seed: int | None) -> Camp
     if samples is not None:
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
             raise DesignError(f"--samples must be an integer >= 1, got {samples!r}")
+        if samples > MAX_RUNS:
+            raise DesignError(f"--samples must be <= {MAX_RUNS} (the table is held in "
+                              f"memory), got {samples}")
         if spec.sampling == "grid" and samples != spec.samples:
             raise DesignError(f"--samples cannot be set for sampling = 'grid' (the grid has "
                               f"{spec.samples} points: the product of grid_points)")

@@ -167,8 +167,10 @@ def test_client_killed_then_resume(design, tmp_path):
 def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["campaign", str(DESIGN), "--out", str(out), "--samples", "120",
-                 "--steps", "60", "--seed", "3", "--quiet"]) == 0
-    text = capsys.readouterr().out
+                 "--steps", "60", "--seed", "3"]) == 0
+    cap = capsys.readouterr()
+    text = cap.out
+    assert cap.err == ""            # no progress bar when stderr is not a terminal
     res = load_campaign(out)
     s = res.summary
     assert s["runs"] == 120 and sum(s["counts"].values()) == 120 and s["seed"] == 3
@@ -197,6 +199,10 @@ def test_cli_campaign_bad_input_exits_2(tmp_path, capsys):
         capsys, ["campaign", str(DESIGN), "--out", out, "--samples", "0"])
     assert "--samples must be an integer >= 1, got -3" in _cli_err(
         capsys, ["campaign", str(DESIGN), "--out", out, "--samples", "-3"])
+    assert "--samples must be <= 5000000" in _cli_err(
+        capsys, ["campaign", str(DESIGN), "--out", out, "--samples", "6000000"])
+    assert "workers must be an integer >= 1, got 0" in _cli_err(
+        capsys, ["campaign", str(DESIGN), "--out", out, "--workers", "0"])
     assert "no [campaign] table" in _cli_err(
         capsys, ["campaign", str(EXAMPLES_DIR / "chain_n4.toml"), "--out", out])
     bad = tmp_path / "bad.toml"
