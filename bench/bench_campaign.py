@@ -45,13 +45,17 @@ REPO = BENCH.parent
 BEGIN, END = "<!-- section:campaign begin -->", "<!-- section:campaign end -->"
 
 
-def _median(fn, repeats: int) -> float:
+def _times(fn, repeats: int) -> list[float]:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return times
+
+
+def _median(fn, repeats: int) -> float:
+    return statistics.median(_times(fn, repeats))
 
 
 def _x0(design: fs.Design, K: int, seed: int = 0, spread: float = 0.3) -> np.ndarray:
@@ -100,8 +104,10 @@ def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int,
         with LocalCluster(n_workers=W, threads_per_worker=1, processes=True,
                           dashboard_address=None) as cl, Client(cl) as c:
             _warm(c, design)
-            out[W] = K / _median(lambda c=c: evaluate_runs(design, runs, client=c,
-                                                            chunk_size=chunk), repeats)
+            ts = _times(lambda c=c: evaluate_runs(design, runs, client=c, chunk_size=chunk),
+                        repeats)
+            out[W] = K / statistics.median(ts)
+            out[f"best{W}"] = K / min(ts)
     return out
 
 
@@ -146,11 +152,14 @@ def _section(res: dict, elapsed: float) -> str:
                  f"(vs rollout loop {r['rollout_loop'] / r['batch']:.1f}x) | "
                  f"{'PASS' if ratio >= 10 else 'FAIL'} |")
     w = res["workers"]
-    sp = w[2] / w[1]
-    L += ["", "## Local Dask workers (chain_n4, 200 steps; cluster start-up excluded)", "",
-          "| workers | runs/s | speed-up | target >= 1.7x |", "|---|---|---|---|",
-          f"| 1 | {w[1]:,.0f} | 1.0x | |",
-          f"| 2 | {w[2]:,.0f} | {sp:.2f}x | {'PASS' if sp >= 1.7 else 'FAIL'} |"]
+    sp, spb = w[2] / w[1], w["best2"] / w["best1"]
+    L += ["", f"## Local Dask workers (chain_n4, 200 steps, {res['worker_runs']} runs; cluster "
+          "start-up excluded)", "",
+          "| workers | runs/s, median | runs/s, best repeat | speed-up (median / best) | "
+          "target >= 1.7x |", "|---|---|---|---|---|",
+          f"| 1 | {w[1]:,.0f} | {w['best1']:,.0f} | 1.0x | |",
+          f"| 2 | {w[2]:,.0f} | {w['best2']:,.0f} | {sp:.2f}x / {spb:.2f}x | "
+          f"{'PASS' if sp >= 1.7 else 'FAIL'} (median) |"]
     o = res["overhead"]
     L += ["", "## Dask per-task overhead", "",
           f"{o['tasks']} tasks of one run of one step on one local worker: "
@@ -219,7 +228,8 @@ def _run(args: argparse.Namespace) -> int:
     res["in_process"]["numerical_bounded"] = in_process(nb, 500 if q else 2000,
                                                         20 if q else 50, rep)
     print("[2] workers", file=sys.stderr)
-    res["workers"] = workers(n4, 20000 if q else 60000, (1, 2), rep, 2500)
+    res["worker_runs"] = 20000 if q else 60000
+    res["workers"] = workers(n4, res["worker_runs"], (1, 2), max(rep, 5), 2500)
     print("[3] task overhead", file=sys.stderr)
     res["overhead"] = task_overhead(n4, 100 if q else 300, rep)
     print("[4] chain_n8", file=sys.stderr)
