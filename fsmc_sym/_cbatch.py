@@ -319,7 +319,8 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
     dict
         ``files`` (file name -> text), ``prefix``, ``key`` (hash of everything that
         determines the library), ``names`` (parameter names), ``n``, ``m``, ``nw``,
-        ``z0`` (list), ``design_hash``. JSON-serializable: what a Dask task carries.
+        ``design_hash``. Small and JSON-serializable: what a Dask task carries (z(0) is
+        in the C source).
     """
     prefix = design.codegen.prefix
     names = [r.name for r in refs]
@@ -351,7 +352,7 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
     key = sha256_text(json.dumps([BATCH_VERSION, _SRC_HASH, files, list(DEFAULT_CFLAGS)],
                                  sort_keys=True))[:24]
     return {"files": files, "prefix": prefix, "key": key, "names": names, "n": design.n,
-            "m": design.m, "nw": nw, "z0": z0, "design_hash": design_hash,
+            "m": design.m, "nw": nw, "design_hash": design_hash,
             "sources": [f"{gen_name}.c", f"{prefix}_batch.c"]}
 
 
