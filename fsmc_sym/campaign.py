@@ -401,7 +401,13 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
     client : distributed.Client, optional
         Use this client.
     chunk_size : int, optional
-        Runs per task.
+        Runs per task (default: the whole batch in-process up to IN_PROCESS_LIMIT runs,
+        else about 8 chunks per worker, at most 1000 runs each).
+    build_dir : path, optional
+        Cache folder of the compiled campaign build in this process (Dask workers use
+        their ``$FSMC_CACHE`` or the default of :func:`fsmc_sym._cbatch.cache_root`).
+    quiet : bool
+        No progress bar (default; it is shown only on a terminal anyway).
 
     Returns
     -------
