@@ -14,9 +14,8 @@ Measures in one run:
   time of the same calls);
 * chain_n8 (4 x 6561 rules) runs/s in-process and on 2 workers.
 
-Medians over repeats. Writes its own section of bench/results.md between the
-markers ``<!-- section:campaign begin -->`` and ``<!-- section:campaign end -->``
-(bench_codegen.py keeps it).
+Medians over repeats. Writes its own section ``campaign`` of bench/results.md
+(bench/_sections.py; the other benchmarks keep it).
 
 Usage::
 
@@ -28,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import statistics
 import sys
 import time
@@ -37,12 +35,10 @@ from pathlib import Path
 import numpy as np
 
 import fsmc_sym as fs
-from fsmc_sym._io import atomic_write_text
 from fsmc_sym.campaign import evaluate_runs, run_batch
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
-BEGIN, END = "<!-- section:campaign begin -->", "<!-- section:campaign end -->"
 
 
 def _times(fn, repeats: int) -> list[float]:
@@ -137,7 +133,7 @@ def _rate(sec_per_run: float) -> str:
 
 def _section(res: dict, elapsed: float) -> str:
     cpu = platform.processor() or platform.machine()
-    L = [BEGIN, "", "# Campaign benchmark (bench/bench_campaign.py)", "",
+    L = ["# Campaign benchmark (bench/bench_campaign.py)", "",
          f"Machine: {cpu}, {os.cpu_count()} cores, shared with other jobs while measured; "
          f"Python {platform.python_version()}, numpy {np.__version__}. Run time {elapsed:.0f} "
          f"s. Medians of {res['repeats']} repeats.", "",
@@ -184,17 +180,8 @@ def _section(res: dict, elapsed: float) -> str:
           "Notes: the `simulate_c` loop repeats the build check (design hash, manifest, file "
           "hashes) and the Python post-processing of each run, as a user's loop would; the "
           "rollout loop calls the compiled rollout directly with a per-run w0. The batch "
-          "also computes the metrics in C and checks divergence at every step.", END, ""]
+          "also computes the metrics in C and checks divergence at every step."]
     return "\n".join(L)
-
-
-def write_section(path: Path, text: str) -> None:
-    """Replace (or append) this script's section of ``path``, keeping the rest."""
-    old = path.read_text(encoding="utf-8") if path.is_file() else ""
-    pat = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END) + r"\n?", re.S)
-    new = pat.sub(lambda _m: text, old) if pat.search(old) else \
-        (old.rstrip("\n") + "\n\n" + text if old else text)
-    atomic_write_text(path, new)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -243,7 +230,9 @@ def _run(args: argparse.Namespace) -> int:
     res["chain_n8"] = {"batch": t8, "K": K8, "w2": w8, "build_s": build_s}
     text = _section(res, time.perf_counter() - t0)
     print(text)
-    write_section(Path(args.out), text)
+    from _sections import write_section
+
+    write_section(Path(args.out), "campaign", text)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

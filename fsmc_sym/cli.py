@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .design import Design, load_design
-from .errors import CampaignError, CodegenError, DesignError
+from .errors import CampaignError, CodegenError, DesignError, TargetError
 
 __all__ = ["main"]
 
@@ -54,7 +54,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
     design = _load(args)
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
-                     blocked_dot=args.blocked_dot)
+                     blocked_dot=args.blocked_dot, target=args.target, real=args.real,
+                     mode=args.mode)
     print(build.summary_text())
     return _EXIT_OK
 
@@ -72,6 +73,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.json:
         result.to_json(args.json)
         print(f"wrote {args.json}")
+    if args.require_proof and not result.proof_complete:
+        names = sorted({c.name for c in result.unproved_hypotheses()})
+        print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
+        return _EXIT_FAIL
     return result.exit_code
 
 
@@ -153,7 +158,15 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true", help="regenerate even if the hash matches")
     c.add_argument("--blocked-dot", action="store_true",
                    help="use 4 partial sums in dot products (faster for large rule bases; "
-                        "results then differ from the VM by rounding, no longer bitwise)")
+                        "results then differ from the VM by rounding, no longer bitwise); "
+                        "an alias of --mode fast")
+    c.add_argument("--target", default="host", metavar="TARGET",
+                   help="host (default) or cortex-m4f (arm-none-eabi-gcc + picolibc; demo ELF "
+                        "for QEMU mps2-an386: make -C DIR qemu)")
+    c.add_argument("--real", default=None, metavar="TYPE",
+                   help="double or float (default: the design's codegen.real)")
+    c.add_argument("--mode", default=None, metavar="MODE",
+                   help="bitwise or fast (default: the design's codegen.mode)")
     c.set_defaults(func=_cmd_codegen)
 
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
@@ -163,6 +176,10 @@ def _parser() -> argparse.ArgumentParser:
                                    "every check passes.")
     design_arg(v)
     v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
+    v.add_argument("--require-proof", action="store_true",
+                   help="exit 1 unless every hypothesis check is PASS of kind proof (the "
+                        "closed-loop simulation, chattering and linearization checks are "
+                        "excluded)")
     v.set_defaults(func=_cmd_verify)
 
     r = sub.add_parser("report", help="simulate, code-generate and verify; write an HTML/Markdown "
@@ -213,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     except DesignError as exc:
         print(f"fsmc: error: bad design: {exc}", file=sys.stderr)
         return _EXIT_USAGE
-    except CampaignError as exc:
+    except (CampaignError, TargetError) as exc:
         print(f"fsmc: error: {exc}", file=sys.stderr)
         return _EXIT_USAGE
     except CodegenError as exc:
