@@ -263,6 +263,7 @@ def test_report_with_campaign(tmp_path, capsys):
     html = (rep / "index.html").read_text()
     md = (rep / "report.md").read_text()
     assert '<h2 id="campaign">Campaign</h2>' in html and "## Campaign" in md
+    assert "--campaign " in md.split("Generated on")[-1]
     for k, v in counts.items():
         assert f"| runs {k} | {v} |" in md
     assert "| varied plant.coupling | [0, 0.4] |" in md

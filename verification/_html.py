@@ -391,7 +391,9 @@ def _c_summary(ctx: Mapping[str, Any]) -> list[str]:
 
 def _reproduce_cmd(ctx: Mapping[str, Any]) -> str:
     src = ctx["source"] or "DESIGN.toml"
-    return f"fsmc report {src} --out {ctx['out_name']}"
+    camp = ctx.get("campaign")
+    extra = f" --campaign {camp['dir']}" if camp and camp.get("dir") else ""
+    return f"fsmc report {src} --out {ctx['out_name']}{extra}"
 
 
 # ---------------------------------------------------------------------------

@@ -706,7 +706,8 @@ def _campaign_figures(camp, fig_dir: Path) -> dict[str, Any]:
         if p.suffix == ".png":
             names.append(target.stem)
     shutil.rmtree(fig_dir / "_campaign", ignore_errors=True)
-    return {"summary": camp.summary, "figures": names}
+    return {"summary": camp.summary, "figures": names,
+            "dir": _display_source(str(camp.out_dir))}
 
 
 def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
