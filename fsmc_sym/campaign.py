@@ -467,8 +467,8 @@ def _lhs_perm(seed: int, dim: int, total: int) -> np.ndarray:
     """The stratum of each run in dimension ``dim``: a permutation from (seed, dim)."""
     key = (seed, dim, total)
     if key not in _PERMS:
-        if len(_PERMS) > 64:
-            _PERMS.clear()
+        if any(k[0] != seed or k[2] != total for k in _PERMS):
+            _PERMS.clear()                 # keep one campaign's permutations only
         _PERMS[key] = np.random.default_rng([seed, 1 << 32, dim]).permutation(total)
     return _PERMS[key]
 
