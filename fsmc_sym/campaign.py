@@ -52,6 +52,8 @@ __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evalua
 
 #: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
 IN_PROCESS_LIMIT = 20_000
+#: Chunks in flight per Dask worker.
+INFLIGHT_PER_WORKER = 4
 #: Seconds to wait for an existing scheduler (the error comes well within 10 s).
 SCHEDULER_TIMEOUT = 5
 _CHUNKS = "chunks"
@@ -360,16 +362,31 @@ def _run_chunks(payload: dict[str, Any], chunks: list[tuple[int, Callable[[], tu
             return
         from distributed import as_completed
 
-        futs = {}
-        for idx, make in chunks:
+        nworkers = max(1, len(client.scheduler_info().get("workers", {})))
+        pending = iter(chunks)
+        futs: dict[Any, int] = {}
+
+        def submit() -> Any:
+            nxt = next(pending, None)
+            if nxt is None:
+                return None
+            idx, make = nxt
             X0, XR0, P = make()
             f = client.submit(_eval_chunk, payload, X0, XR0, P, settings, None,
                               retries=2, pure=False)
             futs[f] = idx
-        for fut in as_completed(list(futs)):
+            return f
+
+        # a bounded number of chunks in flight: memory stays O(workers), not O(campaign)
+        first = [f for f in (submit() for _ in range(INFLIGHT_PER_WORKER * nworkers)) if f]
+        queue = as_completed(first)
+        for fut in queue:
             M = fut.result()
-            on_done(futs[fut], M)
+            on_done(futs.pop(fut), M)
             bar.update(M.shape[0])
+            nxt = submit()
+            if nxt is not None:
+                queue.add(nxt)
     finally:
         bar.close()
 
