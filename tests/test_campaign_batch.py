@@ -303,3 +303,16 @@ def test_parametric_step_arm_plant_options_bitwise():
     assert not np.array_equal(w, initial_state(d))
     with pytest.raises(DesignError, match="structural"):
         _params.parse_param("plant.discretization", d)
+
+
+def test_counter_based_uniforms_look_uniform_and_independent():
+    from fsmc_sym.campaign import uniforms
+
+    idx = np.arange(20000)
+    U = uniforms(7, idx, 3)
+    assert U.shape == (20000, 3) and np.all((U >= 0) & (U < 1))
+    counts = np.histogram(U[:, 0], bins=10, range=(0, 1))[0]
+    assert np.all(np.abs(counts - 2000) < 200), counts        # ~4.5 sigma
+    assert np.max(np.abs(np.corrcoef(U.T) - np.eye(3))) < 0.03
+    assert np.array_equal(uniforms(7, idx[5:9], 3), U[5:9])
+    assert not np.array_equal(uniforms(8, idx[:10], 3), U[:10])
