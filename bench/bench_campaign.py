@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import fsmc_sym as fs
-from fsmc_sym.campaign import evaluate_runs, run_batch
+from fsmc_sym.campaign import MAX_CHUNK, evaluate_runs, run_batch
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
@@ -162,7 +162,8 @@ def _section(res: dict, elapsed: float) -> str:
           f"{o['dask_per_task'] * 1e3:.2f} ms per task, against {o['local_per_call'] * 1e3:.3f} "
           f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task. To "
           f"keep it below 2 % a chunk should hold at least {o['overhead'] * 50 * 1e3:.0f} ms "
-          "of work (default chunking: 8 chunks per worker, at most 1000 runs each).", ""]
+          f"of work (default chunking: 8 chunks per worker, at most {MAX_CHUNK} runs each).",
+          ""]
     n8 = res["chain_n8"]
     chunk_s = 100 * n8["batch"]
     L += ["## chain_n8 (4 x 6561 rules, MX)", "",

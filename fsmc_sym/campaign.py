@@ -52,6 +52,9 @@ __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evalua
 
 #: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
 IN_PROCESS_LIMIT = 20_000
+#: Largest default chunk (runs): ~0.35 s of chain_n4 at 200 steps, against ~5 ms of Dask
+#: overhead per task (bench/bench_campaign.py).
+MAX_CHUNK = 5000
 #: Chunks in flight per Dask worker.
 INFLIGHT_PER_WORKER = 4
 #: Seconds to wait for an existing scheduler (the error comes well within 10 s).
@@ -396,7 +399,7 @@ def _chunk_size(total: int, workers: int, given: int | None) -> int:
         if isinstance(given, bool) or not isinstance(given, int) or given < 1:
             raise CampaignError(f"chunk_size must be an integer >= 1, got {given!r}")
         return given
-    return int(min(1000, max(1, math.ceil(total / (8 * max(workers, 1))))))
+    return int(min(MAX_CHUNK, max(1, math.ceil(total / (8 * max(workers, 1))))))
 
 
 def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None = None,
@@ -419,7 +422,7 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
         Use this client.
     chunk_size : int, optional
         Runs per task (default: the whole batch in-process up to IN_PROCESS_LIMIT runs,
-        else about 8 chunks per worker, at most 1000 runs each).
+        else about 8 chunks per worker, at most MAX_CHUNK runs each).
     build_dir : path, optional
         Cache folder of the compiled campaign build in this process (Dask workers use
         their ``$FSMC_CACHE`` or the default of :func:`fsmc_sym._cbatch.cache_root`).
