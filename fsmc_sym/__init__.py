@@ -46,6 +46,7 @@ from .errors import (
     CampaignError,
     CodegenError,
     DesignError,
+    PathError,
     PlantError,
     SimulationError,
     TargetError,
@@ -80,5 +81,6 @@ __all__ = [
     "dfls_update", "fuzzy_basis", "initial_adaptive_state", "initial_state", "load_design",
     "make_plant", "memberships", "paper_numerical", "reference_function", "simulate",
     "two_link_arm", "__version__",
+    "PathError",
 ]
 __all__ += ["TARGETS", "Target", "TargetError", "get_target", "run_target_demo"]  # issue 12

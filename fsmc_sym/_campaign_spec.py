@@ -58,6 +58,14 @@ def _int(path: str, v: Any, lo: int) -> int:
     return int(v)
 
 
+def _steps(v: Any) -> int:
+    from . import limits
+
+    steps = _int("campaign.steps", v, 1)
+    limits.check_steps(steps, 1, field="campaign.steps")   # no trajectory is stored
+    return steps
+
+
 def _vec(path: str, v: Any, n: int) -> tuple[float, ...]:
     if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, Sequence):
         raise DesignError(f"{path} must be a list of {n} numbers, got {type(v).__name__}")
@@ -210,8 +218,7 @@ def campaign_from_table(raw: Any, design: Any) -> CampaignSpec:
     xr_lo, xr_hi = _box(raw, "xr0", n)
     params = _parameters(raw.get("parameters", {}), design)
     spec = CampaignSpec(sampling=sampling, seed=_int("campaign.seed", raw.get("seed", 0), 0),
-                        steps=(_int("campaign.steps", raw["steps"], 1) if "steps" in raw
-                               else None),
+                        steps=_steps(raw["steps"]) if "steps" in raw else None,
                         x0_lower=x0_lo, x0_upper=x0_hi, xr0_lower=xr_lo, xr0_upper=xr_hi,
                         parameters=params)
     dims = spec.dimensions(design)

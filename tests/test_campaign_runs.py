@@ -264,12 +264,13 @@ def test_report_with_campaign(tmp_path, capsys):
     md = (rep / "report.md").read_text()
     assert '<h2 id="campaign">Campaign</h2>' in html and "## Campaign" in md
     assert "--campaign " in md.split("Generated on")[-1]
+    plain = md.replace("\\", "")                  # Markdown escapes of [ ] _ ...
     for k, v in counts.items():
-        assert f"| runs {k} | {v} |" in md
-    assert "| varied plant.coupling | [0, 0.4] |" in md
+        assert f"| runs {k} | {v} |" in plain
+    assert "| varied plant.coupling | [0, 0.4] |" in plain
     for name in ("campaign_region", "campaign_outcome_map", "campaign_histograms"):
         assert (rep / "figures" / f"{name}.svg").is_file()
-        assert f"figures/{name}.png" in md
+        assert f"figures/{name}.png" in plain
     # a campaign of another design is refused with exit 2, the old report kept
     other = tmp_path / "other.toml"
     other.write_text(to_toml({**raw, "name": "other"}))
