@@ -24,7 +24,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -37,7 +36,15 @@ import numpy as np
 from . import _ctemplates as T
 from ._io import atomic_write_text, sha256_text
 from ._params import ParamRef, parametric_step
-from .codegen import DEFAULT_CFLAGS, LIBS, SHARED_FLAGS, _check_flags, _cse, _densify
+from .codegen import (
+    DEFAULT_CFLAGS,
+    LIBS,
+    SHARED_FLAGS,
+    _check_flags,
+    _cse,
+    _densify,
+    _run_parallel,
+)
 from .controller import adaptive_layout, graph_type, initial_adaptive_state
 from .design import Design
 from .errors import CodegenError
@@ -372,14 +379,14 @@ def _compile(payload: dict[str, Any], folder: Path, cc: str) -> Path:
         lib = f"lib{payload['prefix']}_batch.so"
         cmd = [cc, *cflags, *SHARED_FLAGS, "-o", lib, *payload["sources"], *LIBS]
         env = dict(os.environ, TMPDIR=str(work))
-        try:
-            proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True,
-                                  timeout=1800)
-        except (OSError, subprocess.SubprocessError) as exc:
+        try:     # the compiler in its own process group, killed with it on Ctrl-C / SIGTERM
+            _diags, failed = _run_parallel([cmd], work, env, 1)
+        except OSError as exc:
             raise CodegenError(f"C compiler {cc!r} not runnable: {exc}") from exc
-        if proc.returncode != 0:
-            tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-30:])
-            raise CodegenError(f"compiling the campaign build failed (exit {proc.returncode}): "
+        if failed:
+            _cmd, rc, text = failed[0]
+            tail = "\n".join(text.strip().splitlines()[-30:])
+            raise CodegenError(f"compiling the campaign build failed (exit {rc}): "
                                f"{' '.join(cmd)}\n{tail}")
         try:
             os.replace(work, folder)          # atomic: the folder appears complete
