@@ -226,8 +226,9 @@ class VerificationResult:
             if reach.get("compatible"):
                 sug = (f"suggest k1 = {h['k1_suggested']:.3g}, k2 = {h['k2_suggested']:.6g}")
             else:
-                sug = "no k2 satisfies both"
-            lines.append(f"  {label}: with {gtxt}: {reach['message']} ({sug})")
+                sug = f"no k2 satisfies both with {gtxt}"
+            lines.append(f"  {label}: with {gtxt}: {reach['message']} ({sug})"
+                         if reach.get("compatible") else f"  {label}: {reach['message']}")
         return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
 
     def table(self) -> str:
