@@ -1,4 +1,4 @@
-"""The ``fsmc`` command line: simulate, codegen, verify, report, tune.
+"""The ``fsmc`` command line: simulate, codegen, verify, report, campaign, tune.
 
 Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
 1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
@@ -22,7 +22,7 @@ from ._escape import path_component
 from ._files import check_output_dir, check_output_file, remove_created
 from ._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from .design import Design, load_design
-from .errors import CodegenError, DesignError, PathError, TargetError
+from .errors import CampaignError, CodegenError, DesignError, PathError, TargetError
 
 __all__ = ["main"]
 
@@ -120,9 +120,34 @@ def _cmd_report(args: argparse.Namespace) -> int:
                               or out.resolve() in build.resolve().parents):
         build = None                   # write_report says what it does with it
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
-    rep = write_report(design, args.out, build_dir=args.build_dir)
+    rep = write_report(design, args.out, build_dir=args.build_dir,
+                       campaign_dir=args.campaign)
     print(rep.summary_text())
     return rep.exit_code
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign import run_campaign
+
+    # --steps goes to the campaign (the per-run horizon), not into the design and its hash
+    design = load_design(args.design, allow_plant_module=args.allow_plant_module)
+    if args.steps is not None:       # no trajectory is stored: only MAX_STEPS applies
+        limits.check_steps(args.steps, 1, field="--steps")
+    _outputs(args, {"--out": args.out})
+    res = run_campaign(design, args.out, samples=args.samples, steps=args.steps,
+                       seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                       resume=args.resume, force=args.force, quiet=args.quiet)
+    s = res.summary
+    figs = res.save_figures()
+    counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items())
+    print(f"campaign {s['design']}: {s['runs']} runs of {s['steps']} steps ({counts}); "
+          f"{s['runs_this_session']} run now in {s['runs_elapsed_s']:.2f} s "
+          f"({s['runs_per_s'] or 0:.0f} runs/s; {s['elapsed_s']:.1f} s in all, {s['execution']}"
+          + (f", {s['workers']} workers" if s["workers"] else "") + ")"
+          + (f"; {s['resumed_chunks']} chunks kept from before" if s["resumed_chunks"] else ""))
+    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json, {len(figs)} figures in "
+          f"{Path(args.out) / 'figures'}")
+    return _EXIT_OK
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
@@ -239,7 +264,33 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", required=True, help="report folder")
     r.add_argument("--build-dir", metavar="DIR", default=None,
                    help="where to build the C code (default DIR/c)")
+    r.add_argument("--campaign", metavar="DIR", default=None,
+                   help="add the figures, counts and settings of a finished campaign folder")
     r.set_defaults(func=_cmd_report)
+
+    g = sub.add_parser("campaign", help="run thousands of closed loops over initial states and "
+                                        "parameters (compiled C, optionally on Dask)",
+                       description="Sample the design's [campaign] table (x0/xr0 boxes, "
+                                   "parameter ranges) and run every sample as a closed loop in "
+                                   "compiled C; write one Parquet file per chunk, runs.parquet, "
+                                   "summary.json and figures into DIR. Run i depends only on "
+                                   "(seed, i).")
+    design_arg(g)
+    g.add_argument("--out", metavar="DIR", required=True, help="campaign folder")
+    g.add_argument("--samples", type=int, metavar="N", help="number of runs (overrides the "
+                                                            "table)")
+    g.add_argument("--seed", type=int, metavar="S", help="sampling seed (overrides the table)")
+    ex = g.add_mutually_exclusive_group()
+    ex.add_argument("--workers", type=int, metavar="W",
+                    help="start a local Dask cluster of W worker processes")
+    ex.add_argument("--scheduler", metavar="ADDRESS",
+                    help="use an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted campaign in DIR (finished chunks are kept)")
+    g.add_argument("--force", action="store_true",
+                   help="replace a campaign (of any design) in DIR")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_campaign)
 
     t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
                                     "audit Theorem 1",
@@ -299,14 +350,17 @@ def main(argv: list[str] | None = None) -> int:
                 raise
     except DesignError as exc:
         return _fail(f"bad design: {exc}", _EXIT_USAGE)
-    except TargetError as exc:
+    except (CampaignError, TargetError) as exc:
         return _fail(str(exc), _EXIT_USAGE)
     except CodegenError as exc:
         return _fail(f"code generation failed: {exc}", _EXIT_FAIL)
     except PathError as exc:                  # also verification.report.ReportError
         return _fail(str(exc), _EXIT_USAGE)
     except KeyboardInterrupt:
-        return _fail("interrupted (Ctrl-C / SIGINT); temporary files removed", EXIT_SIGINT)
+        hint = ("; the finished chunks are kept: continue with --resume"
+                if args.command == "campaign" else "")
+        return _fail(f"interrupted (Ctrl-C / SIGINT); temporary files removed{hint}",
+                     EXIT_SIGINT)
     except Terminated:
         return _fail("terminated (SIGTERM); temporary files removed", EXIT_SIGTERM)
     except MemoryError:

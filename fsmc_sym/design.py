@@ -307,6 +307,8 @@ class Design:
     codegen: CodegenSettings = field(default_factory=CodegenSettings)
     source: str | None = None
     exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
+    #: The validated ``[campaign]`` table (fsmc_sym._campaign_spec.CampaignSpec) or None.
+    campaign: Any = None
 
     def exact_value(self, path: str, value: Any = None):
         """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (:mod:`fsmc_sym.exact`)."""
@@ -474,7 +476,7 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen", "tune")
+             "verification", "codegen", "campaign", "tune")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
              "switching", "boundary_layer", "fuzzy")
@@ -731,6 +733,10 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
         codegen=_codegen(top.get("codegen", {})), source=source,
     )
     limits.check_design(design)
+    if "campaign" in top:
+        from ._campaign_spec import campaign_from_table
+
+        design = replace(design, campaign=campaign_from_table(top["campaign"], design))
     return design
 
 

@@ -7,7 +7,7 @@ reads like cvxpy's: what is wrong, where, and what to do.
 from __future__ import annotations
 
 __all__ = ["DesignError", "PlantError", "CodegenError", "TargetError", "SimulationError",
-           "PathError"]
+           "PathError", "CampaignError"]
 
 
 class DesignError(ValueError):
@@ -40,3 +40,8 @@ class PathError(ValueError):
     """An output path cannot be used: it is a file where a folder is needed (or the
     reverse), cannot be created or written, or holds files fsmc did not write.
     """
+
+
+class CampaignError(ValueError):
+    """A campaign cannot run as asked: unreachable scheduler, a folder holding another
+    campaign, bad sizes (fsmc_sym.campaign)."""

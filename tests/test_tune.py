@@ -21,7 +21,6 @@ import fsmc_sym
 from fsmc_sym.cli import main
 from fsmc_sym.errors import DesignError
 from tuning import (
-    _adapter,
     apply_params,
     claim_audit,
     contingency,
@@ -275,7 +274,7 @@ def _tiny_space(**kw):
 
 
 def test_chunked_vm_rollout_is_bitwise_the_simulation():
-    from tuning._adapter import VM_CHUNK, vm_rollout
+    from tuning._execution import VM_CHUNK, vm_rollout
 
     d = make_small_design(steps=VM_CHUNK + 37)
     a = fsmc_sym.simulate(d)
@@ -354,9 +353,6 @@ def test_tune_bad_space_file_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _adapter.campaign_available(),
-                    reason="fsmc_sym.campaign (issue 10) is not installed: the tune runs "
-                           "in-process and does not contact a scheduler")
 def test_tune_unreachable_scheduler_exit_2(tmp_path, capsys):
     import time
 
@@ -367,6 +363,7 @@ def test_tune_unreachable_scheduler_exit_2(tmp_path, capsys):
     assert rc == 2 and time.perf_counter() - t0 < 30
     err = capsys.readouterr().err
     assert "--scheduler 'tcp://127.0.0.1:9': cannot connect" in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "candidates.jsonl").exists()
 
 
 @pytest.mark.slow

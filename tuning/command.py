@@ -30,11 +30,10 @@ from typing import Any
 from fsmc_sym._io import atomic_write_text, to_json
 from fsmc_sym.errors import DesignError
 
-from . import _adapter
 from .audit import claim_audit, counterexample_candidates, plot_outcome_maps
 from .hypotheses import THEOREM1_HYPOTHESES
 from .params import apply_params, with_switching
-from .search import CANDIDATES_FILE, Candidate, TuneRun, search
+from .search import CANDIDATES_FILE, EVALUATOR, Candidate, TuneRun, search
 from .space import TuneSpace, default_space, load_space, space_from_table
 from .writer import write_design
 
@@ -205,8 +204,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
     out = Path(out)
-    evaluator = ("campaign" if _adapter.campaign_available() else
-                 "fallback: fsmc_sym.loop.simulate (VM), one run at a time")
+    evaluator = EVALUATOR
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,
            "evaluator": evaluator}
     _check_out(out, to_json_roundtrip(key), resume)
@@ -239,8 +237,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                "candidates": len(run.candidates),
                "runs": sum(len(c.outcomes) for c in run.candidates),
                "evaluator": evaluator,
-               "execution": ("in-process" if _adapter.campaign_available() is False
-                             or (workers is None and scheduler is None)
+               "execution": ("in-process" if workers is None and scheduler is None
                              else f"Dask scheduler {scheduler}" if scheduler
                              else f"Dask LocalCluster, {workers} workers"),
                "reaching_condition": "verification.check_reaching_condition",

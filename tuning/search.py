@@ -41,7 +41,7 @@ import numpy as np
 
 from fsmc_sym.errors import DesignError
 
-from . import _adapter
+from . import _execution
 from .hypotheses import candidate_checks, static_checks, summarize
 from .objective import score
 from .params import apply_params, with_switching
@@ -51,6 +51,9 @@ __all__ = ["Candidate", "TuneRun", "initial_states", "decode", "evaluate_batch",
            "population_size"]
 
 CANDIDATES_FILE = "candidates.jsonl"
+#: How candidates are evaluated (recorded in tune.json).
+EVALUATOR = ("fsmc_sym.campaign.evaluate_runs (compiled C batch) for the campaign runs; "
+             "the CasADi VM for each candidate's nominal run (box of Assumptions 1-2)")
 
 
 @dataclass
@@ -134,7 +137,7 @@ def _nominal_sim(cand):
     """The candidate's run from its own x0 on the VM (for the box Omega of Assumptions 1-2)."""
     from fsmc_sym.loop import simulate
 
-    return simulate(cand, rollout=_adapter.vm_rollout(cand))
+    return simulate(cand, rollout=_execution.vm_rollout(cand))
 
 
 def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[str, float]]],
@@ -158,7 +161,7 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
                                        for c in range(n)}
         for name in items[0][1]:
             runs[name] = np.repeat([p[name] for _, p in items], S)
-        metrics = _adapter.evaluate_runs(base, runs, client=client)
+        metrics = _execution.evaluate_runs(base, runs, client=client)
         for j, (_, params) in enumerate(items):
             cand = apply_params(base, params)
             sl = slice(j * S, (j + 1) * S)
@@ -249,9 +252,7 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise DesignError(f"budget must be an integer >= 1, got {budget!r}")
     x0s = initial_states(design, space, seed)
-    run = TuneRun(evaluator="campaign" if _adapter.campaign_available() else
-                  "fallback: fsmc_sym.loop.simulate (VM), one run at a time",
-                  static=static_checks(design))
+    run = TuneRun(evaluator=EVALUATOR, static=static_checks(design))
     path = None if out_dir is None else Path(out_dir) / CANDIDATES_FILE
     previous = _load_previous(path) if (path is not None and resume) else {}
     bounds = _dims(space)
@@ -283,7 +284,7 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
 
     client = None
     try:
-        with _adapter.open_client(workers, scheduler) as client:
+        with _execution.open_client(workers, scheduler) as client:
             if gens == 1 or P < 5:
                 energies(init.T)
             else:
