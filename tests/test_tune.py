@@ -283,6 +283,15 @@ def test_chunked_vm_rollout_is_bitwise_the_simulation():
     assert np.array_equal(a.states, b.states) and np.array_equal(a.u, b.u)
 
 
+def test_search_over_sign_and_sat_with_a_boundary_layer_range():
+    d = _tiny()
+    sp = _tiny_space(boundary_layer=[0.05, 0.5])
+    run = search(d, sp, budget=8, seed=0, progress=False)
+    assert len(run.candidates) == 8
+    assert {c.switching for c in run.candidates} == {"sign", "sat"}
+    assert all("boundary_layer[2]" in c.params for c in run.candidates)
+
+
 def test_population_and_decode():
     assert population_size(200, 12) == (40, 5)
     assert population_size(3, 12) == (3, 1)

@@ -95,6 +95,10 @@ class TuneRun:
         return min(pool, key=lambda c: (c.objective, c.index)) if pool else None
 
 
+class _Abort(BaseException):
+    """Carries an objective's exception through scipy's optimizer unchanged."""
+
+
 def population_size(budget: int, dim: int) -> tuple[int, int]:
     """``(P, generations)`` for a budget (see the module docstring)."""
     if budget < 10:
@@ -160,6 +164,8 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
         runs: dict[str, np.ndarray] = {f"x0[{c}]": np.tile(x0s[:, c], len(items))
                                        for c in range(n)}
         for name in items[0][1]:
+            if sw == "sign" and name.startswith("boundary_layer"):
+                continue  # no boundary layer with sgn: the campaign refuses the column
             runs[name] = np.repeat([p[name] for _, p in items], S)
         metrics = _execution.evaluate_runs(base, runs, client=client)
         for j, (_, params) in enumerate(items):
@@ -283,15 +289,28 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
         return np.array([run.by_key[_key(sw, p)].objective for sw, p in pts])
 
     client = None
+    failure: list[BaseException] = []
+
+    def guarded(X: np.ndarray) -> np.ndarray:
+        # scipy turns a ValueError or TypeError of the objective into a RuntimeError about
+        # its map-like callable: keep the original and re-raise it after the optimizer
+        try:
+            return energies(X)
+        except Exception as exc:
+            failure.append(exc)
+            raise _Abort from exc
+
     try:
         with _execution.open_client(workers, scheduler) as client:
             if gens == 1 or P < 5:
                 energies(init.T)
             else:
                 differential_evolution(
-                    lambda X: energies(X), bounds, init=init, maxiter=gens - 1, seed=seed,
+                    guarded, bounds, init=init, maxiter=gens - 1, seed=seed,
                     polish=False, tol=0.0, atol=0.0, vectorized=True, updating="deferred",
                     mutation=(0.5, 1.0), recombination=0.7)
+    except _Abort:
+        raise failure[0] from None
     finally:
         bar.close()
     return run
