@@ -27,6 +27,7 @@ import numpy as np
 from . import limits
 from ._files import read_design_text
 from ._io import sha256_text, to_json
+from ._tune_spec import validate_tune_table
 from .errors import DesignError, PlantError
 from .exact import ExactNumbers, exact_numbers, exact_value
 from .fuzzy import MEMBERSHIPS
@@ -722,9 +723,7 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
                           f"{plant.name!r}), got {len(subs_raw)}")
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
-    if "tune" in top:  # the search space of `fsmc tune`, validated by its own package
-        from tuning.space import validate_tune_table
-
+    if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym._tune_spec)
         validate_tune_table(top["tune"], m)
     design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
