@@ -25,6 +25,7 @@ int fsmc_controller_eval(const casadi_real* x, const casadi_real* xr, const casa
   return flag;
 }
 
+#ifndef FSMC_CONTROLLER_ONLY  /* -DFSMC_CONTROLLER_ONLY: the controller alone, for a target */
 static const casadi_real* fsmc_reference_arg_[FSMC_ALLOC_(FSMC_REFERENCE_SZ_ARG)];
 static casadi_real* fsmc_reference_res_[FSMC_ALLOC_(FSMC_REFERENCE_SZ_RES)];
 static casadi_int fsmc_reference_iw_[FSMC_ALLOC_(FSMC_REFERENCE_SZ_IW)];
@@ -41,6 +42,9 @@ int fsmc_reference_eval(const casadi_real* xr, casadi_real k, casadi_real* xr_ne
   return flag;
 }
 
+#endif /* FSMC_CONTROLLER_ONLY */
+
+#ifndef FSMC_CONTROLLER_ONLY  /* -DFSMC_CONTROLLER_ONLY: the controller alone, for a target */
 static const casadi_real* fsmc_plant_arg_[FSMC_ALLOC_(FSMC_PLANT_SZ_ARG)];
 static casadi_real* fsmc_plant_res_[FSMC_ALLOC_(FSMC_PLANT_SZ_RES)];
 static casadi_int fsmc_plant_iw_[FSMC_ALLOC_(FSMC_PLANT_SZ_IW)];
@@ -57,6 +61,9 @@ int fsmc_plant_eval(const casadi_real* x, const casadi_real* u, casadi_real* x_n
   return flag;
 }
 
+#endif /* FSMC_CONTROLLER_ONLY */
+
+#ifndef FSMC_CONTROLLER_ONLY  /* -DFSMC_CONTROLLER_ONLY: the controller alone, for a target */
 static const casadi_real* fsmc_step_arg_[FSMC_ALLOC_(FSMC_STEP_SZ_ARG)];
 static casadi_real* fsmc_step_res_[FSMC_ALLOC_(FSMC_STEP_SZ_RES)];
 static casadi_int fsmc_step_iw_[FSMC_ALLOC_(FSMC_STEP_SZ_IW)];
@@ -74,6 +81,9 @@ int fsmc_step_eval(const casadi_real* w, casadi_real k, casadi_real* w_next, cas
   return flag;
 }
 
+#endif /* FSMC_CONTROLLER_ONLY */
+
+#ifndef FSMC_CONTROLLER_ONLY
 int fsmc_run(const casadi_real* w0, casadi_real k0, long n_steps, casadi_real* W, casadi_real* REC) {
   long j;
   int flag;
@@ -85,6 +95,7 @@ int fsmc_run(const casadi_real* w0, casadi_real k0, long n_steps, casadi_real* W
   }
   return 0;
 }
+#endif /* FSMC_CONTROLLER_ONLY */
 
 const casadi_real fsmc_x0[FSMC_N] = {
   0.5, 0.5

@@ -34,7 +34,7 @@ static int bad_block(const casadi_real* v, long n, double thr, int* nonfinite) {
       *nonfinite = 1;
       return 1;
     }
-    if (!(fabs(v[i]) <= thr)) bad = 1;
+    if (!(fabs((double)v[i]) <= thr)) bad = 1;
   }
   return bad;
 }
@@ -49,14 +49,14 @@ static void init_state(casadi_real* w) {
 
 static void usage(FILE* f, const char* prog) {
   fprintf(f, "usage: %s [--steps N] [--bench [--repeat R]]\n"
-             "  prints the closed-loop trajectory of design paper_arm_step as CSV on stdout\n"
+             "  prints the closed-loop trajectory of design %s as CSV on stdout\n"
              "  --steps N   number of steps (default %ld)\n"
              "  --bench     time the steps only (R runs of N steps from w_0, default R = 1);\n"
              "              print steps, seconds and ns per step\n",
-          prog, (long)FSMC_STEPS);
+          prog, "paper_arm_step", (long)FSMC_STEPS);
 }
 
-int main(int argc, char** argv) {
+static int demo_main(int argc, char** argv) {
   long steps = FSMC_STEPS, repeat = 1, k, i, rep;
   int bench = 0, nonfinite = 0, diverged = 0;
   const double thr = FSMC_DIVERGENCE_THRESHOLD;
@@ -105,7 +105,7 @@ int main(int argc, char** argv) {
     }
     t1 = clock();
     seconds = (double)(t1 - t0) / (double)CLOCKS_PER_SEC;
-    for (i = 0; i < FSMC_NW; ++i) checksum += w[i];
+    for (i = 0; i < FSMC_NW; ++i) checksum += (double)w[i];
     printf("steps=%ld repeat=%ld seconds=%.9g ns_per_step=%.6g checksum=%.17g\n", steps,
            repeat, seconds, 1e9 * seconds / ((double)steps * (double)repeat), checksum);
     return 0;
@@ -138,7 +138,7 @@ int main(int argc, char** argv) {
       break;
     }
     printf("%ld,%.17g", k, (double)k * FSMC_TS);
-    for (i = 0; i < 6 * FSMC_M; ++i) printf(",%.17g", rec[i]);
+    for (i = 0; i < 6 * FSMC_M; ++i) printf(",%.17g", (double)rec[i]);
     printf("\n");
     tmp = w;
     w = w_next;
@@ -153,4 +153,10 @@ int main(int argc, char** argv) {
     }
   }
   return 0;
+}
+
+/* exit() rather than a return from main: with semihosting (the cross target under QEMU)
+   it is what ends the emulator with the demo's exit code. */
+int main(int argc, char** argv) {
+  exit(demo_main(argc, argv));
 }
