@@ -48,7 +48,7 @@ from .errors import CampaignError, DesignError
 from .outcome import OUTCOMES, chattering_window, tail_steps
 
 __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evaluate_runs",
-           "run_campaign", "load_campaign", "sample_runs"]
+           "run_campaign", "load_campaign", "sample_runs", "executor"]
 
 #: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
 IN_PROCESS_LIMIT = 20_000
@@ -296,9 +296,16 @@ def prepare_workers(client: Any, design: Design, params: tuple[str, ...] = ()) -
 # ---------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def _executor(workers: int | None, scheduler: str | None, client: Any
+def executor(workers: int | None, scheduler: str | None, client: Any
               ) -> Iterator[tuple[Any, int]]:
-    """(Dask client or None, number of workers); closes what it started."""
+    """(Dask client or None, number of workers); closes what it started.
+
+    None of the three: in-process (``(None, 1)``); ``workers``: a
+    ``LocalCluster`` of that many single-threaded worker processes;
+    ``scheduler``: an existing cluster by address (a
+    :class:`~fsmc_sym.errors.CampaignError` within ``SCHEDULER_TIMEOUT`` s when
+    unreachable); ``client``: used as given and not closed.
+    """
     given = sum(x is not None for x in (workers, scheduler, client))
     if given > 1:
         raise CampaignError("give at most one of workers, scheduler and client")
@@ -462,7 +469,7 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
     payload = _payload(design, refs)
     bdir = None if build_dir is None else str(build_dir)
     M = np.empty((K, len(METRICS)))
-    with _executor(workers, scheduler, client) as (cl, nw):
+    with executor(workers, scheduler, client) as (cl, nw):
         cs = _chunk_size(K, nw, chunk_size)
         if cl is None and chunk_size is None and K <= IN_PROCESS_LIMIT:
             cs = K
@@ -663,7 +670,7 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
     refs = [parse_param(p[0], design) for p in spec.parameters]
     out = Path(out_dir)
     t0 = time.perf_counter()
-    with _executor(workers, scheduler, client) as (cl, nw):
+    with executor(workers, scheduler, client) as (cl, nw):
         cs = chunk_size or spec.chunk_size
         meta = {"generator": "fsmc_sym.campaign", "design": design.name,
                 "design_hash": _design_hash(design), "spec": spec.to_dict(),

@@ -45,6 +45,7 @@ __all__ = [
     "closed_loop_rollout",
     "initial_state",
     "simulate",
+    "vm_rollout",
     "SimulationResult",
 ]
 
@@ -303,8 +304,16 @@ RolloutFn = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 VM_CHUNK = 2000
 
 
-def _vm_rollout(design: Design, N: int) -> RolloutFn:
-    """A VM rollout over N steps, evaluated in chunks of at most VM_CHUNK steps."""
+def vm_rollout(design: Design, N: int | None = None, *, chunk: int = VM_CHUNK) -> RolloutFn:
+    """A VM rollout ``(w0, k0) -> (W, REC)`` over N steps (default ``design.steps``).
+
+    Evaluated in chunks of at most ``chunk`` steps, stopping after the chunk in
+    which the run diverged (or at a signal). Building a ``mapaccum`` costs time
+    proportional to its length, so short horizons run faster with a smaller
+    chunk; the numbers do not depend on it (the same step graph in the same
+    order).
+    """
+    N = design.steps if N is None else N
     step = closed_loop_step(design)
     cache: dict[int, ca.Function] = {}
     thr = design.simulation.divergence_threshold
@@ -312,7 +321,7 @@ def _vm_rollout(design: Design, N: int) -> RolloutFn:
     def rollout(w: np.ndarray, k0: float) -> tuple[np.ndarray, np.ndarray]:
         Ws, Rs, done = [], [], 0
         while done < N and not cancelled():
-            size = min(VM_CHUNK, N - done)
+            size = min(chunk, N - done)
             if size not in cache:
                 cache[size] = closed_loop_rollout(design, size, step=step)
             W, R = (np.asarray(v) for v in cache[size](w, k0 + done))
@@ -356,7 +365,7 @@ def simulate(design: Design, steps: int | None = None, *,
     if N < 1:
         raise ValueError(f"steps must be >= 1, got {N}")
     if rollout is None:
-        rollout = _vm_rollout(design, N)
+        rollout = vm_rollout(design, N)
     w0 = initial_state(design) if w0 is None else np.asarray(w0, dtype=float)
     def run() -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(all="ignore"):

@@ -371,7 +371,7 @@ def test_tune_unreachable_scheduler_exit_2(tmp_path, capsys):
                "--scheduler", "tcp://127.0.0.1:9"])
     assert rc == 2 and time.perf_counter() - t0 < 30
     err = capsys.readouterr().err
-    assert "--scheduler 'tcp://127.0.0.1:9': cannot connect" in err and "Traceback" not in err
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err and "Traceback" not in err
     assert not (tmp_path / "o" / "candidates.jsonl").exists()
 
 

@@ -54,7 +54,8 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, client: Any = None,
 def open_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     """One Dask client for a whole tune: a LocalCluster of ``workers``, or ``scheduler``.
 
-    Yields None (in-process) when neither is given.
+    Yields None (in-process) when neither is given; the cluster is the one of
+    ``fsmc campaign`` (:func:`fsmc_sym.campaign.executor`).
 
     Raises
     ------
@@ -62,32 +63,9 @@ def open_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
         When the scheduler cannot be reached within
         ``fsmc_sym.campaign.SCHEDULER_TIMEOUT`` seconds, or a bad address.
     """
-    if workers is None and scheduler is None:
-        yield None
-        return
-    import logging
+    from fsmc_sym.campaign import executor
 
-    from distributed import Client, LocalCluster
-
-    from fsmc_sym.campaign import SCHEDULER_TIMEOUT
-    from fsmc_sym.errors import CampaignError
-
-    if scheduler is not None:
-        if not isinstance(scheduler, str) or "://" not in scheduler:
-            raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
-                                f"{scheduler!r}")
-        logging.getLogger("distributed").setLevel(logging.ERROR)
-        try:
-            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise CampaignError(f"--scheduler {scheduler!r}: cannot connect within "
-                                f"{SCHEDULER_TIMEOUT} s ({type(exc).__name__})") from None
-        with client:
-            yield client
-        return
-    with LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
-            Client(cluster) as client:
+    with executor(workers, scheduler, None) as (client, _workers):
         yield client
 
 
@@ -100,30 +78,9 @@ def vm_rollout(design):
 
     Building a CasADi ``mapaccum`` costs time proportional to its length (0.12 s
     for 1000 arm steps), more than running it; short chunks cost little to
-    build, and a run stops after the chunk in which it diverged. The VM
-    evaluates the same step graph in the same order, so the numbers are those
-    of :func:`fsmc_sym.loop.simulate` (which chunks by 2000 steps).
+    build, and a run stops after the chunk in which it diverged. The numbers are
+    those of :func:`fsmc_sym.loop.simulate` (the same rollout, chunked by 2000).
     """
-    from fsmc_sym.loop import closed_loop_rollout, closed_loop_step
+    from fsmc_sym.loop import vm_rollout as _rollout
 
-    N = design.steps
-    step = closed_loop_step(design)
-    cache: dict[int, Any] = {}
-    thr = design.simulation.divergence_threshold
-
-    def rollout(w, k0):
-        Ws, Rs, done = [], [], 0
-        while done < N:
-            size = min(VM_CHUNK, N - done)
-            if size not in cache:
-                cache[size] = closed_loop_rollout(design, size, step=step)
-            W, R = (np.asarray(v) for v in cache[size](w, k0 + done))
-            Ws.append(W)
-            Rs.append(R)
-            done += size
-            w = W[:, -1]
-            if not (np.all(np.isfinite(W)) and np.all(np.abs(W) <= thr)):
-                break
-        return np.hstack(Ws), np.hstack(Rs)
-
-    return rollout
+    return _rollout(design, design.steps, chunk=VM_CHUNK)
