@@ -50,7 +50,7 @@ import numpy as np
 
 from . import _cpost, _xbuild, limits
 from . import _ctemplates as T
-from ._files import pid_tag, remove_stale
+from ._files import pid_tag, remove_created, remove_stale
 from ._io import atomic_write_text, sha256_text, to_json
 from .controller import (
     adaptive_layout,
@@ -158,15 +158,33 @@ def default_build_dir(design: Design) -> Path:
     return Path("fsmc_build") / _safe_name(design.name)
 
 
-def _prepare_root(out_dir: str | os.PathLike[str]) -> Path:
+def _prepare_root(out_dir: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
+    """The resolved output folder, created if missing, and the folders created for it.
+
+    The created folders (outermost first; a folder that existed before is never
+    among them) let :func:`generate` remove them again when a later stage fails.
+    """
     p = Path(out_dir)
     if p.exists() and not p.is_dir():
         raise CodegenError(f"output folder {str(p)!r} exists and is not a folder")
+    missing: list[Path] = []
+    cur = p
+    while not cur.exists() and not cur.is_symlink() and cur.parent != cur:
+        missing.append(cur)
+        cur = cur.parent
+    created: list[Path] = []
     try:
+        for d in reversed(missing):
+            try:
+                d.mkdir()
+            except FileExistsError:
+                continue        # made meanwhile by someone else: not ours to remove
+            created.append(d)
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
+        remove_created(created)
         raise CodegenError(f"cannot create output folder {str(p)!r}: {exc}") from exc
-    return p.resolve()
+    return p.resolve(), [d.resolve() for d in created]
 
 
 def _check_foreign(root: Path, old: dict[str, Any] | None, names: list[str]) -> None:
@@ -632,14 +650,49 @@ def _build_from_manifest(man: dict[str, Any], root: Path, reused: bool) -> Build
 
 
 # ---------------------------------------------------------------------------
-# generate
+# generate: validate -> manifest key (reuse) -> Functions -> sources -> compile -> install
 # ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Request:
+    """The checked arguments of one :func:`generate` call (stage 1)."""
+
+    prefix: str
+    target: Target
+    real: str
+    mode: str
+    cc: str
+    cflags: tuple[str, ...]
+    compile: bool
+    root: Path
+    created: tuple[Path, ...]     # folders this call created (removed again on failure)
+
+
+@dataclass(frozen=True)
+class _Outputs:
+    """File names of one build: the sources by role, the library and the binaries."""
+
+    names: dict[str, str]
+    lib_name: str
+    binaries: list[str]
+
 
 def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = True,
              force: bool = False, *, cc: str | None = None, cflags: tuple[str, ...] | None = None,
              jobs: int | None = None, blocked_dot: bool = False, real: str | None = None,
              mode: str | None = None, target: str | Target = "host") -> Build:
     """Generate (and compile) the C code of a design into ``out_dir``.
+
+    The stages: check the arguments and prepare the output folder
+    (:func:`_validate`); reuse the build when its manifest matches
+    (:func:`_manifest_key`); check the output files (:func:`_outputs`); in a
+    temporary folder build the CasADi Functions (:func:`_graphs`), generate and
+    post-process the sources (:func:`_generate_sources`) and compile them for
+    the host or a cross target (:func:`_compile_for`); install the files and
+    the manifest last
+    (:func:`_manifest`, :func:`_install`). When a stage after the first fails
+    (or is interrupted), the output folders this call created are removed again
+    if empty; a folder that existed before is kept.
 
     Parameters
     ----------
@@ -690,86 +743,154 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
     CodegenError
         Unsafe output path, compiler missing or compilation failed.
     """
+    req = _validate(design, out_dir, target, real, mode, blocked_dot, cc, cflags, compile)
+    try:
+        key, compiler = _manifest_key(design, req)
+        old = _read_manifest(req.root)
+        if old is not None and old.get("generator") != "fsmc_sym.codegen":
+            old = None
+        if not force and _reusable(old, req.root, key, compile):
+            return _build_from_manifest(old, req.root, reused=True)
+        outs = _outputs(req, key, compiler, old, force)
+        return _build_into(design, req, key, compiler, old, outs, jobs)
+    except BaseException:
+        remove_created(list(req.created))    # no empty output folder is left behind
+        raise
+
+
+def _validate(design: Design, out_dir: str | os.PathLike[str], target: str | Target,
+              real: str | None, mode: str | None, blocked_dot: bool, cc: str | None,
+              cflags: tuple[str, ...] | None, compile: bool) -> _Request:
+    """Stage 1: check prefix, steps, target, real type, mode, flags; prepare the folder."""
     prefix = validate_prefix(design.codegen.prefix)
     limits.check_steps(design.steps, 2 * design.n + adaptive_size(design),
                        field="simulation.steps (or --steps)", codegen=True)
     tgt, real, mode, cc, cflags = _resolve(design, target, real, mode, blocked_dot, cc, cflags,
                                            compile)
-    root = _prepare_root(out_dir)
-    design_hash = design.hash()
-    if compile:
-        compiler = _compiler_id(cc)
+    root, created = _prepare_root(out_dir)
+    return _Request(prefix, tgt, real, mode, cc, cflags, compile, root, tuple(created))
+
+
+def _manifest_key(design: Design, req: _Request) -> tuple[dict[str, Any], str]:
+    """Stage 2: the manifest entries a reusable build must match, and the compiler id.
+
+    The key holds the design hash, the generator's version and source hash, the
+    CasADi version, prefix, real type, mode and target (and, when compiling, the
+    compiler and its flags). A missing compiler is an error only when compiling.
+    """
+    if req.compile:
+        compiler = _compiler_id(req.cc)
     else:
         try:
-            compiler = _compiler_id(cc)
+            compiler = _compiler_id(req.cc)
         except CodegenError:
             compiler = ""
     key: dict[str, Any] = {"generator_version": GENERATOR_VERSION,
-                           "generator_source": _SOURCE_HASH, "design_hash": design_hash,
-                           "casadi_version": ca.__version__, "prefix": prefix,
-                           "blocked_dot": mode == "fast", "real": real, "mode": mode,
-                           "target": json.loads(json.dumps(tgt.to_dict()))}
-    if compile:
-        key.update({"cc": cc, "compiler": compiler, "cflags": list(cflags)})
-    old = _read_manifest(root)
-    if old is not None and old.get("generator") != "fsmc_sym.codegen":
-        old = None
-    if not force and _reusable(old, root, key, compile):
-        return _build_from_manifest(old, root, reused=True)
+                           "generator_source": _SOURCE_HASH, "design_hash": design.hash(),
+                           "casadi_version": ca.__version__, "prefix": req.prefix,
+                           "blocked_dot": req.mode == "fast", "real": req.real, "mode": req.mode,
+                           "target": json.loads(json.dumps(req.target.to_dict()))}
+    if req.compile:
+        key.update({"cc": req.cc, "compiler": compiler, "cflags": list(req.cflags)})
+    return key, compiler
 
-    names = _file_names(prefix)
-    tag = sha256_text(json.dumps([design_hash, list(cflags), cc, compiler, _SOURCE_HASH,
-                                  ca.__version__, mode, real, tgt.name]))[:12]
-    lib_name = f"lib{prefix}_{tag}.so"
-    binaries = ([_xbuild.elf_name(DEMO_NAME), _xbuild.controller_object(prefix)] if tgt.cross
-                else [lib_name, DEMO_NAME])
+
+def _outputs(req: _Request, key: dict[str, Any], compiler: str, old: dict[str, Any] | None,
+             force: bool) -> _Outputs:
+    """Stage 3: the build's file names, each checked safe to write into the folder."""
+    names = _file_names(req.prefix)
+    tag = sha256_text(json.dumps([key["design_hash"], list(req.cflags), req.cc, compiler,
+                                  _SOURCE_HASH, ca.__version__, req.mode, req.real,
+                                  req.target.name]))[:12]
+    lib_name = f"lib{req.prefix}_{tag}.so"
+    binaries = ([_xbuild.elf_name(DEMO_NAME), _xbuild.controller_object(req.prefix)]
+                if req.target.cross else [lib_name, DEMO_NAME])
     for nm in [*names.values(), MANIFEST, *binaries]:
-        _target(root, nm)
+        _target(req.root, nm)
     if not force:
-        _check_foreign(root, old, [*names.values(), MANIFEST, *binaries])
+        _check_foreign(req.root, old, [*names.values(), MANIFEST, *binaries])
+    return _Outputs(names, lib_name, binaries)
+
+
+def _build_into(design: Design, req: _Request, key: dict[str, Any], compiler: str,
+                old: dict[str, Any] | None, outs: _Outputs, jobs: int | None) -> Build:
+    """Stages 4-7 in a temporary folder of the output folder, then install the files.
+
+    ``generate_time_s`` of the manifest covers building the Functions and
+    writing the sources; ``compile_time_s`` the compiler runs.
+    """
+    root, names = req.root, outs.names
     remove_stale(root, ".fsmc-tmp-")    # temporaries of earlier runs that were killed
     work = Path(tempfile.mkdtemp(prefix=f".fsmc-tmp-{pid_tag()}", dir=root))
     try:
         t0 = time.perf_counter()
-        ctx, funcs, graph = _write_sources(design, work, names, lib_name, cflags, design_hash,
-                                           mode, real)
-        if tgt.cross:
-            atomic_write_text(work / names["makefile"], _xbuild.makefile(ctx, tgt, cc, cflags))
+        graphs = _graphs(design)
+        ctx, funcs, graph = _generate_sources(design, req, work, outs, graphs,
+                                              key["design_hash"])
         gen_time = time.perf_counter() - t0
         code_bytes = sum((work / names[r]).stat().st_size
                          for r in ("header", "controller_gen", "loop_gen", "api"))
         comp_time, diags, footprint = 0.0, "", None
-        if compile:
-            comp_time, diags, footprint = _compile_for(design, work, names, lib_name, cc,
-                                                       cflags, tgt, real, jobs)
-        installed = list(names.values()) + (binaries if compile else [])
+        if req.compile:
+            comp_time, diags, footprint = _compile_for(design, work, names, outs.lib_name,
+                                                       req.cc, req.cflags, req.target, req.real,
+                                                       jobs)
+        installed = list(names.values()) + (outs.binaries if req.compile else [])
         files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
                       for nm in installed}
-        man = {
-            "generator": "fsmc_sym.codegen", "design": design.name,
-            "description": design.description, **key,
-            "cc": cc, "compiler": compiler, "cflags": list(cflags),
-            "ldflags_shared": list(SHARED_FLAGS), "libs": list(LIBS),
-            "graph": graph, "steps": design.steps,
-            "sizes": {"n": design.n, "m": design.m, "nz": ctx.nz, "nw": ctx.nw,
-                      "nrec": ctx.nrec, "rules": [s.fuzzy.n_rules for s in design.subsystems]},
-            "functions": {r: funcs[r].to_dict() for r in ROLES},
-            "roles": names, "files": files_meta,
-            "library": (None if tgt.cross else lib_name) if compile else None,
-            "demo": binaries[0] if tgt.cross else DEMO_NAME if compile else None,
-            "generate_time_s": gen_time, "compile_time_s": comp_time, "code_bytes": code_bytes,
-            "compiler_warnings": diags, "reductions": "blocked8" if mode == "fast" else "serial",
-            "footprint": footprint,
-            "standalone_build": ("make && make qemu" if tgt.cross else
-                                 "make && ./" + DEMO_NAME + " > out.csv   (or: gcc -std=c99 -O2 "
-                                 "-Wall -Wextra -Werror *.c -lm)"),
-        }
-        if not compile:
-            man["demo"] = None
+        man = _manifest(design, req, key, compiler, outs, ctx, funcs, graph, files_meta,
+                        {"generate_time_s": gen_time, "compile_time_s": comp_time,
+                         "code_bytes": code_bytes, "compiler_warnings": diags,
+                         "footprint": footprint})
         _install(root, work, installed, old, man)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return _build_from_manifest(man, root, reused=False)
+
+
+def _generate_sources(design: Design, req: _Request, work: Path, outs: _Outputs,
+                      graphs: dict[str, ca.Function], design_hash: str
+                      ) -> tuple[T.CContext, dict[str, FunctionInfo], str]:
+    """Stage 5: write the post-processed sources (and a cross Makefile) into ``work``.
+
+    Returns the template context, the functions' work sizes and the graph type.
+    """
+    names = outs.names
+    ctx, funcs, graph = _write_sources(design, work, names, outs.lib_name, req.cflags,
+                                       design_hash, req.mode, req.real, graphs)
+    if req.target.cross:
+        atomic_write_text(work / names["makefile"],
+                          _xbuild.makefile(ctx, req.target, req.cc, req.cflags))
+    return ctx, funcs, graph
+
+
+def _manifest(design: Design, req: _Request, key: dict[str, Any], compiler: str,
+              outs: _Outputs, ctx: T.CContext, funcs: dict[str, FunctionInfo], graph: str,
+              files_meta: dict[str, dict[str, Any]], measured: dict[str, Any]
+              ) -> dict[str, Any]:
+    """Stage 7: the manifest of a new build (its key marks it reusable next time)."""
+    tgt, compile = req.target, req.compile
+    return {
+        "generator": "fsmc_sym.codegen", "design": design.name,
+        "description": design.description, **key,
+        "cc": req.cc, "compiler": compiler, "cflags": list(req.cflags),
+        "ldflags_shared": list(SHARED_FLAGS), "libs": list(LIBS),
+        "graph": graph, "steps": design.steps,
+        "sizes": {"n": design.n, "m": design.m, "nz": ctx.nz, "nw": ctx.nw,
+                  "nrec": ctx.nrec, "rules": [s.fuzzy.n_rules for s in design.subsystems]},
+        "functions": {r: funcs[r].to_dict() for r in ROLES},
+        "roles": outs.names, "files": files_meta,
+        "library": (None if tgt.cross else outs.lib_name) if compile else None,
+        "demo": (outs.binaries[0] if tgt.cross else DEMO_NAME) if compile else None,
+        "generate_time_s": measured["generate_time_s"],
+        "compile_time_s": measured["compile_time_s"], "code_bytes": measured["code_bytes"],
+        "compiler_warnings": measured["compiler_warnings"],
+        "reductions": "blocked8" if req.mode == "fast" else "serial",
+        "footprint": measured["footprint"],
+        "standalone_build": ("make && make qemu" if tgt.cross else
+                             "make && ./" + DEMO_NAME + " > out.csv   (or: gcc -std=c99 -O2 "
+                             "-Wall -Wextra -Werror *.c -lm)"),
+    }
 
 
 def _resolve(design: Design, target: str | Target, real: str | None, mode: str | None,
@@ -845,16 +966,19 @@ def _install(root: Path, work: Path, installed: list[str], old: dict[str, Any] |
     atomic_write_text(mpath, to_json(man) + "\n")
 
 
-def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: str,
-                   cflags: tuple[str, ...], design_hash: str, mode: str, real: str
-                   ) -> tuple[T.CContext, dict[str, FunctionInfo], str]:
-    prefix = design.codegen.prefix
-    graphs = _graphs(design)
-    graph = "sx" if graph_type(design) is ca.SX else "mx"
-    units = {"controller_gen": ("controller", "reference"),
-             "loop_gen": ("plant", "step", "rollout")}
+#: The CasADi translation units and the roles each holds.
+_UNITS = {"controller_gen": ("controller", "reference"), "loop_gen": ("plant", "step", "rollout")}
+
+
+def _casadi_units(graphs: dict[str, ca.Function], work: Path, names: dict[str, str], mode: str,
+                  real: str) -> dict[str, str]:
+    """CasADi's C of each unit, post-processed (:mod:`fsmc_sym._cpost`), by unit.
+
+    The units are generated into ``work``; heap allocation is refused; fast mode
+    blocks the dot products and ``float`` switches the real type.
+    """
     texts: dict[str, str] = {}
-    for unit, roles in units.items():
+    for unit, roles in _UNITS.items():
         cg_name = names[unit][:-2]
         cg = ca.CodeGenerator(cg_name, {"with_header": False, "casadi_real": real,
                                         "casadi_int": "long long int"})
@@ -871,10 +995,21 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
             texts[unit] = _cpost.to_float(text) if real == "float" else text
         except ValueError as exc:
             raise CodegenError(str(exc)) from exc
+    return texts
+
+
+def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: str,
+                   cflags: tuple[str, ...], design_hash: str, mode: str, real: str,
+                   graphs: dict[str, ca.Function]
+                   ) -> tuple[T.CContext, dict[str, FunctionInfo], str]:
+    """Generate the CasADi units, post-process them and write them with the templates."""
+    prefix = design.codegen.prefix
+    graph = "sx" if graph_type(design) is ca.SX else "mx"
+    texts = _casadi_units(graphs, work, names, mode, real)
     meanings = _meanings(design)
     funcs: dict[str, FunctionInfo] = {}
     cfuncs = []
-    for unit, roles in units.items():
+    for unit, roles in _UNITS.items():
         for r in roles:
             f = graphs[r]
             sz = _parse_work(texts[unit], f.name())

@@ -439,6 +439,56 @@ def test_codegen_failure_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "new").exists()
 
 
+def test_generate_missing_compiler_removes_the_folder_it_created(tmp_path):
+    """generate() itself (not only the CLI) removes the --out folders it created."""
+    from fsmc_sym.errors import CodegenError
+
+    design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
+    out = tmp_path / "new" / "deeper"
+    with pytest.raises(CodegenError, match="nonexistent"):
+        fsmc_sym.generate(design, out, cc="/nonexistent/cc")
+    assert not (tmp_path / "new").exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("stage, exc", [("_compile", KeyboardInterrupt),
+                                        ("_graphs", RuntimeError)])
+def test_generate_failing_stage_removes_created_folder(tmp_path, monkeypatch, stage, exc):
+    """An interrupt while compiling, a CasADi failure: no folder, no .fsmc-tmp-* left."""
+    from fsmc_sym import codegen
+
+    def broken(*a, **k):
+        raise exc("simulated failure")
+
+    monkeypatch.setattr(codegen, stage, broken)
+    design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
+    out = tmp_path / "made"
+    with pytest.raises(exc, match="simulated"):
+        fsmc_sym.generate(design, out)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_generate_failure_keeps_a_folder_that_existed(tmp_path, monkeypatch):
+    """A pre-existing (empty) --out folder is kept, and left empty, when compiling fails."""
+    from fsmc_sym import codegen
+    from fsmc_sym.errors import CodegenError
+
+    def broken(*a, **k):
+        raise CodegenError("compiler failed (simulated)")
+
+    monkeypatch.setattr(codegen, "_compile", broken)
+    design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
+    out = tmp_path / "mine"
+    out.mkdir()
+    with pytest.raises(CodegenError, match="simulated"):
+        fsmc_sym.generate(design, out)
+    assert out.is_dir() and list(out.iterdir()) == []
+    with pytest.raises(CodegenError, match="nonexistent"):
+        fsmc_sym.generate(design, out, cc="/nonexistent/cc")
+    assert out.is_dir() and list(out.iterdir()) == []
+
+
 def test_codegen_removes_stale_temporaries(tmp_path):
     design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
     out = tmp_path / "b"
