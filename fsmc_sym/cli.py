@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from . import limits
@@ -174,32 +175,25 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return res.exit_code
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="fsmc",
-        description="Design, simulate, code-generate and verify discrete-time adaptive fuzzy "
-                    "sliding-mode controllers (FSMC) from TOML design files.",
-        epilog="Exit codes: 0 ok / all checks PASS; 1 a check FAILED or is UNDECIDED; "
-               "2 bad design file, arguments or output path; 130 Ctrl-C; 143 SIGTERM. A design "
-               "file never runs code (see --allow-plant-module). See README.md for the "
-               "design-file format and 'Security and limits'.",
-    )
-    from . import __version__
+def _design_args(sp: argparse.ArgumentParser) -> None:
+    """Add the arguments every subcommand shares: the design file, ``--steps`` and
+    ``--allow-plant-module``."""
+    sp.add_argument("design", metavar="DESIGN.toml", help="design file")
+    sp.add_argument("--steps", type=_steps, metavar="N",
+                    help=f"override the design's number of closed-loop steps (1 to "
+                         f"{limits.MAX_STEPS})")
+    sp.add_argument("--allow-plant-module", action="store_true",
+                    help="allow the design's plant.module (a user plant "
+                         "'package.module:function', found via PYTHONPATH): this imports "
+                         "and RUNS that Python code; without this flag such a design is "
+                         "refused")
 
-    p.add_argument("--version", action="version", version=f"fsmc (fsmc_sym) {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    def design_arg(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("design", metavar="DESIGN.toml", help="design file")
-        sp.add_argument("--steps", type=_steps, metavar="N",
-                        help=f"override the design's number of closed-loop steps (1 to "
-                             f"{limits.MAX_STEPS})")
-        sp.add_argument("--allow-plant-module", action="store_true",
-                        help="allow the design's plant.module (a user plant "
-                             "'package.module:function', found via PYTHONPATH): this imports "
-                             "and RUNS that Python code; without this flag such a design is "
-                             "refused")
+_DesignArg = Callable[[argparse.ArgumentParser], None]
 
+
+def _add_simulate(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``simulate`` subcommand."""
     s = sub.add_parser("simulate", help="simulate the closed loop; write CSV, NPZ and figures",
                        description="Simulate the closed loop of a design and write "
                                    "trajectory.csv (k,t,y..,ybar..,e..,S..,u..,ghat..), "
@@ -217,6 +211,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="exit with 1 when the run diverges")
     s.set_defaults(func=_cmd_simulate)
 
+
+def _add_codegen(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``codegen`` subcommand."""
     c = sub.add_parser("codegen", help="generate (and compile) C code of the controller and loop",
                        description="Generate C code into DIR: the controller step (what runs "
                                    "on the target), the plant step and the N-step closed-loop "
@@ -242,6 +239,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="bitwise or fast (default: the design's codegen.mode)")
     c.set_defaults(func=_cmd_codegen)
 
+
+def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``verify`` subcommand."""
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
                                       "structure and the closed loop",
                        description="Run every verification check; print a table of verdicts "
@@ -255,6 +255,9 @@ def _parser() -> argparse.ArgumentParser:
                         "excluded)")
     v.set_defaults(func=_cmd_verify)
 
+
+def _add_report(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``report`` subcommand."""
     r = sub.add_parser("report", help="simulate, code-generate and verify; write an HTML/Markdown "
                                       "report",
                        description="Write a self-contained verification report (index.html, "
@@ -268,6 +271,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="add the figures, counts and settings of a finished campaign folder")
     r.set_defaults(func=_cmd_report)
 
+
+def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``campaign`` subcommand."""
     g = sub.add_parser("campaign", help="run thousands of closed loops over initial states and "
                                         "parameters (compiled C, optionally on Dask)",
                        description="Sample the design's [campaign] table (x0/xr0 boxes, "
@@ -292,6 +298,9 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_campaign)
 
+
+def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
+    """The ``tune`` subcommand."""
     t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
                                     "audit Theorem 1",
                        description="Search the controller parameters (the design's [tune] "
@@ -317,6 +326,26 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
     t.set_defaults(func=_cmd_tune)
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The ``fsmc`` argument parser: the top level, then one builder per subcommand."""
+    p = argparse.ArgumentParser(
+        prog="fsmc",
+        description="Design, simulate, code-generate and verify discrete-time adaptive fuzzy "
+                    "sliding-mode controllers (FSMC) from TOML design files.",
+        epilog="Exit codes: 0 ok / all checks PASS; 1 a check FAILED or is UNDECIDED; "
+               "2 bad design file, arguments or output path; 130 Ctrl-C; 143 SIGTERM. A design "
+               "file never runs code (see --allow-plant-module). See README.md for the "
+               "design-file format and 'Security and limits'.",
+    )
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"fsmc (fsmc_sym) {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in (_add_simulate, _add_codegen, _add_verify, _add_report, _add_campaign,
+                _add_tune):
+        add(sub, _design_args)
     return p
 
 
