@@ -660,73 +660,137 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
     CampaignError
         The folder holds another campaign, the scheduler is unreachable.
     """
+    spec, st, refs = _resolve_campaign(design, spec, samples, steps, seed)
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    with executor(workers, scheduler, client) as (cl, nw):
+        plan = _plan_campaign(design, spec, st, out, nw, chunk_size, resume, force)
+        ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
+        execution = ("in-process" if cl is None else "scheduler" if scheduler else
+                     "client" if client is not None else "local-cluster")
+        workers_used = nw if cl is not None else 0
+    return _write_campaign(plan, design, spec, st, ran, t_run, execution, workers_used, t0)
+
+
+@dataclass
+class _CampaignPlan:
+    """The chunks of a campaign folder: settings written to ``campaign.json``, chunk
+    bounds and files, the chunk tables already finished and the chunks still to run."""
+
+    out: Path
+    meta: dict[str, Any]
+    bounds: list[tuple[int, int]]
+    paths: list[Path]
+    tables: dict[int, Any]
+    todo: list[int]
+
+
+def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | None,
+                      steps: int | None, seed: int | None
+                      ) -> tuple[CampaignSpec, dict[str, Any], list[ParamRef]]:
+    """Stage 1 of :func:`run_campaign`: the spec with the overrides applied, the loop
+    settings and the varied parameters (DesignError for a missing spec, bad overrides or
+    parameters), before any worker starts."""
     spec = spec if spec is not None else design.campaign
     if spec is None:
         raise DesignError("the design has no [campaign] table (and no spec was given); add "
                           "one, see the README section 'Campaigns'")
     spec = _override(spec, samples, seed)
-    N = spec.samples
     st = _settings(design, steps if steps is not None else spec.steps)
     refs = [parse_param(p[0], design) for p in spec.parameters]
-    out = Path(out_dir)
-    t0 = time.perf_counter()
-    with executor(workers, scheduler, client) as (cl, nw):
-        cs = chunk_size or spec.chunk_size
-        meta = {"generator": "fsmc_sym.campaign", "design": design.name,
-                "design_hash": _design_hash(design), "spec": spec.to_dict(),
-                "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
-                "steps": st["steps"], "seed": spec.seed,
-                "chunk_size": _chunk_size(N, nw, cs)}
-        if resume and cs is None and (out / _META).is_file():
-            with contextlib.suppress(OSError, ValueError):
-                meta["chunk_size"] = json.loads((out / _META).read_text())["chunk_size"]
-        _prepare_dir(out, meta, resume, force)
-        cs = meta["chunk_size"]
-        bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
-        paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
-        tables = _finished_chunks(paths, bounds) if resume else {}
-        todo = [i for i in range(len(bounds)) if i not in tables]
-        samples_of: dict[int, dict[str, np.ndarray]] = {}
+    return spec, st, refs
 
-        def make(i: int):
-            a, b = bounds[i]
-            cols = sample_runs(spec, design, a, b, N)
-            samples_of[i] = cols
-            X0 = np.column_stack([cols[f"x0[{j}]"] for j in range(design.n)])
-            XR0 = np.column_stack([cols[f"xr0[{j}]"] for j in range(design.n)])
-            P = np.column_stack([cols[r.name] for r in refs]) if refs else \
-                np.zeros((b - a, 0))
-            return X0, XR0, P
 
-        def done(i: int, M: np.ndarray) -> None:
-            a, b = bounds[i]
-            res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
-            t = res.to_table()
-            _write_parquet(paths[i], t)
-            tables[i] = t
-            if on_chunk is not None:
-                on_chunk(len(tables), len(bounds))
+def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], out: Path,
+                   nw: int, chunk_size: int | None, resume: bool, force: bool
+                   ) -> _CampaignPlan:
+    """Stage 2 of :func:`run_campaign`: the settings (chunk size from ``nw`` workers, or
+    the resumed campaign's), the output folder validated and prepared
+    (:func:`_prepare_dir`, CampaignError), the chunk bounds and, when resuming, the
+    chunks already finished."""
+    N = spec.samples
+    cs = chunk_size or spec.chunk_size
+    meta = {"generator": "fsmc_sym.campaign", "design": design.name,
+            "design_hash": _design_hash(design), "spec": spec.to_dict(),
+            "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
+            "steps": st["steps"], "seed": spec.seed,
+            "chunk_size": _chunk_size(N, nw, cs)}
+    if resume and cs is None and (out / _META).is_file():
+        with contextlib.suppress(OSError, ValueError):
+            meta["chunk_size"] = json.loads((out / _META).read_text())["chunk_size"]
+    _prepare_dir(out, meta, resume, force)
+    cs = meta["chunk_size"]
+    bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
+    paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
+    tables = _finished_chunks(paths, bounds) if resume else {}
+    todo = [i for i in range(len(bounds)) if i not in tables]
+    return _CampaignPlan(out, meta, bounds, paths, tables, todo)
 
-        payload = _payload(design, refs)
-        ran = sum(bounds[i][1] - bounds[i][0] for i in todo)
-        t_run = time.perf_counter()
-        _run_chunks(payload, [(i, (lambda i=i: make(i))) for i in todo], st, cl, done,
-                    quiet, ran, None)
-        t_run = time.perf_counter() - t_run
-        execution = ("in-process" if cl is None else "scheduler" if scheduler else
-                     "client" if client is not None else "local-cluster")
-        workers_used = nw if cl is not None else 0
+
+def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
+                      refs: list[ParamRef], st: dict[str, Any], cl: Any, quiet: bool,
+                      on_chunk: Callable[[int, int], None] | None) -> tuple[int, float]:
+    """Stage 3 of :func:`run_campaign`: sample and run the chunks still to do (in-process
+    or on the Dask client ``cl``) with a progress bar, writing each chunk's Parquet file
+    as it finishes (into ``plan.tables``) and calling ``on_chunk``.
+
+    Returns
+    -------
+    ran : int
+        Runs evaluated in this session.
+    t_run : float
+        Seconds spent running them.
+    """
+    N = spec.samples
+    bounds, paths, tables = plan.bounds, plan.paths, plan.tables
+    samples_of: dict[int, dict[str, np.ndarray]] = {}
+
+    def make(i: int):
+        a, b = bounds[i]
+        cols = sample_runs(spec, design, a, b, N)
+        samples_of[i] = cols
+        X0 = np.column_stack([cols[f"x0[{j}]"] for j in range(design.n)])
+        XR0 = np.column_stack([cols[f"xr0[{j}]"] for j in range(design.n)])
+        P = np.column_stack([cols[r.name] for r in refs]) if refs else \
+            np.zeros((b - a, 0))
+        return X0, XR0, P
+
+    def done(i: int, M: np.ndarray) -> None:
+        a, b = bounds[i]
+        res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
+        t = res.to_table()
+        _write_parquet(paths[i], t)
+        tables[i] = t
+        if on_chunk is not None:
+            on_chunk(len(tables), len(bounds))
+
+    payload = _payload(design, refs)
+    ran = sum(bounds[i][1] - bounds[i][0] for i in plan.todo)
+    t_run = time.perf_counter()
+    _run_chunks(payload, [(i, (lambda i=i: make(i))) for i in plan.todo], st, cl, done,
+                quiet, ran, None)
+    return ran, time.perf_counter() - t_run
+
+
+def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
+                    st: dict[str, Any], ran: int, t_run: float, execution: str,
+                    workers_used: int, t0: float) -> CampaignResult:
+    """Stage 4 of :func:`run_campaign`: concatenate the chunk tables into
+    ``runs.parquet`` and write ``summary.json`` (both atomically)."""
     import pyarrow as pa
 
-    table = pa.concat_tables([tables[i] for i in range(len(bounds))])
+    out, bounds = plan.out, plan.bounds
+    table = pa.concat_tables([plan.tables[i] for i in range(len(bounds))])
     _write_parquet(out / _TABLE, table)
-    summary = {"design": design.name, "design_hash": meta["design_hash"], "runs": N,
-               "runs_this_session": ran, "resumed_chunks": len(bounds) - len(todo),
+    summary = {"design": design.name, "design_hash": plan.meta["design_hash"],
+               "runs": spec.samples, "runs_this_session": ran,
+               "resumed_chunks": len(bounds) - len(plan.todo),
                "counts": BatchResult.from_table(table).counts(), "steps": st["steps"],
                "seed": spec.seed, "sampling": spec.sampling,
                "parameters": [list(p) for p in spec.parameters],
                "varied": [list(d) for d in spec.dimensions(design)],
-               "chunks": len(bounds), "chunk_size": cs, "workers": workers_used,
+               "chunks": len(bounds), "chunk_size": plan.meta["chunk_size"],
+               "workers": workers_used,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
                "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
