@@ -749,13 +749,26 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
     ReportError
         If ``out_dir`` is an existing file or a non-empty folder that is not a report.
     """
-    from fsmc_sym.loop import simulate
-
-    from . import verify
-    from ._html import render_html, render_markdown
-
     t_start = time.perf_counter()
     out = Path(out_dir)
+    camp, build_dir = _check_report_inputs(design, out, build_dir, campaign_dir)
+    tmp = _report_tmp_dir(out)
+    try:
+        report = _write_report_into(design, out, tmp, build_dir, sim_result, camp, t_start)
+        _normalize_modes(tmp)
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _check_report_inputs(design, out: Path, build_dir, campaign_dir) -> tuple[Any, Path | None]:
+    """Validate before any work: ``out`` may be replaced (ReportError otherwise), the
+    campaign folder belongs to this design, and ``build_dir`` is not inside ``out``.
+
+    Returns the loaded campaign (or None) and the build folder (None: ``out/c``).
+    """
     _check_out_dir(out)
     camp = _load_campaign(design, campaign_dir)
     if build_dir is not None:
@@ -765,96 +778,132 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
         elif out.resolve() in build_dir.resolve().parents:
             raise ReportError(f"build_dir must not be inside out_dir (the old report is "
                               f"deleted); got {str(build_dir)!r} inside {str(out)!r}")
+    return camp, build_dir
+
+
+def _report_tmp_dir(out: Path) -> Path:
+    """The sibling temporary folder the report is written into (stale ones of killed
+    runs are removed first)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     for kind in ("tmp", "old"):   # left by earlier runs that were killed (SIGKILL)
         remove_stale(out.parent, f"{out.name}.{kind}-")
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-{pid_tag()}", dir=out.parent))
+    return Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-{pid_tag()}", dir=out.parent))
+
+
+def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim_result,
+                       camp, t_start: float) -> Report:
+    """Everything of :func:`write_report` written into ``tmp``: simulation, C
+    equivalence, verification, figures, C sources, ``report.md``, ``index.html`` and
+    ``report.json``."""
+    from fsmc_sym.loop import simulate
+
+    from . import verify
+
     timings: dict[str, float] = {}
-    try:
-        t0 = time.perf_counter()
-        vm = simulate(design) if sim_result is None else sim_result
-        timings["simulation_vm"] = time.perf_counter() - t0 if sim_result is None else 0.0
+    t0 = time.perf_counter()
+    vm = simulate(design) if sim_result is None else sim_result
+    timings["simulation_vm"] = time.perf_counter() - t0 if sim_result is None else 0.0
 
-        eq, build, t_gen, t_c = _run_c(design, vm, tmp, build_dir)
-        timings["codegen_compile"] = t_gen
-        timings["simulation_c"] = t_c
+    eq, build, t_gen, t_c = _run_c(design, vm, tmp, build_dir)
+    timings["codegen_compile"] = t_gen
+    timings["simulation_c"] = t_c
 
-        t0 = time.perf_counter()
-        result = verify(design, sim_result=vm)
-        timings["verification"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = verify(design, sim_result=vm)
+    timings["verification"] = time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        claims = paper_claims(design, vm, result)
-        fig_dir = tmp / "figures"
-        fig_dir.mkdir()
-        import matplotlib
+    t0 = time.perf_counter()
+    claims = paper_claims(design, vm, result)
+    fig_dir, campaign_ctx = _report_figures(design, vm, eq, camp, tmp)
+    timings["figures"] = time.perf_counter() - t0
 
-        with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
-            vm.save_figures(fig_dir, formats=("png", "svg"), kinds=FIGURE_KINDS)
-        efig = equivalence_figure(eq, design.name)
-        for fmt in ("png", "svg"):
-            _save_fig(efig, fig_dir / f"equivalence.{fmt}")
-        campaign_ctx = _campaign_figures(camp, fig_dir) if camp is not None else None
-        timings["figures"] = time.perf_counter() - t0
+    manifest, c_files = _report_c_sources(build, tmp, build_dir)
+    versions = dict(result.versions)
+    versions["compiler"] = _compiler_version(manifest)
 
-        # generated C: keep the sources, drop binaries, no absolute paths
-        c_dir = tmp / "c"
-        manifest = dict(getattr(build, "manifest", None) or {}) if build is not None else None
-        c_files: list[dict[str, Any]] = []
-        if build is not None:
-            src = Path(getattr(build, "out_dir", c_dir if build_dir is None else build_dir))
-            c_dir.mkdir(exist_ok=True)
-            listed = getattr(build, "files", None)
-            names = ({str(v) for v in listed.values()} | {"manifest.json"}
-                     if isinstance(listed, dict) and listed else None)
-            c_files = _keep_sources(src, c_dir, names)
-            reps = [(str(src.resolve()), "."), (str(src), "."), (str(tmp.resolve()), "."),
-                    (str(Path.cwd().resolve()) + os.sep, "")]
-            _scrub_paths(c_dir, reps)
-            c_files = _keep_sources(c_dir, c_dir)  # sizes/hashes after scrubbing
-        elif c_dir.exists():  # a failed generation keeps nothing
-            shutil.rmtree(c_dir)
-        compiler = _compiler_version(manifest)
-        versions = dict(result.versions)
-        versions["compiler"] = compiler
-
-        result.to_json(tmp / "verification.json")
-        elapsed = time.perf_counter() - t_start
-        exit_code = 1 if (result.exit_code != 0 or not eq.get("passed")) else 0
-        ctx = {
-            "design": design,
-            "source": _display_source(design.source),
-            "sim": vm,
-            "verification": result,
-            "equivalence": eq,
-            "claims": claims,
-            "versions": versions,
-            "c_files": c_files,
-            "manifest": manifest,
-            "build_dir": None if build_dir is None else _display_source(str(build_dir)),
-            "exit_code": exit_code,
-            "timings": {k: round(v, 2) for k, v in timings.items()},
-            "elapsed_s": elapsed,
-            "generated": _dt.date.today().isoformat(),
-            "out_name": _display_source(str(out)) or out.name,
-            "figure_dir": fig_dir,
-            "figure_kinds": (*FIGURE_KINDS, "equivalence"),
-            "campaign": campaign_ctx,
-        }
-        atomic_write_text(tmp / "report.md", render_markdown(ctx))
-        atomic_write_text(tmp / "index.html", render_html(ctx))
-        files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
-        files.append("report.json")
-        report = Report(out_dir=out, design_name=design.name, verification=result,
-                        equivalence=eq, claims=claims, exit_code=exit_code,
-                        elapsed_s=time.perf_counter() - t_start, timings=timings,
-                        files=sorted(files))
-        body = report.to_dict()
-        body["equivalence_per_step"] = eq.get("per_step")
-        atomic_write_text(tmp / "report.json", to_json(body) + "\n")
-        _normalize_modes(tmp)
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    result.to_json(tmp / "verification.json")
+    elapsed = time.perf_counter() - t_start
+    exit_code = 1 if (result.exit_code != 0 or not eq.get("passed")) else 0
+    ctx = {
+        "design": design,
+        "source": _display_source(design.source),
+        "sim": vm,
+        "verification": result,
+        "equivalence": eq,
+        "claims": claims,
+        "versions": versions,
+        "c_files": c_files,
+        "manifest": manifest,
+        "build_dir": None if build_dir is None else _display_source(str(build_dir)),
+        "exit_code": exit_code,
+        "timings": {k: round(v, 2) for k, v in timings.items()},
+        "elapsed_s": elapsed,
+        "generated": _dt.date.today().isoformat(),
+        "out_name": _display_source(str(out)) or out.name,
+        "figure_dir": fig_dir,
+        "figure_kinds": (*FIGURE_KINDS, "equivalence"),
+        "campaign": campaign_ctx,
+    }
+    files = _render_report(tmp, ctx)
+    report = Report(out_dir=out, design_name=design.name, verification=result,
+                    equivalence=eq, claims=claims, exit_code=exit_code,
+                    elapsed_s=time.perf_counter() - t_start, timings=timings,
+                    files=files)
+    body = report.to_dict()
+    body["equivalence_per_step"] = eq.get("per_step")
+    atomic_write_text(tmp / "report.json", to_json(body) + "\n")
     return report
+
+
+def _report_figures(design, vm, eq: dict[str, Any], camp, tmp: Path
+                    ) -> tuple[Path, dict[str, Any] | None]:
+    """Write the simulation, equivalence and (if any) campaign figures into
+    ``tmp/figures``; return that folder and the campaign's context (or None)."""
+    fig_dir = tmp / "figures"
+    fig_dir.mkdir()
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
+        vm.save_figures(fig_dir, formats=("png", "svg"), kinds=FIGURE_KINDS)
+    efig = equivalence_figure(eq, design.name)
+    for fmt in ("png", "svg"):
+        _save_fig(efig, fig_dir / f"equivalence.{fmt}")
+    campaign_ctx = _campaign_figures(camp, fig_dir) if camp is not None else None
+    return fig_dir, campaign_ctx
+
+
+def _report_c_sources(build, tmp: Path, build_dir: Path | None
+                      ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """Copy the generated C into ``tmp/c``: the sources are kept, binaries dropped,
+    absolute paths scrubbed; a failed generation keeps nothing. Returns the build's
+    manifest (or None) and the kept files with their sizes and hashes."""
+    c_dir = tmp / "c"
+    manifest = dict(getattr(build, "manifest", None) or {}) if build is not None else None
+    c_files: list[dict[str, Any]] = []
+    if build is not None:
+        src = Path(getattr(build, "out_dir", c_dir if build_dir is None else build_dir))
+        c_dir.mkdir(exist_ok=True)
+        listed = getattr(build, "files", None)
+        names = ({str(v) for v in listed.values()} | {"manifest.json"}
+                 if isinstance(listed, dict) and listed else None)
+        c_files = _keep_sources(src, c_dir, names)
+        reps = [(str(src.resolve()), "."), (str(src), "."), (str(tmp.resolve()), "."),
+                (str(Path.cwd().resolve()) + os.sep, "")]
+        _scrub_paths(c_dir, reps)
+        c_files = _keep_sources(c_dir, c_dir)  # sizes/hashes after scrubbing
+    elif c_dir.exists():  # a failed generation keeps nothing
+        shutil.rmtree(c_dir)
+    return manifest, c_files
+
+
+def _render_report(tmp: Path, ctx: dict[str, Any]) -> list[str]:
+    """Render ``report.md`` and ``index.html`` from ``ctx`` into ``tmp``; return the
+    sorted relative paths of every file of the report (``report.json`` included, which
+    the caller writes next)."""
+    from ._html import render_html, render_markdown
+
+    atomic_write_text(tmp / "report.md", render_markdown(ctx))
+    atomic_write_text(tmp / "index.html", render_html(ctx))
+    files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
+    files.append("report.json")
+    return sorted(files)
