@@ -142,7 +142,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     figs = res.save_figures()
     counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items())
     print(f"campaign {s['design']}: {s['runs']} runs of {s['steps']} steps ({counts}); "
-          f"{s['runs_this_session']} run now in {s['runs_elapsed_s']:.2f} s "
+          f"{s['runs_this_session']} run by this call in {s['runs_elapsed_s']:.2f} s "
           f"({s['runs_per_s'] or 0:.0f} runs/s; {s['elapsed_s']:.1f} s in all, {s['execution']}"
           + (f", {s['workers']} workers" if s["workers"] else "") + ")"
           + (f"; {s['resumed_chunks']} chunks kept from before" if s["resumed_chunks"] else ""))
