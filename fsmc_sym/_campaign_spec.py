@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from ._fields import table
 from .errors import DesignError
 
 __all__ = ["CampaignSpec", "SAMPLINGS", "campaign_from_table"]
@@ -203,12 +204,7 @@ def _names(path: str, raw: Any, allowed: Sequence[str]) -> tuple[str, ...]:
 
 def campaign_from_table(raw: Any, design: Any) -> CampaignSpec:
     """Validate a ``[campaign]`` table (see :class:`CampaignSpec`)."""
-    if not isinstance(raw, Mapping):
-        raise DesignError(f"campaign must be a table, got {type(raw).__name__}")
-    unknown = [k for k in raw if k not in _KEYS]
-    if unknown:
-        raise DesignError(f"campaign has an unknown key {unknown[0]!r}; allowed keys: "
-                          f"{', '.join(_KEYS)}")
+    table("campaign", raw, _KEYS)
     n = design.n
     sampling = raw.get("sampling", "uniform")
     if sampling not in SAMPLINGS:

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ._fields import table
 from .errors import DesignError
 
 __all__ = ["PARAMETERS", "Range", "TuneSpace", "space_from_table", "validate_tune_table",
@@ -212,8 +213,7 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
         empty or inverted ranges, ranges outside a parameter's domain, bad
         settings, or a table without any parameter.
     """
-    if not isinstance(raw, Mapping):
-        raise DesignError(f"{path} must be a table, got {type(raw).__name__}")
+    table(path, raw)
     glob: dict[str, tuple[float, float]] = {}
     per: dict[tuple[str, int], tuple[float, float]] = {}
     for key, val in raw.items():

@@ -25,6 +25,9 @@ import casadi as ca
 import numpy as np
 
 from . import limits
+from ._fields import got as _got
+from ._fields import table as _table
+from ._fields import type_name as _type_name
 from ._files import read_design_text
 from ._io import sha256_text, to_json
 from ._tune_spec import validate_tune_table
@@ -394,29 +397,6 @@ class Design:
 # ---------------------------------------------------------------------------
 # Field validators (private)
 # ---------------------------------------------------------------------------
-
-def _type_name(v: Any) -> str:
-    return type(v).__name__
-
-
-def _got(v: Any) -> str:
-    text = repr(v)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _table(path: str, value: Any, allowed: Sequence[str], required: Sequence[str] = ()
-           ) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise DesignError(f"{path} must be a table, got {_type_name(value)} {_got(value)}")
-    unknown = [k for k in value if k not in allowed]
-    if unknown:
-        raise DesignError(f"{path} has an unknown key {unknown[0]!r}; allowed keys: "
-                          f"{', '.join(allowed)}")
-    for k in required:
-        if k not in value:
-            raise DesignError(f"{path}.{k} is required but missing")
-    return value
-
 
 def _num(path: str, value: Any, *, lo: float | None = None, hi: float | None = None,
          lo_open: bool = False, hi_open: bool = False) -> float:
