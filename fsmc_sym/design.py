@@ -14,6 +14,7 @@ rejected; strings are never evaluated.
 
 from __future__ import annotations
 
+import decimal
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -32,7 +33,7 @@ from ._files import read_design_text
 from ._io import sha256_text, to_json
 from ._tune_spec import validate_tune_table
 from .errors import DesignError, PlantError
-from .exact import ExactNumbers, exact_numbers, exact_value
+from .exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
 from .fuzzy import MEMBERSHIPS
 from .plant import Plant, make_plant, split_user_plant_name
 from .reference import SIGNAL_KINDS, ReferenceSignal
@@ -733,14 +734,14 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
     """
     path = Path(path)
     text = read_design_text(path)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    try:  # one parse: exact decimals for the proofs, their nearest doubles for the rest
+        parsed = tomllib.loads(text, parse_float=decimal.Decimal)
+    except (tomllib.TOMLDecodeError, decimal.InvalidOperation) as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
     except RecursionError as exc:
         raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
                           f"{limits.MAX_NESTING} levels)") from exc
-    limits.check_nesting(raw, str(path))
-    design = design_from_dict(raw, name=path.stem, source=str(path),
+    limits.check_nesting(parsed, str(path))
+    design = design_from_dict(floats_of_table(parsed), name=path.stem, source=str(path),
                               allow_plant_module=allow_plant_module)
-    return replace(design, exact=exact_numbers(text))
+    return replace(design, exact=exact_of_table(parsed))

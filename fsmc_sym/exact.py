@@ -27,8 +27,8 @@ from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["CONVENTION", "ExactNumbers", "exact_numbers", "exact_of_double", "to_exact",
-           "exact_value"]
+__all__ = ["CONVENTION", "ExactNumbers", "exact_numbers", "exact_of_double", "exact_of_table",
+           "floats_of_table", "to_exact", "exact_value"]
 
 #: The number convention, stated once in reports.
 CONVENTION = ("numbers of kind proof are exact rationals: a design-file number is the decimal "
@@ -133,9 +133,30 @@ def exact_numbers(text: str) -> ExactNumbers:
         raw = tomllib.loads(text, parse_float=decimal.Decimal)
     except (tomllib.TOMLDecodeError, decimal.InvalidOperation):
         return ExactNumbers()
+    return exact_of_table(raw)
+
+
+def exact_of_table(raw: Mapping[str, Any]) -> ExactNumbers:
+    """The exact decimals of a design table parsed with ``parse_float=decimal.Decimal``."""
     out: dict[str, Fraction] = {}
     _walk(raw, "", out)
     return ExactNumbers(out)
+
+
+def floats_of_table(obj: Any) -> Any:
+    """The same table with every Decimal as its nearest double.
+
+    ``float(Decimal(s))`` is the correctly rounded double of the decimal ``s``
+    (``inf`` and ``nan`` included), which is what ``tomllib`` gives without
+    ``parse_float``: one parse serves both the floats and the exact view.
+    """
+    if isinstance(obj, decimal.Decimal):
+        return float(obj)
+    if isinstance(obj, Mapping):
+        return {k: floats_of_table(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [floats_of_table(v) for v in obj]
+    return obj
 
 
 def _resolve(design: Any, path: str) -> Any:
