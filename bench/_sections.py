@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from fsmc_sym._io import atomic_write_text
+from fsmc_sym.base._io import atomic_write_text
 
 __all__ = ["write_section", "keep_sections"]
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import fsmc_sym as fs
-from fsmc_sym.campaign import MAX_CHUNK, evaluate_runs, run_batch
+from fsmc_sym.campaign.runner import MAX_CHUNK, evaluate_runs, run_batch
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
@@ -83,7 +83,7 @@ def in_process(design: fs.Design, K: int, loop_runs: int, repeats: int) -> dict:
 
 def _warm(client, design: fs.Design) -> None:
     """Compile and load the campaign build on every worker (excluded from the timings)."""
-    from fsmc_sym.campaign import prepare_workers
+    from fsmc_sym.campaign.runner import prepare_workers
 
     prepare_workers(client, design)
 

@@ -7,7 +7,7 @@ Measures in one run, on the same designs, the per-step time of
   plant (1), reference model (2), sliding variables (3)-(7), fuzzy basis (10) as a
   Kronecker product, control law (15) and adaptive law (17) (the substeps in the
   closed form the symbolic core also uses);
-* the CasADi virtual-machine rollout (:func:`fsmc_sym.loop.closed_loop_rollout`);
+* the CasADi virtual-machine rollout (:func:`fsmc_sym.model.loop.closed_loop_rollout`);
 * the compiled C: the generated rollout called through ctypes, the C step loop
   ``<prefix>_run`` over 100000 steps through ctypes, and the standalone demo's
   ``--bench`` mode (no Python at all);
@@ -39,9 +39,9 @@ import casadi as ca
 import numpy as np
 
 import fsmc_sym
-from fsmc_sym import codegen as cg
-from fsmc_sym._io import atomic_write_text
-from fsmc_sym.controller import adaptive_layout
+from fsmc_sym.base._io import atomic_write_text
+from fsmc_sym.codegen import generator as cg
+from fsmc_sym.model.controller import adaptive_layout
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
@@ -447,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
    W and REC; "C rollout" the CasADi-generated mapaccum rollout (N = design steps), which
    copies W through its nested accumulations. The numpy loop is checked against the VM before
    it is timed. Default flags: {' '.join(cg.DEFAULT_CFLAGS)}.
-5. `blocked_dot=True` (opt-in, `fsmc_sym.codegen.generate`) replaces CasADi's serial dot
+5. `blocked_dot=True` (opt-in, `fsmc_sym.codegen.generator.generate`) replaces CasADi's serial dot
    product -- a latency-bound chain of 6561 dependent additions; at n = 8 one per subsystem and
    step remains (Theta' p: p'G^-1 p comes from the Kronecker factors for a scalar G, and |Theta|
    is computed from the states after the rollout) -- by 4 partial sums: results then differ

@@ -45,7 +45,7 @@ sys.path.insert(0, str(BENCH.parent))
 from _sections import write_section  # noqa: E402
 
 import fsmc_sym  # noqa: E402
-from fsmc_sym import codegen as cg  # noqa: E402
+from fsmc_sym.codegen import generator as cg  # noqa: E402
 
 ROOT = BENCH.parent
 HAND = BENCH / "handwritten"
@@ -319,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                         f"flash {pf['flash']} B, RAM {pf['ram']} B (+ stack <= {pf['stack']} B)",
                         "PASS" if ok else "FAIL"])
     md = ["## Embedded: fast mode, float32, Cortex-M4F (bench/bench_embedded.py)", "",
-          f"Machine: {_machine()}; CasADi {fsmc_sym.codegen.ca.__version__}. Run time "
+          f"Machine: {_machine()}; CasADi {fsmc_sym.codegen.generator.ca.__version__}. Run time "
           f"{time.perf_counter() - t_start:.0f} s. Shared machine: step times are CPU time of the "
           "timing process (clock_gettime(CLOCK_PROCESS_CPUTIME_ID), like `fsmc_demo --bench`'s "
           "clock()), medians of interleaved rounds with the fastest round beside them; build "

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Cost of designs at and beyond the size limits of fsmc_sym.limits (a script, not a test).
+"""Cost of designs at and beyond the size limits of fsmc_sym.base.limits (a script, not a test).
 
 For chain designs of growing size (m subsystems x relative degree r, n = m r states,
 m 3^n rules in all) it measures, each in a fresh process, the time to validate the
@@ -22,7 +22,7 @@ import sys
 CHILD = r"""
 import json, resource, sys, time
 sys.path.insert(0, "tests")
-from fsmc_sym import limits
+from fsmc_sym.base import limits
 if sys.argv[3] == "1":      # --beyond: measure what the limits refuse
     limits.check_plant = lambda n, m: None
     limits.check_raw = lambda raw: None
@@ -52,7 +52,7 @@ def bench_one(what: str) -> None:
     import tomllib
 
     sys.path.insert(0, "tests")
-    from fsmc_sym import limits
+    from fsmc_sym.base import limits
 
     def rss() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -91,7 +91,7 @@ def main() -> None:
     if args.only:
         bench_one(args.only)
         return
-    from fsmc_sym import limits
+    from fsmc_sym.base import limits
 
 
     print("| m x r | n | rules (m 3^n) | within limits | validate [s] | simulate 20 steps [s] "

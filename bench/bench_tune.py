@@ -31,7 +31,7 @@ TARGET_S = 600.0
 
 def _fsmc() -> list[str]:
     exe = Path(sys.executable).with_name("fsmc")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "fsmc_sym.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "fsmc_cli.cli"]
 
 
 def main() -> int:

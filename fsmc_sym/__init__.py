@@ -15,7 +15,26 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from .campaign import (
+from fsmc_sym.base.errors import (
+    CampaignError,
+    CodegenError,
+    DesignError,
+    PathError,
+    PlantError,
+    SimulationError,
+    TargetError,
+)
+from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis, memberships
+from fsmc_sym.blocks.plant import (
+    BUILTIN_PLANTS,
+    Plant,
+    chain,
+    make_plant,
+    paper_numerical,
+    two_link_arm,
+)
+from fsmc_sym.blocks.reference import ReferenceSignal
+from fsmc_sym.campaign.runner import (
     BatchResult,
     CampaignResult,
     CampaignSpec,
@@ -23,15 +42,9 @@ from .campaign import (
     run_batch,
     run_campaign,
 )
-from .codegen import Build, generate, load_library, run_target_demo, simulate_c
-from .controller import (
-    adaptive_layout,
-    controller_expressions,
-    controller_function,
-    initial_adaptive_state,
-    reference_function,
-)
-from .design import (
+from fsmc_sym.codegen.generator import Build, generate, load_library, run_target_demo, simulate_c
+from fsmc_sym.codegen.targets import TARGETS, Target, get_target
+from fsmc_sym.design.schema import (
     CodegenSettings,
     Design,
     FuzzySettings,
@@ -42,17 +55,14 @@ from .design import (
     design_from_dict,
     load_design,
 )
-from .errors import (
-    CampaignError,
-    CodegenError,
-    DesignError,
-    PathError,
-    PlantError,
-    SimulationError,
-    TargetError,
+from fsmc_sym.model.controller import (
+    adaptive_layout,
+    controller_expressions,
+    controller_function,
+    initial_adaptive_state,
+    reference_function,
 )
-from .fuzzy import dfls_update, fuzzy_basis, memberships
-from .loop import (
+from fsmc_sym.model.loop import (
     RECORD_FIELDS,
     SimulationResult,
     closed_loop_rollout,
@@ -60,9 +70,6 @@ from .loop import (
     initial_state,
     simulate,
 )
-from .plant import BUILTIN_PLANTS, Plant, chain, make_plant, paper_numerical, two_link_arm
-from .reference import ReferenceSignal
-from .targets import TARGETS, Target, get_target
 
 try:
     __version__ = version("fsmc_sym")

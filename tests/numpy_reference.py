@@ -19,7 +19,7 @@ name and options, initial states). Everything is deliberately naive:
 * the plants of section 9: the numerical example (21) (cube-root and cube
   readings), the two-link arm (22) with the paper's discretization (23), the
   consistent Euler one and RK4, and the ``chain`` test plant of
-  ``fsmc_sym.plant.chain``'s docstring;
+  ``fsmc_sym.blocks.plant.chain``'s docstring;
 * the closed loop, step by step, with the divergence rule "stop at the first
   step whose state or record is non-finite or exceeds the threshold".
 """
@@ -236,7 +236,7 @@ def arm_next(x, T, Ts: float, discretization: str = "paper", p=(2.91, 0.12, 0.18
 
 
 def chain_next(x, u, subsystems: int = 2, order: int = 2, coupling: float = 0.2) -> np.ndarray:
-    """New outputs of the ``chain`` plant (formula of ``fsmc_sym.plant.chain``'s docstring).
+    """New outputs of the ``chain`` plant (formula of ``fsmc_sym.blocks.plant.chain``'s docstring).
 
     ``y_{i,k+r} = 0.5 tanh(y_{i,k+r-1}) + coupling sin(y_{i-1,k})
     + (1 + 0.25 / (1 + y_{i,k}^2)) u_i + 0.05 cos(y_{i,k})``, y_0 = y_m.

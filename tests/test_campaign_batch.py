@@ -1,7 +1,7 @@
 """Campaign batch rollouts: <prefix>_run_batch against separate rollouts, sampling, spec.
 
 The reference metrics below are an independent numpy implementation of the
-definitions in fsmc_sym.campaign / fsmc_sym.outcome, written to sum in the
+definitions in fsmc_sym.campaign.runner / fsmc_sym.model.outcome, written to sum in the
 same order as the C (so that equality can be bitwise).
 """
 
@@ -14,13 +14,14 @@ import pytest
 from conftest import EXAMPLES_DIR, make_small_design, make_small_design_dict
 
 import fsmc_sym as fs
-from fsmc_sym import _params
-from fsmc_sym._campaign_spec import CampaignSpec
-from fsmc_sym.campaign import BatchResult, evaluate_runs, run_batch, sample_runs
-from fsmc_sym.controller import adaptive_layout
-from fsmc_sym.errors import DesignError
-from fsmc_sym.loop import _first_bad, closed_loop_rollout, initial_state
-from fsmc_sym.outcome import chattering_window, tail_steps
+from fsmc_sym.base.errors import DesignError
+from fsmc_sym.campaign.runner import BatchResult, evaluate_runs, run_batch, sample_runs
+from fsmc_sym.design import params as _params
+from fsmc_sym.design.campaign_spec import CampaignSpec
+from fsmc_sym.model.controller import adaptive_layout
+from fsmc_sym.model.loop import _first_bad, closed_loop_rollout, initial_state
+from fsmc_sym.model.outcome import chattering_window, tail_steps
+from fsmc_sym.model.parametric import parametric_step
 
 N = 200
 
@@ -125,8 +126,8 @@ def test_batch_bitwise_equal_to_separate_rollouts(chain4):
     assert {"bounded", "diverged"} <= set(batch.outcome)
     names = list(params)
     refs = [_params.parse_param(nm, chain4) for nm in names]
-    from fsmc_sym._cbatch import load_batch_library
-    from fsmc_sym.campaign import _payload
+    from fsmc_sym.campaign.runner import _payload
+    from fsmc_sym.codegen._cbatch import load_batch_library
 
     lib = load_batch_library(_payload(chain4, refs))
     sep_c, sep_vm = [], []
@@ -184,8 +185,8 @@ def test_batch_mx_graph_and_sign_switching():
     x0 = rng.uniform(-1, 1, (K, d.n))
     params = {"k2": rng.uniform(0.1, 0.5, K), "G_scale": rng.uniform(0.5, 2, K)}
     b = run_batch(d, x0=x0, params=params)
-    from fsmc_sym._cbatch import load_batch_library
-    from fsmc_sym.campaign import _payload
+    from fsmc_sym.campaign.runner import _payload
+    from fsmc_sym.codegen._cbatch import load_batch_library
 
     refs = [_params.parse_param(nm, d) for nm in params]
     lib = load_batch_library(_payload(d, refs))
@@ -287,12 +288,12 @@ def test_run_batch_bad_inputs(chain4):
 
 def test_parametric_step_arm_plant_options_bitwise():
     """plant.p1 / plant.p3 of the arm as step arguments: the same numbers as the constants."""
-    from fsmc_sym.loop import closed_loop_step
+    from fsmc_sym.model.loop import closed_loop_step
 
     d = fs.load_design(EXAMPLES_DIR / "paper_arm_step.toml")
     refs = [_params.parse_param(nm, d) for nm in ("plant.p1", "plant.p3", "k1[2]")]
     vals = [3.1, 0.2, 0.5]
-    step_p = _params.parametric_step(d, refs)
+    step_p = parametric_step(d, refs)
     step_c = closed_loop_step(_params.apply_params(d, refs, vals))
     w = initial_state(d)
     for k in range(6):
@@ -306,7 +307,7 @@ def test_parametric_step_arm_plant_options_bitwise():
 
 
 def test_counter_based_uniforms_look_uniform_and_independent():
-    from fsmc_sym.campaign import uniforms
+    from fsmc_sym.campaign.runner import uniforms
 
     idx = np.arange(20000)
     U = uniforms(7, idx, 3)

@@ -16,8 +16,8 @@ from conftest import EXAMPLES_DIR
 from test_campaign_batch import tables_equal
 
 import fsmc_sym as fs
-from fsmc_sym.campaign import load_campaign, run_campaign
-from fsmc_sym.cli import main
+from fsmc_cli.cli import main
+from fsmc_sym.campaign.runner import load_campaign, run_campaign
 
 DESIGN = EXAMPLES_DIR / "campaign_chain_n4.toml"
 SAMPLES = 600
@@ -44,7 +44,7 @@ def _free_port() -> int:
 
 
 def _fsmc(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "fsmc_sym.cli", *args],
+    return subprocess.Popen([sys.executable, "-m", "fsmc_cli.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 

@@ -22,7 +22,7 @@ import pytest
 from conftest import EXAMPLES_DIR, PAPER_EXAMPLES, assert_close, make_small_design_dict, to_toml
 
 import fsmc_sym
-from fsmc_sym import cli
+from fsmc_cli import cli
 
 CSV_HEADER = "k,t,y1,y2,ybar1,ybar2,e1,e2,S1,S2,u1,u2,ghat1,ghat2"
 FIGURES = [f"{k}.{e}" for k in ("outputs", "sliding", "inputs", "adaptive") for e in ("png", "svg")]
@@ -34,7 +34,7 @@ def _fsmc_command() -> list[str]:
     if script.exists():
         return [str(script)]
     found = shutil.which("fsmc")
-    return [found] if found else [sys.executable, "-m", "fsmc_sym.cli"]
+    return [found] if found else [sys.executable, "-m", "fsmc_cli.cli"]
 
 
 def _run(args: list[str], cwd: Path) -> tuple[subprocess.CompletedProcess, float]:

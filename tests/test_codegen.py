@@ -1,4 +1,4 @@
-"""Tests of fsmc_sym.codegen: generated C, compiled rollouts, VM equivalence, safety.
+"""Tests of fsmc_sym.codegen.generator: generated C, compiled rollouts, VM equivalence, safety.
 
 The C code is generated from the same CasADi graphs the VM evaluates (the
 controller (15)/(17), reference model (2), plant (1) and closed loop of
@@ -22,10 +22,10 @@ import pytest
 from conftest import EXAMPLES_DIR, make_small_design_dict
 
 import fsmc_sym
-from fsmc_sym import codegen as cg
-from fsmc_sym.cli import main as cli_main
-from fsmc_sym.design import CodegenSettings
-from fsmc_sym.errors import CodegenError, DesignError
+from fsmc_cli.cli import main as cli_main
+from fsmc_sym.base.errors import CodegenError, DesignError
+from fsmc_sym.codegen import generator as cg
+from fsmc_sym.design.schema import CodegenSettings
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 
@@ -114,7 +114,7 @@ def test_scalable_designs_graph_and_boundedness(builds, stem):
     n = {"chain_n4": 4, "chain_n6": 6, "chain_n8": 8}[stem]
     assert design.n == n and all(s.fuzzy.n_rules == 3 ** n for s in design.subsystems)
     # the build follows the core's graph choice (design.codegen.graph = "auto")
-    assert build.graph == ("sx" if fsmc_sym.controller.graph_type(design) is ca.SX else "mx")
+    assert build.graph == ("sx" if fsmc_sym.model.controller.graph_type(design) is ca.SX else "mx")
     # the demo runs the same bits as the VM (test above); 10000 steps must stay bounded
     out = subprocess.run([str(build.demo), "--steps", "10000"], capture_output=True, text=True,
                          timeout=120)
@@ -168,7 +168,7 @@ def test_random_design_rollout_matches_vm(builds, seed):
 def _edge_cases(design: fsmc_sym.Design, seed: int = 0):
     """(x, xr, z, k) tuples with IEEE edge values in x, xr, z and k."""
     rng = np.random.default_rng(seed)
-    n, nz = design.n, fsmc_sym.controller.adaptive_size(design)
+    n, nz = design.n, fsmc_sym.model.controller.adaptive_size(design)
     base = (rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n), rng.normal(0, 0.3, nz), 3.0)
     cases = [base]
     for v in EDGE:
@@ -212,7 +212,7 @@ def test_sign_of_nan_is_nan(builds):
         {"k1": 0.0, "k2": 0.0, "eps_h": 0.3}, {"k1": 0.0, "k2": 0.0, "eps_h": 0.3}])
     raw["name"] = "sign_nan"
     design, _, lib = builds.get("sign_nan", fsmc_sym.design_from_dict(raw))
-    n, nz = design.n, fsmc_sym.controller.adaptive_size(design)
+    n, nz = design.n, fsmc_sym.model.controller.adaptive_size(design)
     x = np.array([np.nan, 0.1])
     u, S, _ = lib.controller(x, np.zeros(n), np.zeros(nz), 0.0)
     assert np.isnan(S[0, 0]) and np.isnan(u[0, 0]), "sign(NaN) must propagate NaN, not +-1"
@@ -332,7 +332,7 @@ def test_manifest_contents_and_work_sizes(builds):
             [[a["name"], *a["size"]] for a in info["inputs"]]
         assert [[n, r, c] for n, r, c in f.outputs] == \
             [[a["name"], *a["size"]] for a in info["outputs"]]
-    nw = 2 * design.n + fsmc_sym.controller.adaptive_size(design)
+    nw = 2 * design.n + fsmc_sym.model.controller.adaptive_size(design)
     assert man["functions"]["rollout"]["outputs"][0]["size"] == [nw, design.steps]
     for name, meta in man["files"].items():
         assert (build.out_dir / name).stat().st_size == meta["bytes"]
@@ -450,7 +450,7 @@ def test_prefix_used_for_every_symbol(tmp_path):
     lib = cg.load_library(b)
     u, _, z = lib.controller(np.zeros(design.n), np.zeros(design.n),
                              fsmc_sym.initial_adaptive_state(design), 0.0)
-    assert u.shape == (2, 1) and z.shape == (fsmc_sym.controller.adaptive_size(design), 1)
+    assert u.shape == (2, 1) and z.shape == (fsmc_sym.model.controller.adaptive_size(design), 1)
     # a prefix that is not a C identifier never reaches the compiler
     bad = replace(design, codegen=CodegenSettings(prefix="ctl; system(1)"))
     with pytest.raises(DesignError, match=r"codegen\.prefix"):

@@ -1,6 +1,6 @@
 """Controller (15), (17), reference model (2), closed loop and SimulationResult.
 
-The CasADi graphs of :mod:`fsmc_sym.controller` and :mod:`fsmc_sym.loop` -- as SX
+The CasADi graphs of :mod:`fsmc_sym.model.controller` and :mod:`fsmc_sym.model.loop` -- as SX
 and as MX -- are compared, to 1e-12 relative, with the plain-numpy oracle
 ``tests/numpy_reference.py`` (equations.md sections 2, 3, 6, 7): on random
 inputs, and over full closed-loop rollouts (the three paper designs up to their
@@ -22,7 +22,7 @@ from conftest import EXAMPLES_DIR, PAPER_EXAMPLES, assert_close, make_small_desi
 from matplotlib.figure import Figure
 
 import fsmc_sym
-from fsmc_sym.controller import (
+from fsmc_sym.model.controller import (
     adaptive_layout,
     adaptive_size,
     controller_function,
@@ -30,7 +30,7 @@ from fsmc_sym.controller import (
     initial_adaptive_state,
     reference_function,
 )
-from fsmc_sym.loop import (
+from fsmc_sym.model.loop import (
     RECORD_FIELDS,
     closed_loop_step,
     initial_state,
@@ -404,7 +404,7 @@ def test_summary(bounded_result, diverged_result):
     assert s["diverged"] is True and s["steps_kept"] == s["diverged_at"]
     assert s["steps_requested"] == 50
     assert f"DIVERGED at step {s['diverged_at']}" in diverged_result.summary_text()
-    fsmc_sym._io.to_json(s)                       # JSON-serializable
+    fsmc_sym.base._io.to_json(s)                       # JSON-serializable
 
 
 def test_save_figures(bounded_result, tmp_path):

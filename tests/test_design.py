@@ -1,6 +1,6 @@
 """Design files: every example loads, validates and simulates; bad files are rejected.
 
-The rejection messages are the documented ones of :mod:`fsmc_sym.design` (a field path
+The rejection messages are the documented ones of :mod:`fsmc_sym.design.schema` (a field path
 like ``subsystems[2].beta``, subsystems numbered from 1, what was expected, what was
 got). Each bad case is checked through :func:`fsmc_sym.design_from_dict` and through a
 TOML file read by :func:`fsmc_sym.load_design`.
@@ -24,7 +24,7 @@ from conftest import EXAMPLES_DIR, assert_close, make_small_design_dict, to_toml
 
 import fsmc_sym
 from fsmc_sym import DesignError, design_from_dict, load_design
-from fsmc_sym._io import to_json
+from fsmc_sym.base._io import to_json
 
 EXAMPLE_FILES = sorted(EXAMPLES_DIR.glob("*.toml"))
 

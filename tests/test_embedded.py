@@ -28,10 +28,10 @@ import pytest
 from conftest import EXAMPLES_DIR, REPO_ROOT, make_small_design_dict, to_toml
 
 import fsmc_sym
-from fsmc_sym import codegen as cg
-from fsmc_sym import targets
-from fsmc_sym.cli import main as cli_main
-from fsmc_sym.errors import DesignError, TargetError
+from fsmc_cli.cli import main as cli_main
+from fsmc_sym.base.errors import DesignError, TargetError
+from fsmc_sym.codegen import generator as cg
+from fsmc_sym.codegen import targets
 from verification.precision import FLOAT_RTOL, float_vs_double
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")

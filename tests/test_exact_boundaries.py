@@ -23,7 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import fsmc_sym
-from fsmc_sym.exact import exact_numbers, exact_of_double, to_exact
+from fsmc_sym.base.exact import exact_numbers, exact_of_double, to_exact
 from verification import check_reaching_condition, reaching_bound
 from verification.assumptions import check_assumptions
 from verification.gains import check_gains, synthesize_gains
@@ -350,7 +350,7 @@ def test_pass_counted_by_kind_and_proof_complete():
 
 
 def test_cli_require_proof(tmp_path):
-    exe = [sys.executable, "-m", "fsmc_sym.cli"]
+    exe = [sys.executable, "-m", "fsmc_cli.cli"]
     out = subprocess.run([*exe, "verify", "--help"], capture_output=True, text=True, check=True)
     assert "--require-proof" in out.stdout and "excluded" in out.stdout
     p = tmp_path / "d.toml"

@@ -1,6 +1,6 @@
 """The dynamic fuzzy logic system: memberships, basis (10), adaptive law (17).
 
-Every CasADi graph of :mod:`fsmc_sym.fuzzy` is evaluated (as SX and as MX) on
+Every CasADi graph of :mod:`fsmc_sym.blocks.fuzzy` is evaluated (as SX and as MX) on
 random inputs and compared, to 1e-12 relative, with the plain-numpy oracle
 ``tests/numpy_reference.py`` written from equations.md sections 4 and 7.
 Known-answer cases are computed by hand in the comments.
@@ -17,7 +17,7 @@ import numpy_reference as npref
 import pytest
 from conftest import assert_close
 
-from fsmc_sym.fuzzy import dfls_update, fuzzy_basis, memberships
+from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis, memberships
 
 GRAPHS = {"sx": ca.SX, "mx": ca.MX}
 KINDS = ("gaussian", "triangular")

@@ -31,10 +31,11 @@ import pytest
 from conftest import REPO_ROOT, make_small_design_dict, to_toml
 
 import fsmc_sym
-from fsmc_sym import cli, limits
-from fsmc_sym._escape import c_comment, c_string_literal, markdown_text, path_component
-from fsmc_sym._files import file_mode, umask
-from fsmc_sym.errors import DesignError, PathError
+from fsmc_cli import cli
+from fsmc_sym.base import limits
+from fsmc_sym.base._escape import c_comment, c_string_literal, markdown_text, path_component
+from fsmc_sym.base._files import file_mode, umask
+from fsmc_sym.base.errors import DesignError, PathError
 
 HOSTILE = Path(__file__).resolve().parent / "hostile"
 CASES = tomllib.loads((HOSTILE / "cases.toml").read_text(encoding="utf-8"))["case"]
@@ -157,7 +158,7 @@ def test_limits_boundaries_accepted(small_design_dict):
 
 
 def test_limits_listed_in_readme():
-    """The README's limits table shows every limit of fsmc_sym.limits with its value."""
+    """The README's limits table shows every limit of fsmc_sym.base.limits with its value."""
     text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
     section = text.split("## Security and limits", 1)[1].split("\n## ", 1)[0]
     for lim in limits.LIMITS:
@@ -180,7 +181,7 @@ def make(Ts, **options):
 
 
 def _fsmc_module_cmd() -> list[str]:
-    return [sys.executable, "-m", "fsmc_sym.cli"]
+    return [sys.executable, "-m", "fsmc_cli.cli"]
 
 
 def _design_with_module(folder: Path, spec: str) -> Path:
@@ -333,7 +334,7 @@ def test_mathtext_name_gives_figures(tmp_path, capsys):
 
 
 def test_failed_figures_leave_no_half_written_folder(tmp_path, monkeypatch, capsys):
-    from fsmc_sym import loop
+    from fsmc_sym.model import loop
 
     def broken(self, out_dir, **kw):
         (Path(out_dir) / "outputs.png").write_bytes(b"half")
@@ -425,8 +426,8 @@ def test_codegen_refuses_foreign_files_unless_force(tmp_path, capsys):
 
 
 def test_codegen_failure_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
-    from fsmc_sym import codegen
-    from fsmc_sym.errors import CodegenError
+    from fsmc_sym.base.errors import CodegenError
+    from fsmc_sym.codegen import generator as codegen
 
     def broken(*a, **k):
         raise CodegenError("compiler failed (simulated)")
@@ -441,7 +442,7 @@ def test_codegen_failure_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
 
 def test_generate_missing_compiler_removes_the_folder_it_created(tmp_path):
     """generate() itself (not only the CLI) removes the --out folders it created."""
-    from fsmc_sym.errors import CodegenError
+    from fsmc_sym.base.errors import CodegenError
 
     design = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
     out = tmp_path / "new" / "deeper"
@@ -455,7 +456,7 @@ def test_generate_missing_compiler_removes_the_folder_it_created(tmp_path):
                                         ("_graphs", RuntimeError)])
 def test_generate_failing_stage_removes_created_folder(tmp_path, monkeypatch, stage, exc):
     """An interrupt while compiling, a CasADi failure: no folder, no .fsmc-tmp-* left."""
-    from fsmc_sym import codegen
+    from fsmc_sym.codegen import generator as codegen
 
     def broken(*a, **k):
         raise exc("simulated failure")
@@ -471,8 +472,8 @@ def test_generate_failing_stage_removes_created_folder(tmp_path, monkeypatch, st
 
 def test_generate_failure_keeps_a_folder_that_existed(tmp_path, monkeypatch):
     """A pre-existing (empty) --out folder is kept, and left empty, when compiling fails."""
-    from fsmc_sym import codegen
-    from fsmc_sym.errors import CodegenError
+    from fsmc_sym.base.errors import CodegenError
+    from fsmc_sym.codegen import generator as codegen
 
     def broken(*a, **k):
         raise CodegenError("compiler failed (simulated)")
@@ -714,7 +715,7 @@ def test_sigint_seen_during_long_casadi_evaluation():
 
     import casadi as ca
 
-    from fsmc_sym._signals import call_interruptibly
+    from fsmc_sym.base._signals import call_interruptibly
 
     x = ca.SX.sym("x")
     e = x
@@ -733,7 +734,7 @@ def test_sigint_seen_during_long_casadi_evaluation():
 
 
 def test_call_interruptibly_returns_and_raises():
-    from fsmc_sym._signals import call_interruptibly
+    from fsmc_sym.base._signals import call_interruptibly
 
     assert call_interruptibly(lambda a, b=1: a + b, 2, b=3) == 5
     with pytest.raises(ZeroDivisionError):
@@ -743,7 +744,7 @@ def test_call_interruptibly_returns_and_raises():
 
 
 def test_output_checks_are_path_errors(tmp_path):
-    from fsmc_sym._files import check_output_dir, check_output_file
+    from fsmc_sym.base._files import check_output_dir, check_output_file
 
     f = tmp_path / "f"
     f.write_text("x")

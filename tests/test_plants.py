@@ -3,7 +3,7 @@
 * ``paper_numerical`` -- the numerical example (21), both readings of the radical;
 * ``two_link_arm`` -- (22) with the paper's discretization (23), the consistent Euler
   one, and RK4 (checked against a fine-step scipy integration of (22));
-* ``chain`` -- the scalable test plant of ``fsmc_sym.plant.chain``'s docstring.
+* ``chain`` -- the scalable test plant of ``fsmc_sym.blocks.plant.chain``'s docstring.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from conftest import assert_close
 from scipy.integrate import solve_ivp
 
 from fsmc_sym import PlantError, make_plant
-from fsmc_sym.plant import chain, paper_numerical, two_link_arm
+from fsmc_sym.blocks.plant import chain, paper_numerical, two_link_arm
 
 
 def _step(plant, x, u) -> np.ndarray:
@@ -204,7 +204,7 @@ def test_arm_is_outside_the_class():
 # ---------------------------------------------------------------------------
 
 def test_chain_hand_values():
-    # chain(subsystems=2, order=2, coupling=0.2) (docstring of fsmc_sym.plant.chain):
+    # chain(subsystems=2, order=2, coupling=0.2) (docstring of fsmc_sym.blocks.plant.chain):
     #   y_{i,k+2} = 0.5 tanh(y_{i,k+1}) + 0.2 sin(y_{i-1,k}) + (1 + 0.25/(1 + y_{i,k}^2)) u_i
     #               + 0.05 cos(y_{i,k}),   y_{0,k} = y_{2,k}
     # x = [y1k, y1k1, y2k, y2k1] = [0, 0.5, 1, -0.5], u = [1, 2]:

@@ -21,7 +21,7 @@ from conftest import PAPER_EXAMPLES, REPO_ROOT, make_small_design
 
 import verification
 import verification._html as report_html
-from fsmc_sym.loop import simulate
+from fsmc_sym.model.loop import simulate
 from verification import report as report_mod
 from verification.report import (
     NOT_CHECKED,
@@ -271,13 +271,13 @@ def test_exit_code_one_when_a_check_fails_or_c_differs(small_report, tmp_path, m
 
 
 def test_codegen_failure_is_reported_not_hidden(small_report, tmp_path, monkeypatch):
-    import fsmc_sym.codegen
-    from fsmc_sym.errors import CodegenError
+    import fsmc_sym.codegen.generator
+    from fsmc_sym.base.errors import CodegenError
 
     def no_compiler(*args, **kwargs):
         raise CodegenError("compiler 'gcc' not found (simulated)")
 
-    monkeypatch.setattr(fsmc_sym.codegen, "generate", no_compiler)
+    monkeypatch.setattr(fsmc_sym.codegen.generator, "generate", no_compiler)
     monkeypatch.setattr(verification, "verify",
                         lambda d, *, sim_result=None: _fake_verification(d, ("PASS",)))
     rep = write_report(small_report["design"], tmp_path / "rep")

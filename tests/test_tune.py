@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import fsmc_sym
-from fsmc_sym.cli import main
-from fsmc_sym.errors import DesignError
+from fsmc_cli.cli import main
+from fsmc_sym.base.errors import DesignError
 from tuning import (
     apply_params,
     claim_audit,

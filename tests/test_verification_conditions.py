@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from fsmc_sym._io import to_json
+from fsmc_sym.base._io import to_json
 from verification import gains, lmi, polynomials
 from verification.gains import check_gains, synthesize_gains
 from verification.lmi import (

@@ -244,7 +244,7 @@ def test_assumptions_undecided_where_derivative_is_not_finite():
     # 1 + sqrt(x) > bbar = 1 wherever it is defined and x > 0: a proved violation
     assert a2.verdict is Verdict.FAIL and a2.kind == "proof"
     assert a2.evidence["witness"]["x"][0] > 0
-    json.loads(fsmc_sym._io.to_json(a1.to_dict()))   # NaN witness value stays serializable
+    json.loads(fsmc_sym.base._io.to_json(a1.to_dict()))   # NaN witness value stays serializable
 
 
 # ---------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """How a tune runs its candidates' campaigns and nominal runs.
 
 * :func:`evaluate_runs` -- one batch of (candidate, initial state) runs on the
-  compiled C of :func:`fsmc_sym.campaign.evaluate_runs` (one build per design
+  compiled C of :func:`fsmc_sym.campaign.runner.evaluate_runs` (one build per design
   and switching function serves every candidate: the tuned parameters are run-time
   arguments), in-process or on the tune's Dask client (:func:`open_client`), the
   same execution as ``fsmc campaign``;
@@ -44,7 +44,7 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, client: Any = None,
     dict of str to numpy.ndarray
         The arrays of :data:`METRICS`, each (K,).
     """
-    from fsmc_sym.campaign import evaluate_runs as _campaign_runs
+    from fsmc_sym.campaign.runner import evaluate_runs as _campaign_runs
 
     res = _campaign_runs(design, dict(runs), client=client, quiet=quiet)
     return {k: np.asarray(getattr(res, k)) for k in METRICS}
@@ -55,15 +55,15 @@ def open_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     """One Dask client for a whole tune: a LocalCluster of ``workers``, or ``scheduler``.
 
     Yields None (in-process) when neither is given; the cluster is the one of
-    ``fsmc campaign`` (:func:`fsmc_sym.campaign.executor`).
+    ``fsmc campaign`` (:func:`fsmc_sym.campaign.runner.executor`).
 
     Raises
     ------
-    fsmc_sym.errors.CampaignError
+    fsmc_sym.base.errors.CampaignError
         When the scheduler cannot be reached within
-        ``fsmc_sym.campaign.SCHEDULER_TIMEOUT`` seconds, or a bad address.
+        ``fsmc_sym.campaign.runner.SCHEDULER_TIMEOUT`` seconds, or a bad address.
     """
-    from fsmc_sym.campaign import executor
+    from fsmc_sym.campaign.runner import executor
 
     with executor(workers, scheduler, None) as (client, _workers):
         yield client
@@ -79,8 +79,8 @@ def vm_rollout(design):
     Building a CasADi ``mapaccum`` costs time proportional to its length (0.12 s
     for 1000 arm steps), more than running it; short chunks cost little to
     build, and a run stops after the chunk in which it diverged. The numbers are
-    those of :func:`fsmc_sym.loop.simulate` (the same rollout, chunked by 2000).
+    those of :func:`fsmc_sym.model.loop.simulate` (the same rollout, chunked by 2000).
     """
-    from fsmc_sym.loop import vm_rollout as _rollout
+    from fsmc_sym.model.loop import vm_rollout as _rollout
 
     return _rollout(design, design.steps, chunk=VM_CHUNK)

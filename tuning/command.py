@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from fsmc_sym._io import atomic_write_text, to_json
-from fsmc_sym.errors import DesignError
+from fsmc_sym.base._io import atomic_write_text, to_json
+from fsmc_sym.base.errors import DesignError
 
 from .audit import claim_audit, counterexample_candidates, plot_outcome_maps
 from .hypotheses import THEOREM1_HYPOTHESES
@@ -98,7 +98,7 @@ def resolve_space(design, space_path: str | Path | None) -> TuneSpace:
     if space_path is not None:
         return load_space(space_path, design.m)
     if design.source is not None:
-        from fsmc_sym._files import read_design_text
+        from fsmc_sym.base._files import read_design_text
 
         try:
             raw = tomllib.loads(read_design_text(design.source))
@@ -121,7 +121,7 @@ def candidate_design(design, cand: Candidate, name: str | None = None):
 
 def _verify_file(path: Path, design):
     """``fsmc verify`` of a written design file (a user plant module was allowed already)."""
-    from fsmc_sym.design import load_design
+    from fsmc_sym.design.schema import load_design
     from verification import verify
 
     res = verify(load_design(path, allow_plant_module=design.plant_spec.module is not None))
@@ -228,7 +228,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                                   f"o: (16) holds, x: (16) fails",
                             bbar={i: (s.bbar, s.C[-1])
                                   for i, s in enumerate(design.subsystems, 1)})
-    from fsmc_sym._plotting import save_figure
+    from fsmc_sym.base._plotting import save_figure
 
     for fmt in ("png", "svg"):
         save_figure(fig, out / f"claim_audit.{fmt}")

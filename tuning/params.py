@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from fsmc_sym.errors import DesignError
+from fsmc_sym.base.errors import DesignError
 
 __all__ = ["apply_params", "with_switching"]
 

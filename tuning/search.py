@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.errors import DesignError
+from fsmc_sym.base.errors import DesignError
 
 from . import _execution
 from .hypotheses import candidate_checks, static_checks, summarize
@@ -52,7 +52,7 @@ __all__ = ["Candidate", "TuneRun", "initial_states", "decode", "evaluate_batch",
 
 CANDIDATES_FILE = "candidates.jsonl"
 #: How candidates are evaluated (recorded in tune.json).
-EVALUATOR = ("fsmc_sym.campaign.evaluate_runs (compiled C batch) for the campaign runs; "
+EVALUATOR = ("fsmc_sym.campaign.runner.evaluate_runs (compiled C batch) for the campaign runs; "
              "the CasADi VM for each candidate's nominal run (box of Assumptions 1-2)")
 
 
@@ -139,7 +139,7 @@ def _key(switching: str, params: dict[str, float]) -> str:
 
 def _nominal_sim(cand):
     """The candidate's run from its own x0 on the VM (for the box Omega of Assumptions 1-2)."""
-    from fsmc_sym.loop import simulate
+    from fsmc_sym.model.loop import simulate
 
     return simulate(cand, rollout=_execution.vm_rollout(cand))
 
@@ -204,7 +204,7 @@ def _load_previous(path: Path) -> dict[str, dict[str, Any]]:
 
 
 def _append(path: Path, cands: Sequence[Candidate]) -> None:
-    from fsmc_sym._io import to_json
+    from fsmc_sym.base._io import to_json
 
     if not cands:
         return

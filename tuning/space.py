@@ -1,11 +1,11 @@
 """The search space of ``fsmc tune`` (the ``[tune]`` table).
 
-Defined in :mod:`fsmc_sym._tune_spec`, beside the other design-file tables, so
-that :mod:`fsmc_sym.design` validates it without importing this higher package;
+Defined in :mod:`fsmc_sym.design.tune_spec`, beside the other design-file tables, so
+that :mod:`fsmc_sym.design.schema` validates it without importing this higher package;
 re-exported here as the tuning API.
 """
 
-from fsmc_sym._tune_spec import (
+from fsmc_sym.design.tune_spec import (
     PARAMETERS,
     SETTINGS,
     Range,

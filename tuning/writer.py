@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym._io import atomic_write_text
-from fsmc_sym.errors import DesignError
+from fsmc_sym.base._io import atomic_write_text
+from fsmc_sym.base.errors import DesignError
 
 __all__ = ["toml_value", "toml_key", "design_to_toml", "write_design"]
 

@@ -16,7 +16,7 @@
    samples of Omega; FAIL where g_i is unbounded on Omega);
 
 Checks of kind proof decide on exact rationals (equations.md §10,
-:mod:`fsmc_sym.exact`).
+:mod:`fsmc_sym.base.exact`).
 7. the closed loop: simulation verdict, chattering, linearization at the target.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
@@ -116,7 +116,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     VerificationResult
         ``.exit_code`` is 0 only when every check passes.
     """
-    from fsmc_sym.loop import simulate
+    from fsmc_sym.model.loop import simulate
 
     from ._exact import subsystem_exact
     from .approximation import check_lemma1, g_affine_for_lemma2

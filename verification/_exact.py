@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.exact import exact_value
+from fsmc_sym.base.exact import exact_value
 
 __all__: list[str] = []
 

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
-from fsmc_sym._escape import markdown_text
-from fsmc_sym.exact import CONVENTION
+from fsmc_sym.base._escape import markdown_text
+from fsmc_sym.base.exact import CONVENTION
 
 from .precision import float_rows
 

@@ -74,7 +74,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.fuzzy import fuzzy_basis
+from fsmc_sym.blocks.fuzzy import fuzzy_basis
 
 from .result import CheckResult, Verdict
 
@@ -415,7 +415,7 @@ def check_lemma1(design, sim_result=None, lam: Sequence | None = None,
     ``s_threshold`` and ``trajectory`` (the estimate on the trajectory steps).
     """
     if sim_result is None:
-        from fsmc_sym.loop import simulate
+        from fsmc_sym.model.loop import simulate
 
         sim_result = simulate(design)
     out: list[CheckResult] = []

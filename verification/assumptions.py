@@ -49,7 +49,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.exact import to_exact
+from fsmc_sym.base.exact import to_exact
 
 from .intervals import BoundProof, EnclosureError, Interval, prove_bounds
 from .result import CheckResult, Verdict
@@ -112,7 +112,7 @@ def omega_box(design, sim_result=None) -> dict[str, Any]:
     need_traj = ver.omega_lower is None or ver.u_lower is None
     if need_traj:
         if sim_result is None:
-            from fsmc_sym.loop import simulate
+            from fsmc_sym.model.loop import simulate
 
             sim_result = simulate(design)
         xlo, xhi, ulo, uhi, info = _trajectory_box(design, sim_result)

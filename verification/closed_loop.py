@@ -25,12 +25,12 @@ does:
     positive exactly when the control does not chatter. Fewer than 20 steps
     in the last half (a run that diverged early): UNDECIDED.
 
-The convergence and chattering criteria live in :mod:`fsmc_sym.outcome`, shared with
-campaigns (:mod:`fsmc_sym.campaign`).
+The convergence and chattering criteria live in :mod:`fsmc_sym.model.outcome`, shared with
+campaigns (:mod:`fsmc_sym.campaign.runner`).
 
 ``closed_loop_linearization`` (kind ``"numerical"``)
     Local stability of an equilibrium at the target, from the CasADi
-    Jacobian of :func:`fsmc_sym.loop.closed_loop_step`. See
+    Jacobian of :func:`fsmc_sym.model.loop.closed_loop_step`. See
     :func:`check_linearization` for the target, the treatment of the
     discontinuous sgn term and the continuum of equilibria.
 """
@@ -44,10 +44,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.controller import adaptive_layout, graph_type, initial_adaptive_state
-from fsmc_sym.fuzzy import fuzzy_basis
-from fsmc_sym.loop import closed_loop_step
-from fsmc_sym.outcome import RATE_LIMIT, chattering_metrics, chatters, classify, tail_steps
+from fsmc_sym.blocks.fuzzy import fuzzy_basis
+from fsmc_sym.model.controller import adaptive_layout, graph_type, initial_adaptive_state
+from fsmc_sym.model.loop import closed_loop_step
+from fsmc_sym.model.outcome import RATE_LIMIT, chattering_metrics, chatters, classify, tail_steps
 
 from .result import CheckResult, Verdict
 from .structure import _state_labels
@@ -69,7 +69,7 @@ FULL_JACOBIAN_LIMIT = 600
 
 def _simulate_if_needed(design, sim_result):
     if sim_result is None:
-        from fsmc_sym.loop import simulate
+        from fsmc_sym.model.loop import simulate
 
         sim_result = simulate(design)
     return sim_result

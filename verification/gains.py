@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.exact import to_exact
+from fsmc_sym.base.exact import to_exact
 from verification.lmi import _exact_pivots, _solver_version
 from verification.result import CheckResult, Verdict
 

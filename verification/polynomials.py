@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.exact import to_exact
+from fsmc_sym.base.exact import to_exact
 from verification._inputs import real_vector
 from verification.result import CheckResult, Verdict
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from verification.equivalence import compare_runs
+
 __all__ = ["FLOAT_RTOL", "float_vs_double", "float_report_section"]
 
 #: Largest relative deviation of a float run from the double run (non-diverging runs).
@@ -44,8 +46,6 @@ def float_vs_double(double_res, float_res, design=None) -> dict[str, Any]:
         ``passed`` (same verdict, and within :data:`FLOAT_RTOL` when bounded)
         and ``statement``.
     """
-    from .report import compare_runs
-
     cmp = compare_runs(double_res, float_res, rtol=FLOAT_RTOL)
     same = (double_res.diverged_at == float_res.diverged_at
             and double_res.n_steps == float_res.n_steps)
@@ -82,8 +82,8 @@ def float_report_section(design, double_res, where: Path) -> dict[str, Any]:
     ``footprint`` when the Cortex-M4F toolchain is installed, else
     ``footprint_note`` saying why not).
     """
-    from fsmc_sym.codegen import generate, simulate_c
-    from fsmc_sym.errors import CodegenError, TargetError
+    from fsmc_sym.base.errors import CodegenError, TargetError
+    from fsmc_sym.codegen.generator import generate, simulate_c
 
     try:
         f_res = simulate_c(design, build_dir=where / "float", real="float")
@@ -108,7 +108,7 @@ def float_rows(eq: dict[str, Any]) -> list[list[str]]:
     rows = [["float32 versus double C", fv.get("statement", "")],
             ["float32 verdict", "PASS" if fv.get("passed") else "FAIL"]]
     if fv.get("footprint"):
-        from fsmc_sym._xbuild import footprint_text
+        from fsmc_sym.codegen._xbuild import footprint_text
 
         rows.append(["float32 footprint", footprint_text(fv["footprint"])])
     elif fv.get("footprint_note"):

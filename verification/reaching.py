@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
-from fsmc_sym.exact import to_exact
+from fsmc_sym.base.exact import to_exact
 
 from ._exact import subsystem_exact
 from .result import CheckResult, Verdict

@@ -4,8 +4,8 @@
 
 1. simulates the closed loop -- plant (1), reference model (2), control law
    (15), adaptive law (17) -- on the CasADi virtual machine;
-2. generates and compiles the C code (:func:`fsmc_sym.codegen.generate`),
-   runs the same N steps as compiled C (:func:`fsmc_sym.codegen.simulate_c`)
+2. generates and compiles the C code (:func:`fsmc_sym.codegen.generator.generate`),
+   runs the same N steps as compiled C (:func:`fsmc_sym.codegen.generator.simulate_c`)
    and compares it with the VM run step by step;
 3. runs every verification check (:func:`verification.verify`): the sliding
    polynomial (7), Lemma 2, the gain conditions (16), Assumptions 1-2, the
@@ -42,22 +42,14 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym._escape import mathtext
-from fsmc_sym._files import pid_tag, remove_stale
-from fsmc_sym._io import atomic_write_bytes, atomic_write_text, to_json
-from fsmc_sym.errors import PathError
-from fsmc_sym.loop import RECORD_FIELDS
+from fsmc_sym.base._escape import mathtext
+from fsmc_sym.base._files import pid_tag, remove_stale
+from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, to_json
+from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
 from verification.result import CheckResult, Verdict, VerificationResult
 
 __all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
            "EQUIVALENCE_RTOL"]
-
-#: Largest normwise relative difference |C - VM| / |VM| (per step, infinity norm over
-#: the record and the next state) accepted as "equivalent". The C code and the VM
-#: evaluate the same expression graph in IEEE double precision without fast-math;
-#: differences come only from the order of operations and libm, i.e. a few ulps
-#: per step, amplified by the closed loop's own sensitivity.
-EQUIVALENCE_RTOL = 1e-9
 
 #: Marker written into ``report.json``: a folder holding it may be replaced.
 REPORT_FORMAT = "fsmc-report/1"
@@ -74,10 +66,6 @@ _BINARY_SUFFIXES = (".so", ".o", ".a", ".dylib", ".dll", ".exe", ".obj", ".lib",
 #: Claim verdicts.
 REPRODUCED, NOT_REPRODUCED, UNDECIDED, NOT_CHECKED = (
     "REPRODUCED", "NOT REPRODUCED", "UNDECIDED", "NOT CHECKED")
-
-
-class ReportError(PathError):
-    """A bad argument of :func:`write_report` (e.g. an output folder that is not a report)."""
 
 
 # ---------------------------------------------------------------------------
@@ -194,88 +182,6 @@ class Report:
 # ---------------------------------------------------------------------------
 # C versus VM
 # ---------------------------------------------------------------------------
-
-def compare_runs(vm, c, rtol: float = EQUIVALENCE_RTOL) -> dict[str, Any]:
-    """Compare a C-backend run with the VM run of the same design, step by step.
-
-    For each step k kept by both runs, the difference is the infinity norm of
-    ``C - VM`` over the record of step k (y, ybar, e, S, u, ghat) and
-    the state after it, divided by the infinity norm of the VM values.
-
-    Parameters
-    ----------
-    vm, c : fsmc_sym.SimulationResult
-        The two runs (same design, same horizon).
-    rtol : float
-        Largest relative difference accepted.
-
-    Returns
-    -------
-    dict
-        ``passed``, ``bitwise_identical``, ``max_rel_diff``, ``max_abs_diff``,
-        ``argmax_step``, ``steps_compared``, the divergence steps of both runs,
-        ``statement`` (one sentence) and ``per_step`` (the relative differences).
-    """
-    if not (isinstance(rtol, (int, float)) and rtol >= 0):
-        raise ReportError(f"rtol must be a non-negative number, got {rtol!r}")
-    n = min(vm.n_steps, c.n_steps)
-    vm_rows = np.hstack([getattr(vm, f)[:n] for f in RECORD_FIELDS] + [vm.states[1:n + 1]])
-    c_rows = np.hstack([getattr(c, f)[:n] for f in RECORD_FIELDS] + [c.states[1:n + 1]])
-    if vm_rows.shape != c_rows.shape:
-        raise ReportError(f"the C and VM runs have different shapes: {c_rows.shape} vs "
-                          f"{vm_rows.shape} (not the same design?)")
-    init_equal = bool(np.array_equal(vm.states[:1], c.states[:1], equal_nan=True))
-    with np.errstate(all="ignore"):
-        # The state after the last kept step of a diverged run may be non-finite: equal
-        # non-finite values (nan and nan, inf and inf) count as equal, a non-finite
-        # value against anything else as an infinite difference.
-        same = (c_rows == vm_rows) | (np.isnan(c_rows) & np.isnan(vm_rows))
-        diff = np.where(same, 0.0, np.abs(c_rows - vm_rows))
-        diff = np.where(np.isnan(diff), np.inf, diff)
-        abs_k = diff.max(axis=1) if n else np.zeros(0)
-        fin = np.where(np.isfinite(vm_rows), np.abs(vm_rows), 0.0)
-        scale = fin.max(axis=1) if n else np.zeros(0)
-        rel_k = np.where(abs_k == 0, 0.0, abs_k / np.maximum(scale, np.finfo(float).tiny))
-    bitwise = bool(init_equal and n and bool(np.all(same)))
-    same_len = vm.n_steps == c.n_steps and vm.diverged_at == c.diverged_at
-    max_rel = float(rel_k.max()) if n else 0.0
-    max_abs = float(abs_k.max()) if n else 0.0
-    arg = int(vm.k[int(np.argmax(rel_k))]) if n and max_rel > 0 else None
-    passed = bool(n and same_len and init_equal and max_rel <= rtol)
-    if not n:
-        statement = "no step to compare (one of the runs kept no finite step)"
-    elif bitwise and same_len:
-        statement = (f"bitwise identical: C and VM agree exactly on all {n} steps "
-                     f"(|C - VM| = 0)")
-    elif not same_len:
-        statement = (f"MISMATCH: the C run kept {c.n_steps} steps (diverged at "
-                     f"{c.diverged_at}), the VM run {vm.n_steps} (diverged at {vm.diverged_at})"
-                     f"; max relative difference over the common steps {max_rel:.3g}")
-    elif passed:
-        statement = (f"equivalent: max relative difference {max_rel:.3g} (step {arg}) "
-                     f"<= {rtol:g} over {n} steps; not bitwise identical")
-    else:
-        statement = (f"MISMATCH: max relative difference {max_rel:.3g} (step {arg}) "
-                     f"> {rtol:g}")
-    return {
-        "available": True,
-        "passed": passed,
-        "bitwise_identical": bitwise and same_len,
-        "rtol": rtol,
-        "max_rel_diff": max_rel,
-        "max_abs_diff": max_abs,
-        "argmax_step": arg,
-        "steps_compared": int(n),
-        "vm_steps_kept": int(vm.n_steps),
-        "c_steps_kept": int(c.n_steps),
-        "vm_diverged_at": vm.diverged_at,
-        "c_diverged_at": c.diverged_at,
-        "initial_state_equal": init_equal,
-        "statement": statement,
-        "per_step": {"k": [int(v) for v in vm.k[:n]], "rel_diff": rel_k.tolist(),
-                     "abs_diff": abs_k.tolist()},
-    }
-
 
 # ---------------------------------------------------------------------------
 # Paper claims
@@ -647,8 +553,8 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
 def _run_c(design, vm, tmp: Path, build_dir: Path | None
            ) -> tuple[dict[str, Any], Any, float, float]:
     """Generate, compile and run the C code; compare it with the VM run."""
-    from fsmc_sym.codegen import generate, simulate_c
-    from fsmc_sym.errors import CodegenError
+    from fsmc_sym.base.errors import CodegenError
+    from fsmc_sym.codegen.generator import generate, simulate_c
 
     where = tmp / "c" if build_dir is None else build_dir
     t0 = time.perf_counter()
@@ -686,8 +592,8 @@ def _load_campaign(design, campaign_dir):
     """The finished campaign in ``campaign_dir`` (None if not given); ReportError if bad."""
     if campaign_dir is None:
         return None
-    from fsmc_sym.campaign import load_campaign
-    from fsmc_sym.errors import CampaignError
+    from fsmc_sym.base.errors import CampaignError
+    from fsmc_sym.campaign.runner import load_campaign
 
     try:
         camp = load_campaign(campaign_dir)
@@ -795,7 +701,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     """Everything of :func:`write_report` written into ``tmp``: simulation, C
     equivalence, verification, figures, C sources, ``report.md``, ``index.html`` and
     ``report.json``."""
-    from fsmc_sym.loop import simulate
+    from fsmc_sym.model.loop import simulate
 
     from . import verify
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fsmc_sym._io import atomic_write_text, to_json
-from fsmc_sym.exact import CONVENTION
+from fsmc_sym.base._io import atomic_write_text, to_json
+from fsmc_sym.base.exact import CONVENTION
 
 __all__ = ["Verdict", "CheckResult", "VerificationResult"]
 

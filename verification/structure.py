@@ -25,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.plant import Plant
+from fsmc_sym.blocks.plant import Plant
 
 from .result import CheckResult, Verdict
 
@@ -74,7 +74,7 @@ def check_structure(plant: Plant, *, probes: int = 32, seed: int = 0) -> CheckRe
     Parameters
     ----------
     plant : fsmc_sym.Plant
-        The plant (a :class:`~fsmc_sym.design.Design` is accepted too; its
+        The plant (a :class:`~fsmc_sym.design.schema.Design` is accepted too; its
         ``plant`` is used).
     probes : int
         Number of random probe points in ``[-1, 1]^(n+m)`` (plus the origin)

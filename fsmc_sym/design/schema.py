@@ -6,7 +6,7 @@ the control law (15) with its gains (16) and the adaptive law (17) -- plus the
 simulation, verification and code-generation settings.
 
 Validation happens here and only here (:func:`design_from_dict`). Every error
-is a :class:`~fsmc_sym.errors.DesignError` naming the field, what was expected
+is a :class:`~fsmc_sym.base.errors.DesignError` naming the field, what was expected
 and what was found, e.g. ``subsystems[2].beta must be in (0, 1), got 1.2``.
 Subsystems are numbered from 1, like the paper's i. Unknown keys are
 rejected; strings are never evaluated.
@@ -25,18 +25,19 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from . import limits
-from ._fields import got as _got
-from ._fields import table as _table
-from ._fields import type_name as _type_name
-from ._files import read_design_text
-from ._io import sha256_text, to_json
-from ._tune_spec import validate_tune_table
-from .errors import DesignError, PlantError
-from .exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
-from .fuzzy import MEMBERSHIPS
-from .plant import Plant, make_plant, split_user_plant_name
-from .reference import SIGNAL_KINDS, ReferenceSignal
+from fsmc_sym.base import limits
+from fsmc_sym.base._fields import got as _got
+from fsmc_sym.base._fields import table as _table
+from fsmc_sym.base._fields import type_name as _type_name
+from fsmc_sym.base._files import read_design_text
+from fsmc_sym.base._io import sha256_text, to_json
+from fsmc_sym.base.errors import DesignError, PlantError
+from fsmc_sym.base.exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
+from fsmc_sym.blocks.fuzzy import MEMBERSHIPS
+from fsmc_sym.blocks.plant import Plant, make_plant, split_user_plant_name
+from fsmc_sym.blocks.reference import SIGNAL_KINDS, ReferenceSignal
+from fsmc_sym.design.campaign_spec import campaign_from_table
+from fsmc_sym.design.tune_spec import validate_tune_table
 
 __all__ = [
     "FuzzySettings",
@@ -299,7 +300,7 @@ class Design:
         File the design was loaded from.
     exact : ExactNumbers or None
         The exact decimals of the design file's numbers (see
-        :mod:`fsmc_sym.exact`); not part of the hash, never used by simulation or C.
+        :mod:`fsmc_sym.base.exact`); not part of the hash, never used by simulation or C.
     """
 
     name: str
@@ -312,11 +313,12 @@ class Design:
     codegen: CodegenSettings = field(default_factory=CodegenSettings)
     source: str | None = None
     exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
-    #: The validated ``[campaign]`` table (fsmc_sym._campaign_spec.CampaignSpec) or None.
+    #: The validated ``[campaign]`` table (fsmc_sym.design.campaign_spec.CampaignSpec) or None.
     campaign: Any = None
 
     def exact_value(self, path: str, value: Any = None):
-        """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (:mod:`fsmc_sym.exact`)."""
+        """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (see
+        :mod:`fsmc_sym.base.exact`)."""
         return exact_value(self, path, value)
 
     @property
@@ -659,8 +661,8 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
     ----------
     raw : mapping
         The design; see the README for the format. From Python, ``plant`` may
-        also be a :class:`~fsmc_sym.plant.Plant` and a subsystem's
-        ``reference`` a :class:`~fsmc_sym.reference.ReferenceSignal`.
+        also be a :class:`~fsmc_sym.blocks.plant.Plant` and a subsystem's
+        ``reference`` a :class:`~fsmc_sym.blocks.reference.ReferenceSignal`.
     name : str, optional
         Name used when ``raw`` has no ``name``.
     source : str, optional
@@ -704,7 +706,7 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
                           f"{plant.name!r}), got {len(subs_raw)}")
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
-    if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym._tune_spec)
+    if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym.design.tune_spec)
         validate_tune_table(top["tune"], m)
     design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
@@ -714,8 +716,6 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
     )
     limits.check_design(design)
     if "campaign" in top:
-        from ._campaign_spec import campaign_from_table
-
         design = replace(design, campaign=campaign_from_table(top["campaign"], design))
     return design
 
@@ -724,7 +724,7 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
     """Load and validate a TOML design file.
 
     The file must be a regular UTF-8 file within the limits of
-    :mod:`fsmc_sym.limits`; a design file never runs code, unless
+    :mod:`fsmc_sym.base.limits`; a design file never runs code, unless
     ``allow_plant_module`` allows its ``plant.module`` (see :func:`design_from_dict`).
 
     Raises

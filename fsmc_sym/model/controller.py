@@ -20,9 +20,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .design import Design
-from .fuzzy import dfls_update, fuzzy_basis_with_sqnorm
-from .reference import reference_next
+from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis_with_sqnorm
+from fsmc_sym.blocks.reference import reference_next
+from fsmc_sym.design.schema import Design
 
 __all__ = [
     "adaptive_layout",

@@ -1,6 +1,6 @@
 """The ``[campaign]`` table of a design file: what a campaign varies (private).
 
-Validated like the rest of :mod:`fsmc_sym.design` (a DesignError naming the
+Validated like the rest of :mod:`fsmc_sym.design.schema` (a DesignError naming the
 field, what was expected and what was found)::
 
     [campaign]
@@ -29,8 +29,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ._fields import table
-from .errors import DesignError
+from fsmc_sym.base import limits
+from fsmc_sym.base._fields import table
+from fsmc_sym.base.errors import DesignError
+from fsmc_sym.design.params import check_values, parse_param
 
 __all__ = ["CampaignSpec", "SAMPLINGS", "campaign_from_table"]
 
@@ -60,8 +62,6 @@ def _int(path: str, v: Any, lo: int) -> int:
 
 
 def _steps(v: Any) -> int:
-    from . import limits
-
     steps = _int("campaign.steps", v, 1)
     limits.check_steps(steps, 1, field="campaign.steps")   # no trajectory is stored
     return steps
@@ -90,7 +90,7 @@ class CampaignSpec:
     x0_lower, x0_upper, xr0_lower, xr0_upper : tuple of float or None
         Boxes of the initial states (None: the design's values).
     parameters : tuple of (name, lo, hi)
-        Ranges of the varied parameters (names of :mod:`fsmc_sym._params`).
+        Ranges of the varied parameters (names of :mod:`fsmc_sym.design.params`).
     grid_points : tuple of int or None
         Points per varied coordinate (``"grid"``).
     chunk_size : int or None
@@ -160,8 +160,6 @@ def _box(tbl: Mapping[str, Any], key: str, n: int):
 
 
 def _parameters(raw: Any, design: Any) -> tuple[tuple[str, float, float], ...]:
-    from ._params import check_values, parse_param
-
     if not isinstance(raw, Mapping):
         raise DesignError(f"campaign.parameters must be a table of name = [lo, hi], got "
                           f"{type(raw).__name__}")

@@ -1,7 +1,7 @@
 """The search space of ``fsmc tune``: the ``[tune]`` table of a design file.
 
 It lives in :mod:`fsmc_sym` because validating a design file validates all
-its tables (one direction of data flow: :mod:`fsmc_sym.design` must not import
+its tables (one direction of data flow: :mod:`fsmc_sym.design.schema` must not import
 the higher :mod:`tuning` package); :mod:`tuning.space` re-exports it.
 
 A ``[tune]`` table (or a ``--space FILE.toml`` holding one, at top level or
@@ -42,8 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ._fields import table
-from .errors import DesignError
+from fsmc_sym.base._fields import table
+from fsmc_sym.base.errors import DesignError
 
 __all__ = ["PARAMETERS", "Range", "TuneSpace", "space_from_table", "validate_tune_table",
            "load_space", "default_space"]
@@ -256,7 +256,7 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
 
 
 def validate_tune_table(raw: Any, m: int) -> None:
-    """Validate a design file's ``[tune]`` table (called by ``fsmc_sym.design``).
+    """Validate a design file's ``[tune]`` table (called by ``fsmc_sym.design.schema``).
 
     Raises
     ------
@@ -274,7 +274,7 @@ def load_space(path: str | Path, m: int) -> TuneSpace:
     DesignError
         If the file cannot be read, is not TOML, or the table is invalid.
     """
-    from ._files import read_design_text
+    from fsmc_sym.base._files import read_design_text
 
     path = Path(path)
     try:

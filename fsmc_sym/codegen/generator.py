@@ -4,11 +4,11 @@ Generates, from the CasADi graphs of the symbolic core, C code of
 
 * the controller step ``<prefix>_controller(x, xr, z, k) -> (u, S, z_next)``: control
   law (15) with sliding variables (3)-(7), fuzzy basis (10) and adaptive law (17)
-  (:func:`fsmc_sym.controller.controller_function`) -- what runs on the target;
+  (:func:`fsmc_sym.model.controller.controller_function`) -- what runs on the target;
 * the reference model step ``<prefix>_reference(xr, k) -> xr_next`` of (2);
 * the plant step ``<prefix>_plant(x, u) -> x_next`` of (1);
 * the closed-loop step ``<prefix>_step(w, k) -> (w_next, rec)`` and the N-step rollout
-  ``<prefix>_rollout(w0, k0) -> (W, REC)`` (:mod:`fsmc_sym.loop`, N = ``design.steps``);
+  ``<prefix>_rollout(w0, k0) -> (W, REC)`` (:mod:`fsmc_sym.model.loop`, N = ``design.steps``);
 
 plus a documented header, wrappers with static work arrays (``<prefix>_<role>_eval``)
 and ``<prefix>_run`` (the closed loop for any horizon), a standalone ``main.c``
@@ -20,12 +20,12 @@ work sizes are static and written into the header) and need no CasADi at run tim
 then moved into place file by file; an unchanged design reuses the build),
 compiles it with gcc and :func:`load_library` loads it back with :mod:`ctypes`, so
 that :func:`simulate_c` runs the rollout in compiled C and returns the same
-:class:`~fsmc_sym.loop.SimulationResult` as the CasADi virtual machine.
+:class:`~fsmc_sym.model.loop.SimulationResult` as the CasADi virtual machine.
 
 ``real`` (double / float32), ``mode`` (bitwise / fast: reordered sums) and
-``target`` (host / cortex-m4f, :mod:`fsmc_sym.targets`) choose the build; the
-float and fast text transforms are in :mod:`fsmc_sym._cpost`, the cross build
-(ELF for QEMU, controller object, footprint) in :mod:`fsmc_sym._xbuild`.
+``target`` (host / cortex-m4f, :mod:`fsmc_sym.codegen.targets`) choose the build; the
+float and fast text transforms are in :mod:`fsmc_sym.codegen._cpost`, the cross build
+(ELF for QEMU, controller object, footprint) in :mod:`fsmc_sym.codegen._xbuild`.
 """
 
 from __future__ import annotations
@@ -48,11 +48,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from . import _cpost, _xbuild, limits
-from . import _ctemplates as T
-from ._files import pid_tag, remove_created, remove_stale
-from ._io import atomic_write_text, sha256_text, to_json
-from .controller import (
+from fsmc_sym.base import limits
+from fsmc_sym.base._files import pid_tag, remove_created, remove_stale
+from fsmc_sym.base._io import atomic_write_text, sha256_text, to_json
+from fsmc_sym.base.errors import CodegenError, DesignError, PathError, TargetError
+from fsmc_sym.codegen import _cpost, _xbuild
+from fsmc_sym.codegen import _ctemplates as T
+from fsmc_sym.codegen.targets import TARGETS, Target, get_target, real_type
+from fsmc_sym.design.schema import Design
+from fsmc_sym.model.controller import (
     adaptive_layout,
     adaptive_size,
     controller_function,
@@ -60,10 +64,13 @@ from .controller import (
     initial_adaptive_state,
     reference_function,
 )
-from .design import Design
-from .errors import CodegenError, DesignError, PathError, TargetError
-from .loop import SimulationResult, closed_loop_rollout, closed_loop_step, initial_state, simulate
-from .targets import TARGETS, Target, get_target, real_type
+from fsmc_sym.model.loop import (
+    SimulationResult,
+    closed_loop_rollout,
+    closed_loop_step,
+    initial_state,
+    simulate,
+)
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -90,7 +97,7 @@ def _source_hash() -> str:
     """SHA-256 of this module and its templates: a changed generator invalidates builds."""
     here = Path(__file__).resolve().parent
     text = "".join((here / n).read_text(encoding="utf-8")
-                   for n in ("codegen.py", "_ctemplates.py", "_cpost.py", "_xbuild.py",
+                   for n in ("generator.py", "_ctemplates.py", "_cpost.py", "_xbuild.py",
                              "targets.py"))
     return sha256_text(text)
 
@@ -722,7 +729,7 @@ def generate(design: Design, out_dir: str | os.PathLike[str], compile: bool = Tr
         blocked dot products (independent partial sums) and -O3; within 1e-12
         relative of the VM in double. Default ``design.codegen.mode``.
     target : {"host", "cortex-m4f"} or Target
-        Where the code runs (:mod:`fsmc_sym.targets`).
+        Where the code runs (:mod:`fsmc_sym.codegen.targets`).
 
     Returns
     -------
@@ -972,7 +979,7 @@ _UNITS = {"controller_gen": ("controller", "reference"), "loop_gen": ("plant", "
 
 def _casadi_units(graphs: dict[str, ca.Function], work: Path, names: dict[str, str], mode: str,
                   real: str) -> dict[str, str]:
-    """CasADi's C of each unit, post-processed (:mod:`fsmc_sym._cpost`), by unit.
+    """CasADi's C of each unit, post-processed (:mod:`fsmc_sym.codegen._cpost`), by unit.
 
     The units are generated into ``work``; heap allocation is refused; fast mode
     blocks the dot products and ``float`` switches the real type.
@@ -1166,7 +1173,7 @@ class CLibrary:
     ----------
     controller, reference, plant, step, rollout : CFunction
         The generated functions (:data:`ROLES`); ``rollout(w0, k0) -> (W, REC)``
-        is what :func:`fsmc_sym.loop.simulate` takes as ``rollout``.
+        is what :func:`fsmc_sym.model.loop.simulate` takes as ``rollout``.
     build : Build
     path : pathlib.Path
         The shared library.
@@ -1247,7 +1254,7 @@ def simulate_c(design: Design, build_dir: str | os.PathLike[str] | None = None, 
 
     Generates and compiles (or reuses) the build in ``build_dir`` (default
     ``fsmc_build/<design name>``), loads it and runs
-    :func:`fsmc_sym.loop.simulate` with the C rollout, so the result is the same
+    :func:`fsmc_sym.model.loop.simulate` with the C rollout, so the result is the same
     object as the VM backend's (``backend = "c"``), truncated at divergence in
     the same way. ``real`` and ``mode`` override the design's ``[codegen]``
     (a float build computes in float32; its results are returned as float64).

@@ -1,11 +1,11 @@
 """Campaigns: thousands of closed-loop runs over initial states and parameters.
 
-Each run is the closed loop of :mod:`fsmc_sym.loop` -- plant (1), reference
+Each run is the closed loop of :mod:`fsmc_sym.model.loop` -- plant (1), reference
 model (2), law (15), adaptive law (17) -- evaluated in compiled C by
-``<prefix>_run_batch`` of a *campaign build* (:mod:`fsmc_sym._cbatch`), where
+``<prefix>_run_batch`` of a *campaign build* (:mod:`fsmc_sym.codegen._cbatch`), where
 the varied parameters are arguments instead of constants. Per run it returns
 the outcome (converged / bounded / diverged, criteria of
-:mod:`fsmc_sym.outcome`, as ``fsmc verify``), the diverged step, final |e|,
+:mod:`fsmc_sym.model.outcome`, as ``fsmc verify``), the diverged step, final |e|,
 final |S|, max |u|, ISE, the chattering index and max |Theta|.
 
 * :func:`run_batch` -- K runs in-process, one C call;
@@ -39,13 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from ._campaign_spec import MAX_RUNS, CampaignSpec
-from ._cbatch import METRICS, batch_sources, load_batch_library
-from ._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
-from ._params import ParamRef, check_values, parse_param
-from .design import Design
-from .errors import CampaignError, DesignError
-from .outcome import OUTCOMES, chattering_window, tail_steps
+from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
+from fsmc_sym.base.errors import CampaignError, DesignError
+from fsmc_sym.codegen._cbatch import METRICS, batch_sources, load_batch_library
+from fsmc_sym.design.campaign_spec import MAX_RUNS, CampaignSpec
+from fsmc_sym.design.params import ParamRef, check_values, parse_param
+from fsmc_sym.design.schema import Design
+from fsmc_sym.model.outcome import OUTCOMES, chattering_window, tail_steps
 
 __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evaluate_runs",
            "run_campaign", "load_campaign", "sample_runs", "executor"]
@@ -257,7 +257,8 @@ def run_batch(design: Design, *, x0: Any = None, xr0: Any = None,
     steps : int, optional
         Horizon (default ``design.steps``).
     build_dir : path, optional
-        Cache folder of the compiled campaign build (default :func:`fsmc_sym._cbatch.cache_root`).
+        Cache folder of the compiled campaign build (default
+        :func:`fsmc_sym.codegen._cbatch.cache_root`).
 
     Returns
     -------
@@ -303,7 +304,7 @@ def executor(workers: int | None, scheduler: str | None, client: Any
     None of the three: in-process (``(None, 1)``); ``workers``: a
     ``LocalCluster`` of that many single-threaded worker processes;
     ``scheduler``: an existing cluster by address (a
-    :class:`~fsmc_sym.errors.CampaignError` within ``SCHEDULER_TIMEOUT`` s when
+    :class:`~fsmc_sym.base.errors.CampaignError` within ``SCHEDULER_TIMEOUT`` s when
     unreachable); ``client``: used as given and not closed.
     """
     given = sum(x is not None for x in (workers, scheduler, client))
@@ -432,7 +433,7 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
         else about 8 chunks per worker, at most MAX_CHUNK runs each).
     build_dir : path, optional
         Cache folder of the compiled campaign build in this process (Dask workers use
-        their ``$FSMC_CACHE`` or the default of :func:`fsmc_sym._cbatch.cache_root`).
+        their ``$FSMC_CACHE`` or the default of :func:`fsmc_sym.codegen._cbatch.cache_root`).
     quiet : bool
         No progress bar (default; it is shown only on a terminal anyway).
 
@@ -710,7 +711,7 @@ def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], out: 
     chunks already finished."""
     N = spec.samples
     cs = chunk_size or spec.chunk_size
-    meta = {"generator": "fsmc_sym.campaign", "design": design.name,
+    meta = {"generator": "fsmc_sym.campaign.runner", "design": design.name,
             "design_hash": _design_hash(design), "spec": spec.to_dict(),
             "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
             "steps": st["steps"], "seed": spec.seed,
@@ -867,7 +868,7 @@ class CampaignResult:
 
     def plot_region(self, ax=None, x: str | None = None, y: str | None = None):
         """Region of attraction: the runs over two state coordinates, coloured by outcome."""
-        from ._campaign_plots import plot_scatter
+        from fsmc_sym.campaign._plots import plot_scatter
 
         st = [c for c in self.varied() if c.startswith(("x0[", "xr0["))]
         ps = (self.spec.plot_state if self.spec is not None else None) or st
@@ -876,7 +877,7 @@ class CampaignResult:
 
     def plot_outcome_map(self, ax=None, x: str | None = None, y: str | None = None):
         """Outcome map over two parameters (or any two varied columns)."""
-        from ._campaign_plots import plot_scatter
+        from fsmc_sym.campaign._plots import plot_scatter
 
         pn = [p[0] for p in self.summary.get("parameters", [])]
         pp = (self.spec.plot_parameters if self.spec is not None else None) or pn or \
@@ -886,14 +887,14 @@ class CampaignResult:
 
     def plot_histograms(self, ax=None):
         """Histograms of final |e| and of the chattering index."""
-        from ._campaign_plots import plot_histograms
+        from fsmc_sym.campaign._plots import plot_histograms
 
         return plot_histograms(self, ax)
 
     def save_figures(self, out_dir: str | os.PathLike[str] | None = None,
                      formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
         """Save ``region``, ``outcome_map`` (when two parameters vary) and ``histograms``."""
-        from ._plotting import save_figure
+        from fsmc_sym.base._plotting import save_figure
 
         out = Path(out_dir) if out_dir is not None else self.out_dir / "figures"
         figs = {}

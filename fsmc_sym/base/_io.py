@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from ._files import file_mode, pid_tag
+from fsmc_sym.base._files import file_mode, pid_tag
 
 __all__: list[str] = []
 

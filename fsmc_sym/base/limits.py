@@ -4,7 +4,7 @@ A design file is data, but some of its numbers decide how much work and memory
 a run takes: the state dimension n gives 3^n fuzzy rules per subsystem (10),
 ``substeps`` the repetitions of the adaptive law (17) per plant step, ``steps``
 the length of the stored trajectory. Each such number has a limit here; a value
-beyond it is refused before any work with a :class:`~fsmc_sym.errors.DesignError`
+beyond it is refused before any work with a :class:`~fsmc_sym.base.errors.DesignError`
 that names the field, the limit and the value found (exit code 2 in the CLI).
 
 The limits were chosen from measurements on a 2-core machine (see the README,
@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import DesignError
+from fsmc_sym.base.errors import DesignError
 
 __all__ = [
     "Limit",

@@ -1,16 +1,16 @@
-"""Batch rollouts in generated C: ``<prefix>_run_batch`` (private; see fsmc_sym.campaign).
+"""Batch rollouts in generated C: ``<prefix>_run_batch`` (private; see fsmc_sym.campaign.runner).
 
 A *campaign build* generates, beside (not instead of) the default build of
-:mod:`fsmc_sym.codegen`:
+:mod:`fsmc_sym.codegen.generator`:
 
 * ``<prefix>_pstep(w, k, p) -> (w_next, rec)``: the closed-loop step of
-  :mod:`fsmc_sym.loop` -- plant (1), reference model (2), law (15), adaptive
+  :mod:`fsmc_sym.model.loop` -- plant (1), reference model (2), law (15), adaptive
   law (17) -- with the campaign's parameters as the argument ``p`` instead of
-  constants (:func:`fsmc_sym._params.parametric_step`);
+  constants (:func:`fsmc_sym.model.parametric.parametric_step`);
 * ``<prefix>_prun``: one run's trajectory (a C loop over the step);
 * ``<prefix>_run_batch``: K closed loops in one call, per-run initial states
   and parameter values in, per-run metrics out (no per-step data, static
-  memory only), with the criteria of :mod:`fsmc_sym.outcome`.
+  memory only), with the criteria of :mod:`fsmc_sym.model.outcome`.
 
 The sources are plain text (a dict of file name -> text) so that a Dask worker
 can compile them with nothing but the installed package and a C compiler;
@@ -33,10 +33,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from . import _ctemplates as T
-from ._io import atomic_write_text, sha256_text
-from ._params import ParamRef, parametric_step
-from .codegen import (
+from fsmc_sym.base._io import atomic_write_text, sha256_text
+from fsmc_sym.base.errors import CodegenError
+from fsmc_sym.codegen import _ctemplates as T
+from fsmc_sym.codegen.generator import (
     DEFAULT_CFLAGS,
     LIBS,
     SHARED_FLAGS,
@@ -45,9 +45,10 @@ from .codegen import (
     _densify,
     _run_parallel,
 )
-from .controller import adaptive_layout, graph_type, initial_adaptive_state
-from .design import Design
-from .errors import CodegenError
+from fsmc_sym.design.params import ParamRef
+from fsmc_sym.design.schema import Design
+from fsmc_sym.model.controller import adaptive_layout, graph_type, initial_adaptive_state
+from fsmc_sym.model.parametric import parametric_step
 
 __all__ = ["METRICS", "BATCH_VERSION", "batch_sources", "BatchLibrary", "load_batch_library",
            "cache_root"]
@@ -344,7 +345,7 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
     if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
         raise CodegenError("CasADi generated heap allocation in the campaign build")
     gen = T.fix_generated(raw, f"{prefix}_batch.h")
-    from .codegen import _parse_work
+    from fsmc_sym.codegen.generator import _parse_work
 
     sz = _parse_work(gen, fn.name())
     layout = adaptive_layout(design)

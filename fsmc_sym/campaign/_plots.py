@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .outcome import OUTCOMES
+from fsmc_sym.model.outcome import OUTCOMES
 
 _COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
 

@@ -1,6 +1,6 @@
 """Shared checks of design-file fields: one wording for every table of a design file.
 
-Used by :mod:`fsmc_sym.design` and by the ``[campaign]`` and ``[tune]`` table
+Used by :mod:`fsmc_sym.design.schema` and by the ``[campaign]`` and ``[tune]`` table
 validators, so that a value that is not a table, or a table with an unknown key,
 reads the same whichever table it is in.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from .errors import DesignError
+from fsmc_sym.base.errors import DesignError
 
 
 def type_name(v: Any) -> str:

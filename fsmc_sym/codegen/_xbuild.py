@@ -1,7 +1,7 @@
 """Cross builds of the generated C for a microcontroller target (private).
 
 Used by :func:`fsmc_sym.codegen.generate` with ``target="cortex-m4f"``
-(:mod:`fsmc_sym.targets`): compiles every translation unit with the target's
+(:mod:`fsmc_sym.codegen.targets`): compiles every translation unit with the target's
 CPU/FPU flags and ``-fstack-usage``, links the demo (``main.c``, the closed loop
 of (1), (2), (15), (17) printed as CSV) into an ELF for the emulated board,
 builds the controller alone as one relocatable object (the controller step and
@@ -17,8 +17,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .errors import CodegenError, TargetError
-from .targets import Footprint, Target, object_size, qemu_command, require_tool, stack_usage
+from fsmc_sym.base.errors import CodegenError, TargetError
+from fsmc_sym.codegen.targets import (
+    Footprint,
+    Target,
+    object_size,
+    qemu_command,
+    require_tool,
+    stack_usage,
+)
 
 __all__: list[str] = []
 

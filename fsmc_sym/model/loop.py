@@ -11,7 +11,7 @@ rollout (it is not needed by the loop, and a 3^n-long dot product per
 subsystem and step is the costliest part of a large step).
 
 The N-step rollout is the step's ``mapaccum`` and runs on the CasADi virtual
-machine (or, through :mod:`fsmc_sym.codegen`, as compiled C). A run that
+machine (or, through :mod:`fsmc_sym.codegen.generator`, as compiled C). A run that
 diverges is a result: it stops at the first step whose state or record is
 non-finite or exceeds ``simulation.divergence_threshold``, says which, and
 keeps what was computed before.
@@ -28,16 +28,16 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ._io import atomic_write_bytes, atomic_write_text
-from ._signals import call_interruptibly, cancelled
-from .controller import (
+from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text
+from fsmc_sym.base._signals import call_interruptibly, cancelled
+from fsmc_sym.design.schema import Design
+from fsmc_sym.model.controller import (
     adaptive_layout,
     adaptive_size,
     controller_expressions,
     graph_type,
     initial_adaptive_state,
 )
-from .design import Design
 
 __all__ = [
     "RECORD_FIELDS",
@@ -227,7 +227,7 @@ class SimulationResult:
             Outputs against reference, sliding variables, control inputs,
             ghat and |Theta|, or tracking errors.
         """
-        from ._plotting import plot_result
+        from fsmc_sym.base._plotting import plot_result
 
         return plot_result(self, ax=ax, kind=kind)
 
@@ -235,7 +235,7 @@ class SimulationResult:
                      kinds: Sequence[str] = ("outputs", "sliding", "inputs", "adaptive")
                      ) -> list[Path]:
         """Save each kind of figure in each format into ``out_dir``."""
-        from ._plotting import save_figure
+        from fsmc_sym.base._plotting import save_figure
 
         out = []
         for kind in kinds:
@@ -351,7 +351,7 @@ def simulate(design: Design, steps: int | None = None, *,
     rollout : callable, optional
         ``rollout(w0, k0) -> (W, REC)``; default the CasADi VM rollout (in
         chunks of ``VM_CHUNK`` steps, stopping after a chunk that diverged).
-        :func:`fsmc_sym.codegen.simulate_c` passes the compiled C one.
+        :func:`fsmc_sym.codegen.generator.simulate_c` passes the compiled C one.
     backend : str
         Label stored in the result.
     w0 : numpy.ndarray, optional

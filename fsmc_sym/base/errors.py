@@ -44,4 +44,4 @@ class PathError(ValueError):
 
 class CampaignError(ValueError):
     """A campaign cannot run as asked: unreachable scheduler, a folder holding another
-    campaign, bad sizes (fsmc_sym.campaign)."""
+    campaign, bad sizes (fsmc_sym.campaign.runner)."""

@@ -16,7 +16,7 @@ import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from ._escape import c_comment, c_string_literal, makefile_comment
+from fsmc_sym.base._escape import c_comment, c_string_literal, makefile_comment
 
 __all__: list[str] = []
 
@@ -147,7 +147,7 @@ def c_double(v: float) -> str:
 
 
 def _float_lit(v: float) -> str:
-    from ._cpost import float_literal
+    from fsmc_sym.codegen._cpost import float_literal
 
     return float_literal(v)
 
@@ -205,7 +205,7 @@ def fix_generated(src: str, header: str) -> str:
       (semantic interposition), which doubled the step time.
 
     The arithmetic is untouched (the fast mode's reordered sums and the float
-    build are :mod:`fsmc_sym._cpost`).
+    build are :mod:`fsmc_sym.codegen._cpost`).
     """
     lines = src.split("\n")
     out: list[str] = []

@@ -1,6 +1,6 @@
 """Post-processing of CasADi-generated C for float32 builds and the fast mode (private).
 
-Deterministic text transforms applied after :func:`fsmc_sym._ctemplates.fix_generated`:
+Deterministic text transforms applied after :func:`fsmc_sym.codegen._ctemplates.fix_generated`:
 
 * :func:`to_float` -- a ``casadi_real = float`` build: every floating literal
   becomes the float32 value of CasADi's double literal with an ``f`` suffix, and

@@ -1,7 +1,7 @@
 """Safe file handling: reading design files, checking output paths, temporaries.
 
 * :func:`read_design_text` reads a design file only if it is a regular file of
-  at most :data:`fsmc_sym.limits.MAX_FILE_BYTES`, decoded as strict UTF-8, with
+  at most :data:`fsmc_sym.base.limits.MAX_FILE_BYTES`, decoded as strict UTF-8, with
   a message that says what the file is otherwise (UTF-8 with a byte-order
   mark, UTF-16, binary, or a byte that is not UTF-8 with its line and column);
 * :func:`check_output_dir` / :func:`check_output_file` check, before any work,
@@ -11,8 +11,8 @@
   made them and remove those of processes that no longer run (killed runs);
 * :func:`file_mode` is the mode a new file gets under the process umask.
 
-Every problem is a :class:`~fsmc_sym.errors.DesignError` (the design file) or
-:class:`~fsmc_sym.errors.PathError` (an output), both ``ValueError``, whose
+Every problem is a :class:`~fsmc_sym.base.errors.DesignError` (the design file) or
+:class:`~fsmc_sym.base.errors.PathError` (an output), both ``ValueError``, whose
 message names the path, what was expected and what was found.
 """
 
@@ -28,8 +28,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from .errors import DesignError, PathError
-from .limits import MAX_FILE_BYTES
+from fsmc_sym.base.errors import DesignError, PathError
+from fsmc_sym.base.limits import MAX_FILE_BYTES
 
 __all__ = [
     "read_design_text",

@@ -1,11 +1,11 @@
 """Build targets of the generated C: the host, and a Cortex-M4F microcontroller under QEMU.
 
 The controller step of equations (3)-(7), (10), (15), (17) (see
-:mod:`fsmc_sym.controller`) is what runs on a target. This module knows, per
+:mod:`fsmc_sym.model.controller`) is what runs on a target. This module knows, per
 target, the compiler and its flags, the memory the target has, how the demo is
 linked (picolibc with semihosting for the emulated board ``mps2-an386``) and
 how to read the footprint of an object back (``size`` and ``-fstack-usage``).
-It knows nothing about CasADi or designs: :mod:`fsmc_sym.codegen` uses it.
+It knows nothing about CasADi or designs: :mod:`fsmc_sym.codegen.generator` uses it.
 
 Targets
 -------
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import TargetError
+from fsmc_sym.base.errors import TargetError
 
 __all__ = ["Target", "TARGETS", "REAL_TYPES", "get_target", "real_type", "Footprint",
            "object_size", "stack_usage", "require_tool", "qemu_command"]

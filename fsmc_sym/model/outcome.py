@@ -5,7 +5,7 @@ One place for the numbers that decide what a simulated run *is*
 ``verification.closed_loop``):
 
 * **diverged** -- the run stopped at a non-finite or exploding state or record
-  (:mod:`fsmc_sym.loop`, ``simulation.divergence_threshold``);
+  (:mod:`fsmc_sym.model.loop`, ``simulation.divergence_threshold``);
 * **converged** -- it did not diverge and over the last ``tail_steps(N)``
   steps (10 %, at least one) ``max |e| < tol`` and ``max |S| < tol``
   (``verification.convergence_tol``);

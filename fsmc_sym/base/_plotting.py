@@ -6,8 +6,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from ._escape import mathtext
-from ._io import atomic_write_bytes
+from fsmc_sym.base._escape import mathtext
+from fsmc_sym.base._io import atomic_write_bytes
 
 _KINDS = {
     "outputs": ("Outputs against reference", "y"),

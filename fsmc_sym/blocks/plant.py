@@ -34,7 +34,7 @@ from typing import Any
 
 import casadi as ca
 
-from .errors import PlantError
+from fsmc_sym.base.errors import PlantError
 
 __all__ = [
     "Plant",
@@ -124,7 +124,7 @@ class Plant:
         """
         m = len(tuple(r))
         d = ca.SX.zeros(m, 1) if d is None else d
-        # options given as SX symbols (campaign builds, fsmc_sym._params) stay free variables
+        # options given as SX symbols (campaign builds, fsmc_sym.design.params) stay free variables
         opts = {"allow_free": True} if any(_symbolic(v) for v in (options or {}).values()) \
             else {}
         ffun = ca.Function(f"{name}_f", [x, u], [ca.vertcat(f)], ["x", "u"], ["f"], opts)
@@ -201,7 +201,7 @@ def _choice(plant: str, key: str, value: Any, choices: Sequence[str]) -> str:
 
 
 def _symbolic(value: Any) -> bool:
-    """A CasADi SX scalar: a campaign build varies this option (fsmc_sym._params)."""
+    """A CasADi SX scalar: a campaign build varies this option (fsmc_sym.design.params)."""
     return isinstance(value, ca.SX) and value.is_scalar()
 
 

@@ -6,7 +6,7 @@ the run diverged, or code generation failed); 2 a bad design file, bad
 arguments or an output path that cannot be used (always with a message, never
 a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM.
 
-Outputs are checked before any work (:mod:`fsmc_sym._files`); a command that
+Outputs are checked before any work (:mod:`fsmc_sym.base._files`); a command that
 fails or is stopped leaves no half-written output folder.
 """
 
@@ -18,12 +18,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from . import limits
-from ._escape import path_component
-from ._files import check_output_dir, check_output_file, remove_created
-from ._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
-from .design import Design, load_design
-from .errors import CampaignError, CodegenError, DesignError, PathError, TargetError
+from fsmc_sym.base import limits
+from fsmc_sym.base._escape import path_component
+from fsmc_sym.base._files import check_output_dir, check_output_file, remove_created
+from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
+from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
+from fsmc_sym.design.schema import Design, load_design
 
 __all__ = ["main"]
 
@@ -51,18 +51,18 @@ def _outputs(args: argparse.Namespace, dirs: dict[str, object] | None = None,
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from ._files import staged_dir
+    from fsmc_sym.base._files import staged_dir
 
     design = _load(args, codegen=args.backend == "c")
     out = Path(args.out) if args.out else Path("out") / path_component(design.name)
     _outputs(args, {"--out": out,
                     "--build-dir": args.build_dir if args.backend == "c" else None})
     if args.backend == "c":
-        from .codegen import simulate_c
+        from fsmc_sym.codegen.generator import simulate_c
 
         res = simulate_c(design, build_dir=args.build_dir)
     else:
-        from .loop import simulate
+        from fsmc_sym.model.loop import simulate
 
         res = simulate(design)
     with staged_dir(out) as stage:     # the files appear together, or not at all
@@ -77,7 +77,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from .codegen import generate
+    from fsmc_sym.codegen.generator import generate
 
     design = _load(args, codegen=True)
     _outputs(args, {"--out": args.out})
@@ -128,7 +128,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from .campaign import run_campaign
+    from fsmc_sym.campaign.runner import run_campaign
 
     # --steps goes to the campaign (the per-run horizon), not into the design and its hash
     design = load_design(args.design, allow_plant_module=args.allow_plant_module)
@@ -339,7 +339,7 @@ def _parser() -> argparse.ArgumentParser:
                "file never runs code (see --allow-plant-module). See README.md for the "
                "design-file format and 'Security and limits'.",
     )
-    from . import __version__
+    from fsmc_sym import __version__
 
     p.add_argument("--version", action="version", version=f"fsmc (fsmc_sym) {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
