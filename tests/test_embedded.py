@@ -259,6 +259,15 @@ def test_cortex_m4f_qemu_prints_the_host_csv(tmp_path, real, rtol):
     r = cg.run_target_demo(b)
     assert r.returncode == 0 and np.array_equal(_csv(r.stdout), q)
     assert cg.generate(design, tmp_path / "m4", real=real, target="cortex-m4f").reused
+    # make -C DIR qemu-csv, from a clean folder: qemu.csv is the CSV alone (the build and
+    # make's own lines stay out of it), the same as make -s qemu's stdout
+    m4 = tmp_path / "m4"
+    assert subprocess.run(["make", "-s", "-C", str(m4), "clean"], timeout=60).returncode == 0
+    mk2 = subprocess.run(["make", "-C", str(m4), "qemu-csv"], capture_output=True, text=True,
+                         timeout=300)
+    assert mk2.returncode == 0, mk2.stderr[-2000:]
+    assert (m4 / "qemu.csv").read_text() == mk.stdout
+    assert "Entering directory" not in (m4 / "qemu.csv").read_text()
 
 
 @needs_arm
