@@ -4,7 +4,8 @@ Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
 1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
 the run diverged, or code generation failed); 2 a bad design file, bad
 arguments or an output path that cannot be used (always with a message, never
-a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM.
+a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM; 141 (quietly)
+when stdout is a pipe closed early (``fsmc verify | head -1``).
 
 Outputs are checked before any work (:mod:`fsmc_sym.base._files`); a command that
 fails or is stopped leaves no half-written output folder.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -146,8 +148,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
           f"({s['runs_per_s'] or 0:.0f} runs/s; {s['elapsed_s']:.1f} s in all, {s['execution']}"
           + (f", {s['workers']} workers" if s["workers"] else "") + ")"
           + (f"; {s['resumed_chunks']} chunks kept from before" if s["resumed_chunks"] else ""))
-    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json, {len(figs)} figures in "
-          f"{Path(args.out) / 'figures'}")
+    n_figs = len({f.stem for f in figs})       # each figure as PNG and SVG
+    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json, {n_figs} figures "
+          f"(PNG and SVG) in {Path(args.out) / 'figures'}")
     return _EXIT_OK
 
 
@@ -181,7 +184,8 @@ def _design_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("design", metavar="DESIGN.toml", help="design file")
     sp.add_argument("--steps", type=_steps, metavar="N",
                     help=f"override the design's number of closed-loop steps (1 to "
-                         f"{limits.MAX_STEPS})")
+                         f"{limits.MAX_STEPS}; at most {limits.MAX_CODEGEN_STEPS} where C "
+                         "code is generated: codegen, report, simulate --backend c)")
     sp.add_argument("--allow-plant-module", action="store_true",
                     help="allow the design's plant.module (a user plant "
                          "'package.module:function', found via PYTHONPATH): this imports "
@@ -357,7 +361,9 @@ def _steps(text: str) -> int:
                                          f"{text!r}")
     if len(t) > 12:
         raise argparse.ArgumentTypeError(f"must be <= {limits.MAX_STEPS}, got {text!r}")
-    return int(t)          # 0: simulation.steps says it must be >= 1
+    if int(t) < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return int(t)
 
 
 def _fail(message: str, code: int) -> int:
@@ -377,8 +383,9 @@ def main(argv: list[str] | None = None) -> int:
             except BaseException:
                 remove_created(args._created)     # no empty output folder is left behind
                 raise
-    except DesignError as exc:
-        return _fail(f"bad design: {exc}", _EXIT_USAGE)
+    except DesignError as exc:               # a flag's limit names the flag (--steps ...)
+        label = "bad argument" if str(exc).startswith("--") else "bad design"
+        return _fail(f"{label}: {exc}", _EXIT_USAGE)
     except (CampaignError, TargetError) as exc:
         return _fail(str(exc), _EXIT_USAGE)
     except CodegenError as exc:
@@ -397,9 +404,22 @@ def main(argv: list[str] | None = None) -> int:
                      "and limits' in the README)", _EXIT_USAGE)
     except RecursionError:
         return _fail("the design is nested too deeply", _EXIT_USAGE)
+    except BrokenPipeError:                  # fsmc verify | head -1: quiet, SIGPIPE status
+        _silence_stdout()
+        return 128 + signal.SIGPIPE
     except OSError as exc:
         where = f" {exc.filename!r}" if exc.filename else ""
         return _fail(f"cannot read or write{where}: {exc.strerror or exc}", _EXIT_USAGE)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null after a broken pipe, so that the flush at exit is quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):          # stdout without a file descriptor (captured)
+        pass
 
 
 def _drop_working_folder_from_path() -> None:

@@ -176,6 +176,7 @@ def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
     assert s["runs"] == 120 and sum(s["counts"].values()) == 120 and s["seed"] == 3
     assert s["design_hash"] == fs.load_design(DESIGN).hash() and s["runs_per_s"] > 0
     assert f"{s['runs']} runs of 60 steps" in text
+    assert "3 figures (PNG and SVG) in" in text     # region, outcome_map, histograms
     for name in ("region", "outcome_map", "histograms"):
         for fmt in ("png", "svg"):
             assert (out / "figures" / f"{name}.{fmt}").stat().st_size > 1000

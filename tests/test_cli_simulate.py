@@ -130,11 +130,52 @@ def test_cli_unreadable_design_exits_2(content, message, tmp_path, capsys):
     assert message.replace("\\", "") in err
 
 
-def test_cli_bad_steps_exits_2(capsys):
-    assert cli.main(["simulate", str(EXAMPLES_DIR / "paper_numerical.toml"), "--steps", "0",
-                     "--no-figures"]) == 2
-    assert capsys.readouterr().err == ("fsmc: error: bad design: simulation.steps must be >= 1, "
-                                       "got 0\n")
+def test_cli_bad_steps_exits_2(capsys, tmp_path):
+    """A bad --steps is the flag's error, never labelled "bad design"."""
+    with pytest.raises(SystemExit) as info:
+        cli.main(["simulate", str(EXAMPLES_DIR / "paper_numerical.toml"), "--steps", "0",
+                  "--no-figures"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --steps: must be >= 1, got '0'" in err and "bad design" not in err
+    assert cli.main(["codegen", str(EXAMPLES_DIR / "paper_numerical.toml"), "--steps", "20001",
+                     "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fsmc: error: bad argument: --steps must be <= 20000")
+    assert not (tmp_path / "c").exists()
+
+
+def test_cli_help_states_the_steps_caps(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"1 to {cli.limits.MAX_STEPS}; at most {cli.limits.MAX_CODEGEN_STEPS} where C code" \
+        in text
+
+
+def test_cli_closed_stdout_pipe_is_quiet_with_sigpipe_status(tmp_path):
+    """`fsmc simulate ... | head -0`: no "Broken pipe" message, exit 128 + SIGPIPE."""
+    import signal
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "fsmc_cli", "simulate", str(EXAMPLES_DIR /
+           "paper_numerical.toml"), "--no-figures", "--out", str(tmp_path / "o")]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()                       # the reader is gone before the first line
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + signal.SIGPIPE
+    assert err == b""
+
+
+def test_cli_json_below_a_file_names_the_file(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert cli.main(["verify", str(EXAMPLES_DIR / "paper_numerical.toml"), "--json",
+                     str(blocker / "v.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"--json: cannot write '{blocker / 'v.json'}': '{blocker}' is a file, not a folder" \
+        in err
 
 
 def test_cli_bad_arguments_exit_2(capsys):

@@ -204,6 +204,12 @@ def check_output_file(path: str | os.PathLike[str], what: str = "--json") -> lis
         raise PathError(f"{what} must be a regular file, got {str(p)!r}")
     if p.name in ("", ".", ".."):
         raise PathError(f"{what} must be a file name, got {str(p)!r}")
+    for up in p.parents:                  # the first existing folder on the way up
+        if up.exists() or up.is_symlink():
+            if not up.is_dir():
+                raise PathError(f"{what}: cannot write {str(p)!r}: {str(up)!r} is a file, "
+                                f"not a folder")
+            break
     return check_output_dir(p.parent if str(p.parent) else Path("."), what)
 
 
