@@ -381,12 +381,12 @@ def test_plot_draws_onto_given_axes(bounded_result, diverged_result):
     fig, ax = plt.subplots()
     out = bounded_result.plot(ax=ax)
     assert out is fig
-    assert len(ax.lines) == 2 * bounded_result.m          # y_i and ybar_i per subsystem
+    assert len(ax.lines) == 3 * bounded_result.m      # y_i, ybar_i and r_i(k) per subsystem
     assert_close(ax.lines[0].get_ydata(), bounded_result.y[:, 0], rtol=0, atol=0,
                  what="plotted y1")
     _, ax2 = plt.subplots()
     diverged_result.plot(ax=ax2, kind="sliding")
-    assert len(ax2.lines) == 2 * diverged_result.m       # S_i + the divergence marker each
+    assert len(ax2.lines) == diverged_result.m + 1       # S_i, and one divergence marker
     assert any(f"diverged at k={diverged_result.diverged_at}" in t.get_text() for t in ax2.texts)
     with pytest.raises(ValueError, match="kind must be one of"):
         bounded_result.plot(kind="phase")

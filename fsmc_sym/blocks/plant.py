@@ -65,6 +65,11 @@ class Plant:
         One line describing the model and the reading chosen.
     options : dict
         The options the plant was built with.
+    output_names, input_names : tuple of str
+        Names of y_i and u_i for figures and tables (e.g. ``q1``, ``tau1``);
+        empty: ``y1``, ``u1``, ...
+    output_units, input_units : tuple of str
+        Their units (e.g. ``rad``, ``N m``); empty: none given.
     """
 
     name: str
@@ -73,6 +78,10 @@ class Plant:
     d: ca.Function
     description: str = ""
     options: Mapping[str, Any] = field(default_factory=dict)
+    output_names: tuple[str, ...] = ()
+    output_units: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         r = tuple(int(v) for v in self.r)
@@ -97,8 +106,8 @@ class Plant:
 
     @classmethod
     def from_expressions(cls, name: str, r: Sequence[int], x, u, f, d=None,
-                         description: str = "", options: Mapping[str, Any] | None = None
-                         ) -> Plant:
+                         description: str = "", options: Mapping[str, Any] | None = None,
+                         **labels: tuple[str, ...]) -> Plant:
         """Build a plant from CasADi symbols and expressions.
 
         Parameters
@@ -113,6 +122,9 @@ class Plant:
             The m expressions f_i(x, u).
         d : casadi.SX, optional
             The m expressions d_i(x) (default zero).
+        **labels : tuple of str
+            ``output_names``, ``output_units``, ``input_names``, ``input_units``
+            (see :class:`Plant`).
 
         Examples
         --------
@@ -129,7 +141,8 @@ class Plant:
             else {}
         ffun = ca.Function(f"{name}_f", [x, u], [ca.vertcat(f)], ["x", "u"], ["f"], opts)
         dfun = ca.Function(f"{name}_d", [x], [ca.vertcat(d)], ["x"], ["d"], opts)
-        return cls(name, tuple(r), ffun, dfun, description, dict(options or {}))
+        return cls(name, tuple(r), ffun, dfun, description, dict(options or {}),
+                   **{k: tuple(v) for k, v in labels.items()})
 
     @property
     def m(self) -> int:
@@ -331,7 +344,9 @@ def two_link_arm(Ts: float = 0.01, **options: Any) -> Plant:
             "rk4": f"two-link arm (22), RK4 with {nsub} substep(s) per period"}[disc]
     return Plant.from_expressions("two_link_arm", (2, 2), x, T, qn, None, desc,
                                   {"discretization": disc, "p1": p1, "p2": p2, "p3": p3,
-                                   "rk4_substeps": nsub})
+                                   "rk4_substeps": nsub},
+                                  output_names=("q1", "q2"), output_units=("rad", "rad"),
+                                  input_names=("tau1", "tau2"), input_units=("N m", "N m"))
 
 
 def chain(Ts: float = 0.1, **options: Any) -> Plant:

@@ -118,6 +118,12 @@ class SimulationResult:
         threshold (records are kept up to the step before).
     reason : str
         Why it stopped, or ``"completed"``.
+    r : numpy.ndarray (N, m) or None
+        The reference signals r_i(k) of the model (2) at the kept steps (for
+        the figures; the model's DC gain is not one, so ybar need not reach r).
+    output_names, output_units, input_names, input_units : tuple of str
+        The plant's names and units of y_i and u_i (empty: ``y1``, ``u1``, no
+        unit), used on the figures' axes.
     """
 
     design_name: str
@@ -139,6 +145,11 @@ class SimulationResult:
     backend: str = "vm"
     elapsed_s: float = 0.0
     metadata: dict = field(default_factory=dict)
+    r: np.ndarray | None = None
+    output_names: tuple[str, ...] = ()
+    output_units: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
 
     @property
     def m(self) -> int:
@@ -279,12 +290,33 @@ def result_from_arrays(design: Design, w0: np.ndarray, W: np.ndarray, R: np.ndar
     ks = np.arange(k0, k0 + keep)
     blocks = {f: R[j * m:(j + 1) * m, :keep].T.copy() for j, f in enumerate(RECORD_FIELDS)}
     blocks["theta_norm"] = theta_norms(design, states[:keep])
+    plant = design.plant
     return SimulationResult(
         design_name=design.name, Ts=design.Ts, k=ks, t=ks * design.Ts, states=states,
         steps_requested=N if steps_requested is None else int(steps_requested),
         diverged=bad is not None, diverged_at=bad, reason=reason,
-        backend=backend, elapsed_s=elapsed, **blocks,
+        backend=backend, elapsed_s=elapsed, r=_reference_values(design, ks),
+        output_names=plant.output_names, output_units=plant.output_units,
+        input_names=plant.input_names, input_units=plant.input_units, **blocks,
     )
+
+
+def _reference_values(design: Design, ks: np.ndarray) -> np.ndarray | None:
+    """r_i(k) of the reference model (2) at the steps ``ks`` (rows), for the figures.
+
+    None if a signal cannot be evaluated numerically (a Python expression that
+    does not accept CasADi numbers): the figures then leave r out.
+    """
+    if ks.size == 0:
+        return np.zeros((0, design.m))
+    k = ca.DM(ks.astype(float)).T
+    try:
+        cols = [np.asarray(ca.DM(s.reference.expr(k, design.Ts))).ravel()
+                for s in design.subsystems]
+    except (RuntimeError, TypeError, ValueError):
+        return None
+    out = np.column_stack([np.broadcast_to(c, ks.shape) for c in cols])
+    return out.astype(float)
 
 
 def theta_norms(design: Design, states: np.ndarray) -> np.ndarray:

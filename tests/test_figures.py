@@ -1,0 +1,99 @@
+"""Figures of simulation results read at the size a reader sees them (issue 20 item 6).
+
+A diverged run is marked at the step it diverged (t = k_div Ts), with the label
+inside the panel; a diverged run's panel that spans orders of magnitude is drawn
+on a symlog scale that the panel states; a bounded run keeps linear axes. The
+axes carry the plant's names and units (the two-link arm: q1 [rad], tau1 [N m]),
+and the outputs panel draws the reference signal r_i(k) of the model (2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES_DIR
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+import fsmc_sym
+from fsmc_sym.base import _plotting
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return fsmc_sym.simulate(fsmc_sym.load_design(EXAMPLES_DIR / "paper_arm_step.toml"))
+
+
+@pytest.fixture(scope="module")
+def chain():
+    return fsmc_sym.simulate(fsmc_sym.load_design(EXAMPLES_DIR / "chain_n4.toml"))
+
+
+def _render(fig):
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return canvas.get_renderer()
+
+
+@pytest.mark.parametrize("kind", ["outputs", "errors", "sliding", "inputs", "adaptive"])
+def test_divergence_marker_at_the_step_and_inside_the_panel(arm, kind):
+    assert arm.diverged and arm.diverged_at == arm.n_steps      # records kept up to k_div - 1
+    fig = arm.plot(kind=kind)
+    renderer = _render(fig)
+    for ax in fig.axes:
+        red = [ln for ln in ax.lines if ln.get_color() == "red"]
+        assert len(red) == 1
+        assert np.allclose(red[0].get_xdata(), arm.diverged_at * arm.Ts)
+        assert ax.get_xlim()[1] >= arm.diverged_at * arm.Ts
+        label = [t for t in ax.texts if t.get_text().startswith("diverged at k=")]
+        assert [t.get_text().strip() for t in label] == [f"diverged at k={arm.diverged_at}"]
+        box, frame = label[0].get_window_extent(renderer), ax.get_window_extent(renderer)
+        assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and box.y1 <= frame.y1 + 1
+
+
+def test_a_diverged_run_goes_symlog_and_says_so(arm):
+    fig = arm.plot(kind="inputs")
+    for i, ax in enumerate(fig.axes):
+        lt = _plotting.symlog_threshold([arm.u[:, i]])
+        assert lt is not None                         # 1e3 N m spikes after a few N m
+        assert ax.get_yscale() == "symlog"
+        assert any(t.get_text() == f"symlog scale: linear within +-{lt:g}" for t in ax.texts)
+        assert np.max(np.abs(arm.u[:, i])) > _plotting.SYMLOG_RANGE * np.median(
+            np.abs(arm.u[:, i]))
+
+
+def test_a_bounded_run_keeps_linear_axes(chain):
+    assert not chain.diverged
+    for kind in ("outputs", "sliding", "inputs"):
+        for ax in chain.plot(kind=kind).axes:
+            assert ax.get_yscale() == "linear"
+            assert not [t for t in ax.texts if "symlog" in t.get_text() or "diverged" in
+                        t.get_text()]
+
+
+def test_symlog_threshold_rule():
+    assert _plotting.symlog_threshold([np.array([1.0, 2.0, 3.0])]) is None
+    assert _plotting.symlog_threshold([np.array([0.0, 0.0])]) is None
+    assert _plotting.symlog_threshold([np.array([0.5, 0.7, 0.9, 1e6, np.nan])]) == 1.0
+    assert _plotting.symlog_threshold([np.array([3.0, 4.0, 5.0, 6.0, 1e9])]) == 10.0
+
+
+def test_plant_names_and_units_on_the_axes(arm, chain):
+    assert [a.get_ylabel() for a in arm.plot(kind="outputs").axes] == ["q1 [rad]", "q2 [rad]"]
+    assert [a.get_ylabel() for a in arm.plot(kind="inputs").axes] == ["tau1 [N m]",
+                                                                      "tau2 [N m]"]
+    assert arm.plot(kind="errors").axes[0].get_ylabel() == "e1 = q1 - ybar1 [rad]"
+    assert all(a.get_xlabel() in ("", "t [s]") for a in arm.plot().axes)
+    # a plant without names: y1, u1, no unit
+    assert [a.get_ylabel() for a in chain.plot(kind="inputs").axes] == ["u1", "u2"]
+
+
+def test_outputs_panel_draws_the_reference_signal(chain):
+    design = fsmc_sym.load_design(EXAMPLES_DIR / "chain_n4.toml")
+    fig = chain.plot(kind="outputs")
+    for i, ax in enumerate(fig.axes):
+        lines = {ln.get_label(): ln for ln in ax.lines}
+        r = lines[f"r{i + 1}(k)"].get_ydata()
+        sig = design.subsystems[i].reference
+        want = [float(sig.expr(float(k), design.Ts)) for k in chain.k]
+        np.testing.assert_allclose(r, want, rtol=0, atol=1e-15)
+        assert f"ybar{i + 1} (reference model)" in lines
