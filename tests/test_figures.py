@@ -97,3 +97,23 @@ def test_outputs_panel_draws_the_reference_signal(chain):
         want = [float(sig.expr(float(k), design.Ts)) for k in chain.k]
         np.testing.assert_allclose(r, want, rtol=0, atol=1e-15)
         assert f"ybar{i + 1} (reference model)" in lines
+
+
+def test_campaign_axes_are_named_by_the_outputs(tmp_path):
+    from fsmc_sym.campaign._plots import axis_labels
+    from fsmc_sym.campaign.runner import load_campaign, run_campaign
+
+    arm = fsmc_sym.load_design(EXAMPLES_DIR / "paper_arm_step.toml")
+    assert axis_labels(arm) == {
+        "x0[0]": "q1(0) [rad]  (x0[0])", "x0[1]": "q1(1) [rad]  (x0[1])",
+        "x0[2]": "q2(0) [rad]  (x0[2])", "x0[3]": "q2(1) [rad]  (x0[3])",
+        "xr0[0]": "ybar1(0) [rad]  (xr0[0])", "xr0[1]": "ybar1(1) [rad]  (xr0[1])",
+        "xr0[2]": "ybar2(0) [rad]  (xr0[2])", "xr0[3]": "ybar2(1) [rad]  (xr0[3])"}
+    design = fsmc_sym.load_design(EXAMPLES_DIR / "campaign_chain_n4.toml")
+    res = run_campaign(design, tmp_path / "c", samples=40, steps=20, quiet=True)
+    ax = res.plot_region().axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("y1(0)  (x0[0])", "y2(0)  (x0[2])")
+    # a summary.json written before the labels existed: the column names
+    old = load_campaign(tmp_path / "c")
+    old.summary.pop("axis_labels")
+    assert old.plot_region().axes[0].get_xlabel() == "x0[0]"

@@ -1,4 +1,9 @@
-"""Figures of a campaign (no pyplot): outcome scatter maps and metric histograms."""
+"""Figures of a campaign (no pyplot): outcome scatter maps and metric histograms.
+
+Axes of initial states are named by the plant's outputs (``y1(0)``, ``y1(1)``,
+``ybar1(0)``, or the plant's own names and units, e.g. ``q1(0) [rad]``), with
+the table column in parentheses; see :func:`axis_labels`.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,27 @@ from matplotlib.figure import Figure
 from fsmc_sym.model.outcome import OUTCOMES
 
 _COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
+
+
+def axis_labels(design) -> dict[str, str]:
+    """Axis names of the state columns ``x0[j]`` / ``xr0[j]`` of a campaign table.
+
+    The state of (1) is laid out per subsystem i as ``[y_{i,k}, ..., y_{i,k+r_i-1}]``
+    (equations.md section 1), so ``x0[j]`` is ``y_i(l)``, the output i at step l of
+    the initial state, and ``xr0[j]`` the reference model's ``ybar_i(l)`` (2).
+    """
+    plant = design.plant
+    out: dict[str, str] = {}
+    j = 0
+    for i, ri in enumerate(plant.r):
+        name = plant.output_names[i] if i < len(plant.output_names) else f"y{i + 1}"
+        unit = plant.output_units[i] if i < len(plant.output_units) else ""
+        for lag in range(ri):
+            u = f" [{unit}]" if unit else ""
+            out[f"x0[{j}]"] = f"{name}({lag}){u}  (x0[{j}])"
+            out[f"xr0[{j}]"] = f"ybar{i + 1}({lag}){u}  (xr0[{j}])"
+            j += 1
+    return out
 
 
 def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
@@ -31,8 +57,9 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
         if np.any(sel):
             ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
                        edgecolors="none")
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
+    names = res.summary.get("axis_labels") or {}     # older summaries: the column names
+    ax.set_xlabel(names.get(x, x))
+    ax.set_ylabel(names.get(y, y))
     ax.set_title(f"{res.summary.get('design', '')}: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)

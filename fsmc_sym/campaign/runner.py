@@ -780,6 +780,8 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
     ``runs.parquet`` and write ``summary.json`` (both atomically)."""
     import pyarrow as pa
 
+    from fsmc_sym.campaign._plots import axis_labels
+
     out, bounds = plan.out, plan.bounds
     table = pa.concat_tables([plan.tables[i] for i in range(len(bounds))])
     _write_parquet(out / _TABLE, table)
@@ -794,7 +796,8 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
                "workers": workers_used,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
-               "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
+               "convergence_tol": st["tol"], "divergence_threshold": st["thr"],
+               "axis_labels": axis_labels(design)}
     atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
 
