@@ -89,4 +89,6 @@ for design in "$root"/designs/*.toml; do
     fi
     echo "claim_audit.sh: $root/$name written in ${secs} s (fsmc tune exit $rc, budget $budget)"
 done
+# the readable grid of each audit's outcome maps (claim_audit_grid.png)
+python reports/claim_audit_figure.py || status=1
 exit "$status"

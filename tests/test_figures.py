@@ -117,3 +117,30 @@ def test_campaign_axes_are_named_by_the_outputs(tmp_path):
     old = load_campaign(tmp_path / "c")
     old.summary.pop("axis_labels")
     assert old.plot_region().axes[0].get_xlabel() == "x0[0]"
+
+
+def test_claim_audit_grid_is_a_readable_grid():
+    """reports/claim_audit_figure.py: 4 x 4 panels, shared k1/k2 ranges, one legend."""
+    import importlib.util
+    import json
+
+    root = EXAMPLES_DIR.parent / "reports"
+    folder = root / "claim_audit" / "paper_numerical"
+    if not (folder / "candidates.jsonl.gz").is_file():
+        pytest.skip("no committed claim audit (bash reports/claim_audit.sh)")
+    spec = importlib.util.spec_from_file_location("claim_audit_figure",
+                                                  root / "claim_audit_figure.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    fig = mod.grid_figure(folder)
+    ranges = json.loads((folder / "tune.json").read_text())["searched"]["ranges"]
+    assert len(fig.axes) == 16 and len(fig.legends) == 1
+    w, h = fig.get_size_inches() * 100
+    assert w <= 1100 and h <= 1100                  # one screen, not a 2376 x 726 strip
+    for n, ax in enumerate(fig.axes):
+        i = 1 + n // 8
+        assert ax.get_xlim() == tuple(ranges[f"k1[{i}]"])
+        assert ax.get_ylim() == tuple(ranges[f"k2[{i}]"])
+        assert ax.get_legend() is None
+    n_points = sum(len(c.get_offsets()) for ax in fig.axes[:8] for c in ax.collections)
+    assert n_points == json.loads((folder / "claim_audit.json").read_text())["candidates"]
