@@ -49,6 +49,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from fsmc_sym.base._signals import deferred_signals
 from fsmc_sym.base.exact import to_exact
 
 from .intervals import BoundProof, EnclosureError, Interval, prove_bounds
@@ -230,7 +231,9 @@ class _Search:
                                 "error_on_fail": False})
             for x0 in starts:
                 try:
-                    sol = solver(x0=x0, lbx=self.lo, ubx=self.hi)
+                    # CasADi's IPOPT would swallow a Ctrl-C (a warning, a normal return)
+                    with deferred_signals():
+                        sol = solver(x0=x0, lbx=self.lo, ubx=self.hi)
                     xs = np.clip(np.asarray(sol["x"]).ravel(), self.lo, self.hi)
                     status = solver.stats().get("return_status", "?")
                 except RuntimeError as exc:  # pragma: no cover - solver crash

@@ -12,6 +12,10 @@
   while the main thread waits, so the main thread sees a signal at once instead
   of after the computation. The worker is told to stop (:func:`cancelled`) and
   stops at its next check (between rollout chunks).
+* :func:`deferred_signals` holds a signal back while native code that catches it
+  runs (IPOPT through CasADi turns a KeyboardInterrupt raised in its callbacks
+  into a warning and a normal return): the flag is set at once, the exception is
+  raised when the block ends.
 
 Exit codes of the command line: 130 after SIGINT, 143 after SIGTERM.
 """
@@ -25,8 +29,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
-__all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled", "EXIT_SIGINT",
-           "EXIT_SIGTERM"]
+__all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled",
+           "deferred_signals", "EXIT_SIGINT", "EXIT_SIGTERM"]
 
 EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
@@ -45,6 +49,7 @@ class Terminated(BaseException):
 _state = threading.local()
 _cancel = threading.Event()
 _received: list[int] = []
+_deferring: list[bool] = []          # non-empty inside deferred_signals (main thread)
 
 
 def cancelled() -> bool:
@@ -58,9 +63,40 @@ def _handler(signum: int, frame: Any) -> None:
     _received.append(signum)
     if len(_received) > 1:            # second signal: the clean-up itself hangs
         os._exit(128 + signum)
+    if _deferring:                    # raised when deferred_signals ends
+        return
+    _raise_for(signum)
+
+
+def _raise_for(signum: int) -> None:
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
     raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM back for the block (in the main thread, under
+    :func:`handle_signals`); raise KeyboardInterrupt or :class:`Terminated` after it.
+
+    For native code that would swallow the exception (CasADi's IPOPT interface
+    prints ``KeyboardInterruptException`` and returns normally): the signal is
+    recorded at once (:func:`cancelled` is true), the block runs to its end, and
+    the exception comes out of the ``with`` statement. A second signal still ends
+    the process at once.
+    """
+    main = threading.current_thread() is threading.main_thread()
+    if not main:
+        yield
+        return
+    seen = len(_received)
+    _deferring.append(True)
+    try:
+        yield
+    finally:
+        _deferring.pop()
+    if len(_received) > seen and not _deferring:
+        _raise_for(_received[seen])
 
 
 @contextlib.contextmanager

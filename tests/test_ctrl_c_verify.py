@@ -1,0 +1,70 @@
+"""Ctrl-C during the IPOPT stage of ``fsmc verify`` (issue 20 item 3).
+
+CasADi's IPOPT interface catches a KeyboardInterrupt raised in its callbacks,
+prints a ``KeyboardInterruptException`` warning and returns normally, so the
+verification went on and finished its table with exit 1. The solve now runs
+under :func:`fsmc_sym.base._signals.deferred_signals`: the command exits 130
+with its one-line message, over a sweep of interrupt times that land before,
+inside and after the solves.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import EXAMPLES_DIR
+
+from fsmc_sym.base._signals import cancelled, deferred_signals, handle_signals
+
+_WRAPPER = r'''
+import os, signal, sys, threading
+import casadi as ca
+delay = float(sys.argv[1])
+_orig, _armed = ca.nlpsol, []
+class _Solver:
+    def __init__(self, s):
+        self._s = s
+    def __call__(self, *a, **k):
+        if not _armed:       # SIGINT `delay` s after the first IPOPT solve starts
+            _armed.append(1)
+            threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return self._s(*a, **k)
+    def __getattr__(self, name):
+        return getattr(self._s, name)
+ca.nlpsol = lambda *a, **k: _Solver(_orig(*a, **k))
+from fsmc_cli.cli import main
+sys.exit(main(sys.argv[2:]))
+'''
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.002, 0.02])
+def test_verify_interrupted_in_ipopt_exits_130_without_casadi_warning(tmp_path, delay):
+    script = tmp_path / "sigint_in_ipopt.py"
+    script.write_text(_WRAPPER)
+    p = subprocess.run([sys.executable, str(script), str(delay), "verify",
+                        str(EXAMPLES_DIR / "paper_numerical.toml")], capture_output=True,
+                       text=True, timeout=300, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert p.returncode == 130, (p.returncode, p.stderr[-1500:])
+    assert "KeyboardInterrupt" not in p.stderr and "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "fsmc: error: interrupted (Ctrl-C / SIGINT); temporary files removed"]
+    assert "PASS" not in p.stdout and "FAIL" not in p.stdout      # no table after Ctrl-C
+
+
+def test_deferred_signals_raise_after_the_block():
+    done = []
+    with handle_signals(), pytest.raises(KeyboardInterrupt), deferred_signals():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)              # the handler ran: flag set, nothing raised yet
+        assert cancelled()
+        done.append(True)
+    assert done == [True]
+    # without a signal the block is transparent
+    with handle_signals(), deferred_signals():
+        done.append(False)
+    assert done == [True, False]
