@@ -171,8 +171,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
                        workers=args.workers, scheduler=args.scheduler, resume=args.resume)
     except (KeyboardInterrupt, Terminated):
-        print("fsmc: interrupted; the candidates evaluated so far are kept in "
-              f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
+        kept = Path(args.out) / "candidates.jsonl"
+        if kept.is_file():          # said once, in main's message, and only when true
+            args._hint = f"; the candidates so far are kept in {kept} (continue with --resume)"
         raise
     print(res.summary_text())
     return res.exit_code
@@ -394,11 +395,12 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(exc), _EXIT_USAGE)
     except KeyboardInterrupt:
         hint = ("; the finished chunks are kept: continue with --resume"
-                if args.command == "campaign" else "")
+                if args.command == "campaign" else getattr(args, "_hint", ""))
         return _fail(f"interrupted (Ctrl-C / SIGINT); temporary files removed{hint}",
                      EXIT_SIGINT)
     except Terminated:
-        return _fail("terminated (SIGTERM); temporary files removed", EXIT_SIGTERM)
+        return _fail("terminated (SIGTERM); temporary files removed"
+                     + getattr(args, "_hint", ""), EXIT_SIGTERM)
     except MemoryError:
         return _fail("out of memory: the design is too large for this machine (see 'Security "
                      "and limits' in the README)", _EXIT_USAGE)

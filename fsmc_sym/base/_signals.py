@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 __all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled",
-           "deferred_signals", "EXIT_SIGINT", "EXIT_SIGTERM"]
+           "deferred_signals", "raise_cancelled", "EXIT_SIGINT", "EXIT_SIGTERM"]
 
 EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
@@ -66,6 +66,13 @@ def _handler(signum: int, frame: Any) -> None:
     if _deferring:                    # raised when deferred_signals ends
         return
     _raise_for(signum)
+
+
+def raise_cancelled() -> None:
+    """Raise what the stop request calls for: :class:`Terminated` after SIGTERM, else
+    KeyboardInterrupt (for a computation that :func:`cancelled` cut short, in any thread,
+    instead of returning a partial result)."""
+    _raise_for(_received[0] if _received else signal.SIGINT)
 
 
 def _raise_for(signum: int) -> None:

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text
-from fsmc_sym.base._signals import call_interruptibly, cancelled
+from fsmc_sym.base._signals import call_interruptibly, cancelled, raise_cancelled
 from fsmc_sym.design.schema import Design
 from fsmc_sym.model.controller import (
     adaptive_layout,
@@ -406,5 +406,7 @@ def simulate(design: Design, steps: int | None = None, *,
     t0 = time.perf_counter()
     W, R = call_interruptibly(run)     # Ctrl-C / SIGTERM are seen at once (_signals)
     elapsed = time.perf_counter() - t0
+    if cancelled() and np.shape(R)[1] < N:
+        raise_cancelled()              # cut short by a stop request: no partial result
     return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed,
                               steps_requested=N)

@@ -1,4 +1,4 @@
-"""Ctrl-C during the IPOPT stage of ``fsmc verify`` (issue 20 item 3).
+"""Ctrl-C in ``fsmc verify`` (the IPOPT stage), ``simulate`` and ``fsmc tune`` (issue 20 item 3).
 
 CasADi's IPOPT interface catches a KeyboardInterrupt raised in its callbacks,
 prints a ``KeyboardInterruptException`` warning and returns normally, so the
@@ -68,3 +68,47 @@ def test_deferred_signals_raise_after_the_block():
     with handle_signals(), deferred_signals():
         done.append(False)
     assert done == [True, False]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_simulate_cut_short_by_a_stop_raises_not_indexerror(monkeypatch, signum):
+    """fsmc tune's Ctrl-C traceback: a rollout stopped before its first chunk returned no
+    step, and building the result raised IndexError in loop._first_bad."""
+    import fsmc_sym
+    from fsmc_sym.base import _signals
+    from fsmc_sym.model import loop
+
+    design = fsmc_sym.load_design(EXAMPLES_DIR / "chain_n4.toml")
+    monkeypatch.setattr(loop, "cancelled", lambda: True)      # a stop was requested
+    monkeypatch.setattr(_signals, "cancelled", lambda: True)
+    monkeypatch.setattr(_signals, "_received", [signum])
+    rollout = loop.vm_rollout(design)
+    monkeypatch.setattr(loop, "vm_rollout", lambda *a, **k: rollout)
+    expected = KeyboardInterrupt if signum == signal.SIGINT else _signals.Terminated
+    with pytest.raises(expected):
+        loop.simulate(design)
+
+
+@pytest.mark.parametrize("with_file", [False, True])
+def test_tune_interrupted_says_one_line_and_kept_only_when_true(tmp_path, monkeypatch,
+                                                                capsys, with_file):
+    import tuning.command
+    from fsmc_cli.cli import main
+
+    out = tmp_path / "ti"
+
+    def interrupted(*a, **k):
+        if with_file:
+            (out / "candidates.jsonl").write_text("{}\n")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tuning.command, "run_tune", interrupted)
+    assert main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+                 "--budget", "5"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fsmc: error: interrupted (Ctrl-C / SIGINT)")
+    assert ("kept in" in err[0]) == with_file
+    if with_file:
+        assert f"kept in {out / 'candidates.jsonl'} (continue with --resume)" in err[0]
+    else:
+        assert not out.exists()          # the folder made for the run is gone again
