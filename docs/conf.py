@@ -34,7 +34,7 @@ _ABS = re.compile(r"(?<![`\\])\|(?=\S)([^|`\n]*?\S)\|(?!_)")
 def _absolute_values(app, what, name, obj, options, lines) -> None:
     """Docstrings write absolute values and norms as |e| or ||G^-1||: not substitutions."""
     for j, line in enumerate(lines):
-        if not line.lstrip().startswith(("|", "+")):       # keep line blocks and tables
+        if not line.lstrip().startswith(("| ", "+-", "+=")):   # keep line blocks, tables
             lines[j] = _ABS.sub(lambda m: "\\|" + m.group(1) + "\\|", line)
 
 
