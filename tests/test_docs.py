@@ -108,3 +108,25 @@ def test_tutorial_quotes_what_the_code_gives(tutorial_design):
     assert abs(sim.y[-1, 0] - 1.0) < 1e-2
     # the plant's names and units reach the figures
     assert sim.plot(kind="inputs").axes[0].get_ylabel() == "q [m^3/s]"
+
+
+def test_constraints_pin_every_dependency_within_its_range():
+    """constraints.txt (issue 20 item 11) pins each dependency, inside pyproject's range."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    pins = {}
+    for line in (REPO / "constraints.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, _, ver = line.partition("==")
+            assert ver, f"not a pin: {line!r}"
+            pins[canonicalize_name(name)] = ver.strip()
+    meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    for spec in [*meta["dependencies"], *meta["optional-dependencies"]["test"]]:
+        req = Requirement(spec)
+        name = canonicalize_name(req.name)
+        assert name in pins, f"{req.name} is not pinned in constraints.txt"
+        assert req.specifier.contains(pins[name], prereleases=True), (req, pins[name])
+    assert "casadi" in pins and "fsmc-sym" not in pins          # the project itself is not
