@@ -1,9 +1,6 @@
 """``python -m fsmc_cli``: the ``fsmc`` command (the working folder is taken off sys.path)."""
 
-import sys
-
-from fsmc_cli.cli import _drop_working_folder_from_path, main
+from fsmc_cli._entry import run
 
 if __name__ == "__main__":  # pragma: no cover
-    _drop_working_folder_from_path()
-    sys.exit(main())
+    run(drop_working_folder=True)

@@ -112,3 +112,26 @@ def test_tune_interrupted_says_one_line_and_kept_only_when_true(tmp_path, monkey
         assert f"kept in {out / 'candidates.jsonl'} (continue with --resume)" in err[0]
     else:
         assert not out.exists()          # the folder made for the run is gone again
+
+
+@pytest.mark.parametrize("delay", [0.4, 0.8, 1.6])
+def test_ctrl_c_while_starting_is_quiet(delay):
+    """Ctrl-C while `python -m fsmc_cli` still imports CasADi & co.: 130, one line."""
+    p = subprocess.Popen([sys.executable, "-m", "fsmc_cli", "verify",
+                          str(EXAMPLES_DIR / "paper_numerical.toml")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, (p.returncode, err[-1500:])
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fsmc: error: interrupted (Ctrl-C / SIGINT)")
+    assert "PASS" not in out
+
+
+def test_console_script_is_the_quiet_entry_point():
+    import tomllib
+
+    meta = tomllib.loads((EXAMPLES_DIR.parent / "pyproject.toml").read_text())
+    assert meta["project"]["scripts"]["fsmc"] == "fsmc_cli._entry:run"
