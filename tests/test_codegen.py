@@ -286,6 +286,7 @@ def test_plain_gcc_werror_build(builds, tmp_path, stem):
     assert run.returncode == 0 and len(run.stdout.splitlines()) == 4
 
 
+@pytest.mark.slow
 def test_sanitized_demo_runs_clean(builds, tmp_path):
     """-fsanitize=address,undefined: the demo runs clean, also through inf/NaN (divergence)."""
     for stem in ("paper_numerical", "chain_n4"):
