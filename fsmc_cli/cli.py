@@ -172,8 +172,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                        workers=args.workers, scheduler=args.scheduler, resume=args.resume)
     except (KeyboardInterrupt, Terminated):
         kept = Path(args.out) / "candidates.jsonl"
-        if kept.is_file():          # said once, in main's message, and only when true
-            args._hint = f"; the candidates so far are kept in {kept} (continue with --resume)"
+        if kept.is_file() and not kept.is_symlink() and kept.stat().st_size:
+            args._hint = f"; the candidates evaluated so far are kept in {kept} (continue " \
+                         f"with --resume)"
         raise
     print(res.summary_text())
     return res.exit_code
@@ -368,6 +369,8 @@ def _steps(text: str) -> int:
 
 
 def _fail(message: str, code: int) -> int:
+    if message.startswith("bad design: --"):     # a flag's limit (--steps ...), not the design's
+        message = "bad argument: " + message[len("bad design: "):]
     print(f"fsmc: error: {message}", file=sys.stderr)
     return code
 
@@ -384,9 +387,8 @@ def main(argv: list[str] | None = None) -> int:
             except BaseException:
                 remove_created(args._created)     # no empty output folder is left behind
                 raise
-    except DesignError as exc:               # a flag's limit names the flag (--steps ...)
-        label = "bad argument" if str(exc).startswith("--") else "bad design"
-        return _fail(f"{label}: {exc}", _EXIT_USAGE)
+    except DesignError as exc:
+        return _fail(f"bad design: {exc}", _EXIT_USAGE)
     except (CampaignError, TargetError) as exc:
         return _fail(str(exc), _EXIT_USAGE)
     except CodegenError as exc:

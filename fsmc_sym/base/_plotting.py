@@ -59,7 +59,7 @@ def _draw(a, res, kind: str, i: int, name: str) -> list[np.ndarray]:
     if kind == "outputs":
         ys = name if res.output_names else f"y{i + 1}"
         drawn = [res.y[:, i], res.ybar[:, i]]
-        a.plot(t, res.y[:, i], label=ys)
+        a.plot(t, res.y[:, i], label=mathtext(ys))
         a.plot(t, res.ybar[:, i], "--", label=f"ybar{i + 1} (reference model)")
         if res.r is not None and res.r.shape[0] == t.shape[0]:
             a.plot(t, res.r[:, i], ":", color="0.35", label=f"r{i + 1}(k)")
@@ -70,7 +70,7 @@ def _draw(a, res, kind: str, i: int, name: str) -> list[np.ndarray]:
         a.plot(t, res.theta_norm[:, i], ":", label=f"|Theta{i + 1}|")
         return [res.ghat[:, i], res.theta_norm[:, i]]
     v = getattr(res, _KINDS[kind][1])[:, i]
-    a.plot(t, v, drawstyle="steps-post", label=name.split(" = ")[0])
+    a.plot(t, v, drawstyle="steps-post", label=mathtext(name.split(" = ")[0]))
     return [v]
 
 
@@ -112,7 +112,7 @@ def _finish_panel(a, res, drawn: list[np.ndarray], ylabel: str) -> None:
                fontsize=7, color="0.3", va="bottom")
     if res.diverged and res.diverged_at is not None:
         _mark_divergence(a, res)
-    a.set_ylabel(ylabel)
+    a.set_ylabel(mathtext(ylabel))
     a.grid(True, alpha=0.3)
     a.legend(loc="best", fontsize=7)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from fsmc_sym.base._escape import mathtext
 from fsmc_sym.model.outcome import OUTCOMES
 
 _COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
@@ -57,12 +58,14 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
         if np.any(sel):
             ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
                        edgecolors="none")
-    names = res.summary.get("axis_labels") or {}     # older summaries: the column names
-    ax.set_xlabel(names.get(x, x))
-    ax.set_ylabel(names.get(y, y))
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
     ax.set_title(f"{res.summary.get('design', '')}: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
+    names = res.summary.get("axis_labels") or {}     # older summaries: the column names
+    ax.set_xlabel(mathtext(names.get(x, x)))
+    ax.set_ylabel(mathtext(names.get(y, y)))
     return fig
 
 

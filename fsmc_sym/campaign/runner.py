@@ -792,12 +792,12 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
                "seed": spec.seed, "sampling": spec.sampling,
                "parameters": [list(p) for p in spec.parameters],
                "varied": [list(d) for d in spec.dimensions(design)],
+               "axis_labels": axis_labels(design),
                "chunks": len(bounds), "chunk_size": plan.meta["chunk_size"],
                "workers": workers_used,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
-               "convergence_tol": st["tol"], "divergence_threshold": st["thr"],
-               "axis_labels": axis_labels(design)}
+               "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
     atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
 
