@@ -290,7 +290,8 @@ def test_plain_gcc_werror_build(builds, tmp_path, stem):
 def test_sanitized_demo_runs_clean(builds, tmp_path):
     """-fsanitize=address,undefined: the demo runs clean, also through inf/NaN (divergence)."""
     for stem in ("paper_numerical", "chain_n4"):
-        _, build, _ = builds.get(stem)
+        design, build, _ = builds.get(stem)
+        diverges = fsmc_sym.simulate(design.with_steps(50)).diverged
         src = _copy_sources(build, tmp_path / stem)
         san = "-fsanitize=address,undefined"
         mk = subprocess.run(["make", "-j2", f"CFLAGS=-std=c99 -O1 -g {san} "
@@ -303,7 +304,11 @@ def test_sanitized_demo_runs_clean(builds, tmp_path):
         for args in ([], ["--steps", "300"], ["--bench", "--steps", "50", "--repeat", "3"]):
             run = subprocess.run(["./fsmc_demo", *args], cwd=src, capture_output=True,
                                  text=True, env=env, timeout=120)
-            assert run.returncode == 0, run.stderr
+            # --bench refuses a loop that diverges within its steps (after an untimed,
+            # checked run through the inf/NaN): exit 1, still sanitizer-clean
+            refused = diverges and "--bench" in args
+            assert run.returncode == (1 if refused else 0), run.stderr
+            assert ("--bench refused" in run.stderr) == refused
             assert "runtime error" not in run.stderr and "Sanitizer" not in run.stderr
 
 
