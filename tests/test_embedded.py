@@ -107,6 +107,7 @@ def test_float_code_has_no_double_literals_or_calls(tmp_path):
     assert b.manifest["real"] == "float"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
 def test_strict_warnings_float_and_double(tmp_path, compiler):
     if shutil.which(compiler) is None:
