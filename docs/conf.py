@@ -6,7 +6,6 @@ package is imported from the repository root, so no installation is needed.
 
 from __future__ import annotations
 
-import re
 import sys
 from pathlib import Path
 
@@ -28,14 +27,18 @@ html_theme = "alabaster"
 html_static_path: list[str] = []
 suppress_warnings = ["ref.python"]       # re-exports make some cross references ambiguous
 
-_ABS = re.compile(r"(?<![`\\])\|(?=\S)([^|`\n]*?\S)\|(?!_)")
+
+def _escape_pipes(line: str) -> str:
+    """Every ``|`` outside inline literals as ``\\|`` (shown as ``|``)."""
+    parts = line.split("``")
+    return "``".join(p if i % 2 else p.replace("|", "\\|") for i, p in enumerate(parts))
 
 
 def _absolute_values(app, what, name, obj, options, lines) -> None:
     """Docstrings write absolute values and norms as |e| or ||G^-1||: not substitutions."""
     for j, line in enumerate(lines):
         if not line.lstrip().startswith(("| ", "+-", "+=")):   # keep line blocks, tables
-            lines[j] = _ABS.sub(lambda m: "\\|" + m.group(1) + "\\|", line)
+            lines[j] = _escape_pipes(line)
 
 
 def setup(app) -> None:
