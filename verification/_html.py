@@ -426,164 +426,209 @@ def _table_html(header: Sequence[str], rows: Sequence[Sequence[str]], num_cols=(
 
 
 def render_html(ctx: Mapping[str, Any]) -> str:
-    """The self-contained ``index.html``."""
-    d = ctx["design"]
-    res = ctx["verification"]
-    eq = ctx["equivalence"]
-    bl = _bottom_line(ctx)
+    """The self-contained ``index.html``: the stages below, in order, one per section."""
     parts: list[str] = []
-    add = parts.append
-    add("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+    for stage in (_html_head, _html_summary, _html_design, _html_claims, _html_checks,
+                  _html_figures, _html_equivalence, _campaign_html, _html_evidence,
+                  _html_code, _html_versions):
+        parts += stage(ctx)
+    parts.append("</body></html>\n")
+    return "\n".join(p for p in parts if p)
+
+
+def _html_head(ctx: Mapping[str, Any]) -> list[str]:
+    """Doctype, style sheet, title and the table of contents."""
+    d = ctx["design"]
+    return [
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
         "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
         f"<title>FSMC verification report: {_esc(d.name)}</title>"
-        f"<style>{_CSS}</style></head><body>")
-    add(f"<h1>FSMC verification report: {_esc(d.name)}</h1>")
-    add(f'<p class="muted">{_esc(d.description)}</p>' if d.description else "")
-    add('<nav><ol><li><a href="#summary">Summary</a></li><li><a href="#design">Design</a></li>'
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>FSMC verification report: {_esc(d.name)}</h1>",
+        f'<p class="muted">{_esc(d.description)}</p>' if d.description else "",
+        '<nav><ol><li><a href="#summary">Summary</a></li><li><a href="#design">Design</a></li>'
         '<li><a href="#claims">Paper claims against this run</a></li>'
         '<li><a href="#checks">Verification checks</a></li>'
         '<li><a href="#figures">Figures</a></li><li><a href="#equivalence">C versus VM</a></li>'
         '<li><a href="#evidence">Evidence of each check</a></li>'
         '<li><a href="#code">Generated C</a></li><li><a href="#versions">Versions and run</a>'
-        "</li></ol></nav>")
+        "</li></ol></nav>",
+    ]
 
-    # summary
-    add('<h2 id="summary">Summary</h2>')
-    add(f'<div class="banner {"ok" if bl["ok"] else "bad"}"><strong>{_esc(bl["head"])}'
-        "</strong></div>")
-    add(f"<p><strong>What was designed.</strong> {_esc(bl['designed'])}</p>")
-    if bl["holds"]:
-        add("<p><strong>What holds.</strong></p><ul>" + "".join(
-            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
-            for cl in bl["holds"]) + "</ul>")
-    if bl["fails"]:
-        add("<p><strong>What does not hold.</strong></p><ul>" + "".join(
-            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
-            for cl in bl["fails"]) + "</ul>")
-    if bl["other"]:
-        add("<p><strong>Not decided.</strong></p><ul>" + "".join(
-            f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
-            for cl in bl["other"]) + "</ul>")
+
+def _claim_items_html(title: str, claims: Sequence[Any]) -> str:
+    return (f"<p><strong>{title}.</strong></p><ul>" + "".join(
+        f"<li>{_esc(cl.claim)}: {_verdict_html(cl.verdict)} -- {_esc(cl.measured)}</li>"
+        for cl in claims) + "</ul>")
+
+
+def _html_summary(ctx: Mapping[str, Any]) -> list[str]:
+    """The bottom line: verdict banner, what was designed, what holds and why."""
+    res = ctx["verification"]
+    bl = _bottom_line(ctx)
+    out = ['<h2 id="summary">Summary</h2>',
+           f'<div class="banner {"ok" if bl["ok"] else "bad"}"><strong>{_esc(bl["head"])}'
+           "</strong></div>",
+           f"<p><strong>What was designed.</strong> {_esc(bl['designed'])}</p>"]
+    for title, key in (("What holds", "holds"), ("What does not hold", "fails"),
+                       ("Not decided", "other")):
+        if bl[key]:
+            out.append(_claim_items_html(title, bl[key]))
     if bl["why"] or bl["bad_checks"]:
-        add("<p><strong>Why.</strong></p><ul>" + "".join(f"<li>{_esc(w)}</li>"
-                                                          for w in bl["why"]) + "</ul>")
+        out.append("<p><strong>Why.</strong></p><ul>" + "".join(f"<li>{_esc(w)}</li>"
+                                                                 for w in bl["why"]) + "</ul>")
         if bl["bad_checks"]:
             idx = {id(ch): i for i, ch in enumerate(res.checks)}
-            add("<p>Checks that did not pass:</p><ul>" + "".join(
+            out.append("<p>Checks that did not pass:</p><ul>" + "".join(
                 f'<li>{_verdict_html(ch.verdict.value)} <a href="#{_anchor(idx[id(ch)])}">'
                 f"{_esc(_check_label(ch))}</a>: {_esc(ch.message)}</li>"
                 for ch in bl["bad_checks"]) + "</ul>")
+    return out
 
-    # design
-    general, header, rows = _design_tables(d, ctx["source"])
-    add('<h2 id="design">Design</h2>')
-    add(_table_html(["item", "value"], [[_esc(a), _esc(b)] for a, b in general]))
-    add("<h3>Controller parameters per subsystem</h3>")
-    add(_table_html(header, [[_esc(c) for c in r] for r in rows]))
 
-    # claims
-    add('<h2 id="claims">Paper claims against this run</h2>')
-    add("<p>Each claim the paper makes in Sec. 4-5 about its method and examples, against "
+def _html_design(ctx: Mapping[str, Any]) -> list[str]:
+    """The design: general parameters and the controller parameters per subsystem."""
+    general, header, rows = _design_tables(ctx["design"], ctx["source"])
+    return ['<h2 id="design">Design</h2>',
+            _table_html(["item", "value"], [[_esc(a), _esc(b)] for a, b in general]),
+            "<h3>Controller parameters per subsystem</h3>",
+            _table_html(header, [[_esc(c) for c in r] for r in rows])]
+
+
+def _html_claims(ctx: Mapping[str, Any]) -> list[str]:
+    """The paper-claims table."""
+    return [
+        '<h2 id="claims">Paper claims against this run</h2>',
+        "<p>Each claim the paper makes in Sec. 4-5 about its method and examples, against "
         "what was measured here. A claim is NOT REPRODUCED when a check deciding it fails "
         "(for the convergence claims also when the run diverged), UNDECIDED when a check is "
-        "undecided.</p>")
-    add(_table_html(["claim", "where in the paper", "measured here", "verdict"],
+        "undecided.</p>",
+        _table_html(["claim", "where in the paper", "measured here", "verdict"],
                     [[_esc(cl.claim), _esc(cl.source),
                       _esc(cl.measured) + ("<br><span class=\"muted\">"
                                            + "<br>".join(_esc(x) for x in cl.details)
                                            + "</span>" if cl.details else ""),
-                      _verdict_html(cl.verdict)] for cl in ctx["claims"]]))
+                      _verdict_html(cl.verdict)] for cl in ctx["claims"]]),
+    ]
 
-    # checks
 
-    add('<h2 id="checks">Verification checks</h2>')
-    add(f"<p>{_esc(res.counts_text())}. Numbers: {_esc(CONVENTION)}. The margin is "
+def _html_check_rows(res, indices: Sequence[int]) -> list[list[str]]:
+    """One row per check (``indices`` into ``res.checks``) of the verdict tables."""
+    return [[f'<a href="#{_anchor(i)}">{i + 1}</a>', _verdict_html(ch.verdict.value),
+             _esc(ch.title), _esc("" if ch.subsystem is None else ch.subsystem),
+             _esc(ch.kind), _esc(_num(ch.margin, 4)), _esc(_num(ch.tolerance, 3)),
+             _esc(ch.message)] for i, ch in ((i, res.checks[i]) for i in indices)]
+
+
+def _html_checks(ctx: Mapping[str, Any]) -> list[str]:
+    """The table of every check."""
+    res = ctx["verification"]
+    return [
+        '<h2 id="checks">Verification checks</h2>',
+        f"<p>{_esc(res.counts_text())}. Numbers: {_esc(CONVENTION)}. The margin is "
         "the signed distance to the boundary of the condition (positive = holds); the kind "
         "says how strong the evidence is (proof, numerical, sampled, estimate, simulation). "
         "Every check with its complete evidence (including solver wall times, left out "
-        "here) is in verification.json.</p>")
-    add(_table_html(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
-                    [[f'<a href="#{_anchor(i)}">{i + 1}</a>', _verdict_html(ch.verdict.value),
-                      _esc(ch.title), _esc("" if ch.subsystem is None else ch.subsystem),
-                      _esc(ch.kind), _esc(_num(ch.margin, 4)), _esc(_num(ch.tolerance, 3)),
-                      _esc(ch.message)] for i, ch in enumerate(res.checks)],
-                    num_cols=(5, 6)))
-    add('<p>The evidence of each check follows the figures (<a href="#evidence">Evidence of '
-        'each check</a>).</p>')
+        "here) is in verification.json.</p>",
+        _table_html(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
+                    _html_check_rows(res, range(len(res.checks))), num_cols=(5, 6)),
+        '<p>The evidence of each check follows the figures (<a href="#evidence">Evidence of '
+        'each check</a>).</p>',
+    ]
 
-    # figures
-    add('<h2 id="figures">Figures</h2>')
+
+def _html_figures(ctx: Mapping[str, Any]) -> list[str]:
+    """The simulation figures (SVG embedded as data URIs)."""
+    out = ['<h2 id="figures">Figures</h2>']
     fig_dir = ctx["figure_dir"]
     for kind in ctx["figure_kinds"]:
         if kind == "equivalence":
             continue
-        add(f'<figure id="fig-{kind}"><img src="{_figure_uri(fig_dir, kind)}" '
-            f'alt="{_esc(_TITLES[kind])}"><figcaption>{_CAPTIONS[kind]} '
-            f"(figures/{kind}.svg, figures/{kind}.png)</figcaption></figure>")
+        out.append(f'<figure id="fig-{kind}"><img src="{_figure_uri(fig_dir, kind)}" '
+                   f'alt="{_esc(_TITLES[kind])}"><figcaption>{_CAPTIONS[kind]} '
+                   f"(figures/{kind}.svg, figures/{kind}.png)</figcaption></figure>")
+    return out
 
-    # equivalence
-    add('<h2 id="equivalence">C versus VM</h2>')
-    add(f"<p><strong>{_esc(eq.get('statement', ''))}</strong></p>")
+
+def _equivalence_rows(eq: Mapping[str, Any]) -> list[list[str]]:
+    """The C-versus-VM table (the verdict cell is plain PASS / FAIL)."""
+    return [["steps compared", str(eq["steps_compared"])],
+            ["VM steps kept / diverged at", f"{eq['vm_steps_kept']} / {eq['vm_diverged_at']}"],
+            ["C steps kept / diverged at", f"{eq['c_steps_kept']} / {eq['c_diverged_at']}"],
+            ["max relative difference", _num(eq["max_rel_diff"], 4)],
+            ["max absolute difference", _num(eq["max_abs_diff"], 4)],
+            ["tolerance", _num(eq["rtol"])],
+            ["bitwise identical", str(eq["bitwise_identical"])],
+            ["verdict", "PASS" if eq["passed"] else "FAIL"], *float_rows(eq)]
+
+
+def _html_equivalence(ctx: Mapping[str, Any]) -> list[str]:
+    """The C-versus-VM comparison and its figure."""
+    eq = ctx["equivalence"]
+    out = ['<h2 id="equivalence">C versus VM</h2>',
+           f"<p><strong>{_esc(eq.get('statement', ''))}</strong></p>"]
     if eq.get("available"):
-        rows_eq = [["steps compared", str(eq["steps_compared"])],
-                   ["VM steps kept / diverged at", f"{eq['vm_steps_kept']} / "
-                                                   f"{eq['vm_diverged_at']}"],
-                   ["C steps kept / diverged at", f"{eq['c_steps_kept']} / "
-                                                  f"{eq['c_diverged_at']}"],
-                   ["max relative difference", _num(eq["max_rel_diff"], 4)],
-                   ["max absolute difference", _num(eq["max_abs_diff"], 4)],
-                   ["tolerance", _num(eq["rtol"])],
-                   ["bitwise identical", str(eq["bitwise_identical"])],
-                   ["verdict", _verdict_html("PASS" if eq["passed"] else "FAIL")]]
-        rows_eq += float_rows(eq)
-        add(_table_html(["item", "value"], [[_esc(a), b if a == "verdict" else _esc(b)]
-                                            for a, b in rows_eq]))
-    add(f'<figure id="fig-equivalence"><img src="{_figure_uri(fig_dir, "equivalence")}" '
-        f'alt="C versus VM"><figcaption>{_CAPTIONS["equivalence"]} '
-        "(figures/equivalence.svg, figures/equivalence.png)</figcaption></figure>")
+        rows = [[_esc(a), _verdict_html(b) if a == "verdict" else _esc(b)]
+                for a, b in _equivalence_rows(eq)]
+        out.append(_table_html(["item", "value"], rows))
+    out.append(f'<figure id="fig-equivalence"><img src="'
+               f'{_figure_uri(ctx["figure_dir"], "equivalence")}" '
+               f'alt="C versus VM"><figcaption>{_CAPTIONS["equivalence"]} '
+               "(figures/equivalence.svg, figures/equivalence.png)</figcaption></figure>")
+    return out
 
-    for part in _campaign_html(ctx):
-        add(part)
 
-    # evidence
-    add('<h2 id="evidence">Evidence of each check</h2>')
+def _html_evidence(ctx: Mapping[str, Any]) -> list[str]:
+    """The evidence of each check, and the synthesis hints."""
+    res = ctx["verification"]
+    out = ['<h2 id="evidence">Evidence of each check</h2>']
     for i, ch in enumerate(res.checks):
-        add(f'<div class="check {ch.verdict.value}" id="{_anchor(i)}">'
+        out.append(
+            f'<div class="check {ch.verdict.value}" id="{_anchor(i)}">'
             f"<h3>{i + 1}. {_esc(_check_label(ch))} -- {_verdict_html(ch.verdict.value)}</h3>"
             f"<p>{_esc(ch.message)}<br><span class=\"muted\">name <code>{_esc(ch.name)}"
             f"</code>, kind {_esc(ch.kind)}, margin {_esc(_num(ch.margin))}, tolerance "
             f"{_esc(_num(ch.tolerance))}</span></p>{_ev_html(_shorten(ch.evidence))}</div>")
     if res.suggestions:
-        add("<h3>Synthesis hints (not verdicts)</h3>")
-        add(_ev_html(_shorten(res.suggestions)))
+        out += ["<h3>Synthesis hints (not verdicts)</h3>", _ev_html(_shorten(res.suggestions))]
+    return out
 
-    # code
-    add('<h2 id="code">Generated C</h2>')
-    add("<ul>" + "".join(f"<li>{_esc(s)}</li>" for s in _c_summary(ctx)) + "</ul>")
+
+def _html_code(ctx: Mapping[str, Any]) -> list[str]:
+    """The generated C: where it was built, the manifest, the files kept."""
+    out = ['<h2 id="code">Generated C</h2>',
+           "<ul>" + "".join(f"<li>{_esc(s)}</li>" for s in _c_summary(ctx)) + "</ul>"]
     if ctx["c_files"]:
-        add(_table_html(["file", "bytes", "sha256 (first 16 hex)"],
-                        [[f"<code>c/{_esc(f['path'])}</code>", str(f["bytes"]),
-                          f"<code>{_esc(f['sha256'])}</code>"] for f in ctx["c_files"]],
-                        num_cols=(1,)))
+        out.append(_table_html(["file", "bytes", "sha256 (first 16 hex)"],
+                               [[f"<code>c/{_esc(f['path'])}</code>", str(f["bytes"]),
+                                 f"<code>{_esc(f['sha256'])}</code>"] for f in ctx["c_files"]],
+                               num_cols=(1,)))
     else:
-        add("<p>No C code was kept: " + _esc(eq.get("error", "code generation did not run"))
-            + "</p>")
+        out.append("<p>No C code was kept: "
+                   + _esc(ctx["equivalence"].get("error", "code generation did not run"))
+                   + "</p>")
+    return out
 
-    # versions / run
-    add('<h2 id="versions">Versions and run</h2>')
-    vers = ctx["versions"]
+
+def _version_keys(vers: Mapping[str, Any]) -> list[str]:
     order = ["casadi", "cvxpy", "clarabel", "compiler", "numpy", "python", "fsmc_sym"]
-    keys = [k for k in order if k in vers] + [k for k in vers if k not in order]
-    add(_table_html(["tool", "version"], [[_esc(k), _esc(vers[k])] for k in keys]))
+    return [k for k in order if k in vers] + [k for k in vers if k not in order]
+
+
+def _html_versions(ctx: Mapping[str, Any]) -> list[str]:
+    """Tool versions, stage timings and how to reproduce."""
+    vers = ctx["versions"]
     t = ctx["timings"]
-    add(_table_html(["stage", "seconds"],
+    return [
+        '<h2 id="versions">Versions and run</h2>',
+        _table_html(["tool", "version"], [[_esc(k), _esc(vers[k])] for k in _version_keys(vers)]),
+        _table_html(["stage", "seconds"],
                     [[_esc(_TIMING_LABELS.get(k, k)), _esc(f"{v:.2f}")] for k, v in t.items()]
-                    + [["total", _esc(f"{ctx['elapsed_s']:.1f}")]], num_cols=(1,)))
-    add(f"<p>Generated on {_esc(ctx['generated'])} by <code>{_esc(_reproduce_cmd(ctx))}</code>"
+                    + [["total", _esc(f"{ctx['elapsed_s']:.1f}")]], num_cols=(1,)),
+        f"<p>Generated on {_esc(ctx['generated'])} by <code>{_esc(_reproduce_cmd(ctx))}</code>"
         f" (exit code {ctx['exit_code']}). Files: index.html (this page), report.md, "
-        "verification.json, report.json, figures/, c/.</p>")
-    add("</body></html>\n")
-    return "\n".join(p for p in parts if p)
+        "verification.json, report.json, figures/, c/.</p>",
+    ]
 
 
 def _campaign_rows(c: Mapping[str, Any]) -> list[list[str]]:
@@ -640,9 +685,16 @@ def _table_md(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]
 
 def render_markdown(ctx: Mapping[str, Any]) -> str:
     """``report.md``: the same content, figures as relative links to figures/*.png."""
+    L: list[str] = []
+    for stage in (_md_summary, _md_design, _md_claims, _md_checks, _md_figures,
+                  _md_equivalence, _campaign_md, _md_evidence, _md_c_files, _md_versions):
+        L += stage(ctx)
+    return "\n".join(L)
+
+
+def _md_summary(ctx: Mapping[str, Any]) -> list[str]:
+    """Title and the bottom line."""
     d = ctx["design"]
-    res = ctx["verification"]
-    eq = ctx["equivalence"]
     bl = _bottom_line(ctx)
     L: list[str] = [f"# FSMC verification report: {_md(d.name)}", ""]
     if d.description:
@@ -663,52 +715,70 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
             L += [f"- {_verdict_md(ch.verdict.value)} {_md(_check_label(ch))}: {_md(ch.message)}"
                   for ch in bl["bad_checks"]]
             L.append("")
-
-    general, header, rows = _design_tables(d, ctx["source"])
-    L += ["## Design", "", *_table_md(["item", "value"], general)]
-    L += ["### Controller parameters per subsystem", "", *_table_md(header, rows)]
-
-    L += ["## Paper claims against this run", "",
-          "Each claim the paper makes in Sec. 4-5 about its method and examples, against what "
-          "was measured here.", ""]
-    L += _table_md(["claim", "where in the paper", "measured here", "verdict"],
-                   [[cl.claim, cl.source, cl.measured, _verdict_md(cl.verdict)]
-                    for cl in ctx["claims"]])
+    return L
 
 
-    L += ["## Verification checks", "",
-          f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
-          "distance to the boundary of the condition (positive = holds). Full evidence: "
-          "verification.json.", ""]
-    L += _table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
-                   [[str(i + 1), _verdict_md(ch.verdict.value), ch.title,
-                     "" if ch.subsystem is None else str(ch.subsystem), ch.kind,
-                     _num(ch.margin, 4), _num(ch.tolerance, 3), ch.message]
-                    for i, ch in enumerate(res.checks)])
+def _md_design(ctx: Mapping[str, Any]) -> list[str]:
+    """The design tables."""
+    general, header, rows = _design_tables(ctx["design"], ctx["source"])
+    return ["## Design", "", *_table_md(["item", "value"], general),
+            "### Controller parameters per subsystem", "", *_table_md(header, rows)]
 
-    L += ["## Figures", ""]
+
+def _md_claims(ctx: Mapping[str, Any]) -> list[str]:
+    """The paper-claims table."""
+    return ["## Paper claims against this run", "",
+            "Each claim the paper makes in Sec. 4-5 about its method and examples, against what "
+            "was measured here.", "",
+            *_table_md(["claim", "where in the paper", "measured here", "verdict"],
+                       [[cl.claim, cl.source, cl.measured, _verdict_md(cl.verdict)]
+                        for cl in ctx["claims"]])]
+
+
+def _md_check_rows(res, indices: Sequence[int]) -> list[list[str]]:
+    """One row per check (``indices`` into ``res.checks``) of the verdict tables."""
+    return [[str(i + 1), _verdict_md(ch.verdict.value), ch.title,
+             "" if ch.subsystem is None else str(ch.subsystem), ch.kind,
+             _num(ch.margin, 4), _num(ch.tolerance, 3), ch.message]
+            for i, ch in ((i, res.checks[i]) for i in indices)]
+
+
+def _md_checks(ctx: Mapping[str, Any]) -> list[str]:
+    """The table of every check."""
+    res = ctx["verification"]
+    return ["## Verification checks", "",
+            f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
+            "distance to the boundary of the condition (positive = holds). Full evidence: "
+            "verification.json.", "",
+            *_table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance",
+                        "message"], _md_check_rows(res, range(len(res.checks))))]
+
+
+def _md_figures(ctx: Mapping[str, Any]) -> list[str]:
+    """The simulation figures as links to figures/*.png."""
+    L = ["## Figures", ""]
     for kind in ctx["figure_kinds"]:
         if kind == "equivalence":
             continue
         cap = _CAPTIONS[kind].replace("<sub>", "_").replace("</sub>", "")
         L += [f"![{_TITLES[kind]}](figures/{kind}.png)", "", f"_{cap}_", ""]
+    return L
 
-    L += ["## C versus VM", "", f"**{_md(eq.get('statement', ''))}**", ""]
+
+def _md_equivalence(ctx: Mapping[str, Any]) -> list[str]:
+    """The C-versus-VM comparison and its figure."""
+    eq = ctx["equivalence"]
+    L = ["## C versus VM", "", f"**{_md(eq.get('statement', ''))}**", ""]
     if eq.get("available"):
-        L += _table_md(["item", "value"], [
-            ["steps compared", str(eq["steps_compared"])],
-            ["VM steps kept / diverged at", f"{eq['vm_steps_kept']} / {eq['vm_diverged_at']}"],
-            ["C steps kept / diverged at", f"{eq['c_steps_kept']} / {eq['c_diverged_at']}"],
-            ["max relative difference", _num(eq["max_rel_diff"], 4)],
-            ["max absolute difference", _num(eq["max_abs_diff"], 4)],
-            ["tolerance", _num(eq["rtol"])],
-            ["bitwise identical", str(eq["bitwise_identical"])],
-            ["verdict", "PASS" if eq["passed"] else "FAIL"], *float_rows(eq)])
-    L += ["![C versus VM](figures/equivalence.png)", "",
-          f"_{_CAPTIONS['equivalence']}_", ""]
+        L += _table_md(["item", "value"], _equivalence_rows(eq))
+    return [*L, "![C versus VM](figures/equivalence.png)", "",
+            f"_{_CAPTIONS['equivalence']}_", ""]
 
-    L += _campaign_md(ctx)
-    L += ["## Evidence of each check", ""]
+
+def _md_evidence(ctx: Mapping[str, Any]) -> list[str]:
+    """The evidence of each check, and the synthesis hints."""
+    res = ctx["verification"]
+    L = ["## Evidence of each check", ""]
     for i, ch in enumerate(res.checks):
         L += [f"### {i + 1}. {_md(_check_label(ch))} -- {ch.verdict.value}", "", _md(ch.message),
               "", f"name `{ch.name}`, kind {ch.kind}, margin {_num(ch.margin)}, tolerance "
@@ -717,20 +787,27 @@ def render_markdown(ctx: Mapping[str, Any]) -> str:
     if res.suggestions:
         L += ["### Synthesis hints (not verdicts)", "", *_ev_md(_shorten(res.suggestions))]
         L.append("")
+    return L
 
-    L += ["## Generated C", ""] + [f"- {_md(s)}" for s in _c_summary(ctx)] + [""]
+
+def _md_c_files(ctx: Mapping[str, Any]) -> list[str]:
+    """The generated C files (links into c/)."""
+    L = ["## Generated C", ""] + [f"- {_md(s)}" for s in _c_summary(ctx)] + [""]
     if ctx["c_files"]:
         L += _table_md(["file", "bytes", "sha256 (first 16 hex)"],
                        [[_Raw(f"[{_md('c/' + f['path'])}](c/{quote(f['path'])})"),
                          str(f["bytes"]), _Raw(f"`{f['sha256']}`")] for f in ctx["c_files"]])
+    return L
 
+
+def _md_versions(ctx: Mapping[str, Any]) -> list[str]:
+    """Tool versions, stage timings and how to reproduce."""
     vers = ctx["versions"]
-    order = ["casadi", "cvxpy", "clarabel", "compiler", "numpy", "python", "fsmc_sym"]
-    keys = [k for k in order if k in vers] + [k for k in vers if k not in order]
-    L += ["## Versions and run", "", *_table_md(["tool", "version"], [[k, vers[k]] for k in keys])]
+    L = ["## Versions and run", "",
+         *_table_md(["tool", "version"], [[k, vers[k]] for k in _version_keys(vers)])]
     L += _table_md(["stage", "seconds"],
                    [[_TIMING_LABELS.get(k, k), f"{v:.2f}"] for k, v in ctx["timings"].items()]
                    + [["total", f"{ctx['elapsed_s']:.1f}"]])
     L += [f"Generated on {ctx['generated']} by {_md_code(_reproduce_cmd(ctx))} "
           f"(exit code {ctx['exit_code']}).", ""]
-    return "\n".join(L)
+    return L
