@@ -1,7 +1,9 @@
 """The ``fsmc`` command line: simulate, codegen, verify, report, campaign, tune.
 
-Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
-1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
+Exit codes: 0 success (for ``verify`` and ``report``: VERIFIED, i.e. the
+closed-loop certificate PASS -- with ``--paper``: every check but the
+certificate PASS, the rule before issue 16);
+1 NOT VERIFIED (or ``simulate --fail-on-divergence`` and
 the run diverged, or code generation failed); 2 a bad design file, bad
 arguments or an output path that cannot be used (always with a message, never
 a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM.
@@ -94,7 +96,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     design = _load(args)
     _outputs(args, files={"--json": args.json})
     result = verify(design)
-    print(result.table())
+    print(result.table(paper=args.paper))
     hints = result.suggestions_text()
     if hints:
         print()
@@ -106,7 +108,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         names = sorted({c.name for c in result.unproved_hypotheses()})
         print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
         return _EXIT_FAIL
-    return result.exit_code
+    return result.overall(paper=args.paper).exit_code
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -122,7 +124,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         build = None                   # write_report says what it does with it
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
     rep = write_report(design, args.out, build_dir=args.build_dir,
-                       campaign_dir=args.campaign)
+                       campaign_dir=args.campaign, paper=args.paper)
     print(rep.summary_text())
     return rep.exit_code
 
@@ -240,19 +242,28 @@ def _add_codegen(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> Non
     c.set_defaults(func=_cmd_codegen)
 
 
+_PAPER_HELP = ("decide the exit code by the paper's rule, the rule before issue 16: every "
+               "check but the closed-loop certificate PASS (Theorem 1's hypotheses and the "
+               "diagnostics), instead of the certificate")
+
+
 def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
     """The ``verify`` subcommand."""
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
                                       "structure and the closed loop",
                        description="Run every verification check; print a table of verdicts "
-                                   "(PASS / FAIL / UNDECIDED with margins). Exit 0 only when "
-                                   "every check passes.")
+                                   "(PASS / FAIL / UNDECIDED with margins) by section: the "
+                                   "closed-loop certificate, Theorem 1 hypotheses (paper), "
+                                   "diagnostics. Exit 0 only when VERIFIED: the closed-loop "
+                                   "certificate PASS.")
     design_arg(v)
     v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
     v.add_argument("--require-proof", action="store_true",
-                   help="exit 1 unless every hypothesis check is PASS of kind proof (the "
-                        "closed-loop simulation, chattering and linearization checks are "
-                        "excluded)")
+                   help="also exit 1 unless every check of Theorem 1's hypotheses is PASS of "
+                        "kind proof (the certificate and the diagnostics -- reaching "
+                        "condition, closed-loop simulation, chattering, linearization -- are "
+                        "not hypotheses)")
+    v.add_argument("--paper", action="store_true", help=_PAPER_HELP)
     v.set_defaults(func=_cmd_verify)
 
 
@@ -269,6 +280,7 @@ def _add_report(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
                    help="where to build the C code (default DIR/c)")
     r.add_argument("--campaign", metavar="DIR", default=None,
                    help="add the figures, counts and settings of a finished campaign folder")
+    r.add_argument("--paper", action="store_true", help=_PAPER_HELP)
     r.set_defaults(func=_cmd_report)
 
 

@@ -26,6 +26,7 @@ from fsmc_sym.base._escape import markdown_text
 from fsmc_sym.base.exact import CONVENTION
 
 from .precision import float_rows
+from .result import CERTIFICATE_NOT_RUN
 
 __all__: list[str] = []
 
@@ -324,8 +325,8 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     sim = ctx["sim"]
     claims = ctx["claims"]
 
-    verdict = "VERIFIED" if res.passed else "NOT VERIFIED"
-    head = (f"{verdict}: {res.counts_text()} "
+    ov = res.overall(paper=bool(ctx.get("paper")))
+    head = (f"{ov.text()}. {res.counts_text()} "
             f"checks; C versus VM: {eq.get('statement', '?')}; exit code {ctx['exit_code']}.")
     d = ctx["design"]
     designed = (f"A discrete-time adaptive fuzzy sliding-mode controller (15), (17) for the "
@@ -353,12 +354,16 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
     if unmet:
         why.append("Theorem 1's convergence guarantee therefore does not apply to this design "
                    "as given.")
-    for cl in claims:
-        if cl.key == "reaching" and cl.verdict == "NOT REPRODUCED":
-            why.append(f"A necessary condition of discrete-time reaching (not stated in the "
-                       f"paper) fails -- {cl.claim}: {cl.measured}.")
+    reach = [ch for ch in res.by_name("reaching_condition") if ch.verdict.value == "FAIL"]
+    if reach:
+        why.append("Diagnostic, not a hypothesis (neither necessary nor sufficient for "
+                   "convergence): the reaching condition fails -- under an exact equivalent "
+                   "control the switching term alone would not contract S ("
+                   + "; ".join(f"subsystem {ch.subsystem}: factor "
+                               f"{_num(ch.evidence.get('factor'), 4) or 'undefined'}"
+                               for ch in reach) + ").")
     bad_checks = [ch for ch in res.checks if not ch.passed]
-    return {"head": head, "ok": res.passed and bool(eq.get("passed")), "designed": designed,
+    return {"head": head, "ok": ov.verified and bool(eq.get("passed")), "designed": designed,
             "holds": holds, "fails": fails, "other": other, "why": why,
             "bad_checks": bad_checks}
 
@@ -408,6 +413,7 @@ def _reproduce_cmd(ctx: Mapping[str, Any]) -> str:
     src = ctx["source"] or "DESIGN.toml"
     camp = ctx.get("campaign")
     extra = f" --campaign {camp['dir']}" if camp and camp.get("dir") else ""
+    extra += " --paper" if ctx.get("paper") else ""
     return f"fsmc report {src} --out {ctx['out_name']}{extra}"
 
 
@@ -521,20 +527,30 @@ def _html_check_rows(res, indices: Sequence[int]) -> list[list[str]]:
 
 
 def _html_checks(ctx: Mapping[str, Any]) -> list[str]:
-    """The table of every check."""
+    """The checks, by section: certificate, Theorem 1 hypotheses (paper), diagnostics."""
     res = ctx["verification"]
-    return [
+    out = [
         '<h2 id="checks">Verification checks</h2>',
         f"<p>{_esc(res.counts_text())}. Numbers: {_esc(CONVENTION)}. The margin is "
         "the signed distance to the boundary of the condition (positive = holds); the kind "
         "says how strong the evidence is (proof, numerical, sampled, estimate, simulation). "
         "Every check with its complete evidence (including solver wall times, left out "
         "here) is in verification.json.</p>",
-        _table_html(["#", "verdict", "check", "sub", "kind", "margin", "tolerance", "message"],
-                    _html_check_rows(res, range(len(res.checks))), num_cols=(5, 6)),
-        '<p>The evidence of each check follows the figures (<a href="#evidence">Evidence of '
-        'each check</a>).</p>',
+        f"<p><strong>{_esc(res.overall(paper=bool(ctx.get('paper'))).text())}</strong></p>",
     ]
+    for sec, idx in res.sections():
+        out += [f'<h3 id="checks-{sec.key}">{_esc(sec.title)}</h3>', f"<p>{_esc(sec.note)}</p>"]
+        if idx:
+            out.append(_table_html(["#", "verdict", "check", "sub", "kind", "margin",
+                                    "tolerance", "message"], _html_check_rows(res, idx),
+                                   num_cols=(5, 6)))
+        elif sec.key == "certificate":
+            out.append(f"<p>{_verdict_html('UNDECIDED')} {_esc(CERTIFICATE_NOT_RUN)}</p>")
+        else:
+            out.append('<p class="muted">(no check of this section was run)</p>')
+    out.append('<p>The evidence of each check follows the figures (<a href="#evidence">'
+               'Evidence of each check</a>).</p>')
+    return out
 
 
 def _html_figures(ctx: Mapping[str, Any]) -> list[str]:
@@ -744,14 +760,23 @@ def _md_check_rows(res, indices: Sequence[int]) -> list[list[str]]:
 
 
 def _md_checks(ctx: Mapping[str, Any]) -> list[str]:
-    """The table of every check."""
+    """The checks, by section: certificate, Theorem 1 hypotheses (paper), diagnostics."""
     res = ctx["verification"]
-    return ["## Verification checks", "",
-            f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
-            "distance to the boundary of the condition (positive = holds). Full evidence: "
-            "verification.json.", "",
-            *_table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance",
-                        "message"], _md_check_rows(res, range(len(res.checks))))]
+    L = ["## Verification checks", "",
+         f"{res.counts_text()}. Numbers: {CONVENTION}. Margin: signed "
+         "distance to the boundary of the condition (positive = holds). Full evidence: "
+         "verification.json.", "",
+         f"**{_md(res.overall(paper=bool(ctx.get('paper'))).text())}**", ""]
+    for sec, idx in res.sections():
+        L += [f"### {_md(sec.title)}", "", _md(sec.note), ""]
+        if idx:
+            L += _table_md(["#", "verdict", "check", "sub", "kind", "margin", "tolerance",
+                            "message"], _md_check_rows(res, idx))
+        elif sec.key == "certificate":
+            L += [f"{_verdict_md('UNDECIDED')} {_md(CERTIFICATE_NOT_RUN)}", ""]
+        else:
+            L += ["(no check of this section was run)", ""]
+    return L
 
 
 def _md_figures(ctx: Mapping[str, Any]) -> list[str]:

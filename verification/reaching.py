@@ -1,7 +1,16 @@
-"""The discrete-time reaching condition of the law (15) -- missing from the paper.
+"""The discrete-time reaching condition of the law (15): a diagnostic, not a hypothesis.
 
-(16) bounds the switching gain from *below*. In discrete time the switching
-term also has an upper bound. Derivation (one step, per subsystem i, with
+(16) bounds the switching gain from *below*. This module computes the upper
+bound under which the switching term of (15) *alone* contracts S: what the
+condition proves is a contraction of the switching term over the whole
+boundary layer under an exact equivalent control, at the worst slope
+df_i/du_i = bbar_i that Assumption 2 admits. It is neither necessary nor
+sufficient for the closed loop to converge: the equivalent control of (15) is
+the adaptive DFLS estimate, never exact, and the slope along a trajectory may
+be far below bbar_i. Measured by issue 16's campaign of 5,760 designs of the
+numerical example: of the 2,040 designs that PASS it, 107 converged (5.2 %),
+and 103 of the 210 converging designs FAIL it. The verdict of the closed loop
+is the closed-loop certificate's. Derivation (one step, per subsystem i, with
 K = k_{i,1} + k_{i,2} bbar_i and w_k the switching term of (15)):
 
 .. code-block:: text
@@ -24,9 +33,10 @@ the best the other terms of (15) can do),
     |S_{k+1}| = c_r b_k (eps_h + K |S_k|)
 
 which is below |S_k| for large |S_k| only if c_r b_k K < 1; if c_r b_k K >= 1
-then |S_{k+1}| >= |S_k| + c_r b_k eps_h for every S_k: the step overshoots the
-surface by more than |S_k| and |S| grows. Assumption 2 admits b_k = bbar_i, so
-a necessary condition on the gains is (sign switching)
+then, in this idealized step, |S_{k+1}| >= |S_k| + c_r b_k eps_h for every S_k:
+the switching term overshoots the surface by more than |S_k|. With b_k = bbar_i
+(the worst slope Assumption 2 admits) the switching term contracts |S| for
+large |S| iff (sign switching)
 
 .. code-block:: text
 
@@ -37,14 +47,18 @@ With sat switching (boundary layer phi) the term inside the layer is
 ``eps_h / phi`` at S = 0 to ``eps_h / phi + 2K`` at the layer's edge, and
 ``|S_{k+1}| = c_r b (eps_h + K|S|) |S| / phi`` is below |S| for every
 0 < |S| <= phi iff ``c_r b (eps_h / phi + K) < 1`` (worst at the edge);
-outside the layer it is the sign case, which the same inequality implies:
+outside the layer it is the sign case, which the same inequality implies; so
+under it |S_{k+1}| <= factor |S_k| for every S_k (idealized step, b <= bbar):
 
 .. code-block:: text
 
     c_r bbar (eps_h / phi + k1 + k2 bbar) < 1
 
-A c_r <= 0 makes the switching term push S away from the surface. All
-comparisons are exact on the design's decimals (equations.md section 10).
+A c_r <= 0 makes the switching term push S away from the surface. A FAIL says
+that this idealized contraction does not hold at the worst admitted slope, not
+that the closed loop diverges (S* is not 0 in the real loop, b_k is not bbar);
+a PASS says nothing of the real loop's equivalent control. All comparisons are
+exact on the design's decimals (equations.md section 10).
 For the paper's Sec. 5.1 subsystem 1, c_r bbar K = 1 x 1.4 x (0.8 + 1.6 x 1.4)
 = 4.256.
 """
@@ -69,21 +83,26 @@ DERIVATION = (
     "b_k = df_i/du_i at an intermediate point (mean-value theorem, 0 < b_k <= bbar by "
     "Assumption 2); with an equivalent control landing on the surface (S* = 0), "
     "|S_{k+1}| = c_r b_k (eps_h + K|S_k|), which exceeds |S_k| + c_r b_k eps_h whenever "
-    "c_r b_k K >= 1. Necessary: c_r bbar K < 1 (sign); with sat(S/phi) the ratio "
-    "|S_{k+1}|/|S_k| = c_r b (eps_h + K|S|)/phi inside the layer (slope of the term from "
-    "eps_h/phi at S = 0 to eps_h/phi + 2K at the edge) must stay below 1 up to the edge: "
-    "c_r bbar (eps_h/phi + K) < 1")
+    "c_r b_k K >= 1. The switching term alone contracts |S| at the worst slope b = bbar iff "
+    "c_r bbar K < 1 (sign); with sat(S/phi) the ratio |S_{k+1}|/|S_k| = "
+    "c_r b (eps_h + K|S|)/phi inside the layer (slope of the term from eps_h/phi at S = 0 to "
+    "eps_h/phi + 2K at the edge) stays below 1 over the whole layer iff "
+    "c_r bbar (eps_h/phi + K) < 1. A diagnostic: the real equivalent control is not exact "
+    "and b_k is not bbar, so the condition is neither necessary nor sufficient for "
+    "convergence")
 
 #: The finding for the paper-claims table.
-FINDING = ("(16) bounds the switching gain only from below; in discrete time the switching term "
-           "overshoots the surface and |S| grows unless c_r bbar (k1 + k2 bbar) < 1 "
-           "(sat: c_r bbar (eps_h/phi + k1 + k2 bbar) < 1), an upper bound the paper does not "
-           "state")
+FINDING = ("(16) bounds the switching gain only from below; the switching term alone contracts "
+           "|S| over the whole boundary layer under an exact equivalent control at df/du = bbar "
+           "iff c_r bbar (k1 + k2 bbar) < 1 (sat: c_r bbar (eps_h/phi + k1 + k2 bbar) < 1), an "
+           "upper bound the paper does not state. It is a diagnostic, neither necessary nor "
+           "sufficient for convergence (issue 16's campaign of 5,760 designs: of the 2,040 "
+           "that pass it 107 converged, and 103 of the 210 converging designs fail it)")
 
 
 @dataclass(frozen=True)
 class ReachingBound:
-    """The upper bound of the switching gain from the one-step reaching argument.
+    """The upper bound of the switching gain under which the switching term contracts S.
 
     Attributes
     ----------
@@ -119,7 +138,7 @@ class ReachingBound:
 
 def reaching_bound(bbar: Any, *, c_r: Any = 1, eps_h: Any = 0, switching: str = "sign",
                    boundary_layer: Any = None) -> ReachingBound:
-    """The gain upper bound of the discrete-time reaching condition (module docstring).
+    """The gain bound under which the switching term alone contracts S (module docstring).
 
     Parameters
     ----------
@@ -163,6 +182,12 @@ def reaching_bound(bbar: Any, *, c_r: Any = 1, eps_h: Any = 0, switching: str = 
 
 def check_reaching_condition(design, b_sup: Any = None) -> list[CheckResult]:
     """The reaching condition per subsystem, as checks named ``reaching_condition``.
+
+    A diagnostic (section "Diagnostics" of the reports), not a hypothesis of
+    Theorem 1 and not deciding the verdict: it proves (PASS) or refutes (FAIL)
+    that the switching term of (15) alone contracts S over the whole boundary
+    layer under an exact equivalent control at df_i/du_i = bbar_i; it is
+    neither necessary nor sufficient for convergence (module docstring).
 
     Parameters
     ----------
@@ -254,14 +279,17 @@ def _verdict(i: int, switching: str, q: dict[str, Any], rb: ReachingBound) -> Ch
         ev["compatible_with_16"] = bool(lower < rb.K_max / rb.bbar)
     if factor < 1:
         msg = (f"c_r bbar {'(eps_h/phi + K)' if switching == 'sat' else 'K'} = "
-               f"{float(factor):.6g} < 1 (K = k1 + k2 bbar = {float(K):.6g}; k2 < "
-               f"{float(k2max):.6g} for k1 = {float(q['k1']):g})")
+               f"{float(factor):.6g} < 1: under an exact equivalent control the switching "
+               f"term alone contracts |S_{i}| at df/du = bbar (K = k1 + k2 bbar = "
+               f"{float(K):.6g}; k2 < {float(k2max):.6g} for k1 = {float(q['k1']):g}); a "
+               f"diagnostic, not sufficient for convergence")
         return CheckResult("reaching_condition", title, Verdict.PASS, i, float(margin), 0.0,
                            "proof", msg, ev)
     msg = (f"c_r bbar {'(eps_h/phi + K)' if switching == 'sat' else 'K'} = {float(factor):.6g} "
-           f">= 1: even with an exact equivalent control |S_{i}| grows by the switching term "
-           f"alone at df/du = bbar (needs k2 < {float(k2max):.6g} for k1 = {float(q['k1']):g}, "
-           f"got k2 = {float(q['k2']):g})")
+           f">= 1: under an exact equivalent control the switching term alone does not "
+           f"contract |S_{i}| at df/du = bbar (that needs k2 < {float(k2max):.6g} for k1 = "
+           f"{float(q['k1']):g}, got k2 = {float(q['k2']):g}); a diagnostic, not necessary "
+           f"for convergence")
     if lower is not None and not lower < rb.K_max / rb.bbar:
         msg += (f"; incompatible with (16) for these alpha, beta, G: (16) needs k2 > "
                 f"{float(lower):.6g} >= {float(rb.K_max / rb.bbar):.6g} (the bound at k1 = 0)")

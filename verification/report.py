@@ -7,9 +7,11 @@
 2. generates and compiles the C code (:func:`fsmc_sym.codegen.generator.generate`),
    runs the same N steps as compiled C (:func:`fsmc_sym.codegen.generator.simulate_c`)
    and compares it with the VM run step by step;
-3. runs every verification check (:func:`verification.verify`): the sliding
-   polynomial (7), Lemma 2, the gain conditions (16), Assumptions 1-2, the
-   structure of class (1), Lemma 1 / eps_h and the closed loop;
+3. runs every verification check (:func:`verification.verify`), shown by
+   section: the closed-loop certificate (it decides VERIFIED), Theorem 1's
+   hypotheses (paper) -- the sliding polynomial (7), Lemma 2, the gain
+   conditions (16), Assumptions 1-2, the structure of class (1), Lemma 1 /
+   eps_h -- and the diagnostics (reaching condition, closed-loop simulation);
 4. confronts the claims of the paper's Sec. 4-5 (conditions (16) and Lemma 2
    satisfied, outputs and sliding variables converge, no chattering) with what
    was measured, claim by claim;
@@ -46,7 +48,7 @@ from fsmc_sym.base._escape import mathtext
 from fsmc_sym.base._files import pid_tag, remove_stale
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, to_json
 from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
-from verification.result import CheckResult, Verdict, VerificationResult
+from verification.result import CERTIFICATE_CHECK, CheckResult, Verdict, VerificationResult
 
 __all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
            "EQUIVALENCE_RTOL"]
@@ -127,8 +129,9 @@ class Report:
     claims : list of Claim
         The paper-claims table.
     exit_code : int
-        ``verification.exit_code``, or 1 when the C-versus-VM equivalence fails
-        or could not be run.
+        The verification's under the rule used (``verification.overall(paper=paper)``:
+        0 only when VERIFIED), or 1 when the C-versus-VM equivalence fails or could
+        not be run.
     elapsed_s : float
         Wall time of the whole report.
     timings : dict
@@ -146,6 +149,7 @@ class Report:
     elapsed_s: float
     timings: dict[str, float] = field(default_factory=dict)
     files: list[str] = field(default_factory=list)
+    paper: bool = False
 
     def summary_text(self) -> str:
         """A few lines for the terminal."""
@@ -154,7 +158,7 @@ class Report:
             f"report for {self.design_name} written to {self.out_dir} "
             f"({self.elapsed_s:.1f} s)",
             f"  checks: {self.verification.counts_text()}"
-            f" -> {'VERIFIED' if self.verification.passed else 'NOT VERIFIED'}",
+            f" -> {self.verification.overall(paper=self.paper).text()}",
             f"  C vs VM: {eq.get('statement', eq.get('status', '?'))}",
             "  paper claims:",
         ]
@@ -171,6 +175,10 @@ class Report:
             "design": self.design_name,
             "exit_code": self.exit_code,
             "verification_passed": self.verification.passed,
+            "verdict": self.verification.overall(paper=self.paper).label,
+            "verdict_rule": "paper" if self.paper else "certificate",
+            "overall": self.verification.overall().to_dict(),
+            "paper_rule": self.verification.overall(paper=True).to_dict(),
             "counts": self.verification.counts(),
             "pass_by_kind": self.verification.pass_by_kind(),
             "equivalence": {k: v for k, v in self.equivalence.items() if k != "per_step"},
@@ -243,6 +251,8 @@ def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
     -------
     list of Claim
         Design conditions (7), Lemma 2, (16) with eps_h, Assumptions 1-2, class (1);
+        reachability of the sliding modes (decided by the closed-loop certificate,
+        NOT CHECKED without it; the reaching condition is quoted as a diagnostic);
         then the closed-loop claims: outputs converge, sliding variables converge,
         control without chattering. A claim is NOT REPRODUCED when a check deciding
         it fails (or, for the convergence claims, when the run diverged), UNDECIDED
@@ -271,10 +281,12 @@ def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
     simple("gains_16", "Gains satisfy inequality (16): k_1 > 0, k_2 > alpha/(2 beta) + "
            "beta ||G^-1|| / 2", "Sec. 4, (16); Sec. 5 'designed ... by inequality (16)'",
            ["gain_16"])
-    simple("reaching", "The sliding modes are reachable with the gains of (15)-(16) "
-           "(discrete-time reaching condition)",
-           "Sec. 4.2, Theorem 1 ('the sliding modes (6) and (7) are reachable'); the condition "
-           "itself is not in the paper", ["reaching_condition"], REACHING_FINDING)
+    reach = _per_check_summary(by("reaching_condition"))
+    simple("reaching", "The sliding modes are reachable with the gains of (15)-(16)",
+           "Sec. 4.2, Theorem 1 ('the sliding modes (6) and (7) are reachable')",
+           [CERTIFICATE_CHECK], f"decided by the closed-loop certificate (S_k -> 0 from X0); "
+           f"the reaching condition, a diagnostic that does not decide it: {reach}. "
+           f"{REACHING_FINDING}")
     simple("eps_h", "eps_h > |eps| (the third condition of (16))",
            "Sec. 4, (16) and Lemma 1", ["lemma1_eps_h"])
     simple("assumptions", "bbar_i bounds df_i/du_i > 0 (Assumptions 1-2)",
@@ -622,7 +634,7 @@ def _campaign_figures(camp, fig_dir: Path) -> dict[str, Any]:
 
 
 def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
-                 sim_result=None, campaign_dir=None) -> Report:
+                 sim_result=None, campaign_dir=None, paper: bool = False) -> Report:
     """Simulate, code-generate, compare C with the VM, verify, and write a report.
 
     Parameters
@@ -643,11 +655,15 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
     campaign_dir : path, optional
         A finished campaign folder (``fsmc campaign``) of this design: its counts,
         settings and figures are added (``figures/campaign_*``).
+    paper : bool, optional
+        Decide the exit code and the summary by the paper's rule (every check but the
+        certificate PASS, the rule before issue 16) instead of the certificate
+        (``fsmc report --paper``). The report's content is the same either way.
 
     Returns
     -------
     Report
-        ``exit_code`` is the verification's (0 only when every check passes),
+        ``exit_code`` is the verification's under the rule (0 only when VERIFIED),
         or 1 when the C-versus-VM equivalence fails or could not be run.
 
     Raises
@@ -660,7 +676,8 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
     camp, build_dir = _check_report_inputs(design, out, build_dir, campaign_dir)
     tmp = _report_tmp_dir(out)
     try:
-        report = _write_report_into(design, out, tmp, build_dir, sim_result, camp, t_start)
+        report = _write_report_into(design, out, tmp, build_dir, sim_result, camp, t_start,
+                                    paper)
         _normalize_modes(tmp)
         _swap_into_place(tmp, out)
     except BaseException:
@@ -697,7 +714,7 @@ def _report_tmp_dir(out: Path) -> Path:
 
 
 def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim_result,
-                       camp, t_start: float) -> Report:
+                       camp, t_start: float, paper: bool = False) -> Report:
     """Everything of :func:`write_report` written into ``tmp``: simulation, C
     equivalence, verification, figures, C sources, ``report.md``, ``index.html`` and
     ``report.json``."""
@@ -729,7 +746,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
 
     result.to_json(tmp / "verification.json")
     elapsed = time.perf_counter() - t_start
-    exit_code = 1 if (result.exit_code != 0 or not eq.get("passed")) else 0
+    exit_code = 1 if (result.overall(paper=paper).exit_code != 0 or not eq.get("passed")) else 0
     ctx = {
         "design": design,
         "source": _display_source(design.source),
@@ -742,6 +759,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
         "manifest": manifest,
         "build_dir": None if build_dir is None else _display_source(str(build_dir)),
         "exit_code": exit_code,
+        "paper": paper,
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "elapsed_s": elapsed,
         "generated": _dt.date.today().isoformat(),
@@ -754,7 +772,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     report = Report(out_dir=out, design_name=design.name, verification=result,
                     equivalence=eq, claims=claims, exit_code=exit_code,
                     elapsed_s=time.perf_counter() - t_start, timings=timings,
-                    files=files)
+                    files=files, paper=paper)
     body = report.to_dict()
     body["equivalence_per_step"] = eq.get("per_step")
     atomic_write_text(tmp / "report.json", to_json(body) + "\n")

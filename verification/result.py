@@ -2,13 +2,30 @@
 
 A check returns a :class:`CheckResult` with a :class:`Verdict` (PASS, FAIL or
 UNDECIDED), its margin, the tolerance used and the evidence (solver, status,
-residuals, witness points). :class:`VerificationResult` collects them; it
-passes only when every check passes -- UNDECIDED never rolls up into PASS.
+residuals, witness points). :class:`VerificationResult` collects them.
+UNDECIDED never rolls up into PASS.
+
+The overall verdict (issue 16) is decided by one rule, :meth:`VerificationResult.overall`:
+
+* default: **VERIFIED** (exit 0) iff the check ``closed_loop_certificate``
+  (kind proof: every trajectory of the closed loop as built, from X0, stays
+  bounded and converges) is PASS and every check it relies on
+  (:data:`CERTIFICATE_RELIES_ON`) is PASS; otherwise **NOT VERIFIED** (exit 1)
+  with the certificate's reason. A result without the certificate (older
+  JSON, a verification run without it) counts it as UNDECIDED, "not run".
+* ``paper=True`` (``fsmc verify --paper``): the rule before issue 16 -- every
+  check PASS -- over every check but the certificate.
+
+The checks fall into three sections (:data:`SECTIONS`): the certificate, the
+hypotheses of the paper's Theorem 1 (checked and reported, but they neither
+suffice nor are needed for convergence: :data:`HYPOTHESES_FINDING`), and
+diagnostics (the reaching condition and the simulation checks of one run).
 """
 
 from __future__ import annotations
 
 import enum
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,7 +33,8 @@ from typing import Any
 from fsmc_sym.base._io import atomic_write_text, to_json
 from fsmc_sym.base.exact import CONVENTION
 
-__all__ = ["Verdict", "CheckResult", "VerificationResult"]
+__all__ = ["Verdict", "CheckResult", "VerificationResult", "OverallVerdict", "Section",
+           "SECTIONS", "CERTIFICATE_CHECK", "CERTIFICATE_RELIES_ON", "section_of"]
 
 
 class Verdict(str, enum.Enum):
@@ -39,6 +57,145 @@ KIND_LABELS = {"proof": "proved", "sampled": "sampled", "estimate": "estimated",
 
 #: Checks of the closed loop (not hypotheses of Theorem 1): excluded from ``--require-proof``.
 SIMULATION_CHECKS = ("closed_loop_simulation", "chattering", "closed_loop_linearization")
+
+#: The check that decides ``fsmc verify`` (issue 16): kind proof, PASS / FAIL / UNDECIDED.
+CERTIFICATE_CHECK = "closed_loop_certificate"
+
+#: Checks the certificate's theorem relies on besides itself: none. As issue 16
+#: specifies it (``docs/certificate.md`` states and proves it), the theorem is about the
+#: CasADi closed-loop step exactly as built (plant, reference model, DFLS substeps, law
+#: (15) with sign or sat, adaptive law (17)), in real arithmetic, from the initial set
+#: X0: bounded |u|, ||Theta||, |ghat| and |e_k|, |S_k| -> 0 (or a proven ultimate bound)
+#: are proved of that map directly. So none of the paper's hypotheses enters: not (16),
+#: Lemma 1 or 2, Assumptions 1-2 (bbar_i is only a constant of (15) and (17)), the class
+#: structure (1), nor the Schur sliding or reference polynomials (convergence of e is
+#: proved, not deduced from S = 0). Should the theorem ever use a check, its name goes
+#: here, and VERIFIED then also needs it PASS.
+CERTIFICATE_RELIES_ON: tuple[str, ...] = ()
+
+#: The hypotheses of the paper's Theorem 1 (equations.md §1-§8): section "hypotheses".
+HYPOTHESIS_CHECKS = ("sliding_polynomial", "reference_polynomial", "lemma2", "gain_16",
+                     "structure", "assumption_1", "assumption_2", "lemma1_eps_h")
+
+#: Checks that are neither the certificate nor a hypothesis: section "diagnostics".
+#: (A check of an unknown name is shown there too.)
+DIAGNOSTIC_CHECKS = ("reaching_condition", *SIMULATION_CHECKS)
+
+#: The measured fact of issue 16 about the hypotheses (not measured by this module).
+HYPOTHESES_FINDING = (
+    "Checked and reported, but they neither suffice nor are needed for convergence. "
+    "Measured by issue 16's campaign of 5,760 designs of the numerical example (both "
+    "readings; sign and sat with boundary layers 0.05/0.1/0.5; k1, k2, alpha, beta, G on a "
+    "grid; outcome from the paper's x0 in 50 steps): of the 2,688 designs that PASS (16), 50 "
+    "converged (1.9 %); of the 210 converging designs only those 50 PASS (16). The committed "
+    "counterexamples (examples/counterexample_theorem1_*.toml) meet every hypothesis the "
+    "toolkit can prove and diverge. These checks do not decide the verdict (fsmc verify "
+    "--paper restores the rule under which they did).")
+
+#: What the diagnostics are (the reaching condition's measured fact: issue 16's campaign).
+DIAGNOSTICS_NOTE = (
+    "Not hypotheses and not deciding the verdict. The reaching condition proves a contraction "
+    "of the switching term over the whole boundary layer under an exact equivalent control; "
+    "it is neither necessary nor sufficient for convergence (issue 16's campaign of 5,760 "
+    "designs: of the 2,040 that PASS it 107 converged (5.2 %), of the 374 that PASS it and "
+    "(16) 12 converged (3.2 %), and 103 of the 210 converging designs FAIL it). The "
+    "simulation checks judge one run from x0: evidence, not proof.")
+
+#: Shown for a result without the certificate (older JSON, verification without it).
+CERTIFICATE_NOT_RUN = (f"not run: no {CERTIFICATE_CHECK} check in this verification (older "
+                       f"JSON, or a verification without the certificate)")
+
+
+@dataclass(frozen=True)
+class Section:
+    """A section of the verdict tables and reports.
+
+    Attributes
+    ----------
+    key : str
+        ``"certificate"``, ``"hypotheses"`` or ``"diagnostics"`` (JSON ``sections[].key``).
+    title : str
+        Heading in the terminal table, the HTML and the Markdown.
+    note : str
+        One paragraph under the heading.
+    """
+
+    key: str
+    title: str
+    note: str
+
+
+#: The sections, in the order shown.
+SECTIONS = (
+    Section("certificate", "Closed-loop certificate",
+            "Decides the verdict: a proof, for the closed loop exactly as built (the CasADi "
+            "step that is code-generated), that every trajectory from X0 stays bounded and "
+            "converges; PASS only with the proof, FAIL only with a rigorous witness."),
+    Section("hypotheses", "Theorem 1 hypotheses (paper)", HYPOTHESES_FINDING),
+    Section("diagnostics", "Diagnostics", DIAGNOSTICS_NOTE),
+)
+
+
+def section_of(name: str) -> str:
+    """The key of the section a check of machine name ``name`` belongs to."""
+    if name == CERTIFICATE_CHECK:
+        return "certificate"
+    return "hypotheses" if name in HYPOTHESIS_CHECKS else "diagnostics"
+
+
+def _roll(verdicts: list[Verdict]) -> Verdict:
+    """FAIL if any FAIL, else UNDECIDED if any UNDECIDED (or none), else PASS."""
+    if not verdicts:
+        return Verdict.UNDECIDED
+    if Verdict.FAIL in verdicts:
+        return Verdict.FAIL
+    return Verdict.UNDECIDED if Verdict.UNDECIDED in verdicts else Verdict.PASS
+
+
+@dataclass(frozen=True)
+class OverallVerdict:
+    """The verdict of a whole verification under one rule (module docstring).
+
+    Attributes
+    ----------
+    rule : {"certificate", "paper"}
+        ``"certificate"`` (default) or ``"paper"`` (``--paper``: every check but the
+        certificate PASS, the rule before issue 16).
+    verified : bool
+        VERIFIED under the rule.
+    certificate : Verdict
+        The certificate's verdict; UNDECIDED when it was not run.
+    certificate_run : bool
+        False when the result has no ``closed_loop_certificate`` check.
+    reason : str
+        Why (the certificate's message, or what is missing or not PASS).
+    """
+
+    rule: str
+    verified: bool
+    certificate: Verdict
+    certificate_run: bool
+    reason: str
+
+    @property
+    def label(self) -> str:
+        """``"VERIFIED"`` or ``"NOT VERIFIED"``."""
+        return "VERIFIED" if self.verified else "NOT VERIFIED"
+
+    @property
+    def exit_code(self) -> int:
+        """0 when verified, 1 otherwise."""
+        return 0 if self.verified else 1
+
+    def text(self) -> str:
+        """``"NOT VERIFIED: closed-loop certificate UNDECIDED, not run: ..."``."""
+        return f"{self.label}: {self.reason}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (for JSON)."""
+        return {"rule": self.rule, "verdict": self.label, "verified": self.verified,
+                "exit_code": self.exit_code, "certificate": self.certificate.value,
+                "certificate_run": self.certificate_run, "reason": self.reason}
 
 
 @dataclass(frozen=True)
@@ -131,13 +288,75 @@ class VerificationResult:
 
     @property
     def passed(self) -> bool:
-        """True when every check is PASS (and there is at least one)."""
+        """True when every check is PASS (and there is at least one); not the verdict."""
         return bool(self.checks) and all(c.passed for c in self.checks)
+
+    def overall(self, *, paper: bool = False) -> OverallVerdict:
+        """The verdict of the whole verification (module docstring).
+
+        Parameters
+        ----------
+        paper : bool, optional
+            False (default): VERIFIED iff ``closed_loop_certificate`` is PASS and every
+            check of :data:`CERTIFICATE_RELIES_ON` is PASS. True: the rule before issue
+            16, every check but the certificate PASS (``fsmc verify --paper``).
+
+        Returns
+        -------
+        OverallVerdict
+        """
+        cert = self.by_name(CERTIFICATE_CHECK)
+        cv = _roll([c.verdict for c in cert])
+        if paper:
+            return self._paper_verdict(cv, bool(cert))
+        if not cert:
+            return OverallVerdict("certificate", False, cv, False,
+                                  f"closed-loop certificate UNDECIDED, {CERTIFICATE_NOT_RUN}")
+        bad = next((c for c in cert if c.verdict is cv), cert[0])
+        reason = f"closed-loop certificate {cv.value}: {bad.message}"
+        if cv is not Verdict.PASS:
+            return OverallVerdict("certificate", False, cv, True, reason)
+        for name in CERTIFICATE_RELIES_ON:
+            need = _roll([c.verdict for c in self.by_name(name)])
+            if need is not Verdict.PASS:
+                why = "not run" if not self.by_name(name) else need.value
+                return OverallVerdict("certificate", False, cv, True,
+                                      f"{reason}; but it relies on {name}, which is {why}")
+        return OverallVerdict("certificate", True, cv, True, reason)
+
+    def _paper_verdict(self, cv: Verdict, cert_run: bool) -> OverallVerdict:
+        """``overall(paper=True)``: every check but the certificate PASS."""
+        rest = [c for c in self.checks if c.name != CERTIFICATE_CHECK]
+        bad = sorted({c.name for c in rest if not c.passed})
+        ok = bool(rest) and not bad
+        if ok:
+            reason = f"--paper: all {len(rest)} checks of the paper's rule PASS"
+        elif not rest:
+            reason = "--paper: no check was run"
+        else:
+            reason = f"--paper: not every check PASS ({', '.join(bad)})"
+        return OverallVerdict("paper", ok, cv, cert_run, reason)
+
+    @property
+    def verified(self) -> bool:
+        """VERIFIED under the default rule (the certificate)."""
+        return self.overall().verified
 
     @property
     def exit_code(self) -> int:
-        """0 when every check passes, 1 otherwise."""
-        return 0 if self.passed else 1
+        """Exit code of ``fsmc verify``: 0 when VERIFIED (the certificate rule), else 1."""
+        return self.overall().exit_code
+
+    @property
+    def paper_exit_code(self) -> int:
+        """Exit code of ``fsmc verify --paper``: 0 when every check but the certificate
+        passes, else 1."""
+        return self.overall(paper=True).exit_code
+
+    def sections(self) -> list[tuple[Section, list[int]]]:
+        """Each section of :data:`SECTIONS` with the indices of its checks in ``checks``."""
+        return [(sec, [i for i, c in enumerate(self.checks) if section_of(c.name) == sec.key])
+                for sec in SECTIONS]
 
     def counts(self) -> dict[str, int]:
         """Number of checks per verdict."""
@@ -162,13 +381,13 @@ class VerificationResult:
         return f"{c['PASS']} PASS ({kinds}), {c['FAIL']} FAIL, {c['UNDECIDED']} UNDECIDED"
 
     def unproved_hypotheses(self) -> list[CheckResult]:
-        """Hypothesis checks (all but the closed-loop ones) that are not PASS of kind proof."""
-        return [c for c in self.checks if c.name not in SIMULATION_CHECKS
+        """Checks of the paper's hypotheses (section "hypotheses") not PASS of kind proof."""
+        return [c for c in self.checks if section_of(c.name) == "hypotheses"
                 and not (c.passed and c.kind == "proof")]
 
     @property
     def proof_complete(self) -> bool:
-        """True when every hypothesis check (closed-loop checks excluded) is proved."""
+        """True when every hypothesis check (section "hypotheses") is proved."""
         return bool(self.checks) and not self.unproved_hypotheses()
 
     def by_name(self, name: str) -> list[CheckResult]:
@@ -182,15 +401,39 @@ class VerificationResult:
             "input_hash": self.input_hash,
             "passed": self.passed,
             "exit_code": self.exit_code,
+            "verdict": self.overall().label,
+            "overall": self.overall().to_dict(),
+            "paper_rule": self.overall(paper=True).to_dict(),
+            "paper_exit_code": self.paper_exit_code,
+            "certificate_relies_on": list(CERTIFICATE_RELIES_ON),
+            "sections": [{"key": sec.key, "title": sec.title, "note": sec.note,
+                          "checks": idx} for sec, idx in self.sections()],
             "counts": self.counts(),
             "pass_by_kind": self.pass_by_kind(),
             "proof_complete": self.proof_complete,
             "number_convention": CONVENTION,
             "versions": self.versions,
             "elapsed_s": self.elapsed_s,
-            "checks": [c.to_dict() for c in self.checks],
+            "checks": [c.to_dict() | {"section": section_of(c.name)} for c in self.checks],
             "suggestions": self.suggestions,
         }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> VerificationResult:
+        """Rebuild a result from its JSON form (:meth:`to_dict`), also of older JSON.
+
+        Keys this version added (``verdict``, ``sections``, ``section``, ...) are
+        recomputed, never read; a JSON without the certificate gives a result whose
+        certificate is UNDECIDED "not run".
+        """
+        fields = ("name", "title", "verdict", "subsystem", "margin", "tolerance", "kind",
+                  "message", "evidence")
+        checks = [CheckResult(**{k: c[k] for k in fields if k in c})
+                  for c in data.get("checks", [])]
+        return cls(design_name=data.get("design", ""), input_hash=data.get("input_hash", ""),
+                   checks=checks, versions=dict(data.get("versions") or {}),
+                   suggestions=dict(data.get("suggestions") or {}),
+                   elapsed_s=data.get("elapsed_s"))
 
     def to_json(self, path: str | Path | None = None) -> str:
         """Serialize to JSON; write atomically to ``path`` when given."""
@@ -231,21 +474,42 @@ class VerificationResult:
                          if reach.get("compatible") else f"  {label}: {reach['message']}")
         return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
 
-    def table(self) -> str:
-        """A fixed-width text table of the verdicts, for the terminal."""
-        rows = [("verdict", "check", "sub", "margin", "kind", "message")]
-        for c in self.checks:
-            margin = "" if c.margin is None else f"{c.margin:.4g}"
-            sub = "" if c.subsystem is None else str(c.subsystem)
-            rows.append((c.verdict.value, c.title, sub, margin, c.kind, c.message))
-        widths = [max(len(r[i]) for r in rows) for i in range(5)]
-        lines = []
-        for j, r in enumerate(rows):
-            cells = [r[i].ljust(widths[i]) for i in range(5)] + [r[5]]
-            lines.append("  ".join(cells).rstrip())
-            if j == 0:
-                lines.append("  ".join("-" * w for w in widths) + "  -------")
+    def table(self, *, paper: bool = False) -> str:
+        """A fixed-width text table of the verdicts, for the terminal, by section.
+
+        Parameters
+        ----------
+        paper : bool, optional
+            Decide the last line by the paper's rule (``fsmc verify --paper``).
+        """
+        head = ("verdict", "check", "sub", "margin", "kind", "message")
+        groups: list[tuple[Section, list[tuple[str, ...]]]] = []
+        for sec, idx in self.sections():
+            rows = [_table_row(self.checks[i]) for i in idx]
+            if sec.key == "certificate" and not rows:
+                rows = [("UNDECIDED", "Closed-loop certificate", "", "", "proof",
+                         CERTIFICATE_NOT_RUN)]
+            if rows:
+                groups.append((sec, rows))
+        every = [head] + [r for _, rows in groups for r in rows]
+        widths = [max(len(r[i]) for r in every) for i in range(5)]
+
+        def fmt(r: tuple[str, ...]) -> str:
+            return "  ".join([r[i].ljust(widths[i]) for i in range(5)] + [r[5]]).rstrip()
+
+        lines = [fmt(head), "  ".join("-" * w for w in widths) + "  -------"]
+        for sec, rows in groups:
+            lines += ["", f"{sec.title}:"]
+            lines += textwrap.wrap(sec.note, 100, initial_indent="  ", subsequent_indent="  ")
+            lines += [fmt(r) for r in rows]
         lines.append("")
-        lines.append(f"{self.counts_text()} -> {'PASS' if self.passed else 'NOT VERIFIED'}")
+        lines.append(f"{self.counts_text()} -> {self.overall(paper=paper).text()}")
         lines.append(f"Numbers: {CONVENTION}.")
         return "\n".join(lines)
+
+
+def _table_row(c: CheckResult) -> tuple[str, ...]:
+    """One row of :meth:`VerificationResult.table`."""
+    margin = "" if c.margin is None else f"{c.margin:.4g}"
+    sub = "" if c.subsystem is None else str(c.subsystem)
+    return (c.verdict.value, c.title, sub, margin, c.kind, c.message)
