@@ -55,10 +55,15 @@ def small_report(tmp_path_factory):
             "build": base / "build"}
 
 
-def _fake_verification(design, verdicts=("PASS",)) -> VerificationResult:
+def _fake_verification(design, verdicts=("PASS",), certificate=None) -> VerificationResult:
+    """Checks named gain_16 with ``verdicts``; a closed_loop_certificate too when given."""
     checks = [CheckResult(name="gain_16", title=f"fake check {j}", verdict=Verdict(v),
                           subsystem=1, margin=0.5, kind="proof", message=f"fake {v}")
               for j, v in enumerate(verdicts)]
+    if certificate is not None:
+        checks.append(CheckResult(name="closed_loop_certificate", title="Closed-loop certificate",
+                                  verdict=Verdict(certificate), kind="proof",
+                                  message=f"fake certificate {certificate}"))
     return VerificationResult(design_name=design.name, input_hash=design.hash(), checks=checks,
                               versions=verification.tool_versions())
 
@@ -235,7 +240,8 @@ def test_successful_run_replaces_old_report(small_report, tmp_path, monkeypatch)
     (out / "stale.txt").write_text("from an older report")
     design = small_report["design"]
     monkeypatch.setattr(verification, "verify",
-                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS", "PASS")))
+                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS", "PASS"),
+                                                                         "PASS"))
     (small_report["build"] / "out.csv").write_text("k,t\n")  # e.g. left by `make` there
     rep = write_report(design, out, build_dir=small_report["build"])
     (small_report["build"] / "out.csv").unlink()
@@ -245,18 +251,19 @@ def test_successful_run_replaces_old_report(small_report, tmp_path, monkeypatch)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]  # old one deleted
     assert rep.verification.exit_code == 0 and rep.equivalence["passed"]
     assert rep.exit_code == 0
-    assert json.loads((out / "verification.json").read_text())["counts"]["PASS"] == 2
+    assert json.loads((out / "verification.json").read_text())["counts"]["PASS"] == 3
 
 
 def test_exit_code_one_when_a_check_fails_or_c_differs(small_report, tmp_path, monkeypatch):
     design = small_report["design"]
     monkeypatch.setattr(verification, "verify",
-                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS", "FAIL")))
+                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS", "PASS"),
+                                                                         "FAIL"))
     rep = write_report(design, tmp_path / "a", build_dir=small_report["build"])
     assert rep.verification.exit_code == 1 and rep.exit_code == 1
     # every check passes, but the C run differs from the VM run -> still exit 1
     monkeypatch.setattr(verification, "verify",
-                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS",)))
+                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS",), "PASS"))
     real = report_mod.compare_runs
 
     def perturbed(vm, c, rtol=report_mod.EQUIVALENCE_RTOL):
@@ -279,7 +286,7 @@ def test_codegen_failure_is_reported_not_hidden(small_report, tmp_path, monkeypa
 
     monkeypatch.setattr(fsmc_sym.codegen.generator, "generate", no_compiler)
     monkeypatch.setattr(verification, "verify",
-                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS",)))
+                        lambda d, *, sim_result=None: _fake_verification(d, ("PASS",), "PASS"))
     rep = write_report(small_report["design"], tmp_path / "rep")
     assert rep.verification.exit_code == 0
     assert rep.exit_code == 1  # no C-versus-VM evidence: not a success
@@ -352,6 +359,103 @@ def test_compare_runs_treats_equal_non_finite_last_state_as_equal(vm_run):
     st2[-1, 0] = 1.0
     eq = compare_runs(a, replace(a, states=st2))
     assert not eq["passed"] and eq["max_rel_diff"] == np.inf
+
+
+def _sectioned_verification(design, certificate: str | None) -> VerificationResult:
+    """One check per section (the certificate only when given): a hypothesis that FAILs, a
+    diagnostic that FAILs, a simulation check that PASSes."""
+    checks = [CheckResult("gain_16", "Fake gain (16)", Verdict.FAIL, 1, -0.5, kind="proof",
+                          message="fake hypothesis FAIL"),
+              CheckResult("reaching_condition", "Fake reaching", Verdict.FAIL, 1, -1.0,
+                          kind="proof", message="fake diagnostic FAIL"),
+              CheckResult("closed_loop_simulation", "Fake closed loop", Verdict.PASS,
+                          kind="simulation", message="fake converged")]
+    if certificate is not None:
+        checks.insert(0, CheckResult("closed_loop_certificate", "Fake certificate",
+                                     Verdict(certificate), kind="proof",
+                                     message=f"fake certificate {certificate}"))
+    return VerificationResult(design.name, design.hash(), checks=checks,
+                              versions=verification.tool_versions())
+
+
+def _between(text: str, start: str, end: str) -> str:
+    a = text.index(start)
+    return text[a:text.index(end, a)]
+
+
+def test_report_verdict_is_the_certificate_and_paper_keeps_the_old_rule(
+        small_report, tmp_path, monkeypatch):
+    design = small_report["design"]
+    monkeypatch.setattr(verification, "verify",
+                        lambda d, *, sim_result=None: _sectioned_verification(d, "PASS"))
+    rep = write_report(design, tmp_path / "a", build_dir=small_report["build"])
+    assert rep.equivalence["passed"] and rep.exit_code == 0     # a hypothesis FAILs: no matter
+    body = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert body["verdict"] == "VERIFIED" and body["verdict_rule"] == "certificate"
+    assert body["overall"]["certificate"] == "PASS" and body["paper_rule"]["exit_code"] == 1
+    assert body["verification_passed"] is False                 # the old key, its old meaning
+    assert "VERIFIED: closed-loop certificate PASS: fake certificate PASS" in rep.summary_text()
+    rep = write_report(design, tmp_path / "b", build_dir=small_report["build"], paper=True)
+    assert rep.exit_code == 1
+    body = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert body["verdict"] == "NOT VERIFIED" and body["verdict_rule"] == "paper"
+    assert "--paper" in (tmp_path / "b" / "report.md").read_text()
+    monkeypatch.setattr(verification, "verify",
+                        lambda d, *, sim_result=None: _sectioned_verification(d, "UNDECIDED"))
+    rep = write_report(design, tmp_path / "c", build_dir=small_report["build"])
+    assert rep.exit_code == 1
+    assert "NOT VERIFIED: closed-loop certificate UNDECIDED" in rep.summary_text()
+
+
+def test_html_and_markdown_show_the_three_sections(small_report, tmp_path, monkeypatch):
+    from verification.result import CERTIFICATE_NOT_RUN, HYPOTHESES_FINDING
+
+    design = small_report["design"]
+    monkeypatch.setattr(verification, "verify",
+                        lambda d, *, sim_result=None: _sectioned_verification(d, "FAIL"))
+    write_report(design, tmp_path / "a", build_dir=small_report["build"])
+    html = (tmp_path / "a" / "index.html").read_text(encoding="utf-8")
+    md = (tmp_path / "a" / "report.md").read_text(encoding="utf-8")
+    import html as html_lib
+
+    heads = [('<h3 id="checks-certificate">Closed-loop certificate</h3>',
+              '<h3 id="checks-hypotheses">Theorem 1 hypotheses (paper)</h3>',
+              '<h3 id="checks-diagnostics">Diagnostics</h3>', '<h2 id="figures">'),
+             ("### Closed-loop certificate", "### Theorem 1 hypotheses (paper)",
+              "### Diagnostics", "## Figures")]
+    for text, (h_c, h_h, h_d, end), esc in ((html, heads[0], html_lib.escape),
+                                            (md, heads[1], report_html._md)):
+        cert, hyp, diag = (_between(text, h_c, h_h), _between(text, h_h, h_d),
+                           _between(text, h_d, end))
+        assert "Fake certificate" in cert and "Fake gain (16)" not in cert
+        assert "Fake gain (16)" in hyp and "Fake reaching" not in hyp
+        assert esc(HYPOTHESES_FINDING) in hyp and "5,760" in hyp
+        assert "Fake reaching" in diag and "Fake closed loop" in diag
+        assert "NOT VERIFIED: closed-loop certificate FAIL: fake certificate FAIL" in text
+    # without the certificate (an older verification): UNDECIDED, "not run"
+    monkeypatch.setattr(verification, "verify",
+                        lambda d, *, sim_result=None: _sectioned_verification(d, None))
+    rep = write_report(design, tmp_path / "b", build_dir=small_report["build"])
+    assert rep.exit_code == 1
+    html = (tmp_path / "b" / "index.html").read_text(encoding="utf-8")
+    md = (tmp_path / "b" / "report.md").read_text(encoding="utf-8")
+    assert html_lib.escape(CERTIFICATE_NOT_RUN) in _between(html, heads[0][0], heads[0][1])
+    assert report_html._md(CERTIFICATE_NOT_RUN) in _between(md, heads[1][0], heads[1][1])
+
+
+def test_reachability_claim_is_decided_by_the_certificate(paper_designs):
+    design = paper_designs["paper_numerical"]
+    sim = simulate(design)
+    reach = CheckResult("reaching_condition", "Reaching", Verdict.PASS, 1, 0.5, kind="proof")
+    for cert, want in ((None, NOT_CHECKED), ("FAIL", NOT_REPRODUCED), ("UNDECIDED", UNDECIDED),
+                       ("PASS", REPRODUCED)):
+        checks = [reach] + ([] if cert is None else [
+            CheckResult("closed_loop_certificate", "Certificate", Verdict(cert), kind="proof")])
+        claims = {c.key: c for c in paper_claims(design, sim, VerificationResult(
+            design.name, design.hash(), checks=checks))}
+        assert claims["reaching"].verdict == want, cert
+        assert claims["reaching"].checks == ("closed_loop_certificate",)
+        assert "a diagnostic that does not decide it: S1 PASS" in claims["reaching"].measured
 
 
 def test_claims_of_a_diverging_paper_run(paper_designs):
