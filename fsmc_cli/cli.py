@@ -262,7 +262,7 @@ def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
                    help="also exit 1 unless every check of Theorem 1's hypotheses is PASS of "
                         "kind proof (the certificate and the diagnostics -- reaching "
                         "condition, closed-loop simulation, chattering, linearization -- are "
-                        "not hypotheses)")
+                        "excluded: they are not hypotheses)")
     v.add_argument("--paper", action="store_true", help=_PAPER_HELP)
     v.set_defaults(func=_cmd_verify)
 

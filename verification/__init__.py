@@ -114,7 +114,8 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     Returns
     -------
     VerificationResult
-        ``.exit_code`` is 0 only when every check passes.
+        ``.exit_code`` is 0 only when VERIFIED (``closed_loop_certificate`` PASS;
+        :meth:`VerificationResult.overall`, ``paper=True`` for the rule before issue 16).
     """
     from fsmc_sym.model.loop import simulate
 

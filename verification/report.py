@@ -296,7 +296,14 @@ def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
            "Sec. 2, (1); Sec. 5.2 'model (23) is a typical example of Eq. (1)'",
            ["structure"])
 
-    # Closed-loop claims: the verdict of the checks, and the run itself.
+    return claims + _closed_loop_claims(sim, verification, tol)
+
+
+def _closed_loop_claims(sim, verification: VerificationResult, tol: float) -> list[Claim]:
+    """The claims on the run: outputs and sliding variables converge, no chattering
+    (the verdict of the simulation checks, and the run itself)."""
+    by = verification.by_name
+    claims: list[Claim] = []
     cl = by("closed_loop_simulation")
     if sim.diverged:
         last = (f"; last finite |e| = {_fmt_vec(np.abs(sim.e[-1]))}" if sim.n_steps else "")
