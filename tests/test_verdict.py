@@ -211,6 +211,27 @@ def test_cli_require_proof_still_needs_proved_hypotheses(monkeypatch, capsys):
     assert "sliding_polynomial" in capsys.readouterr().out
 
 
+def test_cli_report_paper_flag_reaches_write_report(monkeypatch, tmp_path):
+    import verification.report as report_mod
+
+    seen = {}
+
+    class _Rep:
+        exit_code = 7
+
+        def summary_text(self) -> str:
+            return "fake report"
+
+    def fake(design, out, *, build_dir=None, campaign_dir=None, paper=False):
+        seen["paper"] = paper
+        return _Rep()
+
+    monkeypatch.setattr(report_mod, "write_report", fake)
+    for args, want in (([], False), (["--paper"], True)):
+        assert main(["report", DESIGN, "--out", str(tmp_path / "r"), *args]) == 7
+        assert seen["paper"] is want
+
+
 # ---------------------------------------------------------------------------
 # The reaching condition, said truly
 # ---------------------------------------------------------------------------

@@ -1,10 +1,14 @@
 """Rendering of verification reports as self-contained HTML and as Markdown.
 
 Private helpers of :mod:`verification.report`. Both renderers take the same
-context dict and lay out the same content: the bottom line, the design
-(parameters of (1), (2), (3)-(7), (9)-(10), (15)-(17)), the paper-claims
-table, every check with its evidence, the figures, the C-versus-VM
-comparison, the generated C, the tool versions and how to reproduce.
+context dict and lay out the same content, one named stage per section: the
+bottom line (VERIFIED only with the closed-loop certificate PASS, or by the
+paper's rule with ``ctx["paper"]``), the design (parameters of (1), (2),
+(3)-(7), (9)-(10), (15)-(17)), the paper-claims table, the checks by section
+(closed-loop certificate, Theorem 1 hypotheses (paper), diagnostics;
+:data:`verification.result.SECTIONS`), the figures, the C-versus-VM
+comparison, the evidence of every check, the generated C, the tool versions
+and how to reproduce.
 
 The HTML embeds every figure as a base64 ``data:image/svg+xml`` URI and its
 style sheet inline (with a print style sheet); it references nothing outside

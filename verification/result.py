@@ -9,7 +9,8 @@ The overall verdict (issue 16) is decided by one rule, :meth:`VerificationResult
 
 * default: **VERIFIED** (exit 0) iff the check ``closed_loop_certificate``
   (kind proof: every trajectory of the closed loop as built, from X0, stays
-  bounded and converges) is PASS and every check it relies on
+  bounded and converges, or is ultimately bounded in a stated ball) is PASS
+  and every check it relies on
   (:data:`CERTIFICATE_RELIES_ON`) is PASS; otherwise **NOT VERIFIED** (exit 1)
   with the certificate's reason. A result without the certificate (older
   JSON, a verification run without it) counts it as UNDECIDED, "not run".
@@ -130,7 +131,9 @@ SECTIONS = (
     Section("certificate", "Closed-loop certificate",
             "Decides the verdict: a proof, for the closed loop exactly as built (the CasADi "
             "step that is code-generated), that every trajectory from X0 stays bounded and "
-            "converges; PASS only with the proof, FAIL only with a rigorous witness."),
+            "converges, or is ultimately bounded in a stated ball (the certificate says "
+            "which); PASS only with the proof, FAIL only with a rigorous witness, otherwise "
+            "UNDECIDED with the reason."),
     Section("hypotheses", "Theorem 1 hypotheses (paper)", HYPOTHESES_FINDING),
     Section("diagnostics", "Diagnostics", DIAGNOSTICS_NOTE),
 )
