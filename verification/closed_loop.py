@@ -30,15 +30,51 @@ campaigns (:mod:`fsmc_sym.campaign.runner`).
 
 ``closed_loop_linearization`` (kind ``"numerical"``)
     Local stability of an equilibrium at the target, from the CasADi
-    Jacobian of :func:`fsmc_sym.model.loop.closed_loop_step`. See
-    :func:`check_linearization` for the target, the treatment of the
-    discontinuous sgn term and the continuum of equilibria.
+    Jacobian of :func:`fsmc_sym.model.loop.closed_loop_step`
+    (:func:`check_linearization`).
+
+    *Target.* For constant references r_i (a step counts from its start
+    on) the reference model (2) has the fixed point
+    ``ybar*_i = r_i / (1 + sum_j a_ij)``; x* = xr* = ybar* in every entry of
+    block i (e = 0, S = 0). u* solves ``f(x*, u*) + d(x*) = ybar*`` (Newton).
+    With S = 0 the law (15) gives ``u_i = ybar*_i / bbar_i - ghat_i``, so
+    ``ghat*_i = ybar*_i / bbar_i - u*_i``, and (17) leaves ghat at rest iff
+    ``Theta_i' p(x*) = ghat*_i``. Every Theta on that hyperplane is an
+    equilibrium (a continuum); the target takes the one closest to the
+    reference Theta (``theta``). The residual |step(w*) - w*| of the faithful
+    step is checked (UNDECIDED when not ~0) and the residual of the "naive"
+    target (Theta = Theta_ref, ghat = Theta_ref' p(x*)) is reported: that
+    one is generally *not* an equilibrium.
+
+    *The sgn term.* ``eps_h sgn(S)`` is discontinuous at S = 0: the closed
+    loop has no linearization there; it is left out (its effect near the
+    target is a bounded switching term, not a linear one). The term
+    ``(k1 + k2 bbar) |S| sgn(S)`` equals ``(k1 + k2 bbar) S`` exactly, which
+    is smooth; CasADi's derivative of ``|S| sgn(S)`` at S = 0 is 0 (it
+    differentiates ``sign`` as 0), so the term is removed from the graph and
+    its exact derivative ``-(k1 + k2 bbar) dS/dw`` is added through
+    ``d w_next / d u``. With ``switching = "sat"`` the graph is kept as is
+    (``eps_h sat(S / phi_b)`` is smooth near 0; ``|S| sat`` is second order).
+
+    *Continuum of equilibria.* Directions ``(0, 0, 0, v)`` with
+    ``p(x*)' v_i = 0`` (Theta changes that keep Theta'p) are mapped to
+    themselves: eigenvalue exactly 1, ``M_i - 1`` per subsystem. The verdict
+    uses the quotient map on the complement: with Pi the rows selecting x,
+    xr, ghat_i and ``p_i(x*)' / |p_i|`` on Theta_i, ``J_q = Pi J Pi'``
+    (2n + 2m square; its eigenvalues are those of J without the continuum's
+    unit eigenvalues). J_q is computed directly as the Jacobian of
+    ``Pi step(w* + Pi' q)`` w.r.t. q at q = 0 (cheap for any 3^n). For up to
+    ``FULL_JACOBIAN_LIMIT`` (600) states the full J is formed as well, for the
+    evidence: its spectral radius (>= 1 whenever M > 1), that of the (x, xr,
+    ghat) sub-block alone, ``invariance_residual`` = max|Pi J - J_q Pi| (0
+    when ker Pi is invariant) and ``quotient_consistency`` = max|Pi J Pi' -
+    J_q|.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -253,14 +289,11 @@ def closed_loop_target(design, sim_result=None, theta: Any = "auto") -> dict[str
         return {"ok": False, "reason": f"no input holds the plant at the target: "
                                        f"{newton['status']}", "newton": newton, "ybar": ybar}
     out["u"] = u_star.tolist()
-    xsym = ca.SX.sym("x", design.n)
     z = z_ref.copy()
     z_naive = z_ref.copy()
     for (off, M), s, y, ui in zip(adaptive_layout(design), design.subsystems, ybar, u_star,
                                   strict=True):
-        fz = s.fuzzy
-        p = np.asarray(ca.Function("p", [xsym], [fuzzy_basis(xsym, fz.phi, fz.sigma,
-                                                               fz.membership)])(xs)).ravel()
+        p = _basis_at(xs, s.fuzzy)
         if not np.all(np.isfinite(p)):
             return {"ok": False, "reason": "the fuzzy basis is not finite at the target"}
         th = z_ref[off + 1:off + 1 + M]
@@ -327,70 +360,71 @@ def check_linearization(design, sim_result=None, *, theta: Any = "auto") -> Chec
 
     Notes
     -----
-    *Target.* For constant references r_i (a step counts from its start
-    on) the reference model (2) has the fixed point
-    ``ybar*_i = r_i / (1 + sum_j a_ij)``; x* = xr* = ybar* in every entry of
-    block i (e = 0, S = 0). u* solves ``f(x*, u*) + d(x*) = ybar*`` (Newton).
-    With S = 0 the law (15) gives ``u_i = ybar*_i / bbar_i - ghat_i``, so
-    ``ghat*_i = ybar*_i / bbar_i - u*_i``, and (17) leaves ghat at rest iff
-    ``Theta_i' p(x*) = ghat*_i``. Every Theta on that hyperplane is an
-    equilibrium (a continuum); the target takes the one closest to the
-    reference Theta (``theta``). The residual |step(w*) - w*| of the faithful
-    step is checked (UNDECIDED when not ~0) and the residual of the "naive"
-    target (Theta = Theta_ref, ghat = Theta_ref' p(x*)) is reported: that
-    one is generally *not* an equilibrium.
-
-    *The sgn term.* ``eps_h sgn(S)`` is discontinuous at S = 0: the closed
-    loop has no linearization there; it is left out (its effect near the
-    target is a bounded switching term, not a linear one). The term
-    ``(k1 + k2 bbar) |S| sgn(S)`` equals ``(k1 + k2 bbar) S`` exactly, which
-    is smooth; CasADi's derivative of ``|S| sgn(S)`` at S = 0 is 0 (it
-    differentiates ``sign`` as 0), so the term is removed from the graph and
-    its exact derivative ``-(k1 + k2 bbar) dS/dw`` is added through
-    ``d w_next / d u``. With ``switching = "sat"`` the graph is kept as is
-    (``eps_h sat(S / phi_b)`` is smooth near 0; ``|S| sat`` is second order).
-
-    *Continuum of equilibria.* Directions ``(0, 0, 0, v)`` with
-    ``p(x*)' v_i = 0`` (Theta changes that keep Theta'p) are mapped to
-    themselves: eigenvalue exactly 1, ``M_i - 1`` per subsystem. The verdict
-    uses the quotient map on the complement: with Pi the rows selecting x,
-    xr, ghat_i and ``p_i(x*)' / |p_i|`` on Theta_i, ``J_q = Pi J Pi'``
-    (2n + 2m square; its eigenvalues are those of J without the continuum's
-    unit eigenvalues). J_q is computed directly as the Jacobian of
-    ``Pi step(w* + Pi' q)`` w.r.t. q at q = 0 (cheap for any 3^n). For up to
-    ``FULL_JACOBIAN_LIMIT`` (600) states the full J is formed as well, for the
-    evidence: its spectral radius (>= 1 whenever M > 1), that of the (x, xr,
-    ghat) sub-block alone, ``invariance_residual`` = max|Pi J - J_q Pi| (0
-    when ker Pi is invariant) and ``quotient_consistency`` = max|Pi J Pi' -
-    J_q|.
+    The target, the treatment of the sgn term and the continuum of equilibria
+    are described in the module docstring ("closed_loop_linearization"). The
+    stages: :func:`closed_loop_target`, :func:`_fixed_point_stage`,
+    :func:`_quotient_jacobian`, :func:`_full_jacobian`,
+    :func:`_non_finite_stage`, :func:`_spectral_evidence` and
+    :func:`_linearization_verdict`.
 
     Evidence keys: ``target`` (ybar, x, u, k, theta_reference, newton),
     ``fixed_point_residual``, ``naive_target_residual``, ``sgn_treatment``,
     ``spectral_radius`` (the verdict's), ``quotient_coordinates``,
     ``quotient_eigenvalues`` ([re, im] pairs), ``leading_eigenvalue``,
-    ``continuum_dimension``, ``jacobian_size``, and the full-J keys above
-    (or ``full_jacobian`` saying why it was not formed);
-    ``non_finite_entries`` when UNDECIDED for that reason.
+    ``continuum_dimension``, ``jacobian_size``, and the full-J keys
+    (``invariance_residual``, ``quotient_consistency``,
+    ``spectral_radius_full``, ``spectral_radius_x_xr_ghat``; or
+    ``full_jacobian`` saying why it was not formed); ``non_finite_entries``
+    when UNDECIDED for that reason.
 
     PASS when ``rho(J_q) < 1 - 1e-9``, FAIL when ``> 1 + 1e-9`` (with the
     eigenvalue), else UNDECIDED. Non-finite Jacobian entries (the plant is
     not differentiable at the target, e.g. the cube root at y_2 = 0):
     UNDECIDED naming the entry. Time-varying references: UNDECIDED.
     """
-    title = "Closed loop: linearization at the target"
-    name = "closed_loop_linearization"
     tgt = closed_loop_target(design, sim_result, theta)
     if not tgt["ok"]:
         ev = {k: v for k, v in tgt.items() if k != "ok"}
-        return CheckResult(name, title, Verdict.UNDECIDED, None, None, None, "numerical",
-                           tgt["reason"], ev)
-    n, m = design.n, design.m
-    labels = _w_labels(design)
-    w_star, kstar = tgt["w"], tgt["k"]
+        return _linearization_result(Verdict.UNDECIDED, None, None, tgt["reason"], ev)
     ev: dict[str, Any] = {"target": {"ybar": tgt["ybar"], "x": tgt["x"], "u": tgt["u"],
-                                     "k": kstar, "theta_reference": tgt["theta_reference"],
+                                     "k": tgt["k"], "theta_reference": tgt["theta_reference"],
                                      "newton": tgt["newton"]}}
-    # fixed-point residuals of the faithful step
+    not_fixed = _fixed_point_stage(design, tgt, ev)
+    if not_fixed is not None:
+        return not_fixed
+    lin_design, K = _linearization_design(design)
+    sym = graph_type(design)
+    lstep = closed_loop_step(lin_design, sym)
+    quo = _quotient_jacobian(design, tgt, lstep, sym, K)
+    ev["sgn_treatment"] = ("eps_h sgn(S) left out (discontinuous at S = 0); "
+                           "(k1 + k2 bbar)|S|sgn(S) = (k1 + k2 bbar) S differentiated exactly"
+                           if np.any(K) else "switching = 'sat' for every subsystem: graph used "
+                                             "as is")
+    J = _full_jacobian(design, tgt, lstep, sym, K, quo)
+    not_smooth = _non_finite_stage(_w_labels(design), J, quo, ev)
+    if not_smooth is not None:
+        return not_smooth
+    eig_q = _spectral_evidence(J, quo, ev)
+    return _linearization_verdict(eig_q, ev)
+
+
+_LIN_TITLE = "Closed loop: linearization at the target"
+
+
+def _linearization_result(verdict: Verdict, margin: float | None, tol: float | None,
+                          message: str, ev: dict[str, Any]) -> CheckResult:
+    """The ``closed_loop_linearization`` result (kind ``"numerical"``)."""
+    return CheckResult("closed_loop_linearization", _LIN_TITLE, verdict, None, margin, tol,
+                       "numerical", message, ev)
+
+
+def _fixed_point_stage(design, tgt: dict[str, Any], ev: dict[str, Any]) -> CheckResult | None:
+    """Fixed-point residuals of the faithful step at the target (and at the naive target).
+
+    Returns the UNDECIDED result when the target is not a fixed point
+    (``|step(w*) - w*| > 1e-9 (1 + max|w*|)``), else None.
+    """
+    w_star, kstar = tgt["w"], tgt["k"]
     step = closed_loop_step(design)
     with np.errstate(all="ignore"):
         wn = np.asarray(step(w_star, kstar)[0]).ravel()
@@ -401,34 +435,62 @@ def check_linearization(design, sim_result=None, *, theta: Any = "auto") -> Chec
     scale = 1.0 + float(np.max(np.abs(w_star)))
     ev["fixed_point_tolerance"] = 1e-9 * scale
     if not math.isfinite(resid) or resid > 1e-9 * scale:
-        return CheckResult(name, title, Verdict.UNDECIDED, None, None, None, "numerical",
-                           f"the target is not a fixed point of the closed-loop step "
-                           f"(|step(w*) - w*| = {resid:.3g}): the linearization would be about "
-                           f"a non-equilibrium", ev)
-    # Jacobian of the smooth part, in the quotient coordinates q = (x, xr, ghat_i, s_i):
-    # w(q) = w* + Pi' q, with s_i the coordinate of Theta_i along p_i(x*)/|p_i(x*)|.
-    lin_design, K = _linearization_design(design)
-    sym = graph_type(design)
-    lstep = closed_loop_step(lin_design, sym)
-    nw = lstep.size1_in(0)
+        return _linearization_result(
+            Verdict.UNDECIDED, None, None,
+            f"the target is not a fixed point of the closed-loop step "
+            f"(|step(w*) - w*| = {resid:.3g}): the linearization would be about "
+            f"a non-equilibrium", ev)
+    return None
+
+
+@dataclass
+class _Quotient:
+    """The quotient Jacobian ``J_q`` in the coordinates q = (x, xr, ghat_i, s_i).
+
+    ``phat`` holds per subsystem ``(base, M, p_i(x*) / |p_i(x*)|)`` (``base`` the
+    offset of ghat_i in w), ``keep_idx`` the w indices of x, xr and ghat_i,
+    ``Bu`` the input Jacobian of the plant at the target (rows of x; zero
+    without a sign-switched subsystem), ``labels`` the names of the q
+    coordinates, ``nw`` the size of w.
+    """
+
+    Jq: np.ndarray
+    Bu: np.ndarray
+    phat: list[tuple[int, int, np.ndarray]]
+    keep_idx: list[int]
+    labels: list[str]
+    nw: int
+
+
+def _basis_at(x: np.ndarray, fz) -> np.ndarray:
+    """The fuzzy basis p(x) of the rule base ``fz`` at a point, as a flat array."""
+    xsym = ca.SX.sym("x", x.size)
+    return np.asarray(ca.Function("p", [xsym], [fuzzy_basis(xsym, fz.phi, fz.sigma,
+                                                            fz.membership)])(x)).ravel()
+
+
+def _quotient_jacobian(design, tgt: dict[str, Any], lstep: ca.Function, sym,
+                       K: np.ndarray) -> _Quotient:
+    """``J_q``: the Jacobian of ``Pi step(w* + Pi' q)`` w.r.t. q at q = 0, with ``s_i`` the
+    coordinate of Theta_i along ``p_i(x*) / |p_i(x*)|``; the exact derivative
+    ``-(k1 + k2 bbar) dS/dq`` of the sign-switched term is added through ``d w_next / d u``.
+    """
+    n, m = design.n, design.m
+    w_star, kstar = tgt["w"], tgt["k"]
     nq = 2 * n + 2 * m
     q = sym.sym("q", nq)
-    xsym = ca.SX.sym("x", n)
     phat, keep_idx, pieces, proj_rows = [], list(range(2 * n)), [w_star[:2 * n] + q[:2 * n]], []
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
                                           strict=True)):
         base = 2 * n + off
         keep_idx.append(base)
-        fz = s.fuzzy
-        p = np.asarray(ca.Function("p", [xsym], [fuzzy_basis(xsym, fz.phi, fz.sigma,
-                                                               fz.membership)])(w_star[:n])).ravel()
+        p = _basis_at(w_star[:n], s.fuzzy)
         ph = p / np.linalg.norm(p)
         phat.append((base, M, ph))
         qi = 2 * n + 2 * i
         pieces.append(w_star[base] + q[qi])
         pieces.append(ca.DM(w_star[base + 1:base + 1 + M]) + ca.DM(ph) * q[qi + 1])
-    w_q = ca.vertcat(*pieces)
-    wn_q, rec_q = lstep(w_q, kstar)
+    wn_q, rec_q = lstep(ca.vertcat(*pieces), kstar)
     proj_rows.append(wn_q[:2 * n])
     for base, M, ph in phat:
         proj_rows.append(wn_q[base])
@@ -444,70 +506,96 @@ def check_linearization(design, sim_result=None, *, theta: Any = "auto") -> Chec
         Bu_f = ca.Function("Bu", [xp, up], [ca.jacobian(pstep(xp, up), up)])
         Bu[:n] = np.asarray(Bu_f(w_star[:n], np.array(tgt["u"])), dtype=float)
         Jq = Jq + Bu @ (-K[:, None] * dSq)
-    ev["sgn_treatment"] = ("eps_h sgn(S) left out (discontinuous at S = 0); "
-                           "(k1 + k2 bbar)|S|sgn(S) = (k1 + k2 bbar) S differentiated exactly"
-                           if np.any(K) else "switching = 'sat' for every subsystem: graph used "
-                                             "as is")
-    q_labels = labels[:2 * n]
+    labels = _w_labels(design)[:2 * n]
     for i in range(1, m + 1):
-        q_labels += [f"ghat{i}", f"Theta{i} along p{i}(x*)"]
-    # the full Jacobian (evidence, and to name non-finite entries) for moderate sizes
-    J = None
-    if nw <= FULL_JACOBIAN_LIMIT:
-        w = sym.sym("w", nw)
-        wn_s, rec = lstep(w, kstar)
-        Jf = ca.Function("J", [w], [ca.jacobian(wn_s, w), ca.jacobian(rec[3 * m:4 * m], w)])
-        with np.errstate(all="ignore"):
-            J, dS = (np.asarray(v, dtype=float) for v in Jf(w_star))
-        if np.any(K):
-            Bw = np.zeros((nw, m))
-            Bw[:n] = Bu[:n]
-            J = J + Bw @ (-K[:, None] * dS)
-        bad = np.argwhere(~np.isfinite(J))
-        lab_r = lab_c = labels
-        bad_mat = J
+        labels += [f"ghat{i}", f"Theta{i} along p{i}(x*)"]
+    return _Quotient(Jq, Bu, phat, keep_idx, labels, lstep.size1_in(0))
+
+
+def _full_jacobian(design, tgt: dict[str, Any], lstep: ca.Function, sym, K: np.ndarray,
+                   quo: _Quotient) -> np.ndarray | None:
+    """The full Jacobian J of the smooth step at w* (evidence, and to name non-finite entries),
+    with the sign-switched term as in :func:`_quotient_jacobian`; None above
+    ``FULL_JACOBIAN_LIMIT`` states.
+    """
+    nw, n, m = quo.nw, design.n, design.m
+    if nw > FULL_JACOBIAN_LIMIT:
+        return None
+    w = sym.sym("w", nw)
+    wn_s, rec = lstep(w, tgt["k"])
+    Jf = ca.Function("J", [w], [ca.jacobian(wn_s, w), ca.jacobian(rec[3 * m:4 * m], w)])
+    with np.errstate(all="ignore"):
+        J, dS = (np.asarray(v, dtype=float) for v in Jf(tgt["w"]))
+    if np.any(K):
+        Bw = np.zeros((nw, m))
+        Bw[:n] = quo.Bu[:n]
+        J = J + Bw @ (-K[:, None] * dS)
+    return J
+
+
+def _non_finite_stage(labels: list[str], J: np.ndarray | None, quo: _Quotient,
+                      ev: dict[str, Any]) -> CheckResult | None:
+    """UNDECIDED naming the first non-finite Jacobian entries (of J when formed, else of
+    J_q), or None when every entry is finite."""
+    Jq = quo.Jq
+    if J is not None:
+        bad, lab_r, lab_c, bad_mat = np.argwhere(~np.isfinite(J)), labels, labels, J
     else:
-        bad = np.argwhere(~np.isfinite(Jq))
-        lab_r = lab_c = q_labels
-        bad_mat = Jq
+        bad, lab_r, lab_c, bad_mat = np.argwhere(~np.isfinite(Jq)), quo.labels, quo.labels, Jq
     if bad.size == 0 and not np.all(np.isfinite(Jq)):  # pragma: no cover - defensive
-        bad, lab_r, lab_c, bad_mat = np.argwhere(~np.isfinite(Jq)), q_labels, q_labels, Jq
-    if bad.size:
-        entries = [f"d w_next[{r}] ({lab_r[r]}) / d w[{c}] ({lab_c[c]}) = {bad_mat[r, c]}"
-                   for r, c in bad[:5]]
-        ev["non_finite_entries"] = entries
-        ev["n_non_finite"] = int(bad.shape[0])
-        return CheckResult(name, title, Verdict.UNDECIDED, None, None, None, "numerical",
-                           f"the closed loop is not differentiable at the target: "
-                           f"{entries[0]}" + (f" (+{bad.shape[0] - 1} more)"
-                                              if bad.shape[0] > 1 else ""), ev)
+        bad, lab_r, lab_c, bad_mat = np.argwhere(~np.isfinite(Jq)), quo.labels, quo.labels, Jq
+    if not bad.size:
+        return None
+    entries = [f"d w_next[{r}] ({lab_r[r]}) / d w[{c}] ({lab_c[c]}) = {bad_mat[r, c]}"
+               for r, c in bad[:5]]
+    ev["non_finite_entries"] = entries
+    ev["n_non_finite"] = int(bad.shape[0])
+    return _linearization_result(
+        Verdict.UNDECIDED, None, None,
+        f"the closed loop is not differentiable at the target: "
+        f"{entries[0]}" + (f" (+{bad.shape[0] - 1} more)" if bad.shape[0] > 1 else ""), ev)
+
+
+def _spectral_evidence(J: np.ndarray | None, quo: _Quotient, ev: dict[str, Any]) -> np.ndarray:
+    """Eigenvalues of J_q into ``ev``; with the full J also the invariance of ker Pi, the
+    consistency ``max|Pi J Pi' - J_q|`` and the spectral radii of J and of its (x, xr, ghat)
+    block. Returns the eigenvalues of J_q.
+    """
+    Jq, nw, nq = quo.Jq, quo.nw, quo.Jq.shape[0]
     eig_q = np.linalg.eigvals(Jq)
-    rho_q = float(np.max(np.abs(eig_q)))
     ev.update({
-        "spectral_radius": rho_q,
+        "spectral_radius": float(np.max(np.abs(eig_q))),
         "spectral_radius_used": "quotient by the Theta directions with p(x*)'v = 0 "
                                 "(continuum of equilibria, eigenvalue 1)",
-        "quotient_coordinates": q_labels,
+        "quotient_coordinates": quo.labels,
         "quotient_eigenvalues": [[float(z.real), float(z.imag)] for z in eig_q],
         "continuum_dimension": int(nw - nq),
         "jacobian_size": int(nw),
     })
-    if J is not None:
-        # Pi: the rows selecting x, xr, ghat_i and p_i(x*)'/|p_i| on Theta_i (orthonormal)
-        Pi = np.zeros((nq, nw))
-        Pi[np.arange(2 * n), np.arange(2 * n)] = 1.0
-        for i, (base, M, ph) in enumerate(phat):
-            Pi[2 * n + 2 * i, base] = 1.0
-            Pi[2 * n + 2 * i + 1, base + 1:base + 1 + M] = ph
-        # J maps ker(Pi) (the continuum directions) into itself iff Pi J = Jq Pi
-        ev["invariance_residual"] = float(np.max(np.abs(Pi @ J - Jq @ Pi)))
-        ev["quotient_consistency"] = float(np.max(np.abs(Pi @ J @ Pi.T - Jq)))
-        ev["spectral_radius_full"] = float(np.max(np.abs(np.linalg.eigvals(J))))
-        ev["spectral_radius_x_xr_ghat"] = float(np.max(np.abs(
-            np.linalg.eigvals(J[np.ix_(keep_idx, keep_idx)]))))
-    else:
+    if J is None:
         ev["full_jacobian"] = (f"not formed: {nw} states > {FULL_JACOBIAN_LIMIT} "
                                f"(only the quotient Jacobian was computed)")
+        return eig_q
+    # Pi: the rows selecting x, xr, ghat_i and p_i(x*)'/|p_i| on Theta_i (orthonormal)
+    n2 = nq - 2 * len(quo.phat)
+    Pi = np.zeros((nq, nw))
+    Pi[np.arange(n2), np.arange(n2)] = 1.0
+    for i, (base, M, ph) in enumerate(quo.phat):
+        Pi[n2 + 2 * i, base] = 1.0
+        Pi[n2 + 2 * i + 1, base + 1:base + 1 + M] = ph
+    # J maps ker(Pi) (the continuum directions) into itself iff Pi J = Jq Pi
+    ev["invariance_residual"] = float(np.max(np.abs(Pi @ J - Jq @ Pi)))
+    ev["quotient_consistency"] = float(np.max(np.abs(Pi @ J @ Pi.T - Jq)))
+    ev["spectral_radius_full"] = float(np.max(np.abs(np.linalg.eigvals(J))))
+    keep = quo.keep_idx
+    ev["spectral_radius_x_xr_ghat"] = float(np.max(np.abs(
+        np.linalg.eigvals(J[np.ix_(keep, keep)]))))
+    return eig_q
+
+
+def _linearization_verdict(eig_q: np.ndarray, ev: dict[str, Any]) -> CheckResult:
+    """PASS when ``rho(J_q) < 1 - 1e-9``, FAIL when ``> 1 + 1e-9``, else UNDECIDED."""
+    rho_q = float(np.max(np.abs(eig_q)))
     tol = 1e-9
     margin = 1.0 - rho_q
     lead = eig_q[int(np.argmax(np.abs(eig_q)))]
@@ -519,9 +607,9 @@ def check_linearization(design, sim_result=None, *, theta: Any = "auto") -> Chec
         verdict, text = Verdict.FAIL, "unstable"
     else:
         verdict, text = Verdict.UNDECIDED, "marginal (|eigenvalue| = 1 within tolerance)"
-    return CheckResult(name, title, verdict, None, margin, tol, "numerical",
-                       f"target equilibrium {text}: spectral radius {rho_q:.6g} of the "
-                       f"linearized closed loop (leading eigenvalue {lead_s})", ev)
+    return _linearization_result(verdict, margin, tol,
+                                 f"target equilibrium {text}: spectral radius {rho_q:.6g} of the "
+                                 f"linearized closed loop (leading eigenvalue {lead_s})", ev)
 
 
 def check_closed_loop(design, sim_result=None) -> list[CheckResult]:

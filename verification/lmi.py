@@ -60,6 +60,8 @@ __all__ = [
 ]
 
 _CERT_METHOD = "exact rational Gaussian elimination"
+_ROBUST_CRITERION = "max lambda_min(D), lambda_hat <= bound"
+_G_CRITERION = "min sup |g| on Omega samples"
 
 
 @dataclass
@@ -105,7 +107,7 @@ class Lemma2Solution:
     solve_time: float = 0.0
     scale: float = 1.0
     error: str | None = None
-    criterion: str = "max lambda_min(D), lambda_hat <= bound"
+    criterion: str = _ROBUST_CRITERION
 
 
 def lemma2_matrix(lam: Sequence[float] | np.ndarray, C: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -357,6 +359,74 @@ def solve_lemma2(
     r = c.size
     bound = float(1 + r) if bound is None else bound
     _check_eps_bound(eps, bound)
+    sdp = _lemma2_problem(c, eps, bound, g_affine)
+    version = _solver_version(solver)
+    t0 = time.perf_counter()
+    try:
+        status = _solve_problem(sdp.problem, solver)
+        error = None
+    except cp.error.SolverError as exc:
+        status = "solver_error"
+        error = str(exc) or type(exc).__name__
+    elapsed = time.perf_counter() - t0
+    point = _PointCheck(None, None, {}) if error is not None else _lemma2_point(sdp, eps)
+    _add_iterations(sdp.problem, point.residuals)
+    return Lemma2Solution(
+        lam=point.lam,
+        status=status,
+        t_min_eig=point.t,
+        solver=solver,
+        solver_version=version,
+        residuals=point.residuals,
+        solve_time=elapsed,
+        scale=sdp.scale,
+        error=error,
+        criterion=_G_CRITERION if g_affine is not None else _ROBUST_CRITERION,
+    )
+
+
+def _add_iterations(problem: Any, residuals: dict[str, Any]) -> None:
+    """Add the solver's iteration count (``num_iters``) to ``residuals`` when it is known."""
+    stats = getattr(problem, "solver_stats", None)
+    iters = getattr(stats, "num_iters", None) if stats is not None else None
+    if iters is not None:
+        residuals["num_iters"] = int(iters)
+
+
+@dataclass
+class _Lemma2Problem:
+    """The cvxpy problem of :func:`solve_lemma2` with what is needed to read its point back.
+
+    ``scale`` is the power of two ``s`` (``C_hat = C / s``), ``sigma`` the
+    normalization of the g samples (g criterion only), ``bound`` the box bound
+    on ``lambda_hat`` actually imposed.
+    """
+
+    problem: Any
+    lam: Any
+    t: Any
+    c_hat: np.ndarray
+    scale: float
+    bound: float
+    g_criterion: bool
+    sigma: float = 1.0
+
+
+@dataclass
+class _PointCheck:
+    """The solver's point in the units of ``C`` and its recomputed residuals."""
+
+    lam: np.ndarray | None
+    t: float | None
+    residuals: dict[str, Any]
+
+
+def _lemma2_problem(c: np.ndarray, eps: float, bound: float,
+                    g_affine: tuple[Any, Any] | None) -> _Lemma2Problem:
+    """Build the SDP of :func:`solve_lemma2` for ``C_hat = C / s`` (robust or sup |g| criterion)."""
+    import cvxpy as cp
+
+    r = c.size
     s = _power_of_two_scale(c)
     c_hat = c / s
     lam = cp.Variable(r + 1, name="lam")
@@ -368,62 +438,38 @@ def solve_lemma2(
     if g_affine is None:
         constraints = [D_expr - t * np.eye(r + 1) >> 0, lam >= eps, lam <= bound]
         problem = cp.Problem(cp.Maximize(t), constraints)
-    else:
-        A = np.asarray(g_affine[0], dtype=float).reshape(-1, r + 1) * s
-        b = np.asarray(g_affine[1], dtype=float).reshape(-1)
-        sigma = float(max(np.max(np.abs(A), initial=0.0), np.max(np.abs(b), initial=0.0), 1e-300))
-        bound = 1e6
-        constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= bound,
-                       cp.abs((A / sigma) @ lam + b / sigma) <= t]
-        problem = cp.Problem(cp.Minimize(t), constraints)
-    version = _solver_version(solver)
-    t0 = time.perf_counter()
-    try:
-        status = _solve_problem(problem, solver)
-        error = None
-    except cp.error.SolverError as exc:
-        status = "solver_error"
-        error = str(exc) or type(exc).__name__
-    elapsed = time.perf_counter() - t0
-    lam_val = None if error is not None else lam.value
-    t_val = None if error is not None else t.value
-    residuals: dict[str, Any] = {}
-    lam_out: np.ndarray | None = None
-    t_out: float | None = None
-    if lam_val is not None and np.all(np.isfinite(np.asarray(lam_val, dtype=float))):
-        lh = np.asarray(lam_val, dtype=float).reshape(r + 1)
-        lam_out = lh * s
-        Dh = lemma2_matrix(lh, c_hat)
-        eig_min = float(np.linalg.eigvalsh(Dh)[0])
-        th = float(t_val) if t_val is not None else None
-        if g_affine is None:
-            residuals = {
-                "psd": None if th is None else max(0.0, th - eig_min),
-                "lower": max(0.0, float(eps - np.min(lh))),
-                "upper": max(0.0, float(np.max(lh) - bound)),
-            }
-            t_out = None if th is None else th * s
-        else:
-            residuals = {"psd": max(0.0, 2 * eps / s - eig_min),
-                         "upper": max(0.0, float(np.max(lh) - bound))}
-            t_out = None if th is None else th * sigma
-    stats = getattr(problem, "solver_stats", None)
-    iters = getattr(stats, "num_iters", None) if stats is not None else None
-    if iters is not None:
-        residuals["num_iters"] = int(iters)
-    return Lemma2Solution(
-        lam=lam_out,
-        status=status,
-        t_min_eig=t_out,
-        solver=solver,
-        solver_version=version,
-        residuals=residuals,
-        solve_time=elapsed,
-        scale=s,
-        error=error,
-        criterion="min sup |g| on Omega samples" if g_affine is not None
-        else "max lambda_min(D), lambda_hat <= bound",
-    )
+        return _Lemma2Problem(problem, lam, t, c_hat, s, bound, g_criterion=False)
+    A = np.asarray(g_affine[0], dtype=float).reshape(-1, r + 1) * s
+    b = np.asarray(g_affine[1], dtype=float).reshape(-1)
+    sigma = float(max(np.max(np.abs(A), initial=0.0), np.max(np.abs(b), initial=0.0), 1e-300))
+    bound = 1e6
+    constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= bound,
+                   cp.abs((A / sigma) @ lam + b / sigma) <= t]
+    problem = cp.Problem(cp.Minimize(t), constraints)
+    return _Lemma2Problem(problem, lam, t, c_hat, s, bound, g_criterion=True, sigma=sigma)
+
+
+def _lemma2_point(sdp: _Lemma2Problem, eps: float) -> _PointCheck:
+    """Read the solver's point back in the units of ``C``; residuals recomputed with numpy."""
+    lam_val, t_val = sdp.lam.value, sdp.t.value
+    r1 = sdp.c_hat.size + 1
+    s = sdp.scale
+    if lam_val is None or not np.all(np.isfinite(np.asarray(lam_val, dtype=float))):
+        return _PointCheck(None, None, {})
+    lh = np.asarray(lam_val, dtype=float).reshape(r1)
+    Dh = lemma2_matrix(lh, sdp.c_hat)
+    eig_min = float(np.linalg.eigvalsh(Dh)[0])
+    th = float(t_val) if t_val is not None else None
+    if not sdp.g_criterion:
+        residuals = {
+            "psd": None if th is None else max(0.0, th - eig_min),
+            "lower": max(0.0, float(eps - np.min(lh))),
+            "upper": max(0.0, float(np.max(lh) - sdp.bound)),
+        }
+        return _PointCheck(lh * s, None if th is None else th * s, residuals)
+    residuals = {"psd": max(0.0, 2 * eps / s - eig_min),
+                 "upper": max(0.0, float(np.max(lh) - sdp.bound))}
+    return _PointCheck(lh * s, None if th is None else th * sdp.sigma, residuals)
 
 
 def _status_names() -> dict[str, str]:
@@ -536,6 +582,17 @@ def check_lemma2(
         "bound": bound, "analytic_certificate": _analytic_certificate(cq),
         "finding": FINDING,
     }
+    sol = _solve_with_fallback(c, eps, bound, g_affine, evidence)
+    cert = _certify_solution(sol, c, cq, eps, evidence)
+    return _lemma2_verdict(sol, cert.certified, cert.min_eig, eps, subsystem, evidence)
+
+
+def _solve_with_fallback(c: np.ndarray, eps: float, bound: float,
+                         g_affine: tuple[Any, Any] | None, evidence: dict[str, Any]
+                         ) -> Lemma2Solution:
+    """Solve the Lemma 2 SDP, the sup |g| criterion first when given, else or on failure the
+    robust one; record the solver's outcome in ``evidence``.
+    """
     sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL", g_affine=g_affine)
     if g_affine is not None and sol.status != _status_names()["OPTIMAL"]:
         evidence["criterion_fallback"] = (f"the sup |g| SDP ended with status {sol.status!r}; "
@@ -552,17 +609,37 @@ def check_lemma2(
         evidence["criterion_samples"] = int(np.asarray(g_affine[1]).size)
     if sol.error is not None:
         evidence["error"] = sol.error
-    certified, min_eig = False, None
-    if sol.lam is not None:
-        lam = [float(x) for x in sol.lam]
-        certified, cert = _certify_fractions(_exact_arrow(lam, cq))
-        if not certified and g_affine is not None and sol.status == _status_names()["OPTIMAL"]:
-            lam, certified, cert = _repair(lam, cq, eps)
-        evidence["lambda"] = lam
-        min_eig = float(np.linalg.eigvalsh(lemma2_matrix(lam, c))[0])
-        evidence["certificate"] = cert
-        evidence["min_eigenvalue"] = min_eig
-    return _lemma2_verdict(sol, certified, min_eig, eps, subsystem, evidence)
+    return sol
+
+
+@dataclass
+class _Certified:
+    """Outcome of the exact certificate of the solver's point.
+
+    ``min_eig`` is ``lambda_min`` of the rebuilt ``D`` (None without a point).
+    """
+
+    certified: bool
+    min_eig: float | None
+
+
+def _certify_solution(sol: Lemma2Solution, c: np.ndarray, cq: Sequence[Fraction], eps: float,
+                      evidence: dict[str, Any]) -> _Certified:
+    """Certify ``D(lambda)`` of the solver's point exactly (repairing lambda_r at the boundary
+    for the sup |g| criterion); record it in ``evidence``.
+    """
+    if sol.lam is None:
+        return _Certified(False, None)
+    lam = [float(x) for x in sol.lam]
+    certified, cert = _certify_fractions(_exact_arrow(lam, cq))
+    g_used = sol.criterion == _G_CRITERION
+    if not certified and g_used and sol.status == _status_names()["OPTIMAL"]:
+        lam, certified, cert = _repair(lam, cq, eps)
+    evidence["lambda"] = lam
+    min_eig = float(np.linalg.eigvalsh(lemma2_matrix(lam, c))[0])
+    evidence["certificate"] = cert
+    evidence["min_eigenvalue"] = min_eig
+    return _Certified(certified, min_eig)
 
 
 #: The finding on Lemma 2, stated in the evidence and the paper-claims table.

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -224,38 +225,50 @@ def check_sliding_polynomial(
     stable, margin, ev = _stability_decision(c, tol_v, cq)
     evidence.update(ev)
     evidence["schur_stable_exact"] = stable
+    decided = _sliding_verdict(stable, bad, min_c, tol_v, evidence)
     if bad:
         margin = min(margin, min_c)
-        msg = f"c_j <= 0 at j = {bad} (min c_j = {min_c:.6g}); the paper requires every c_j > 0"
-        if not stable:
-            msg += "; the polynomial is also not Schur stable"
-        verdict = Verdict.FAIL
-    elif not stable:
-        verdict = Verdict.FAIL
-        msg = (
-            f"not Schur stable: max |root| = {evidence['max_modulus']:.12g} "
-            f">= {1.0 - tol_v:.12g} (exact test)"
-        )
-    else:
-        verdict = Verdict.PASS
-        if evidence["max_modulus"] is None:
-            msg = "r = 1: no roots; c_1 > 0"
-        else:
-            msg = (
-                f"every c_j > 0 and Schur stable: max |root| = "
-                f"{evidence['max_modulus']:.12g} < {1.0 - tol_v:.12g} (exact test)"
-            )
     return CheckResult(
         name="sliding_polynomial",
         title=title,
-        verdict=verdict,
+        verdict=decided.verdict,
         subsystem=subsystem,
         margin=float(margin),
         tolerance=tol_v,
         kind="proof",
-        message=msg,
+        message=decided.message,
         evidence=evidence,
     )
+
+
+@dataclass(frozen=True)
+class _Decided:
+    """A verdict with its message."""
+
+    verdict: Verdict
+    message: str
+
+
+def _sliding_verdict(stable: bool, bad: list[int], min_c: float, tol_v: float,
+                     evidence: dict[str, Any]) -> _Decided:
+    """Verdict and message of :func:`check_sliding_polynomial`: FAIL when some c_j <= 0 or the
+    polynomial is not Schur stable (exact test), else PASS."""
+    if bad:
+        msg = f"c_j <= 0 at j = {bad} (min c_j = {min_c:.6g}); the paper requires every c_j > 0"
+        if not stable:
+            msg += "; the polynomial is also not Schur stable"
+        return _Decided(Verdict.FAIL, msg)
+    if not stable:
+        return _Decided(Verdict.FAIL, (
+            f"not Schur stable: max |root| = {evidence['max_modulus']:.12g} "
+            f">= {1.0 - tol_v:.12g} (exact test)"
+        ))
+    if evidence["max_modulus"] is None:
+        return _Decided(Verdict.PASS, "r = 1: no roots; c_1 > 0")
+    return _Decided(Verdict.PASS, (
+        f"every c_j > 0 and Schur stable: max |root| = "
+        f"{evidence['max_modulus']:.12g} < {1.0 - tol_v:.12g} (exact test)"
+    ))
 
 
 def check_reference_polynomial(
