@@ -32,7 +32,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -276,39 +276,54 @@ def _machine() -> str:
 # Main
 # ---------------------------------------------------------------------------
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
-    ap.add_argument("--quick", action="store_true", help="fewer repeats, skip the long VM run")
-    ap.add_argument("--with-sx-n8", action="store_true",
-                    help="also build n = 8 with SX graphs (gcc takes many minutes)")
-    ap.add_argument("--out", default=str(BENCH / "results.md"), help="markdown output file")
-    args = ap.parse_args(argv)
-    rep = 3 if args.quick else max(1, args.repeats)
-    work = Path(tempfile.mkdtemp(prefix="fsmc_bench_"))
-    print(f"building in {work}", file=sys.stderr)
-    t_start = time.perf_counter()
+@dataclass
+class _Bench:
+    """What every stage of :func:`main` shares: the build folder and the number of repeats."""
 
+    work: Path
+    rep: int
+    quick: bool
+    with_sx_n8: bool
+
+    @staticmethod
     def load(rel: str) -> fsmc_sym.Design:
         return fsmc_sym.load_design(REPO / rel)
 
-    def build(design: fsmc_sym.Design, tag: str, **kw) -> tuple[cg.Build, cg.CLibrary]:
-        b = cg.generate(design, work / tag, force=True, **kw)
+    def build(self, design: fsmc_sym.Design, tag: str, **kw) -> tuple[cg.Build, cg.CLibrary]:
+        b = cg.generate(design, self.work / tag, force=True, **kw)
         return b, cg.load_library(b)
 
-    # -- 1. per-step time on the same designs ---------------------------------
-    nb = load("bench/designs/numerical_bounded.toml")
-    paper = load("examples/paper_numerical.toml").with_steps(7)  # diverges at step 8
+
+@dataclass
+class _Section:
+    """One table of the benchmark and the measurements later tables refer to."""
+
+    table: str
+    data: dict = field(default_factory=dict)
+
+
+#: Steps of the long runs (C `_run`, the demo, the VM on the bounded design).
+LONG = 100_000
+
+
+def _per_step_section(bench: _Bench) -> _Section:
+    """Table 1: per-step time of numpy, VM, C rollout, C `_run` and the demo on the same designs.
+
+    ``data`` holds the measurements by design name and the design ``numerical_bounded``
+    under the key ``"nb"``.
+    """
+    nb = bench.load("bench/designs/numerical_bounded.toml")
+    paper = bench.load("examples/paper_numerical.toml").with_steps(7)  # diverges at step 8
     rows1, results = [], {}
-    LONG = 100_000
+    rep = bench.rep
     for label, design, np_steps, demo_steps, demo_rep in (
             ("numerical_bounded (paper structure, bounded; see note 1)", nb, 200, LONG, 1),
             ("paper_numerical, exact paper design, first 7 steps (note 2)", paper, 7, 7, 15000),
-            ("chain_n4", load("examples/chain_n4.toml"), 200, LONG, 1),
-            ("chain_n6", load("examples/chain_n6.toml"), 50, 20_000, 1),
-            ("chain_n8", load("examples/chain_n8.toml"), 10, 2_000, 1)):
+            ("chain_n4", bench.load("examples/chain_n4.toml"), 200, LONG, 1),
+            ("chain_n6", bench.load("examples/chain_n6.toml"), 50, 20_000, 1),
+            ("chain_n8", bench.load("examples/chain_n8.toml"), 10, 2_000, 1)):
         print(f"[1] {design.name}", file=sys.stderr)
-        b, lib = build(design, f"s1_{design.name}")
+        b, lib = bench.build(design, f"s1_{design.name}")
         r = {"numpy": time_numpy(design, min(np_steps, design.steps), max(1, rep // 2)),
              "vm": time_vm(design, design.steps, rep),
              "c_rollout": time_c_rollout(lib, design, rep),
@@ -317,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         r["c_demo_min"] = DEMO_MIN[str(b.out_dir)]
         if design.n <= 4 and design.name != "paper_numerical":
             r["c_run_long"] = time_c_run(lib, design, LONG, rep)
-            if not args.quick and design is nb:
+            if not bench.quick and design is nb:
                 r["vm_long"] = time_vm(design, LONG, 1)
         results[design.name] = r
         rows1.append([label, f"{r['m']} x {r['rules']}", r["graph"].upper(), _us(r["numpy"]),
@@ -327,19 +342,23 @@ def main(argv: list[str] | None = None) -> int:
     tab1 = _table(["design", "m x rules", "graph", "numpy loop", "CasADi VM rollout (N steps)",
                    "C rollout via ctypes", "C `_run` via ctypes, 1e5 steps",
                    "C step loop (demo --bench)", "VM / C step loop"], rows1)
+    return _Section(tab1, {**results, "nb": nb})
 
-    # -- 2. scaling n = 4, 6, 8 with SX and MX --------------------------------
+
+def _scaling_section(bench: _Bench) -> _Section:
+    """Table 2: scaling n = 4, 6, 8 with SX and MX; ``data`` by ``(n, graph)``."""
     rows2, scal = [], {}
+    rep = bench.rep
     for n in (4, 6, 8):
-        base = load(f"examples/chain_n{n}.toml")
+        base = bench.load(f"examples/chain_n{n}.toml")
         for graph in ("sx", "mx"):
-            if n == 8 and graph == "sx" and not args.with_sx_n8:
+            if n == 8 and graph == "sx" and not bench.with_sx_n8:
                 rows2.append([f"chain_n{n}", f"{3 ** n}", "SX", "not built", "--",
                               "> 600 (note 3)", "--", "--", "--"])
                 continue
             print(f"[2] n={n} {graph}", file=sys.stderr)
             d = replace(base, codegen=replace(base.codegen, graph=graph))
-            b, lib = build(d, f"s2_{n}_{graph}")
+            b, lib = bench.build(d, f"s2_{n}_{graph}")
             steps = {4: LONG, 6: 20_000, 8: 2_000}[n]
             c_us = time_demo(b, steps, 1, rep)
             vm_us = time_vm(d, d.steps, max(1, rep // 2))
@@ -355,8 +374,11 @@ def main(argv: list[str] | None = None) -> int:
     tab2 = _table(["design", "rules/subsystem", "graph", "C code KiB", "generate s",
                    "compile s (gcc -O2, 2 jobs)", "C step µs (demo)", "VM step µs (rollout)",
                    "C == VM bitwise"], rows2)
+    return _Section(tab2, scal)
 
-    # -- 2b. SX/MX crossover: chain plant of order 1 with m = n subsystems ------
+
+def _crossover_section(bench: _Bench) -> _Section:
+    """Table 2b: SX/MX crossover on a chain plant of order 1 with m = n subsystems."""
     sys.path.insert(0, str(REPO / "tests"))
     from conftest import make_small_design_dict
 
@@ -372,16 +394,18 @@ def main(argv: list[str] | None = None) -> int:
             raw["codegen"]["graph"] = graph
             raw["name"] = f"xover_{n}_{graph}"
             d = fsmc_sym.design_from_dict(raw)
-            b, _ = build(d, f"s2b_{n}_{graph}")
-            row += [_us(time_demo(b, max(2000, 2_000_000 // 3 ** n), 1, rep)),
+            b, _ = bench.build(d, f"s2b_{n}_{graph}")
+            row += [_us(time_demo(b, max(2000, 2_000_000 // 3 ** n), 1, bench.rep)),
                     f"{b.compile_time_s:.2f}", f"{b.code_bytes / 1024:.0f}"]
         rows2b.append(row)
-    tab2b = _table(["design", "rules/subsystem", "SX step µs", "SX compile s", "SX KiB",
-                    "MX step µs", "MX compile s", "MX KiB"], rows2b)
+    return _Section(_table(["design", "rules/subsystem", "SX step µs", "SX compile s", "SX KiB",
+                            "MX step µs", "MX compile s", "MX KiB"], rows2b))
 
-    # -- 3. n = 8: what the 50 µs target needs --------------------------------
+
+def _n8_section(bench: _Bench) -> _Section:
+    """Table 3: what the 50 µs target needs at n = 8; ``data`` by build variant label."""
     print("[3] n=8 variants", file=sys.stderr)
-    d8 = load("examples/chain_n8.toml")
+    d8 = bench.load("examples/chain_n8.toml")
     O3 = ("-std=c99", "-O3", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra")
     rows3 = []
     W8, R8 = (np.asarray(v) for v in fsmc_sym.closed_loop_rollout(d8)(
@@ -390,19 +414,23 @@ def main(argv: list[str] | None = None) -> int:
     for label, kw in (("default: serial dot, -O2", {}), ("serial dot, -O3", {"cflags": O3}),
                       ("blocked_dot=True, -O2", {"blocked_dot": True}),
                       ("blocked_dot=True, -O3", {"blocked_dot": True, "cflags": O3})):
-        b, lib = build(d8, "s3_" + "".join(c for c in label if c.isalnum()), **kw)
-        c_us = time_demo(b, 2000, 1, rep)
+        b, lib = bench.build(d8, "s3_" + "".join(c for c in label if c.isalnum()), **kw)
+        c_us = time_demo(b, 2000, 1, bench.rep)
         Wc, Rc = lib.rollout(fsmc_sym.initial_state(d8), 0.0)
         rel = float(np.max(np.abs(Rc - R8) / np.maximum(np.abs(R8), 1e-300)))
         var[label] = c_us
         rows3.append([label, _with_min(b, c_us), f"{b.compile_time_s:.2f}",
                       "bitwise" if np.array_equal(Rc, R8) and np.array_equal(Wc, W8)
                       else f"max rel diff {rel:.1e}"])
-    tab3 = _table(["chain_n8 (MX) build", "C step µs (demo)", "compile s", "vs VM"], rows3)
+    return _Section(_table(["chain_n8 (MX) build", "C step µs (demo)", "compile s", "vs VM"],
+                           rows3), var)
 
-    # -- targets ----------------------------------------------------------------
-    r_nb = results["numerical_bounded"]
-    s8 = scal[(8, "mx")]
+
+def _targets_table(per_step: _Section, scaling: _Section, n8: _Section) -> str:
+    """The targets: numerical example step time and speed-up, n = 8 compile and step time."""
+    r_nb, nb = per_step.data["numerical_bounded"], per_step.data["nb"]
+    s8 = scaling.data[(8, "mx")]
+    var = n8.data
     c_nb = r_nb["c_demo"]
     tgt = [
         ["numerical example (2 x 81 rules) C step <= 0.5 µs", f"{_us(c_nb)} µs (step loop, "
@@ -423,9 +451,12 @@ def main(argv: list[str] | None = None) -> int:
          "PASS" if s8["c"] <= 50 else "FAIL (default); "
          + ("PASS with blocked_dot" if var["blocked_dot=True, -O2"] <= 50 else "FAIL")],
     ]
-    tab4 = _table(["target", "measured", "verdict"], tgt)
-    elapsed = time.perf_counter() - t_start
-    notes = f"""Notes
+    return _table(["target", "measured", "verdict"], tgt)
+
+
+def _notes(rep: int) -> str:
+    """The notes under the tables (``rep`` repeats per timing)."""
+    return f"""Notes
 
 1. `bench/designs/numerical_bounded.toml`: the paper's numerical example (Sec. 5.1) diverges
    under the faithful implementation, and its plant cannot be kept bounded by any gains of this
@@ -453,13 +484,37 @@ def main(argv: list[str] | None = None) -> int:
    is computed from the states after the rollout) -- by 4 partial sums: results then differ
    from the VM by rounding (shown in table 3).
 """
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, skip the long VM run")
+    ap.add_argument("--with-sx-n8", action="store_true",
+                    help="also build n = 8 with SX graphs (gcc takes many minutes)")
+    ap.add_argument("--out", default=str(BENCH / "results.md"), help="markdown output file")
+    args = ap.parse_args(argv)
+    rep = 3 if args.quick else max(1, args.repeats)
+    work = Path(tempfile.mkdtemp(prefix="fsmc_bench_"))
+    print(f"building in {work}", file=sys.stderr)
+    t_start = time.perf_counter()
+    bench = _Bench(work, rep, args.quick, args.with_sx_n8)
+    per_step = _per_step_section(bench)
+    scaling = _scaling_section(bench)
+    crossover = _crossover_section(bench)
+    n8 = _n8_section(bench)
+    tab4 = _targets_table(per_step, scaling, n8)
+    elapsed = time.perf_counter() - t_start
     md = (f"# fsmc_sym code generation benchmark\n\nMachine: {_machine()}.\n"
           f"Run time of this benchmark: {elapsed:.0f} s.\n\n"
           f"## Targets\n\n{tab4}\n\n"
-          f"## Per-step time on the same designs (µs per closed-loop step)\n\n{tab1}\n\n"
-          f"## Scaling in the rule base (n fuzzy inputs, 3^n rules per subsystem)\n\n{tab2}\n\n"
-          f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n{tab2b}\n\n"
-          f"## n = 8: the 50 µs target\n\n{tab3}\n\n{notes}")
+          f"## Per-step time on the same designs (µs per closed-loop step)\n\n"
+          f"{per_step.table}\n\n"
+          f"## Scaling in the rule base (n fuzzy inputs, 3^n rules per subsystem)\n\n"
+          f"{scaling.table}\n\n"
+          f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n"
+          f"{crossover.table}\n\n"
+          f"## n = 8: the 50 µs target\n\n{n8.table}\n\n{_notes(rep)}")
     print(md)
     from _sections import keep_sections  # other benchmarks' sections of results.md
 
