@@ -118,3 +118,112 @@ def test_cycle_finder_finds_a_circle():
     for a, b in (("p.a", "p.b"), ("p.b", "p.c"), ("p.c", "p.a"), ("p.c", "p.d")):
         g.add_import(importer=a, imported=b)
     assert _cycles(g) == [["p.a", "p.b", "p.c"]]
+
+
+# ---------------------------------------------------------------------------
+# Function length (issue 15: "no function over 100 lines, outside generated code and
+# templates"). Measured with the AST from the ``def`` line to the function's last line
+# (docstring included; a nested function counts in its own right and inside its parent).
+# ---------------------------------------------------------------------------
+
+#: The packages whose functions are measured (bench/ and tests/ are scripts, not the library).
+LENGTH_CHECKED = ("fsmc_sym", "verification", "tuning", "fsmc_cli")
+#: The hard limit of the project's style rule (aim: under ~80 lines).
+MAX_FUNCTION_LINES = 100
+#: The only file whose functions may be excluded: the C templates of the code generator.
+TEMPLATE_FILE = "fsmc_sym/codegen/_ctemplates.py"
+#: Excluded C-template functions, ``"path::name": reason``. Only functions of TEMPLATE_FILE
+#: that are a C text template may stand here. Empty: no template function is over the limit
+#: (the templates ``_MAIN``, ``_BATCH_C``, ... are module-level strings, not functions;
+#: ``header`` builds documentation text with logic and is split on branch newuser, see
+#: LONG_FUNCTIONS_ALLOWED).
+TEMPLATE_EXCLUSIONS: dict[str, str] = {}
+#: Functions still over the limit, ``"path::name": branch that splits them``. For the lead:
+#: remove an entry once its branch is merged (``test_allow_list_is_current`` says which).
+LONG_FUNCTIONS_ALLOWED: dict[str, str] = {
+    "verification/_html.py::render_html": "verdict",
+    "verification/gains.py::check_gains": "exact",
+    "verification/gains.py::synthesize_gains": "exact",
+    "verification/structure.py::check_structure": "exact",
+    "fsmc_sym/codegen/_ctemplates.py::header": "newuser",
+}
+
+
+def _function_lengths(source: str, path: str) -> dict[str, int]:
+    """``{"path::qualified.name": lines}`` of every function and method in ``source``."""
+    import ast
+
+    out: dict[str, int] = {}
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                name = f"{prefix}{child.name}"
+                out[f"{path}::{name}"] = child.end_lineno - child.lineno + 1
+                visit(child, name + ".")
+            elif isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}{child.name}.")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(source, filename=path), "")
+    return out
+
+
+def _repo_function_lengths() -> dict[str, int]:
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out: dict[str, int] = {}
+    for pkg in LENGTH_CHECKED:
+        files = sorted((root / pkg).rglob("*.py"))
+        assert files, f"no Python files under {root / pkg}"
+        for f in files:
+            rel = f.relative_to(root).as_posix()
+            out.update(_function_lengths(f.read_text(encoding="utf-8"), rel))
+    return out
+
+
+def _too_long(lengths: dict[str, int]) -> dict[str, int]:
+    return {k: v for k, v in lengths.items() if v > MAX_FUNCTION_LINES}
+
+
+def test_no_function_over_100_lines():
+    long = _too_long(_repo_function_lengths())
+    bad = sorted(f"{k}: {v} lines" for k, v in long.items()
+                 if k not in TEMPLATE_EXCLUSIONS and k not in LONG_FUNCTIONS_ALLOWED)
+    assert not bad, (f"functions over {MAX_FUNCTION_LINES} lines (split them into named "
+                     "stages):\n" + "\n".join(bad))
+
+
+def test_exclusions_are_templates_with_a_reason():
+    for key, reason in TEMPLATE_EXCLUSIONS.items():
+        assert key.startswith(TEMPLATE_FILE + "::"), f"{key}: only C templates may be excluded"
+        assert reason.strip(), f"{key}: an exclusion needs its reason"
+
+
+def test_allow_list_is_current():
+    """Every allowed long function still exists and is still too long: an entry whose
+    branch has been merged must leave the list (then this test names it)."""
+    lengths = _repo_function_lengths()
+    stale = sorted(f"{k} (branch {b}): " + (f"now {lengths[k]} lines" if k in lengths
+                                              else "no such function")
+                   for k, b in LONG_FUNCTIONS_ALLOWED.items()
+                   if lengths.get(k, 0) <= MAX_FUNCTION_LINES)
+    stale += sorted(f"{k}: now {lengths.get(k, 0)} lines" for k in TEMPLATE_EXCLUSIONS
+                    if lengths.get(k, 0) <= MAX_FUNCTION_LINES)
+    assert not stale, "remove from the allow-list / exclusions:\n" + "\n".join(stale)
+
+
+def test_length_measure_counts_def_to_last_line():
+    """The measure itself: 101 lines is flagged, 100 is not; methods and nested functions
+    are named by their qualified name."""
+    body = "".join(f"    x{i} = {i}\n" for i in range(99))
+    src = (f"def ok():\n{body}\n"  # def line + 99 body lines = 100 lines
+           f"class K:\n    def long(self):\n        def inner():\n            return 0\n"
+           + "".join(f"        y{i} = {i}\n" for i in range(97)) + "        return inner\n")
+    lengths = _function_lengths(src, "m.py")
+    assert lengths["m.py::ok"] == 100
+    assert lengths["m.py::K.long"] == 101
+    assert lengths["m.py::K.long.inner"] == 2
+    assert _too_long(lengths) == {"m.py::K.long": 101}
