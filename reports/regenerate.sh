@@ -2,6 +2,7 @@
 # Regenerate the committed verification reports of the paper's three examples:
 #
 #     reports/regenerate.sh            # from anywhere; runs from the repository root
+#     reports/regenerate.sh --c-only   # only the generated C of each report (reports/X/c/)
 #
 # For each X in paper_numerical, paper_arm_step, paper_arm_sine (and each
 # examples/tuned_*.toml and examples/counterexample_theorem1*.toml that
@@ -9,11 +10,23 @@
 #
 #     fsmc report examples/X.toml --out reports/X
 #
+# The generated C in reports/X/c/ is not tracked by git (an artefact, see
+# reports/README.md): a full run writes it with the report; --c-only writes just it,
+# with `fsmc codegen examples/X.toml --out reports/X/c --no-compile` (seconds; the
+# sources are byte-identical to those of a full run, manifest.json differs by the
+# compile fields and the times; `make -C reports/X/c` builds them).
+#
 # Each report is written atomically (a failed run leaves the old one in place).
 # Exit status of `fsmc report`: 0 = every check PASS, 1 = some check FAIL or
 # UNDECIDED (expected for the paper's examples, whose runs diverge), 2 = bad
 # design or arguments. This script fails only when a report was not (re)written.
 set -euo pipefail
+c_only=0
+case "${1:-}" in
+    "") ;;
+    --c-only) c_only=1 ;;
+    *) echo "regenerate.sh: unknown argument '$1' (expected none or --c-only)" >&2; exit 2 ;;
+esac
 cd "$(dirname "$0")/.."
 if [ -x .venv/bin/fsmc ] && ! command -v fsmc >/dev/null 2>&1; then
     PATH="$PWD/.venv/bin:$PATH"
@@ -26,6 +39,18 @@ names="paper_numerical paper_arm_step paper_arm_sine"
 for f in examples/tuned_*.toml examples/counterexample_theorem1*.toml; do
     if [ -e "$f" ]; then names="$names $(basename "$f" .toml)"; fi
 done
+if [ "$c_only" = 1 ]; then
+    for name in $names; do
+        if fsmc codegen "examples/$name.toml" --out "reports/$name/c" --no-compile >/dev/null
+        then
+            echo "regenerate.sh: reports/$name/c written"
+        else
+            echo "regenerate.sh: fsmc codegen failed for $name" >&2
+            status=1
+        fi
+    done
+    exit "$status"
+fi
 for name in $names; do
     start=$(date +%s.%N)
     touch "$stamp"
