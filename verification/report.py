@@ -250,14 +250,6 @@ def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
     """
     by = verification.by_name
     tol = design.verification.convergence_tol
-    cl = by("closed_loop_simulation")
-    return [*_design_claims(verification), _outputs_claim(sim, cl, tol),
-            _sliding_claim(sim, cl, tol), _chattering_claim(sim, by("chattering"))]
-
-
-def _design_claims(verification: VerificationResult) -> list[Claim]:
-    """The claims decided by design checks alone: (7), Lemma 2, (16), Assumptions 1-2, (1)."""
-    by = verification.by_name
     claims: list[Claim] = []
 
     def simple(key: str, claim: str, source: str, names: Sequence[str],
@@ -291,11 +283,9 @@ def _design_claims(verification: VerificationResult) -> list[Claim]:
     simple("class_1", "The plant belongs to class (1) (f_i depends on u_i only)",
            "Sec. 2, (1); Sec. 5.2 'model (23) is a typical example of Eq. (1)'",
            ["structure"])
-    return claims
 
-
-def _outputs_claim(sim, cl: Sequence[CheckResult], tol: float) -> Claim:
-    """Theorem 1: the outputs converge (the verdict of the checks, and the run itself)."""
+    # Closed-loop claims: the verdict of the checks, and the run itself.
+    cl = by("closed_loop_simulation")
     if sim.diverged:
         last = (f"; last finite |e| = {_fmt_vec(np.abs(sim.e[-1]))}" if sim.n_steps else "")
         out_meas = _divergence_text(sim) + last
@@ -305,13 +295,10 @@ def _outputs_claim(sim, cl: Sequence[CheckResult], tol: float) -> Claim:
         out_meas = (f"completed {sim.n_steps} steps; final |e| = {_fmt_vec(fe)} "
                     f"(tolerance {tol:g}); {_per_check_summary(cl)}")
         out_verdict = _roll_up(cl)
-    return Claim("outputs_converge", "Outputs converge to the reference",
-                 "Sec. 4, Theorem 1; Sec. 5, Figs. 3-4, 10-11, 14-16",
-                 ("closed_loop_simulation",), out_verdict, out_meas, _check_lines(cl))
+    claims.append(Claim("outputs_converge", "Outputs converge to the reference",
+                        "Sec. 4, Theorem 1; Sec. 5, Figs. 3-4, 10-11, 14-16",
+                        ("closed_loop_simulation",), out_verdict, out_meas, _check_lines(cl)))
 
-
-def _sliding_claim(sim, cl: Sequence[CheckResult], tol: float) -> Claim:
-    """Theorem 1: the sliding variables converge to zero (final |S| <= tol besides the checks)."""
     if sim.diverged:
         mx = (f"; max |S| before = {_fmt_vec(np.max(np.abs(sim.S), axis=0))}"
               if sim.n_steps else "")
@@ -324,20 +311,19 @@ def _sliding_claim(sim, cl: Sequence[CheckResult], tol: float) -> Claim:
         s_verdict = _roll_up(cl)
         if s_verdict == REPRODUCED and not np.all(fs <= tol):
             s_verdict = NOT_REPRODUCED
-    return Claim("sliding_converge", "Sliding variables converge to zero",
-                 "Sec. 4, Theorem 1; Sec. 5, Figs. 5-6, 12, 17",
-                 ("closed_loop_simulation",), s_verdict, s_meas, _check_lines(cl))
+    claims.append(Claim("sliding_converge", "Sliding variables converge to zero",
+                        "Sec. 4, Theorem 1; Sec. 5, Figs. 5-6, 12, 17",
+                        ("closed_loop_simulation",), s_verdict, s_meas, _check_lines(cl)))
 
-
-def _chattering_claim(sim, ch: Sequence[CheckResult]) -> Claim:
-    """Sec. 4.3: control signals without chattering (the chattering checks' messages)."""
+    ch = by("chattering")
     ch_meas = ("; ".join((f"u_{c.subsystem}: " if c.subsystem is not None else "") + c.message
                          for c in ch) if ch else "no chattering check was run")
     if sim.diverged:
         ch_meas = f"{ch_meas} ({_divergence_text(sim)})"
-    return Claim("no_chattering", "Control signals without chattering",
-                 "Sec. 4.3; Sec. 5, Figs. 7-8, 13, 18", ("chattering",), _roll_up(ch),
-                 ch_meas, _check_lines(ch))
+    claims.append(Claim("no_chattering", "Control signals without chattering",
+                        "Sec. 4.3; Sec. 5, Figs. 7-8, 13, 18", ("chattering",), _roll_up(ch),
+                        ch_meas, _check_lines(ch)))
+    return claims
 
 
 # ---------------------------------------------------------------------------
