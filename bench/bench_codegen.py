@@ -256,18 +256,12 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 
 def _machine() -> str:
-    cpu = platform.processor() or "cpu"
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     import os
 
-    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout
-    return (f"{cpu}, {os.cpu_count()} cores; {gcc.splitlines()[0] if gcc else 'gcc ?'}; "
+    from _machine import cpu_model, gcc_version  # bench/_machine.py, shared with bench_embedded
+
+    cpu = cpu_model(platform.processor() or "cpu")
+    return (f"{cpu}, {os.cpu_count()} cores; {gcc_version()}; "
             f"CasADi {ca.__version__}; numpy {np.__version__}; Python "
             f"{platform.python_version()}")
 

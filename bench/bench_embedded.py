@@ -42,6 +42,7 @@ BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 sys.path.insert(0, str(BENCH.parent))
 
+from _machine import cpu_model, gcc_version  # noqa: E402
 from _sections import write_section  # noqa: E402
 
 import fsmc_sym  # noqa: E402
@@ -267,16 +268,8 @@ def bench_qemu(work: Path) -> list[str]:
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout
-    return f"{cpu}, {os.cpu_count()} cores; {gcc.splitlines()[0] if gcc else 'gcc ?'}"
+    cpu = cpu_model(platform.processor() or platform.machine())
+    return f"{cpu}, {os.cpu_count()} cores; {gcc_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:
