@@ -227,3 +227,38 @@ def test_length_measure_counts_def_to_last_line():
     assert lengths["m.py::K.long"] == 101
     assert lengths["m.py::K.long.inner"] == 2
     assert _too_long(lengths) == {"m.py::K.long": 101}
+
+
+# ---------------------------------------------------------------------------
+# Generated C is an artefact (issue 15 item 5): reports/*/c/ is not tracked, and
+# reports/regenerate.sh --c-only writes it on demand (reports/README.md says why).
+# ---------------------------------------------------------------------------
+
+def _git(*args: str):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True)
+
+
+def test_generated_report_c_is_not_tracked():
+    tracked = _git("ls-files", "reports").stdout.splitlines()
+    assert tracked, "git ls-files reports listed nothing"
+    c_files = [p for p in tracked if len(p.split("/")) > 3 and p.split("/")[2] == "c"]
+    assert not c_files, f"generated C tracked under reports/*/c/: {c_files[:5]}"
+    probe = "reports/paper_numerical/c/fsmc.h"
+    assert _git("check-ignore", "-q", probe).returncode == 0, f"{probe} is not ignored"
+
+
+def test_regenerate_refuses_an_unknown_argument():
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "reports" / "regenerate.sh"
+    res = subprocess.run(["bash", str(script), "--c-onyl"], capture_output=True, text=True)
+    assert res.returncode == 2
+    assert "unknown argument '--c-onyl' (expected none or --c-only)" in res.stderr
