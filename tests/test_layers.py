@@ -141,7 +141,6 @@ TEMPLATE_EXCLUSIONS: dict[str, str] = {}
 #: Functions still over the limit, ``"path::name": branch that splits them``. For the lead:
 #: remove an entry once its branch is merged (``test_allow_list_is_current`` says which).
 LONG_FUNCTIONS_ALLOWED: dict[str, str] = {
-    "verification/_html.py::render_html": "verdict",
     "verification/gains.py::check_gains": "exact",
     "verification/gains.py::synthesize_gains": "exact",
     "verification/structure.py::check_structure": "exact",
