@@ -132,7 +132,7 @@ def _kron_basis(x, phi, sigma, kind):
 
 
 def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
-                ginv, substeps: int = 1, pp=None):
+                ginv, substeps: int = 1, pp=None, leakage: float = 0.0):
     """Adaptive law (17), repeated ``substeps`` times with p and S held.
 
     One repetition is::
@@ -166,11 +166,18 @@ def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
     pp : casadi scalar, optional
         ``p'p`` if already known (see :func:`fuzzy_basis_with_sqnorm`); used
         for a scalar G^-1, where ``p'G^-1p = g^-1 p'p``.
+    leakage : float
+        sigma in [0, 1) of the sigma-modification (L4) of docs/law_variants.md:
+        ``Theta <- (1 - sigma) Theta + beta G^-1 p S bbar``. 0 (default) is the
+        paper's (17), and then no leakage operation enters the graph.
 
     Returns
     -------
     (theta_next, ghat_next)
     """
+    if leakage != 0.0:
+        return _leaky_update(theta, ghat, p, S, alpha=alpha, beta=beta, bbar=bbar,
+                             ginv=ginv, substeps=substeps, pp=pp, leakage=leakage)
     gp = _ginv_times(ginv, p)
     if pp is not None and isinstance(ginv, (ca.SX, ca.MX)) and ginv.is_scalar():
         w = ginv * pp                      # symbolic g^-1 (campaign builds)
@@ -190,6 +197,45 @@ def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
         g = g - (1.0 - beta) * (g - qj) + drive
     theta_next = theta + dtheta if substeps == 1 else theta + substeps * dtheta
     return theta_next, g
+
+
+def _p_ginv_p(ginv, p, gp, pp):
+    """p' G^-1 p, from ``pp = p'p`` when G^-1 is a scalar."""
+    if pp is not None and isinstance(ginv, (ca.SX, ca.MX)) and ginv.is_scalar():
+        return ginv * pp
+    if pp is not None and not isinstance(ginv, (ca.SX, ca.MX)) and \
+            (np.isscalar(ginv) or np.ndim(ginv) == 0):
+        return float(ginv) * pp
+    return ca.dot(p, gp)
+
+
+def _leaky_update(theta, ghat, p, S, *, alpha, beta, bbar, ginv, substeps, pp, leakage):
+    """Adaptive law (17) with the sigma-modification (L4), ``substeps`` repetitions.
+
+    One repetition (ghat uses the Theta of before it)::
+
+        Theta <- (1 - sigma) Theta + beta G^-1 p S bbar
+        ghat  <- ghat - (1 - beta)(ghat - Theta' p) + (alpha + beta p' G^-1 p) S bbar
+
+    With p and S held, after j repetitions ``Theta_j = l^j Theta_0 + c_j dTheta`` with
+    ``l = 1 - sigma`` and ``c_j = 1 + l + ... + l^(j-1)``; Theta is formed once from
+    ``l^s`` and ``c_s``, ghat as a scalar recursion on ``Theta_j' p``.
+    """
+    gp = _ginv_times(ginv, p)
+    w = _p_ginv_p(ginv, p, gp, pp)
+    sb = S * bbar
+    dtheta = (beta * sb) * gp
+    q0 = ca.dot(theta, p)
+    dq = beta * sb * w
+    drive = (alpha + beta * w) * sb
+    lam = 1.0 - leakage
+    g = ghat
+    for j in range(substeps):
+        lj, cj = lam ** j, sum(lam ** i for i in range(j))
+        qj = q0 if j == 0 else lj * q0 + cj * dq
+        g = g - (1.0 - beta) * (g - qj) + drive
+    ls, cs = lam ** substeps, sum(lam ** i for i in range(substeps))
+    return ls * theta + cs * dtheta, g
 
 
 def _clip01(v):

@@ -123,6 +123,14 @@ class SubsystemDesign:
         Boundary-layer width phi_b (used with ``"sat"``).
     fuzzy : FuzzySettings
         The DFLS settings.
+    law : {"paper", "gao"}
+        Control law: ``"paper"`` is (15); ``"gao"`` the discrete-time reaching-law variant
+        (L1)-(L4) of docs/law_variants.md.
+    contraction : float
+        Contraction factor q_i in [0, 1) of the reaching law (L1) (``law = "gao"`` only).
+    leakage : float
+        Leakage sigma_i in [0, 1) of the sigma-modified adaptive law (L4) (default 0:
+        the paper's (17)).
     """
 
     r: int
@@ -140,6 +148,9 @@ class SubsystemDesign:
     switching: str
     boundary_layer: float
     fuzzy: FuzzySettings
+    law: str = "paper"
+    contraction: float = 0.5
+    leakage: float = 0.0
 
     @property
     def G_matrix(self) -> np.ndarray:
@@ -315,6 +326,9 @@ class Design:
     exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
     #: The validated ``[campaign]`` table (fsmc_sym.design.campaign_spec.CampaignSpec) or None.
     campaign: Any = None
+    #: Nominal input-gain matrix B0 (m x m tuple of rows) of the ``"gao"`` law (L2), or None
+    #: (then B0 = diag(bbar)); see docs/law_variants.md.
+    input_gain: tuple[tuple[float, ...], ...] | None = None
 
     def exact_value(self, path: str, value: Any = None):
         """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (see
@@ -366,6 +380,7 @@ class Design:
                           "n_rules": s.fuzzy.n_rules, "ghat0": s.fuzzy.ghat0,
                           "theta0_zero": not any(s.fuzzy.theta0)},
             })
+            subs[-1].update(_law_dict(s))
         return {
             "name": self.name,
             "description": self.description,
@@ -376,7 +391,8 @@ class Design:
             "subsystems": subs,
             "verification": asdict(self.verification),
             "codegen": asdict(self.codegen),
-        }
+        } | ({} if self.input_gain is None else {"input_gain": [list(r) for r in
+                                                                 self.input_gain]})
 
     def hash(self) -> str:
         """SHA-256 of everything that determines the generated graphs and results.
@@ -395,6 +411,17 @@ class Design:
             s["G_full"] = sha256_text(np.ascontiguousarray(sd.G, dtype=float).tobytes().hex())
             s["theta0"] = sha256_text(repr(sd.fuzzy.theta0))
         return sha256_text(to_json(payload))
+
+
+def _law_dict(s: SubsystemDesign) -> dict[str, Any]:
+    """The law keys of a subsystem summary: none for the paper's law without leakage, so
+    that the hash and JSON of a design that does not use them are unchanged."""
+    out: dict[str, Any] = {}
+    if s.law != "paper":
+        out.update(law=s.law, contraction=s.contraction)
+    if s.leakage != 0.0:
+        out["leakage"] = s.leakage
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -460,10 +487,12 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen", "campaign", "tune")
+             "verification", "codegen", "campaign", "tune", "law", "input_gain")
+#: Control laws (docs/law_variants.md): the paper's (15) and the reaching-law variant.
+LAWS = ("paper", "gao")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
-             "switching", "boundary_layer", "fuzzy")
+             "switching", "boundary_layer", "fuzzy", "law", "contraction", "leakage")
 _REF_KEYS = ("kind", "value", "amplitude", "omega", "phase", "offset", "start")
 
 
@@ -572,8 +601,42 @@ def _G(path: str, raw: Any, M: int) -> tuple[str, np.ndarray]:
                       f"got {_type_name(raw)} {_got(raw)}")
 
 
-def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, Any]
-               ) -> SubsystemDesign:
+def _law_fields(path: str, tbl: Mapping[str, Any], default_law: str,
+                C: tuple[float, ...]) -> dict[str, Any]:
+    """``law``, ``contraction`` and ``leakage`` of a subsystem table (validated)."""
+    law = _str(f"{path}.law", tbl.get("law", default_law), LAWS)
+    if law != "gao" and "contraction" in tbl:
+        raise DesignError(f"{path}.contraction applies only to law = 'gao', got law = {law!r}")
+    q = _num(f"{path}.contraction", tbl.get("contraction", 0.5), lo=0.0, hi=1.0, hi_open=True)
+    if law == "gao" and C[-1] == 0:
+        raise DesignError(f"{path}.C: law = 'gao' divides by the last coefficient c_r, "
+                          f"which must be nonzero, got C = {list(C)}")
+    leak = _num(f"{path}.leakage", tbl.get("leakage", 0.0), lo=0.0, hi=1.0, hi_open=True)
+    return {"law": law, "contraction": q, "leakage": leak}
+
+
+def _input_gain(raw: Any, m: int, subsystems: Sequence[SubsystemDesign]
+                ) -> tuple[tuple[float, ...], ...]:
+    """The design's ``input_gain`` B0: m x m, finite, well conditioned, only with 'gao'."""
+    paper = [i + 1 for i, s in enumerate(subsystems) if s.law != "gao"]
+    if paper:
+        raise DesignError(f"input_gain is a constant of law = 'gao' and couples all "
+                          f"subsystems; every subsystem must use it, got subsystems[{paper[0]}]"
+                          f".law = {subsystems[paper[0] - 1].law!r}")
+    if isinstance(raw, (str, bytes, Mapping)) or not isinstance(raw, Sequence) or \
+            len(raw) != m:
+        raise DesignError(f"input_gain must be a list of {m} rows of {m} numbers (an {m}x{m} "
+                          f"matrix), got {_type_name(raw)} {_got(raw)}")
+    rows = tuple(_vec(f"input_gain[{j}]", row, m) for j, row in enumerate(raw))
+    cond = float(np.linalg.cond(np.array(rows)))
+    if not cond < 1e12:
+        raise DesignError(f"input_gain must be invertible (condition number < 1e12), got "
+                          f"condition number {cond:.3g}")
+    return rows
+
+
+def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, Any],
+               default_law: str = "paper") -> SubsystemDesign:
     path = f"subsystems[{i}]"
     tbl = _table(path, raw, _SUB_KEYS, ("C", "a", "bbar", "alpha", "beta", "G", "eps_h",
                                         "k1", "k2"))
@@ -598,7 +661,7 @@ def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, An
     G_kind, G = _G(f"{path}.G", tbl["G"], fuzzy.n_rules)
     G.setflags(write=False)
     return SubsystemDesign(r, C, a, ref, bbar, alpha, beta, G_kind, G, eps_h, k1, k2,
-                           switching, bl, fuzzy)
+                           switching, bl, fuzzy, **_law_fields(path, tbl, default_law, C))
 
 
 def _optional_vec(path: str, raw: Mapping[str, Any], key: str, length: int):
@@ -704,15 +767,17 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
     if len(subs_raw) != m:
         raise DesignError(f"subsystems must have {m} entries (one per subsystem of plant "
                           f"{plant.name!r}), got {len(subs_raw)}")
-    subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
+    default_law = _str("law", top.get("law", "paper"), LAWS)
+    subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults, default_law)
                        for i, s in enumerate(subs_raw))
+    gain = _input_gain(top["input_gain"], m, subsystems) if "input_gain" in top else None
     if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym.design.tune_spec)
         validate_tune_table(top["tune"], m)
     design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
         verification=_verification(top.get("verification", {}), n, m),
-        codegen=_codegen(top.get("codegen", {})), source=source,
+        codegen=_codegen(top.get("codegen", {})), source=source, input_gain=gain,
     )
     limits.check_design(design)
     if "campaign" in top:

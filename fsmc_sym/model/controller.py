@@ -10,6 +10,13 @@ For subsystem i at step k (equations.md sections 3, 6, 7)::
 
 with ``sw = sign`` or, for ``switching = "sat"``, ``sat(S / boundary_layer)``.
 
+A subsystem with ``law = "gao"`` uses instead the discrete-time reaching-law
+variant (docs/law_variants.md, (L1)-(L4))::
+
+    v_i   = ybar_{i,k+r} + (q_i S_i - eps_ih Ts sw(S_i) - sum_{j<r} c_ij e_{i,k+j}) / c_ir
+    u     = B0^-1 v - ghat              (B0 = diag(bbar) or the design's input_gain)
+    Theta_i, ghat_i <- (17) driven by (B0^-1 S / c_r)_i instead of S_i bbar_i
+
 The adaptive state z is explicit, in and out of the step, so that the
 Function maps one-to-one onto the generated C arguments. Layout: for each
 subsystem i in turn, ``[ghat_i, Theta_i[0], ..., Theta_i[M_i - 1]]``.
@@ -79,6 +86,11 @@ def sat(v):
 def controller_expressions(design: Design, x, xr, z, k) -> dict:
     """Control law and adaptive update as CasADi expressions.
 
+    Each subsystem uses its ``law``: the paper's (15) with (17), or the
+    reaching-law variant (L1)-(L4) of docs/law_variants.md (``"gao"``). A
+    design's ``input_gain`` B0 couples the inputs of (L2), so then every
+    input and update is formed after all sliding variables.
+
     Parameters
     ----------
     design : Design
@@ -101,7 +113,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     e_blocks = plant.blocks(e_full)
     xr_blocks = plant.blocks(xr)
     bases: dict[tuple, object] = {}
-    u, S, z_next, ghat, rs, ybar_next = [], [], [], [], [], []
+    parts: list[_Parts] = []
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
                                           strict=True)):
         fz = s.fuzzy
@@ -115,20 +127,73 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         r_k = s.reference.expr(k, design.Ts)
         yb_next = reference_next(xr_blocks[i], s.a, r_k)
         sw = ca.sign(Si) if s.switching == "sign" else sat(Si / s.boundary_layer)
-        ui = yb_next / s.bbar - gh - (s.eps_h + (s.k1 + s.k2 * s.bbar) * ca.fabs(Si)) * sw
-        th_n, gh_n = dfls_update(theta, gh, p, Si, alpha=s.alpha, beta=s.beta, bbar=s.bbar,
-                                 ginv=s.ginv, substeps=fz.substeps, pp=pp)
-        u.append(ui)
-        S.append(Si)
-        z_next += [gh_n, th_n]
-        ghat.append(gh)
-        rs.append(r_k)
-        ybar_next.append(yb_next)
+        part = _Parts(s, p, pp, gh, theta, Si, r_k, yb_next, sw)
+        if design.input_gain is None:     # per subsystem, in the order of the paper's build
+            _finish(part, *_law_terms(design, part, e_blocks[i]))
+        else:
+            part.v = _desired_output(design, part, e_blocks[i])
+        parts.append(part)
+    if design.input_gain is not None:
+        _finish_coupled(design, parts)
+    z_next = []
+    for part in parts:
+        z_next += [part.gh_next, part.th_next]
     return {
-        "u": ca.vertcat(*u), "S": ca.vertcat(*S), "z_next": ca.vertcat(*z_next),
-        "ghat": ca.vertcat(*ghat), "r": ca.vertcat(*rs),
-        "e": plant.outputs(e_full), "xr_next": plant.shift(xr, ca.vertcat(*ybar_next)),
+        "u": ca.vertcat(*[q.u for q in parts]), "S": ca.vertcat(*[q.S for q in parts]),
+        "z_next": ca.vertcat(*z_next), "ghat": ca.vertcat(*[q.gh for q in parts]),
+        "r": ca.vertcat(*[q.r_k for q in parts]), "e": plant.outputs(e_full),
+        "xr_next": plant.shift(xr, ca.vertcat(*[q.yb_next for q in parts])),
     }
+
+
+class _Parts:
+    """The pieces of one subsystem's law at step k (CasADi expressions)."""
+
+    def __init__(self, s, p, pp, gh, theta, S, r_k, yb_next, sw) -> None:
+        self.s, self.p, self.pp, self.gh, self.theta = s, p, pp, gh, theta
+        self.S, self.r_k, self.yb_next, self.sw = S, r_k, yb_next, sw
+        self.v = self.u = self.gh_next = self.th_next = None
+
+
+def _desired_output(design: Design, part: _Parts, e_block):
+    """v_i of (L2): the output y_{i,k+r} that puts S_{i,k+1} on the reaching law (L1).
+
+    ``v = ybar_{k+r} + (q S - eps_h Ts sw(S) - sum_{j<r} c_j e_{k+j}) / c_r``.
+    """
+    s = part.s
+    target = s.contraction * part.S - (s.eps_h * design.Ts) * part.sw
+    if s.r > 1:
+        target = target - ca.dot(ca.DM(s.C[:-1]), e_block[1:])
+    return part.yb_next + target / s.C[-1]
+
+
+def _law_terms(design: Design, part: _Parts, e_block) -> tuple:
+    """(u_i, adaptation drive, bbar factor of (17)) for a subsystem without input_gain."""
+    s = part.s
+    if s.law == "paper":                                                       # (15)
+        ui = part.yb_next / s.bbar - part.gh - (
+            s.eps_h + (s.k1 + s.k2 * s.bbar) * ca.fabs(part.S)) * part.sw
+        return ui, part.S, s.bbar
+    v = _desired_output(design, part, e_block)                                 # (L2)
+    return v / s.bbar - part.gh, part.S / (s.C[-1] * s.bbar), 1.0              # (L2), (L3)
+
+
+def _finish(part: _Parts, ui, drive, bbar) -> None:
+    """Set u_i and the adaptive update (17) / (L4) driven by ``drive * bbar``."""
+    s = part.s
+    part.u = ui
+    part.th_next, part.gh_next = dfls_update(
+        part.theta, part.gh, part.p, drive, alpha=s.alpha, beta=s.beta, bbar=bbar,
+        ginv=s.ginv, substeps=s.fuzzy.substeps, pp=part.pp, leakage=s.leakage)
+
+
+def _finish_coupled(design: Design, parts: list[_Parts]) -> None:
+    """(L2)-(L3) with the nominal input map B0 = input_gain: u = B0^-1 v - ghat."""
+    b0inv = ca.DM(np.linalg.inv(np.array(design.input_gain, dtype=float)))
+    u0 = ca.mtimes(b0inv, ca.vertcat(*[q.v for q in parts]))
+    d0 = ca.mtimes(b0inv, ca.vertcat(*[q.S / q.s.C[-1] for q in parts]))
+    for i, part in enumerate(parts):
+        _finish(part, u0[i] - part.gh, d0[i], 1.0)
 
 
 def controller_function(design: Design, sym: type | None = None) -> ca.Function:
