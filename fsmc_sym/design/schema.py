@@ -131,6 +131,13 @@ class SubsystemDesign:
     leakage : float
         Leakage sigma_i in [0, 1) of the sigma-modified adaptive law (L4) (default 0:
         the paper's (17)).
+    nominal : tuple of float
+        Coefficients ``[n_0, ..., n_{r-1}]`` of the known nominal free response
+        f0_i = sum_j n_j y_{i,k+j} of (L2) (``law = "gao"`` only; default zeros: all of
+        f_i is unknown, as in the paper).
+    max_increment : float or None
+        Bound delta_i > 0 of the demanded increment |v_i - f0_i| per step, (L2') (``law =
+        "gao"`` only; None, the default: no bound).
     """
 
     r: int
@@ -151,6 +158,8 @@ class SubsystemDesign:
     law: str = "paper"
     contraction: float = 0.5
     leakage: float = 0.0
+    nominal: tuple[float, ...] = ()
+    max_increment: float | None = None
 
     @property
     def G_matrix(self) -> np.ndarray:
@@ -418,7 +427,8 @@ def _law_dict(s: SubsystemDesign) -> dict[str, Any]:
     that the hash and JSON of a design that does not use them are unchanged."""
     out: dict[str, Any] = {}
     if s.law != "paper":
-        out.update(law=s.law, contraction=s.contraction)
+        out.update(law=s.law, contraction=s.contraction, nominal=list(s.nominal),
+                   max_increment=s.max_increment)
     if s.leakage != 0.0:
         out["leakage"] = s.leakage
     return out
@@ -492,7 +502,8 @@ _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems"
 LAWS = ("paper", "gao")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
-             "switching", "boundary_layer", "fuzzy", "law", "contraction", "leakage")
+             "switching", "boundary_layer", "fuzzy", "law", "contraction", "leakage",
+             "nominal", "max_increment")
 _REF_KEYS = ("kind", "value", "amplitude", "omega", "phase", "offset", "start")
 
 
@@ -605,14 +616,19 @@ def _law_fields(path: str, tbl: Mapping[str, Any], default_law: str,
                 C: tuple[float, ...]) -> dict[str, Any]:
     """``law``, ``contraction`` and ``leakage`` of a subsystem table (validated)."""
     law = _str(f"{path}.law", tbl.get("law", default_law), LAWS)
-    if law != "gao" and "contraction" in tbl:
-        raise DesignError(f"{path}.contraction applies only to law = 'gao', got law = {law!r}")
+    for key in ("contraction", "nominal", "max_increment"):
+        if law != "gao" and key in tbl:
+            raise DesignError(f"{path}.{key} applies only to law = 'gao', got law = {law!r}")
+    nominal = _vec(f"{path}.nominal", tbl.get("nominal", [0.0] * len(C)), len(C))
     q = _num(f"{path}.contraction", tbl.get("contraction", 0.5), lo=0.0, hi=1.0, hi_open=True)
     if law == "gao" and C[-1] == 0:
         raise DesignError(f"{path}.C: law = 'gao' divides by the last coefficient c_r, "
                           f"which must be nonzero, got C = {list(C)}")
     leak = _num(f"{path}.leakage", tbl.get("leakage", 0.0), lo=0.0, hi=1.0, hi_open=True)
-    return {"law": law, "contraction": q, "leakage": leak}
+    inc = (_num(f"{path}.max_increment", tbl["max_increment"], lo=0.0, lo_open=True)
+           if "max_increment" in tbl else None)
+    return {"law": law, "contraction": q, "leakage": leak,
+            "nominal": nominal if law == "gao" else (), "max_increment": inc}
 
 
 def _input_gain(raw: Any, m: int, subsystems: Sequence[SubsystemDesign]

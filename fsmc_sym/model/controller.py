@@ -14,7 +14,9 @@ A subsystem with ``law = "gao"`` uses instead the discrete-time reaching-law
 variant (docs/law_variants.md, (L1)-(L4))::
 
     v_i   = ybar_{i,k+r} + (q_i S_i - eps_ih Ts sw(S_i) - sum_{j<r} c_ij e_{i,k+j}) / c_ir
-    u     = B0^-1 v - ghat              (B0 = diag(bbar) or the design's input_gain)
+    f0_i  = sum_j n_ij y_{i,k+j}        (known nominal free response, default 0)
+    v_i - f0_i clipped to [-delta_i, delta_i] when max_increment = delta_i is given
+    u     = B0^-1 (v - f0) - ghat             (B0 = diag(bbar) or the design's input_gain)
     Theta_i, ghat_i <- (17) driven by (B0^-1 S / c_r)_i instead of S_i bbar_i
 
 The adaptive state z is explicit, in and out of the step, so that the
@@ -112,6 +114,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     e_full = x - xr
     e_blocks = plant.blocks(e_full)
     xr_blocks = plant.blocks(xr)
+    y_blocks = plant.blocks(x)
     bases: dict[tuple, object] = {}
     parts: list[_Parts] = []
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
@@ -128,6 +131,7 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         yb_next = reference_next(xr_blocks[i], s.a, r_k)
         sw = ca.sign(Si) if s.switching == "sign" else sat(Si / s.boundary_layer)
         part = _Parts(s, p, pp, gh, theta, Si, r_k, yb_next, sw)
+        part.y = y_blocks[i]
         if design.input_gain is None:     # per subsystem, in the order of the paper's build
             _finish(part, *_law_terms(design, part, e_blocks[i]))
         else:
@@ -152,19 +156,29 @@ class _Parts:
     def __init__(self, s, p, pp, gh, theta, S, r_k, yb_next, sw) -> None:
         self.s, self.p, self.pp, self.gh, self.theta = s, p, pp, gh, theta
         self.S, self.r_k, self.yb_next, self.sw = S, r_k, yb_next, sw
-        self.v = self.u = self.gh_next = self.th_next = None
+        self.v = self.u = self.gh_next = self.th_next = self.y = self.free = None
 
 
 def _desired_output(design: Design, part: _Parts, e_block):
-    """v_i of (L2): the output y_{i,k+r} that puts S_{i,k+1} on the reaching law (L1).
+    """v_i - f0_i of (L2): the output y_{i,k+r} that puts S_{i,k+1} on the reaching law
+    (L1), less the known nominal free response f0_i = sum_j n_j y_{i,k+j}.
 
-    ``v = ybar_{k+r} + (q S - eps_h Ts sw(S) - sum_{j<r} c_j e_{k+j}) / c_r``.
+    ``v = ybar_{k+r} + (q S - eps_h Ts sw(S) - sum_{j<r} c_j e_{k+j}) / c_r``. With
+    ``max_increment`` delta the result is clipped to [-delta, delta] (L2') and
+    ``part.free`` is set to 1 where it was not clipped, 0 where it was (the
+    conditional integration (L3') of the adaptive law).
     """
     s = part.s
     target = s.contraction * part.S - (s.eps_h * design.Ts) * part.sw
     if s.r > 1:
         target = target - ca.dot(ca.DM(s.C[:-1]), e_block[1:])
-    return part.yb_next + target / s.C[-1]
+    v = part.yb_next + target / s.C[-1]
+    if any(s.nominal):
+        v = v - ca.dot(ca.DM(s.nominal), part.y)
+    if s.max_increment is not None:                                            # (L2')
+        part.free = ca.if_else(ca.fabs(v) <= s.max_increment, 1, 0)
+        v = s.max_increment * sat(v / s.max_increment)
+    return v
 
 
 def _law_terms(design: Design, part: _Parts, e_block) -> tuple:
@@ -175,7 +189,10 @@ def _law_terms(design: Design, part: _Parts, e_block) -> tuple:
             s.eps_h + (s.k1 + s.k2 * s.bbar) * ca.fabs(part.S)) * part.sw
         return ui, part.S, s.bbar
     v = _desired_output(design, part, e_block)                                 # (L2)
-    return v / s.bbar - part.gh, part.S / (s.C[-1] * s.bbar), 1.0              # (L2), (L3)
+    drive = part.S / (s.C[-1] * s.bbar)                                         # (L3)
+    if part.free is not None:
+        drive = drive * part.free                                               # (L3')
+    return v / s.bbar - part.gh, drive, 1.0
 
 
 def _finish(part: _Parts, ui, drive, bbar) -> None:
@@ -192,6 +209,12 @@ def _finish_coupled(design: Design, parts: list[_Parts]) -> None:
     b0inv = ca.DM(np.linalg.inv(np.array(design.input_gain, dtype=float)))
     u0 = ca.mtimes(b0inv, ca.vertcat(*[q.v for q in parts]))
     d0 = ca.mtimes(b0inv, ca.vertcat(*[q.S / q.s.C[-1] for q in parts]))
+    flags = [q.free for q in parts if q.free is not None]
+    if flags:                       # (L3'): adapt only at steps where no increment is clipped
+        free = flags[0]
+        for f in flags[1:]:
+            free = free * f
+        d0 = d0 * free
     for i, part in enumerate(parts):
         _finish(part, u0[i] - part.gh, d0[i], 1.0)
 
