@@ -641,7 +641,7 @@ def _input_gain(raw: Any, m: int, subsystems: Sequence[SubsystemDesign]
                           f".law = {subsystems[paper[0] - 1].law!r}")
     if isinstance(raw, (str, bytes, Mapping)) or not isinstance(raw, Sequence) or \
             len(raw) != m:
-        raise DesignError(f"input_gain must be a list of {m} rows of {m} numbers (an {m}x{m} "
+        raise DesignError(f"input_gain must be a list of {m} rows of {m} numbers (a {m}x{m} "
                           f"matrix), got {_type_name(raw)} {_got(raw)}")
     rows = tuple(_vec(f"input_gain[{j}]", row, m) for j, row in enumerate(raw))
     cond = float(np.linalg.cond(np.array(rows)))
