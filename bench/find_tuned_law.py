@@ -38,6 +38,10 @@ ROOT = Path(__file__).resolve().parents[1]
 ARM_INPUT_GAIN = [[0.00396825, -0.00992063], [-0.00992063, 0.108135]]
 
 
+#: Nominal input gains of (21): df_1/du_1 = 1.1 + 0.3 cos(2 y_2) at its mean, df_2/du_2 = 1.3.
+NUMERICAL_INPUT_GAIN = [[1.1, 0.0], [0.0, 1.3]]
+
+
 def box_samples(x0: np.ndarray, samples: int, seed: int = 1) -> np.ndarray:
     """The paper's x0 and ``samples - 1`` states uniform in x0 +- 10 % (+- 0.05 at 0)."""
     half = np.where(x0 == 0, 0.05, 0.1 * np.abs(x0))
@@ -59,7 +63,7 @@ def _numerical_candidates(root: str) -> Iterator[tuple[dict[str, Any], dict[str,
                                             (0.05, 0.1, 0.3, 0.5), ("sign", "sat")):
         sub = {"contraction": q, "G_scale": g, "alpha": 0.01, "beta": beta, "switching": sw,
                "boundary_layer": 0.1}
-        yield {"law": "gao", "plant_root": root}, sub
+        yield {"law": "gao", "plant_root": root, "input_gain": NUMERICAL_INPUT_GAIN}, sub
 
 
 SCENARIOS = {
@@ -81,8 +85,7 @@ def candidate_design(example: str, top: dict[str, Any], sub: dict[str, Any]) -> 
     for i, s in enumerate(raw["subsystems"]):
         s.update({k: v for k, v in sub.items() if k != "G_scale"})
         s["G"] = sub.get("G_scale", 1.0) * s["G"]
-        if example == "paper_numerical":   # nominal: df_i/du_i at the centre of its range
-            s["bbar"] = (1.1, 1.3)[i]       # and the known y_{2,k} of (21)
+        if example == "paper_numerical":   # nominal free response: the known y_{2,k} of (21)
             s["nominal"] = [[0.0, 0.0], [1.0, 0.0]][i]
     return design_from_dict(raw)
 
