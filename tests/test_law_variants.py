@@ -27,7 +27,7 @@ import pytest
 from fsmc_sym.base.errors import DesignError
 from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis_with_sqnorm
 from fsmc_sym.blocks.reference import reference_next
-from fsmc_sym.design.schema import design_from_dict, load_design
+from fsmc_sym.design.schema import design_from_dict, law_keys, load_design
 from fsmc_sym.model.controller import adaptive_layout, controller_function, graph_type, sat
 from fsmc_sym.model.loop import closed_loop_step, initial_state, simulate, state_size
 
@@ -346,3 +346,19 @@ def test_leakage_closed_form_matches_loop():
             g = g - 0.6 * (g - t_old @ p) + (0.1 + 0.4 * 0.5 * p @ p) * 0.7 * 1.3
         np.testing.assert_allclose(np.asarray(tn).ravel(), t, rtol=1e-13)
         assert abs(float(gn) - g) < 1e-13
+
+
+@pytest.mark.parametrize("name", ["tuned_paper_arm_step", "tuned_paper_numerical_cube_gao",
+                                  "paper_numerical"])
+def test_law_keys_round_trip(name):
+    """law_keys (for design-file writers) and input_gain rebuild the same design (hash)."""
+    d = load_design(EXAMPLES / f"{name}.toml")
+    raw = _raw(name)
+    for sub in raw["subsystems"]:
+        for key in ("law", "contraction", "leakage", "nominal", "max_increment"):
+            sub.pop(key, None)
+    raw.pop("law", None)
+    for sub, s in zip(raw["subsystems"], d.subsystems, strict=True):
+        sub.update(law_keys(s))
+    assert design_from_dict(raw, name=name).hash() == d.hash()
+    assert (law_keys(d.subsystems[0]) == {}) == (name == "paper_numerical")

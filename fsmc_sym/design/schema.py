@@ -48,6 +48,7 @@ __all__ = [
     "CodegenSettings",
     "Design",
     "design_from_dict",
+    "law_keys",
     "load_design",
 ]
 
@@ -420,6 +421,15 @@ class Design:
             s["G_full"] = sha256_text(np.ascontiguousarray(sd.G, dtype=float).tobytes().hex())
             s["theta0"] = sha256_text(repr(sd.fuzzy.theta0))
         return sha256_text(to_json(payload))
+
+
+def law_keys(s: SubsystemDesign) -> dict[str, Any]:
+    """The design-file keys of subsystem ``s``'s law (docs/law_variants.md), for writers of
+    design files: empty for the paper's law without leakage; values as a TOML table takes."""
+    out = {k: v for k, v in _law_dict(s).items() if v is not None}
+    if "nominal" in out and not any(out["nominal"]):
+        del out["nominal"]
+    return out
 
 
 def _law_dict(s: SubsystemDesign) -> dict[str, Any]:
