@@ -232,7 +232,7 @@ _NAN_G = copy.deepcopy(_EYE)
 _NAN_G[2][2] = math.nan
 
 _SUB_KEYS = ("C, a, reference, bbar, alpha, beta, G, eps_h, k1, k2, switching, "
-             "boundary_layer, fuzzy")
+             "boundary_layer, fuzzy, law, contraction, leakage, nominal, max_increment")
 _FUZZY_KEYS = "membership, phi, sigma, substeps, theta0, ghat0"
 
 #: (id, mutation of the small design dict, exact message or "re:" + regex)
@@ -240,7 +240,7 @@ BAD_CASES: list[tuple[str, Callable[[dict], None], str]] = [
     # unknown keys
     ("unknown-top", _set("solver", "x"),
      "design has an unknown key 'solver'; allowed keys: name, description, plant, simulation, "
-     "fuzzy, subsystems, verification, codegen, campaign, tune"),
+     "fuzzy, subsystems, verification, codegen, campaign, tune, law, input_gain"),
     ("unknown-subsystem", _sub(2, gain=1.0),
      f"subsystems[2] has an unknown key 'gain'; allowed keys: {_SUB_KEYS}"),
     ("unknown-fuzzy", _set("fuzzy.width", 1.0),
