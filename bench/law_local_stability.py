@@ -8,6 +8,7 @@ max |eig A(rho)| over a range of rho. A local, linear argument (docs/law_variant
 evidence for the choice of constants, not a proof of convergence.
 
     python bench/law_local_stability.py DESIGN.toml RHO_LO RHO_HI [x*, comma-separated]
+    python bench/law_local_stability.py --arm-gain-range
 """
 
 from __future__ import annotations
@@ -35,7 +36,24 @@ def reduced_matrix(q: float, beta: float, alpha: float, w: float, sigma: float,
     return A
 
 
+def arm_gain_range(q2_lo: float = -0.6, q2_hi: float = 2.0) -> tuple[float, float]:
+    """Range of the eigenvalues of B0^-1 Ts M(q2)^-1 over q2 (the arm's rho of (L5)), B0 the
+    committed input_gain (Ts M(0)^-1 rounded), p = (2.91, 0.12, 0.18), Ts = 0.01."""
+    p1, p2, p3 = 2.91, 0.12, 0.18
+    B0 = np.array([[0.00396825, -0.00992063], [-0.00992063, 0.108135]])
+    ev = []
+    for q2 in np.linspace(q2_lo, q2_hi, 261):
+        c = np.cos(q2)
+        M = np.array([[p1 + 2 * p3 * c, p2 + p3 * c], [p2 + p3 * c, p2]])
+        ev.extend(np.linalg.eigvals(np.linalg.solve(B0, 0.01 * np.linalg.inv(M))).real)
+    return float(min(ev)), float(max(ev))
+
+
 def main() -> None:
+    if sys.argv[1] == "--arm-gain-range":
+        lo, hi = arm_gain_range()
+        print(f"eigenvalues of B0^-1 Ts M(q2)^-1, q2 in [-0.6, 2]: {lo:.4f} .. {hi:.4f}")
+        return
     d = load_design(sys.argv[1])
     lo, hi = float(sys.argv[2]), float(sys.argv[3])
     x_star = np.zeros(d.n)   # the fuzzy inputs at the target (outputs at the reference's end)
