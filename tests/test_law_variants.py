@@ -268,14 +268,21 @@ def test_gao_campaign_batch_equals_vm():
         assert b.final_e[j] == np.max(np.abs(r.e[-1]))
 
 
-@pytest.mark.parametrize("name", ["paper_arm_step", "paper_arm_sine"])
-def test_tuned_arm_designs_converge_from_paper_x0(name):
-    """The committed variant designs converge from the paper's x0 in the paper's 1000 steps."""
+@pytest.mark.parametrize("tuned, paper, law, steps", [
+    ("tuned_paper_arm_step", "paper_arm_step", "gao", 1000),
+    ("tuned_paper_arm_sine", "paper_arm_sine", "gao", 1000),
+    ("tuned_paper_numerical_cube_gao", "paper_numerical", "gao", 50),
+    ("tuned_paper_numerical_cube", "paper_numerical", "paper", 200),
+])
+def test_tuned_designs_converge_from_paper_x0(tuned, paper, law, steps):
+    """The committed tuned designs converge from the paper's x0 (paper's horizon for the
+    variant; 200 steps, a stated longer horizon, for the paper's law in the cube reading)."""
     from fsmc_sym.model.outcome import classify, tail_steps
 
-    d = load_design(EXAMPLES / f"tuned_{name}.toml")
-    assert d.steps == 1000 and tuple(d.simulation.x0) == tuple(_raw(name)["simulation"]["x0"])
-    assert all(s.law == "gao" for s in d.subsystems)
+    d = load_design(EXAMPLES / f"{tuned}.toml")
+    assert d.steps == steps
+    assert tuple(d.simulation.x0) == tuple(_raw(paper)["simulation"]["x0"])
+    assert all(s.law == law for s in d.subsystems)
     r = simulate(d)
     t = tail_steps(r.n_steps)
     tail = max(np.max(np.abs(r.e[-t:])), np.max(np.abs(r.S[-t:])))
