@@ -624,7 +624,8 @@ def _G(path: str, raw: Any, M: int) -> tuple[str, np.ndarray]:
 
 def _law_fields(path: str, tbl: Mapping[str, Any], default_law: str,
                 C: tuple[float, ...]) -> dict[str, Any]:
-    """``law``, ``contraction`` and ``leakage`` of a subsystem table (validated)."""
+    """``law``, ``contraction``, ``leakage``, ``nominal``, ``max_increment`` of a subsystem
+    table, validated (docs/law_variants.md section 1)."""
     law = _str(f"{path}.law", tbl.get("law", default_law), LAWS)
     for key in ("contraction", "nominal", "max_increment"):
         if law != "gao" and key in tbl:
