@@ -228,6 +228,31 @@ def test_gao_matches_numpy(make, frees):
     assert seen == frees          # the branches of (L3') this case is meant to exercise
 
 
+def test_mixed_laws_per_subsystem():
+    """law per subsystem: subsystem 1 on the paper's law, subsystem 2 on gao (top-level
+    default "gao" overridden), each equal to the design that uses its law everywhere."""
+    paper = load_design(EXAMPLES / "paper_numerical.toml")
+    gao = _gao_numerical()
+    raw = _raw("paper_numerical")
+    raw["law"] = "gao"
+    for i, sub in enumerate(raw["subsystems"]):
+        sub.update(switching="sat", boundary_layer=0.1)
+        if i == 1:
+            sub.update(contraction=0.3, nominal=[0.0, 0.5])
+    raw["subsystems"][0]["law"] = "paper"
+    raw["subsystems"][0]["switching"] = "sign"
+    raw["subsystems"][0].pop("boundary_layer")
+    mixed = design_from_dict(raw)
+    assert [s.law for s in mixed.subsystems] == ["paper", "gao"]
+    f_m, f_p, f_g = (controller_function(d) for d in (mixed, paper, gao))
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x, xr = rng.uniform(-0.5, 0.5, 4), rng.uniform(-0.2, 0.2, 4)
+        z = rng.uniform(-0.3, 0.3, f_m.size1_in(2))
+        um, up, ug = (np.asarray(f(x, xr, z, 3.0)[0]).ravel() for f in (f_m, f_p, f_g))
+        assert um[0] == up[0] and um[1] == ug[1]
+
+
 def test_gao_is_not_the_paper_law():
     """Selecting the variant changes u (and the hash): the option is not a no-op."""
     paper = load_design(EXAMPLES / "paper_numerical.toml")
