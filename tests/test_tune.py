@@ -28,8 +28,11 @@ from tuning import (
     score,
     search,
     space_from_table,
+    tune_design,
 )
-from tuning.search import Candidate, decode, population_size
+from tuning.audit import counterexample_suspects
+from tuning.objective import rank_key
+from tuning.search import Candidate, decode, initial_states, population_size
 from tuning.space import default_space
 from tuning.writer import toml_value
 
@@ -61,12 +64,44 @@ def test_space_expands_global_and_per_subsystem_ranges():
     ({"k1": [0.0, "a"]}, "tune.k1[1] must be a finite number"),
     ({"k1": [0.0, 1.0], "switching": ["sign", "tanh"]}, "tune.switching[1] must be 'sign'"),
     ({"k1": [0.0, 1.0], "samples": 0}, "tune.samples must be an integer >= 1"),
-    ({"samples": 4}, "tune gives no parameter range"),
+    ({"steps": 0}, "tune.steps must be an integer in 1..1000000, got 0"),
+    ({"steps": 2.5}, "tune.steps must be an integer in 1..1000000, got 2.5"),
+    ({"tol": 0.0}, "tune.tol must be a finite number > 0, got 0.0"),
+    ({"tol": "small"}, "tune.tol must be a finite number > 0, got 'small'"),
+    ({"x0_lower": [0.0, 0.0]}, "tune.x0_lower needs tune.x0_upper too"),
+    ({"x0_lower": [0.0, 0.0], "x0_upper": [1.0]},
+     "tune.x0_upper must have 2 entries (one per state), got 1"),
+    ({"x0_lower": [0.0, 2.0], "x0_upper": [1.0, 1.0]},
+     "tune.x0_lower[1] must be <= x0_upper[1], got 2 > 1"),
+    ({"x0_lower": [0.0, "a"], "x0_upper": [1.0, 1.0]}, "tune.x0_lower[1] must be a finite"),
+    ({"x0_lower": [0.0, 0.0], "x0_upper": [1.0, 1.0], "x0_spread": 0.1},
+     "give either x0_spread or the box x0_lower / x0_upper, got both"),
+    ({"plant_options": "cube"}, "tune.plant_options must be a table, got str 'cube'"),
+    ({"log_scale": ["k9"]}, "tune.log_scale[0] must be one of k1, k2"),
+    ({"k2": [0.0, 1.0], "log_scale": ["k2"]},
+     "tune.log_scale: k2[1] needs a range with lo > 0"),
 ])
 def test_space_rejects_bad_tables_naming_the_field(table, needle):
     with pytest.raises(DesignError) as exc:
-        space_from_table(table, m=2)
+        space_from_table(table, m=2, n=2)
     assert needle in str(exc.value)
+
+
+def test_space_settings_are_optional_and_read():
+    dflt = default_space(make_small_design())
+    sp = space_from_table({"steps": 400, "tol": 0.001, "x0_lower": [-0.1, 0.0],
+                           "x0_upper": [0.1, 0.2], "plant_options": {"coupling": 0.0}},
+                          m=2, n=2, defaults={"ranges": dflt.ranges,
+                                              "switching": dflt.switching})
+    assert sp.ranges == dflt.ranges and sp.switching == ("sign", "sat")
+    assert (sp.steps, sp.tol, sp.x0_lower, sp.x0_upper) == (400, 0.001, (-0.1, 0.0),
+                                                            (0.1, 0.2))
+    assert sp.plant_options == (("coupling", 0.0),)
+    assert sp.horizon(50) == 400 and dflt.horizon(50) == 200
+    lg = space_from_table({"G_scale": [0.1, 100.0], "log_scale": ["G_scale"]}, m=1)
+    (r,) = lg.ranges
+    assert r.log and r.search_bounds() == (-1.0, 2.0) and r.value(1.0) == 10.0
+    assert lg.to_dict()["log_scale"] == ["G_scale[1]"]
 
 
 def test_design_file_with_bad_tune_table_is_rejected_by_load_design(tmp_path):
@@ -87,7 +122,45 @@ def test_default_space_scales_with_bbar(paper_designs):
     k2 = {r.key: r.hi for r in sp.ranges if r.name == "k2"}
     assert k2["k2[1]"] == pytest.approx(1.5 / 0.4 ** 2)
     assert k2["k2[2]"] == pytest.approx(1.5)
-    assert sp.dim == 12
+    assert sp.dim == 14
+    # issue 17: sign and sat, a boundary-layer range, G up to 100, a horizon 4x the design's
+    assert sp.switching == ("sign", "sat")
+    by = {r.key: r for r in sp.ranges}
+    assert (by["boundary_layer[1]"].lo, by["boundary_layer[1]"].hi) == (0.01, 1.0)
+    assert by["G_scale[2]"].hi == 100.0 and by["G_scale[2]"].log
+    assert sp.horizon(d.steps) == 4 * d.steps
+
+
+def test_design_file_tune_box_is_checked_against_the_state_dimension(tmp_path):
+    raw = make_small_design_dict()
+    raw["tune"] = {"x0_lower": [0.0, 0.0, 0.0], "x0_upper": [1.0, 1.0, 1.0]}
+    p = tmp_path / "d.toml"
+    p.write_text(to_toml(raw))
+    with pytest.raises(DesignError, match=r"tune\.x0_lower must have 2 entries"):
+        fsmc_sym.load_design(p)
+
+
+def test_initial_states_in_the_box_start_at_x0():
+    d = make_small_design()
+    sp = space_from_table({"samples": 50, "x0_lower": [0.3, -0.2], "x0_upper": [0.5, -0.1]},
+                          m=2, n=2, defaults={"ranges": default_space(d).ranges})
+    X = initial_states(d, sp, seed=1)
+    assert X.shape == (50, 2) and np.array_equal(X[0], d.simulation.x0)
+    assert np.all(X[1:] >= [0.3, -0.2]) and np.all(X[1:] <= [0.5, -0.1])
+    assert X[1:, 0].max() - X[1:, 0].min() > 0.15  # spread over the box, not a point
+
+
+def test_tune_design_applies_horizon_tol_and_plant_options():
+    d = make_small_design(steps=30)
+    sp = space_from_table({"tol": 0.002, "plant_options": {"coupling": 0.0}}, m=2, n=2,
+                          defaults={"ranges": default_space(d).ranges})
+    t = tune_design(d, sp)
+    assert t.steps == 120 and t.verification.convergence_tol == 0.002
+    assert dict(t.plant_spec.options)["coupling"] == 0.0 and t.hash() != d.hash()
+    assert dict(d.plant_spec.options)["coupling"] == 0.2  # the original is untouched
+    bad = space_from_table({"plant_options": {"nonsense": 1}}, m=2)
+    with pytest.raises(DesignError, match=r"tune\.plant_options"):
+        tune_design(d, bad)
 
 
 # ---------------------------------------------------------------------------
@@ -196,27 +269,51 @@ def _mets(outcomes, ise=0.1, chat=0.0, mu=1.0):
             "chattering": np.full(k, chat), "max_u": np.full(k, mu)}
 
 
-def test_objective_is_lexicographic():
+def _sc(outcomes, settle=None, steps=100, **kw):
+    mets = _mets(outcomes, **{k: kw.pop(k) for k in ("ise", "chat", "mu") if k in kw})
+    st = np.full(len(outcomes), 50.0) if settle is None else np.asarray(settle, dtype=float)
+    return score(mets, st, steps, **kw)
+
+
+def _order(*scores):
+    keys = [rank_key(s.to_dict()) for s in scores]
+    vals = [s.value for s in scores]
+    return keys == sorted(keys) and vals == sorted(vals) and len(set(keys)) == len(keys)
+
+
+def test_rank_is_the_closed_loop_first_hypotheses_last():
     conv = ["converged"] * 4
-    # hypotheses first: 0 failing and all diverged beats 1 failing and all converged
-    assert score(0, _mets(["diverged"] * 4)).value < score(1, _mets(conv)).value
-    # then the fraction converged, even against a huge ISE
-    assert score(0, _mets(conv, ise=1e9)).value < score(
-        0, _mets(["converged"] * 3 + ["bounded"], ise=0.0)).value
+    # issue 17: converging and failing every hypothesis beats diverging and meeting them all
+    assert _order(_sc(conv, hypotheses_failed=9), _sc(["diverged"] * 4, hypotheses_failed=0))
+    # the fraction converged first, even against a huge ISE
+    assert _order(_sc(conv, ise=1e9), _sc(["converged"] * 3 + ["bounded"], ise=0.0))
     # bounded beats diverged at equal convergence
-    assert score(0, _mets(["bounded", "converged"])).value < score(
-        0, _mets(["diverged", "converged"])).value
-    # then ISE, then chattering
-    assert score(0, _mets(conv, ise=0.1)).value < score(0, _mets(conv, ise=0.2)).value
-    assert score(0, _mets(conv, chat=0.1)).value < score(0, _mets(conv, chat=0.5)).value
-    # within one hypothesis count the size of the violation breaks ties, never across counts
-    assert score(1, _mets(["diverged"] * 4), violation=0.1).value < score(
-        1, _mets(conv), violation=0.5).value < score(2, _mets(conv), violation=0.0).value
-    assert score(1, _mets(conv), violation=1e9).value < score(2, _mets(conv)).value
-    s = score(2, _mets(["converged", "bounded", "diverged"]))
+    assert _order(_sc(["bounded", "converged"]), _sc(["diverged", "converged"]))
+    # then ISE, then the settling horizon, then chattering, then max |u|
+    assert _order(_sc(conv, ise=0.1), _sc(conv, ise=0.2))
+    assert _order(_sc(conv, settle=[10, 10, 10, 10]), _sc(conv, settle=[10, 10, 10, 60]))
+    assert _order(_sc(conv, chat=0.1), _sc(conv, chat=0.5))
+    assert _order(_sc(conv, mu=1.0), _sc(conv, mu=2.0))
+    # the hypotheses only break an exact tie
+    a, b = _sc(conv, hypotheses_failed=0), _sc(conv, hypotheses_failed=3)
+    assert rank_key(a.to_dict()) < rank_key(b.to_dict()) and a.value == b.value
+    assert rank_key(_sc(conv, ise=0.1, hypotheses_failed=5).to_dict()) < rank_key(
+        _sc(conv, ise=0.2, hypotheses_failed=0).to_dict())
+    # a settling horizon counts only for a converged run
+    s = _sc(["bounded", "converged"], settle=[10, 20], steps=100)
+    assert s.settling == pytest.approx((1.0 + 0.2) / 2)
+    s = _sc(["converged", "bounded", "diverged"], hypotheses_failed=2)
     assert (s.converged, s.bounded, s.diverged, s.hypotheses_failed) == (1, 1, 1, 2)
     with pytest.raises(ValueError, match="unknown outcome"):
-        score(0, _mets(["exploded"]))
+        _sc(["exploded"])
+
+
+def test_certified_ranks_above_uncertified_only_among_equal_outcomes():
+    conv, part = ["converged"] * 4, ["converged"] * 3 + ["bounded"]
+    cert = _sc(conv, ise=0.5, certified=True).to_dict()
+    assert rank_key(cert) < rank_key(_sc(conv, ise=0.1).to_dict())
+    assert rank_key(_sc(conv, ise=0.9).to_dict()) < rank_key(
+        _sc(part, ise=0.0, certified=True).to_dict())
 
 
 # ---------------------------------------------------------------------------
@@ -256,6 +353,22 @@ def test_audit_counts_the_contingency_table():
     assert a["candidates"] == 5 and a["runs"] == 10
     assert contingency(cands, {"all": lambda c: True})["all"] == {
         "converged": 2, "bounded": 1, "diverged": 2}
+
+
+def test_audit_separates_unchecked_hypotheses_and_suspects():
+    cands = [_cand(0, True, None, False, "diverged", ["diverged"]),
+             _cand(1, True, False, True, "diverged", ["diverged"]),
+             _cand(2, False, None, True, "diverged", ["diverged"]),
+             _cand(3, True, None, True, "converged", ["converged"])]
+    a = claim_audit(cands)
+    assert a["theorem1_x_outcome"] == {
+        "every Theorem-1 hypothesis holds": {"converged": 0, "bounded": 0, "diverged": 0},
+        "some Theorem-1 hypothesis fails": {"converged": 0, "bounded": 0, "diverged": 1},
+        "not every Theorem-1 hypothesis checked": {"converged": 1, "bounded": 0,
+                                                   "diverged": 2}}
+    # a suspect meets (16), has no known failing hypothesis and diverges: only candidate 0
+    assert [c.index for c in counterexample_suspects(cands)] == [0]
+    assert a["counterexample_suspects"] == 1 and a["counterexamples_found"] == 0
 
 
 # ---------------------------------------------------------------------------
@@ -434,12 +547,13 @@ def _files_or_skip(files, what):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", _files_or_skip(_TUNED, "examples/tuned_*.toml"),
                          ids=lambda p: getattr(p, "stem", "none"))
-def test_committed_tuned_design_converges_with_16_met(path):
+def test_committed_tuned_design_converges(path):
     from verification import verify
 
+    # issue 17: a tuned design is one whose closed loop converges; (16) is audited, not required
     res = verify(fsmc_sym.load_design(path))
-    for name in ("gain_16", "closed_loop_simulation"):
-        assert res.by_name(name) and all(c.passed for c in res.by_name(name)), name
+    cl = res.by_name("closed_loop_simulation")
+    assert cl and all(c.passed for c in cl)
 
 
 @pytest.mark.slow

@@ -1,13 +1,15 @@
 """Tuning and the Theorem 1 claim audit (``fsmc tune``): above fsmc_sym and verification.
 
 Searches the controller parameters of a design (the ``[tune]`` table) for a
-design that meets every checkable hypothesis and converges over a campaign of
-initial states, and audits Theorem 1 over every candidate it evaluated.
+design that converges over a campaign of initial states (ranked by the closed
+loop, the paper's hypotheses recorded beside), and audits Theorem 1 over every
+candidate it evaluated.
 
 Modules: :mod:`~tuning.space` (the ``[tune]`` table), :mod:`~tuning.params`
 (candidate designs), :mod:`~tuning.hypotheses` (the checks),
-:mod:`~tuning.objective` (the robust objective), :mod:`~tuning.search`
-(seeded differential evolution), :mod:`~tuning.audit` (contingency tables,
+:mod:`~tuning.objective` (the rank), :mod:`~tuning.search`
+(seeded differential evolution), :mod:`~tuning.finalists` (fsmc verify of the
+best), :mod:`~tuning.audit` (contingency tables,
 outcome maps), :mod:`~tuning.writer` (design -> TOML), :mod:`~tuning.command`
 (``fsmc tune``).
 """
@@ -15,9 +17,10 @@ outcome maps), :mod:`~tuning.writer` (design -> TOML), :mod:`~tuning.command`
 from __future__ import annotations
 
 from .audit import claim_audit, contingency, counterexample_candidates, plot_outcome_maps
-from .command import TuneResult, candidate_design, resolve_space, run_tune
+from .command import TuneResult, candidate_design, resolve_space, run_tune, tune_design
+from .finalists import FINALISTS, VerifyCache
 from .hypotheses import THEOREM1_HYPOTHESES, TUNE_HYPOTHESES
-from .objective import Score, score
+from .objective import Score, rank_key, score
 from .params import apply_params, with_switching
 from .search import Candidate, TuneRun, initial_states, search
 from .space import Range, TuneSpace, default_space, load_space, space_from_table
@@ -25,8 +28,9 @@ from .writer import design_to_toml, write_design
 
 __all__ = [
     "claim_audit", "contingency", "counterexample_candidates", "plot_outcome_maps",
-    "TuneResult", "candidate_design", "resolve_space", "run_tune",
-    "THEOREM1_HYPOTHESES", "TUNE_HYPOTHESES", "Score", "score", "apply_params",
+    "TuneResult", "candidate_design", "resolve_space", "run_tune", "tune_design",
+    "FINALISTS", "VerifyCache", "THEOREM1_HYPOTHESES", "TUNE_HYPOTHESES", "Score", "score",
+    "rank_key", "apply_params",
     "with_switching", "Candidate", "TuneRun", "initial_states", "search", "Range",
     "TuneSpace", "default_space", "load_space", "space_from_table", "design_to_toml",
     "write_design",

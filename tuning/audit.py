@@ -8,11 +8,15 @@ S converge. Over every evaluated candidate this module counts:
 * the contingency table {(16) holds, (16) fails} x {converged, bounded,
   diverged} of the nominal run (from the design's x0: what ``fsmc verify``
   judges), and the same over every campaign run;
-* the table {every Theorem-1 hypothesis holds, some fails} x outcomes;
+* the table {every Theorem-1 hypothesis holds, some fails, not every one
+  checked} x outcomes (Assumptions 1-2 and Lemma 2 are checked only for the
+  finalists and the counterexample suspects, :mod:`tuning.finalists`);
 * the mechanism table {(16) holds / fails} x {reaching condition holds / fails}
   x outcomes;
 * counterexamples: candidates meeting every checkable hypothesis of Theorem
-  1 whose nominal run diverges.
+  1 whose nominal run diverges; suspects: those meeting (16) with no
+  Theorem-1 hypothesis known to fail whose nominal run diverges (what
+  ``fsmc tune`` verifies).
 
 The outcome maps draw k_{i,1} against k_{i,2} per subsystem, coloured by the
 nominal outcome, in slices of (alpha_i, beta_i, G_scale_i): each searched one
@@ -31,7 +35,7 @@ from .search import Candidate
 from .space import TuneSpace
 
 __all__ = ["OUTCOMES", "contingency", "claim_audit", "counterexample_candidates",
-           "plot_outcome_maps"]
+           "counterexample_suspects", "plot_outcome_maps"]
 
 OUTCOMES = ("converged", "bounded", "diverged")
 _COLORS = {"converged": "tab:green", "bounded": "tab:orange", "diverged": "tab:red"}
@@ -62,14 +66,24 @@ def _reach(c: Candidate) -> bool:
 
 def counterexample_candidates(cands: Sequence[Candidate]) -> list[Candidate]:
     """Candidates meeting every checkable Theorem-1 hypothesis whose nominal run diverges."""
-    return [c for c in cands if c.hypotheses["theorem1"] and c.nominal["outcome"] == "diverged"]
+    return [c for c in cands if c.hypotheses["theorem1"] is True
+            and c.nominal["outcome"] == "diverged"]
+
+
+def counterexample_suspects(cands: Sequence[Candidate]) -> list[Candidate]:
+    """Candidates meeting (16), with no Theorem-1 hypothesis known to fail, whose nominal
+    run diverges: the ones worth an ``fsmc verify``."""
+    return [c for c in cands if _g16(c) and c.hypotheses["theorem1"] is not False
+            and c.nominal["outcome"] == "diverged"]
 
 
 def claim_audit(cands: Sequence[Candidate]) -> dict[str, Any]:
     """Every table of the audit (module docstring) as a JSON-serializable dict."""
     g16 = {"(16) holds": _g16, "(16) fails": lambda c: not _g16(c)}
-    th1 = {"every Theorem-1 hypothesis holds": lambda c: bool(c.hypotheses["theorem1"]),
-           "some Theorem-1 hypothesis fails": lambda c: not c.hypotheses["theorem1"]}
+    th1 = {"every Theorem-1 hypothesis holds": lambda c: c.hypotheses["theorem1"] is True,
+           "some Theorem-1 hypothesis fails": lambda c: c.hypotheses["theorem1"] is False,
+           "not every Theorem-1 hypothesis checked":
+               lambda c: c.hypotheses["theorem1"] is None}
     mech = {f"(16) {a}, reaching {b}": (lambda c, a=a, b=b: (_g16(c) == (a == "holds"))
                                         and (_reach(c) == (b == "holds")))
             for a in ("holds", "fails") for b in ("holds", "fails")}
@@ -88,6 +102,7 @@ def claim_audit(cands: Sequence[Candidate]) -> dict[str, Any]:
         "candidates_failing_each_check": failed_th1,
         "counterexamples_found": len(cex),
         "counterexample_indices": [c.index for c in cex],
+        "counterexample_suspects": len(counterexample_suspects(cands)),
     }
 
 

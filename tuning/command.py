@@ -1,11 +1,17 @@
-"""``fsmc tune DESIGN --out DIR``: search, write the best design, audit Theorem 1.
+"""``fsmc tune DESIGN --out DIR``: search, rank by the closed loop, audit Theorem 1.
 
-Writes into DIR:
+The tune's design is the given one with the space's plant options, horizon
+(``[tune].steps``, default 4x the design's) and tolerance (``[tune].tol``)
+applied (:func:`tune_design`); every candidate is ranked by its campaign over
+that horizon (:mod:`tuning.objective`), the :data:`~tuning.finalists.FINALISTS`
+best are verified (:mod:`tuning.finalists`) and the best of all by the rank
+is written. Writes into DIR:
 
 * ``candidates.jsonl`` -- every evaluated candidate (appended per batch; what
   ``--resume`` reuses);
-* ``best.toml`` -- a complete design file of the best candidate (objective of
-  :mod:`tuning.objective`), and ``best.verification.json``: ``fsmc verify`` of it;
+* ``best.toml`` -- a complete design file of the best candidate, with the
+  tune's horizon and tolerance (so ``fsmc verify best.toml`` judges the run
+  the tune judged), and ``best.verification.json``: ``fsmc verify`` of it;
 * ``claim_audit.json`` and ``claim_audit.png`` / ``.svg`` -- the tables and
   outcome maps of :mod:`tuning.audit`;
 * ``counterexamples/cex_<k>.toml`` with ``cex_<k>.verification.json`` -- up to
@@ -13,9 +19,9 @@ Writes into DIR:
   Theorem 1 that diverge, each kept only when ``fsmc verify`` confirms it;
 * ``tune.json`` -- what was searched, how, the status and the timings.
 
-Exit code: 0 when the best candidate meets every checkable hypothesis (and
-the reaching condition) and ``fsmc verify`` of ``best.toml`` finds its
-closed loop converged with (16) met; 1 otherwise; 2 for bad input.
+Exit code: 0 when the best candidate converges in every one of its campaign
+runs (status ``"tuned"``); 1 otherwise, with the reason in the status text;
+2 for bad input.
 """
 
 from __future__ import annotations
@@ -30,17 +36,18 @@ from typing import Any
 from fsmc_sym.base._io import atomic_write_text, to_json
 from fsmc_sym.base.errors import DesignError
 
-from .audit import claim_audit, counterexample_candidates, plot_outcome_maps
+from .audit import claim_audit, counterexample_suspects, plot_outcome_maps
+from .finalists import VerifyCache, judge, judge_finalists
 from .hypotheses import THEOREM1_HYPOTHESES
-from .params import apply_params, with_switching
+from .params import candidate_design
 from .search import CANDIDATES_FILE, EVALUATOR, Candidate, TuneRun, search
 from .space import TuneSpace, default_space, load_space, space_from_table
 from .writer import write_design
 
-__all__ = ["TuneResult", "resolve_space", "run_tune", "candidate_design", "MAX_COUNTEREXAMPLES",
-           "DEFAULT_BUDGET"]
+__all__ = ["TuneResult", "resolve_space", "run_tune", "candidate_design", "tune_design",
+           "MAX_COUNTEREXAMPLES", "DEFAULT_BUDGET"]
 
-#: Counterexamples written (the ones meeting (16) with the largest margin).
+#: Counterexamples written (the suspects meeting (16) with the largest margin).
 MAX_COUNTEREXAMPLES = 3
 #: Budget when neither ``--budget`` nor ``[tune].budget`` is given.
 DEFAULT_BUDGET = 200
@@ -53,11 +60,11 @@ class TuneResult:
     Attributes
     ----------
     status : str
-        ``"tuned"`` (a candidate meets every condition and verifies as
-        converging), ``"no_verified_design"`` (some candidate converges but none
-        meets every condition or verifies), ``"none_converged"``.
+        ``"tuned"`` (the best candidate converges in every campaign run),
+        ``"partly_converged"`` (some run of some candidate converges, no
+        candidate in all) or ``"none_converged"``.
     best : Candidate or None
-        The best candidate by the objective.
+        The best candidate by the rank.
     audit : dict
         :func:`tuning.audit.claim_audit` plus the counterexample files.
     summary : dict
@@ -74,29 +81,39 @@ class TuneResult:
     def summary_text(self) -> str:
         """Human-readable lines for the terminal."""
         s = self.summary
-        lines = [f"fsmc tune {s['design']}: {s['candidates']} candidates, {s['runs']} runs in "
-                 f"{s['elapsed_s']:.1f} s ({s['evaluator']})", f"status: {s['status_text']}"]
+        lines = [f"fsmc tune {s['design']}: {s['candidates']} candidates, {s['runs']} runs of "
+                 f"{s['steps']} steps in {s['elapsed_s']:.1f} s "
+                 f"({s['candidates_per_s']:.1f} candidates/s in the search; "
+                 f"{s['verified']} designs verified)",
+                 f"status: {s['status_text']}"]
         if self.best is not None:
             b = self.best
             lines.append(f"best: {b.switching}, " + ", ".join(
                 f"{k} = {v:g}" for k, v in b.params.items()))
-            lines.append(f"      runs {b.counts}, failing hypotheses: "
+            lines.append(f"      runs {b.counts}, hypotheses checked and not met: "
                          f"{', '.join(b.hypotheses['failed']) or 'none'}")
         a = self.audit
         lines.append("claim audit (nominal run):")
         for row, cnt in a["gain16_x_outcome"].items():
             lines.append(f"  {row:12s} " + "  ".join(f"{k} {v}" for k, v in cnt.items()))
-        lines.append(f"counterexamples to Theorem 1: {a['counterexamples_found']} found, "
-                     f"{len(a['counterexample_files'])} written and confirmed by fsmc verify")
+        lines.append(f"counterexamples to Theorem 1: {a['counterexample_suspects']} suspects, "
+                     f"{a['counterexamples_found']} confirmed by fsmc verify, "
+                     f"{len(a['counterexample_files'])} written")
         lines.append(f"wrote {s['out']}/best.toml, claim_audit.json, claim_audit.png/svg, "
                      f"tune.json")
         return "\n".join(lines)
 
 
 def resolve_space(design, space_path: str | Path | None) -> TuneSpace:
-    """``--space FILE`` if given, else the design file's ``[tune]`` table, else the default."""
+    """``--space FILE`` if given, else the design file's ``[tune]`` table, else the default.
+
+    Ranges and switching functions a table does not give come from
+    :func:`tuning.space.default_space`.
+    """
+    dflt = default_space(design)
+    defaults = {"ranges": dflt.ranges, "switching": dflt.switching}
     if space_path is not None:
-        return load_space(space_path, design.m)
+        return load_space(space_path, design.m, defaults=defaults, n=design.n)
     if design.source is not None:
         from fsmc_sym.base._files import read_design_text
 
@@ -106,59 +123,68 @@ def resolve_space(design, space_path: str | Path | None) -> TuneSpace:
             raise DesignError(f"cannot re-read {design.source!r} for its [tune] table: "
                               f"{exc}") from exc
         if "tune" in raw:
-            sw = tuple(dict.fromkeys(s.switching for s in design.subsystems))
-            return space_from_table(raw["tune"], design.m, defaults={"switching": sw})
-    return default_space(design)
+            return space_from_table(raw["tune"], design.m, defaults=defaults, n=design.n)
+    return dflt
 
 
-def candidate_design(design, cand: Candidate, name: str | None = None):
-    """The design of a candidate (its switching and parameters applied)."""
-    d = apply_params(with_switching(design, cand.switching), cand.params)
-    return replace(d, name=name or d.name, description=(
-        f"fsmc tune candidate {cand.index} of {design.name}: " + ", ".join(
-            f"{k} = {v:g}" for k, v in cand.params.items()) + f", switching = {cand.switching}"))
+def _with_plant_options(design, options: tuple[tuple[str, Any], ...]):
+    """``design`` with its plant rebuilt with ``options`` replaced (``tune.plant_options``)."""
+    if not options:
+        return design
+    from fsmc_sym.base import limits
+    from fsmc_sym.blocks.plant import make_plant
+
+    spec = design.plant_spec
+    merged = dict(spec.options) | dict(options)
+    try:
+        plant = make_plant(name=spec.name, module=spec.module, Ts=design.Ts, options=merged)
+    except ValueError as exc:
+        raise DesignError(f"tune.plant_options: {exc}") from exc
+    if (plant.n, plant.m, tuple(plant.r)) != (design.n, design.m, tuple(design.plant.r)):
+        raise DesignError(f"tune.plant_options {dict(options)!r} change the plant's structure "
+                          f"(n, m, r) from {(design.n, design.m, tuple(design.plant.r))} to "
+                          f"{(plant.n, plant.m, tuple(plant.r))}")
+    new = replace(design, plant_spec=replace(spec, options=tuple(sorted(merged.items()))),
+                  plant=plant)
+    limits.check_design(new)
+    return new
 
 
-def _verify_file(path: Path, design):
-    """``fsmc verify`` of a written design file (a user plant module was allowed already)."""
-    from fsmc_sym.design.schema import load_design
-    from verification import verify
-
-    res = verify(load_design(path, allow_plant_module=design.plant_spec.module is not None))
-    res.to_json(path.with_suffix(".verification.json"))
-    return res
-
-
-def _verdicts(res, names) -> dict[str, bool]:
-    return {n: bool(res.by_name(n)) and all(c.passed for c in res.by_name(n)) for n in names}
+def tune_design(design, space: TuneSpace):
+    """The design a tune searches: plant options, horizon and tolerance of ``space`` applied."""
+    d = _with_plant_options(design, space.plant_options)
+    steps = space.horizon(design.steps)
+    if steps != d.steps:
+        d = d.with_steps(steps)
+    if space.tol is not None:
+        d = replace(d, verification=replace(d.verification, convergence_tol=space.tol))
+    return d
 
 
-def _write_counterexamples(design, run: TuneRun, out: Path) -> list[dict[str, Any]]:
+def _write_counterexamples(design, run: TuneRun, out: Path, cache: VerifyCache
+                           ) -> list[dict[str, Any]]:
     cdir = out / "counterexamples"
     if cdir.exists():
         shutil.rmtree(cdir)
-    cex = counterexample_candidates(run.candidates)
-    cex.sort(key=lambda c: (-(c.hypotheses["margins"].get("gain_16") or 0.0), c.index))
+    sus = counterexample_suspects(run.candidates)
+    sus.sort(key=lambda c: (-(c.hypotheses["margins"].get("gain_16") or 0.0), c.index))
     files = []
-    for c in cex[:MAX_COUNTEREXAMPLES]:
-        k = len(files) + 1
-        path = cdir / f"cex_{k}.toml"
-        d = candidate_design(design, c, name=f"{design.name}_counterexample_{k}")
-        write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: it "
-                     f"meets every checkable\nhypothesis ({', '.join(THEOREM1_HYPOTHESES)}) "
-                     f"and diverges.")
-        res = _verify_file(path, design)
-        hyp = _verdicts(res, THEOREM1_HYPOTHESES)
-        cl = res.by_name("closed_loop_simulation")
-        diverged = bool(cl) and bool(cl[0].evidence.get("diverged"))
-        confirmed = all(hyp.values()) and diverged
-        entry = {"candidate": c.index, "file": str(path.relative_to(out)),
-                 "hypotheses_pass": hyp, "diverged": diverged, "confirmed": confirmed,
-                 "closed_loop": cl[0].message if cl else None}
-        if not confirmed:
-            path.unlink()
-            path.with_suffix(".verification.json").unlink()
-            entry["file"] = None
+    for c in sus[:MAX_COUNTEREXAMPLES]:
+        judge(design, c, cache, "counterexample suspect")
+        confirmed = bool(c.hypotheses["theorem1"]) and c.verified["diverged"]
+        entry = {"candidate": c.index, "file": None, "hypotheses_pass": {
+            n: c.hypotheses["verdicts"].get(n) == "PASS" for n in THEOREM1_HYPOTHESES},
+            "diverged": c.verified["diverged"], "confirmed": confirmed,
+            "closed_loop": c.verified["closed_loop"]}
+        if confirmed:
+            k = sum(1 for f in files if f["confirmed"]) + 1
+            path = cdir / f"cex_{k}.toml"
+            d = candidate_design(design, c, name=f"{design.name}_counterexample_{k}")
+            write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: "
+                         f"it meets every checkable\nhypothesis "
+                         f"({', '.join(THEOREM1_HYPOTHESES)}) and diverges.")
+            cache.verify(d).to_json(path.with_suffix(".verification.json"))
+            entry["file"] = str(path.relative_to(out))
         files.append(entry)
     return files
 
@@ -184,6 +210,16 @@ def _check_out(out: Path, meta: dict[str, Any], resume: bool) -> None:
                               f"--out")
 
 
+def _settings(space: TuneSpace, budget: int | None, seed: int | None) -> tuple[int, int]:
+    budget = budget if budget is not None else (space.budget or DEFAULT_BUDGET)
+    seed = seed if seed is not None else (space.seed or 0)
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise DesignError(f"--budget must be an integer >= 1, got {budget!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
+    return budget, seed
+
+
 def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | None = None,
              space: TuneSpace | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False,
@@ -197,56 +233,71 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     """
     t0 = time.perf_counter()
     space = space or resolve_space(design, None)
-    budget = budget if budget is not None else (space.budget or DEFAULT_BUDGET)
-    seed = seed if seed is not None else (space.seed or 0)
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise DesignError(f"--budget must be an integer >= 1, got {budget!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
+    budget, seed = _settings(space, budget, seed)
+    tdesign = tune_design(design, space)
     out = Path(out)
-    evaluator = EVALUATOR
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,
-           "evaluator": evaluator}
+           "evaluator": EVALUATOR}
     _check_out(out, to_json_roundtrip(key), resume)
     out.mkdir(parents=True, exist_ok=True)
-    run = search(design, space, budget=budget, seed=seed, out_dir=out, resume=resume,
+    run = search(tdesign, space, budget=budget, seed=seed, out_dir=out, resume=resume,
                  workers=workers, scheduler=scheduler, progress=progress)
     t_search = time.perf_counter() - t0
+    cache = VerifyCache()
+    finals = judge_finalists(tdesign, run, cache)
+    cex = _write_counterexamples(tdesign, run, out, cache)
     best = run.best()
+    status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache)
     audit = claim_audit(run.candidates)
-    status, status_text, exit_code, best_ver = _best_outputs(design, run, best, out)
-    audit["counterexample_files"] = [e for e in _write_counterexamples(design, run, out)
-                                     if e["confirmed"]]
+    audit["counterexample_files"] = [e for e in cex if e["confirmed"]]
+    audit["counterexamples_checked"] = cex
+    audit["counterexamples_found"] = len(audit["counterexample_files"])
     audit["theorem1_hypotheses"] = list(THEOREM1_HYPOTHESES)
     audit["note"] = ("counts over every candidate the search evaluated (the search favours "
-                     "candidates meeting the hypotheses, so the rows are not a uniform "
-                     "sample of the space); outcome of the nominal run from the design's x0 "
-                     "unless the table says all_runs")
+                     "candidates that converge, so the rows are not a uniform sample of the "
+                     "space); outcome of the nominal run from the design's x0 over the tune's "
+                     "horizon unless the table says all_runs; (16), the reaching condition, "
+                     "the polynomials and the structure are checked for every candidate, "
+                     "Assumptions 1-2 and Lemma 2 only for the finalists and the "
+                     "counterexample suspects (fsmc verify)")
     atomic_write_text(out / "claim_audit.json", to_json(audit) + "\n")
-    fig = plot_outcome_maps(run.candidates, space, design.m,
-                            title=f"{design.name}: k1 x k2 outcome maps (nominal run); "
-                                  f"o: (16) holds, x: (16) fails",
-                            bbar={i: (s.bbar, s.C[-1])
-                                  for i, s in enumerate(design.subsystems, 1)})
-    from fsmc_sym.base._plotting import save_figure
-
-    for fmt in ("png", "svg"):
-        save_figure(fig, out / f"claim_audit.{fmt}")
+    _save_maps(run, space, tdesign, out)
+    elapsed = time.perf_counter() - t0
     summary = {"design": design.name, "source": design.source, "out": str(out),
                "key": key, "budget": budget, "seed": seed, "searched": space.to_dict(),
+               "steps": tdesign.steps, "tol": tdesign.verification.convergence_tol,
+               "plant_options": dict(tdesign.plant_spec.options),
                "candidates": len(run.candidates),
                "runs": sum(len(c.outcomes) for c in run.candidates),
-               "evaluator": evaluator,
+               "evaluator": EVALUATOR,
                "execution": ("in-process" if workers is None and scheduler is None
                              else f"Dask scheduler {scheduler}" if scheduler
                              else f"Dask LocalCluster, {workers} workers"),
                "reaching_condition": "verification.check_reaching_condition",
+               "ranking": "tuning.objective.rank_key: fraction not converged, fraction "
+                          "diverged, not certified, ISE, settling, chattering, max |u|, "
+                          "hypotheses not met (tie-breaker)",
+               "finalists": [c.index for c in finals], "verified": len(cache),
                "status": status, "status_text": status_text,
                "best": None if best is None else best.to_dict(),
                "best_verification": best_ver,
-               "elapsed_search_s": t_search, "elapsed_s": time.perf_counter() - t0}
+               "elapsed_search_s": t_search,
+               "candidates_per_s": len(run.candidates) / t_search if t_search > 0 else 0.0,
+               "elapsed_s": elapsed}
     atomic_write_text(out / "tune.json", to_json(summary) + "\n")
     return TuneResult(status, best, audit, summary, exit_code)
+
+
+def _save_maps(run: TuneRun, space: TuneSpace, design, out: Path) -> None:
+    from fsmc_sym.base._plotting import save_figure
+
+    fig = plot_outcome_maps(run.candidates, space, design.m,
+                            title=f"{design.name}: k1 x k2 outcome maps (nominal run, "
+                                  f"{design.steps} steps); o: (16) holds, x: (16) fails",
+                            bbar={i: (s.bbar, s.C[-1])
+                                  for i, s in enumerate(design.subsystems, 1)})
+    for fmt in ("png", "svg"):
+        save_figure(fig, out / f"claim_audit.{fmt}")
 
 
 def to_json_roundtrip(obj: Any) -> Any:
@@ -256,39 +307,41 @@ def to_json_roundtrip(obj: Any) -> Any:
     return json.loads(to_json(obj))
 
 
-def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path
-                  ) -> tuple[str, str, int, dict[str, Any] | None]:
+def _cert_text(best: Candidate) -> str:
+    cert = (best.verified or {}).get("certificate")
+    if cert is None:
+        return "no closed_loop_certificate check in fsmc verify"
+    return "closed_loop_certificate PASS" if cert else "closed_loop_certificate not PASS"
+
+
+def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path,
+                  cache: VerifyCache) -> tuple[str, str, int, dict[str, Any] | None]:
     if best is None:
         return "none_converged", "no candidate was evaluated", 1, None
     d = candidate_design(design, best, name=f"{design.name}_tuned")
     path = out / "best.toml"
     write_design(d, path, comment=f"fsmc tune of {design.name}: the best candidate "
-                 f"({best.index}); see tune.json")
-    res = _verify_file(path, design)
-    g16 = _verdicts(res, ["gain_16"])["gain_16"]
-    conv = _verdicts(res, ["closed_loop_simulation"])["closed_loop_simulation"]
-    ver = {"file": "best.toml", "verification": "best.verification.json", "gain_16": g16,
-           "closed_loop_converged": conv, "exit_code": res.exit_code,
-           "counts": res.counts()}
-    if best.hypotheses["all"] and best.nominal["outcome"] == "converged" and g16 and conv:
-        text = (f"tuned: candidate {best.index} meets every checkable hypothesis and the "
-                f"reaching condition, converges in {best.counts['converged']} of "
-                f"{len(best.outcomes)} campaign runs, and fsmc verify finds it converged "
-                f"with (16) met")
-        return "tuned", text, 0, ver
-    conv_any = run.best(lambda c: c.nominal["outcome"] == "converged")
-    if conv_any is not None:
-        text = (f"no candidate meets every condition and converges; best overall: candidate "
-                f"{best.index} (failing {', '.join(best.hypotheses['failed']) or 'none'}; "
-                f"nominal {best.nominal['outcome']}); a converging candidate exists "
-                f"({conv_any.index}, failing "
-                f"{', '.join(conv_any.hypotheses['failed']) or 'none'})")
-        return "no_verified_design", text, 1, ver
-    bounded = run.best(lambda c: c.nominal["outcome"] == "bounded")
-    text = (f"no candidate converged among {len(run.candidates)}; "
-            + (f"best bounded candidate: {bounded.index} (" + ", ".join(
-                f"{k} = {v:g}" for k, v in bounded.params.items())
-               + f"; failing {', '.join(bounded.hypotheses['failed']) or 'none'})"
-               if bounded is not None else "no candidate stayed bounded either")
-            + "; best.toml is the best by the objective")
-    return "none_converged", text, 1, ver
+                 f"({best.index}) by the closed loop, over {design.steps} steps; see tune.json")
+    if best.verified is None:
+        judge(design, best, cache, "best")
+    res = cache.verify(d)
+    res.to_json(path.with_suffix(".verification.json"))
+    v = best.verified
+    ver = {"file": "best.toml", "verification": "best.verification.json",
+           "gain_16": bool(best.hypotheses["gain_16"]),
+           "reaching_condition": bool(best.hypotheses["reaching"]),
+           "closed_loop_converged": v["closed_loop_passed"], "certificate": v["certificate"],
+           "exit_code": res.exit_code, "counts": res.counts()}
+    R, nc = len(best.outcomes), best.counts["converged"]
+    runs = (f"{nc} of {R} campaign runs over {design.steps} steps (bounded "
+            f"{best.counts['bounded']}, diverged {best.counts['diverged']})")
+    hyp = (f"hypotheses not met: {', '.join(best.hypotheses['failed']) or 'none'}; "
+           f"{_cert_text(best)}; fsmc verify of best.toml: closed loop "
+           f"{'converged' if v['closed_loop_passed'] else 'not converged'}")
+    if nc == R:
+        return "tuned", f"tuned: candidate {best.index} converges in {runs}; {hyp}", 0, ver
+    if any(c.counts["converged"] for c in run.candidates):
+        return ("partly_converged", f"no candidate converges in every campaign run; the best, "
+                f"candidate {best.index}, converges in {runs}; {hyp}", 1, ver)
+    return ("none_converged", f"no candidate converged in any campaign run; the best, "
+            f"candidate {best.index}, converges in {runs}; {hyp}", 1, ver)

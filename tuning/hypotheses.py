@@ -9,14 +9,18 @@ conditions (16) (``gain_16``). Its third condition of (16), eps_h > |eps|
 *estimated* by the toolkit: it is recorded nowhere here and is not counted.
 
 The discrete-time reaching condition (``reaching_condition``, issue 9) is
-not a hypothesis of Theorem 1 but a condition the toolkit adds; tuning
-requires it, the claim audit reports it separately.
+not a hypothesis of Theorem 1 but a condition the toolkit adds; the claim
+audit reports it separately.
 
-Checks that depend only on C, a and the plant (polynomials, Lemma 2, structure)
-are computed once per tune (:func:`static_checks`); the others per candidate
-(:func:`candidate_checks`), with the same functions and the same exact values
-of the design's numbers (:meth:`fsmc_sym.Design.exact_value`) as
-:func:`verification.verify`.
+None of them decides a candidate's rank (:mod:`tuning.objective`: the closed
+loop does); they are recorded for the claim audit and break ties. Checked for
+every candidate: the cheap exact ones, once per tune where no tuned parameter
+enters (polynomials, structure: :func:`static_checks`), per candidate (16) and
+the reaching condition (:func:`candidate_checks`). The expensive ones
+(Assumptions 1-2 with interval proofs and IPOPT, Lemma 2's SDP) run only in
+``fsmc verify`` of the finalists (:mod:`tuning.finalists`). All use the same
+functions and the same exact values of the design's numbers
+(:meth:`fsmc_sym.Design.exact_value`) as :func:`verification.verify`.
 """
 
 from __future__ import annotations
@@ -69,36 +73,33 @@ def _exact(design, i: int) -> dict[str, Any]:
 
 
 def static_checks(design) -> list[CheckResult]:
-    """Checks that no tuned parameter changes: polynomials, Lemma 2, structure."""
-    from verification.lmi import check_lemma2
+    """Checks that no tuned parameter changes and that cost little: polynomials, structure.
+
+    Lemma 2 (an SDP) is left to the finalists' ``fsmc verify``.
+    """
     from verification.polynomials import check_reference_polynomial, check_sliding_polynomial
     from verification.structure import check_structure
 
     out: list[CheckResult] = []
-    eps = design.verification.lemma2_eps
     for i in range(1, design.m + 1):
         q = _exact(design, i)
         out += _guard("sliding_polynomial", i,
                       lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
         out += _guard("reference_polynomial", i,
                       lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
-        out += _guard("lemma2", i, lambda q=q, i=i: check_lemma2(q["C"], subsystem=i, eps=eps))
     out += _guard("structure", None, lambda: check_structure(design.plant))
     return out
 
 
-def candidate_checks(design, sim_result) -> list[CheckResult]:
-    """Checks that depend on the tuned parameters: (16), reaching, Assumptions 1-2.
+def candidate_checks(design) -> list[CheckResult]:
+    """The cheap exact checks that depend on the tuned parameters: (16), reaching.
 
     Parameters
     ----------
     design : fsmc_sym.Design
         The candidate.
-    sim_result : fsmc_sym.SimulationResult
-        Its nominal run (for the default box Omega of Assumptions 1-2).
     """
     from verification import check_reaching_condition
-    from verification.assumptions import check_assumptions
     from verification.gains import check_gains
 
     out: list[CheckResult] = []
@@ -107,8 +108,14 @@ def candidate_checks(design, sim_result) -> list[CheckResult]:
         out += _guard("gain_16", i, lambda q=q, i=i: check_gains(
             q["alpha"], q["beta"], q["G"], q["k1"], q["k2"], subsystem=i))
     out += _guard("reaching_condition", None, lambda: check_reaching_condition(design))
-    out += _guard("assumption_1", None, lambda: check_assumptions(design, sim_result))
     return out
+
+
+def _tri(verdicts: dict[str, Verdict], names: Sequence[str]) -> bool | None:
+    """True: every name checked and PASS; False: one checked and not PASS; None: else."""
+    if any(n in verdicts and verdicts[n] is not Verdict.PASS for n in names):
+        return False
+    return True if all(n in verdicts for n in names) else None
 
 
 def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
@@ -117,20 +124,23 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``verdicts`` (name -> PASS / FAIL / UNDECIDED), ``gain_16`` (bool: every
-        subsystem PASS), ``reaching`` (bool), ``theorem1`` (bool: every name in
-        :data:`THEOREM1_HYPOTHESES` PASS), ``all`` (bool: every name in
-        :data:`TUNE_HYPOTHESES` PASS), ``failed`` (names not PASS),
+        ``verdicts`` (name -> PASS / FAIL / UNDECIDED, for the names checked),
+        ``gain_16`` (bool: every subsystem PASS), ``reaching`` (bool),
+        ``theorem1`` (True: every name in :data:`THEOREM1_HYPOTHESES` checked
+        and PASS; False: one of them not PASS; None: not all checked, none
+        failed), ``all`` (the same over :data:`TUNE_HYPOTHESES`), ``checked``
+        (the names checked), ``failed`` (names checked and not PASS),
         ``failed_count`` (check instances not PASS, one per subsystem where a
-        check is per subsystem: the objective's level 1), ``violation`` (sum of
-        ``max(0, -margin)`` over those instances, 1 for one without a margin:
-        the tie-breaker within level 1) and ``margins`` (name -> smallest
-        margin or None).
+        check is per subsystem: the rank's tie-breaker), ``violation`` (sum
+        of ``max(0, -margin)`` over those instances, 1 for one without a
+        margin) and ``margins`` (name -> smallest margin or None).
     """
     order = {Verdict.PASS: 0, Verdict.UNDECIDED: 1, Verdict.FAIL: 2}
     verdicts: dict[str, Verdict] = {}
     margins: dict[str, float | None] = {}
     for c in checks:
+        if c.name not in TUNE_HYPOTHESES:
+            continue
         prev = verdicts.get(c.name, Verdict.PASS)
         verdicts[c.name] = max(prev, c.verdict, key=order.__getitem__)
         if c.margin is not None:
@@ -138,17 +148,16 @@ def summarize(checks: Sequence[CheckResult]) -> dict[str, Any]:
             margins[c.name] = c.margin if m is None else min(m, c.margin)
         else:
             margins.setdefault(c.name, None)
-
-    def ok(names: Sequence[str]) -> bool:
-        return all(verdicts.get(n) is Verdict.PASS for n in names)
-
     bad = [c for c in checks if c.name in TUNE_HYPOTHESES and c.verdict is not Verdict.PASS]
-    n_bad = len(bad)
     violation = sum(1.0 if c.margin is None or not math.isfinite(c.margin)
                     else max(0.0, -c.margin) for c in bad)
-    return {"verdicts": {k: v.value for k, v in verdicts.items()}, "failed_count": n_bad,
+    return {"verdicts": {k: v.value for k, v in verdicts.items()}, "failed_count": len(bad),
             "violation": violation,
-            "gain_16": ok(["gain_16"]), "reaching": ok(["reaching_condition"]),
-            "theorem1": ok(THEOREM1_HYPOTHESES), "all": ok(TUNE_HYPOTHESES),
-            "failed": [n for n in TUNE_HYPOTHESES if verdicts.get(n) is not Verdict.PASS],
+            "gain_16": verdicts.get("gain_16") is Verdict.PASS,
+            "reaching": verdicts.get("reaching_condition") is Verdict.PASS,
+            "theorem1": _tri(verdicts, THEOREM1_HYPOTHESES),
+            "all": _tri(verdicts, TUNE_HYPOTHESES),
+            "checked": [n for n in TUNE_HYPOTHESES if n in verdicts],
+            "failed": [n for n in TUNE_HYPOTHESES
+                       if n in verdicts and verdicts[n] is not Verdict.PASS],
             "margins": margins}

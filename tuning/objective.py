@@ -1,42 +1,48 @@
-"""The robust objective that ranks tuning candidates (minimized).
+"""The ranking of tuning candidates: the closed loop first (issue 17).
 
-Lexicographic, in this order:
+A candidate is judged by its campaign (the closed loop (15) + (17) on the
+plant (1) from ``samples`` initial states, over the tune's horizon), in this
+lexicographic order (lower is better; :func:`rank_key`):
 
-1. the number of checkable hypotheses that do not PASS (Theorem 1's
-   hypotheses and the discrete-time reaching condition,
-   :data:`tuning.hypotheses.TUNE_HYPOTHESES`, counted per subsystem): a
-   design must meet them;
-2. the fraction of the candidate's campaign runs (initial states around x0)
-   that do **not** converge;
-3. the fraction that diverge (bounded beats diverged);
-4. the mean over runs of the integral of squared error ISE (squashed);
-5. the mean chattering index (squashed);
-6. the mean max |u| (squashed).
+1. the fraction of its campaign runs that do **not** converge;
+2. the fraction that diverge (bounded beats diverged);
+3. not certified: 0 when its verification holds a check named
+   ``closed_loop_certificate`` and every instance passes, else 1 (only the
+   finalists are verified, so this orders finalists among equal outcomes);
+4. the mean over runs of the integral of squared error ISE (squashed,
+   ``s(v) = v / (1 + v)``, s(inf) = 1 for a diverged run);
+5. the mean settling horizon over the horizon (1 for a run that does not
+   converge): the shortest horizon of the ladder of
+   :func:`tuning._execution.ladder` at which the run is classified converged;
+6. the mean chattering index (squashed);
+7. the mean max |u| (squashed);
+8. the number of checked hypotheses that do not PASS ((16) and the
+   discrete-time reaching condition per subsystem, and for finalists the rest
+   of Theorem 1's): a tie-breaker only, reported in the claim audit.
 
-scipy's optimizers need one float, so the levels are weighted:
-``f = 1e12 (H + s(V)) + 1e8 (1 - f_conv) + 1e4 (1 - f_not_div) + s(ISE) + 1e-3 s(chat) +
-1e-6 s(max|u|)`` with ``s(v) = v / (1 + v)`` in [0, 1] (s(inf) = 1, a diverged
-run's ISE) and V the sum of the failing checks' negative margins (a
-penalty-method tie-breaker that leads the search towards the feasible set
-without reordering H). Each weight exceeds the largest possible sum of the levels below it
-for up to 1000 runs per candidate (one run changes level 2 by at least 1e8/1000
-= 1e5 > 1e4 + 2), so the order is exact for levels 1-3; levels 4-6 are exact
-unless two candidates' ISE terms differ by less than 1e-3.
+The paper's hypotheses do not decide the rank: a design that converges
+beats one that meets every hypothesis and diverges.
+
+scipy's differential evolution needs one float; :attr:`Score.value` is
+``1e8 (1 - f_conv) + 1e4 f_div + s(ISE) + 1e-3 settle + 1e-6 s(chat) + 1e-9 s(max|u|)``.
+For up to :data:`MAX_RUNS` runs per candidate one run changes level 1 by at
+least 1e5 > 1e4 + 2 and level 2 by at least 10 > 2, so levels 1-2 are exact in
+the scalar too; the final choice uses :func:`rank_key`, exact on every level.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Score", "score", "squash", "MAX_RUNS"]
+__all__ = ["Score", "score", "squash", "rank_key", "MAX_RUNS"]
 
-#: Largest number of runs per candidate for which levels 1-3 are exact.
+#: Largest number of runs per candidate for which levels 1-2 of the scalar are exact.
 MAX_RUNS = 1000
-_W_HYP, _W_CONV, _W_DIV = 1e12, 1e8, 1e4
+_W_CONV, _W_DIV = 1e8, 1e4
 
 
 def squash(v: float) -> float:
@@ -48,49 +54,71 @@ def squash(v: float) -> float:
 
 @dataclass(frozen=True)
 class Score:
-    """The objective of one candidate and its levels.
+    """The rank of one candidate and its levels.
 
     Attributes
     ----------
     value : float
-        The scalar objective (lower is better).
-    hypotheses_failed : int
-        Level 1.
+        The scalar objective of the search (lower is better).
     runs, converged, bounded, diverged : int
         Campaign counts.
-    ise, chattering, max_u : float
-        Means over runs of the squashed metrics (levels 4-6).
+    ise, settling, chattering, max_u : float
+        Means over runs of the squashed ISE, settling fraction, chattering
+        and max |u| (levels 4-7).
+    hypotheses_failed : int
+        Level 8 (tie-breaker).
+    certified : bool
+        Level 3: the verification holds a passing ``closed_loop_certificate``.
     """
 
     value: float
-    hypotheses_failed: int
     runs: int
     converged: int
     bounded: int
     diverged: int
     ise: float
+    settling: float
     chattering: float
     max_u: float
+    hypotheses_failed: int = 0
+    certified: bool = False
 
     @property
     def fraction_converged(self) -> float:
         """Converged runs / runs."""
         return self.converged / self.runs
 
+    def to_dict(self) -> dict[str, float | int | bool]:
+        """The levels as a JSON-serializable dict (what ``candidates.jsonl`` stores)."""
+        d = asdict(self)
+        d.pop("value")
+        return d
 
-def score(hypotheses_failed: int, metrics: Mapping[str, np.ndarray],
-          violation: float = 0.0) -> Score:
-    """Score one candidate from its hypothesis count and its campaign's metric arrays.
+
+def rank_key(s: Mapping[str, float | int | bool]) -> tuple[float, ...]:
+    """The exact lexicographic rank of a candidate from its :meth:`Score.to_dict` levels."""
+    R = int(s["runs"])
+    return ((R - int(s["converged"])) / R, int(s["diverged"]) / R,
+            0.0 if s.get("certified") else 1.0, float(s["ise"]), float(s["settling"]),
+            float(s["chattering"]), float(s["max_u"]), float(s.get("hypotheses_failed", 0)))
+
+
+def score(metrics: Mapping[str, np.ndarray], settle: np.ndarray, steps: int, *,
+          hypotheses_failed: int = 0, certified: bool = False) -> Score:
+    """Score one candidate from its campaign's metric arrays.
 
     Parameters
     ----------
-    hypotheses_failed : int
-        Number of hypotheses not PASS.
-    violation : float
-        How far the failing ones miss (sum of negative margins, >= 0): level 1
-        is ``hypotheses_failed + s(violation)``, in ``[H, H + 1)``.
     metrics : mapping
         ``outcome``, ``ise``, ``chattering``, ``max_u`` arrays over the runs.
+    settle : numpy.ndarray
+        Settling horizon per run (inf when the run does not converge).
+    steps : int
+        The horizon (settling is normalized by it).
+    hypotheses_failed : int
+        Checked hypotheses not PASS (the tie-breaker).
+    certified : bool
+        A passing ``closed_loop_certificate`` in the candidate's verification.
 
     Raises
     ------
@@ -113,7 +141,10 @@ def score(hypotheses_failed: int, metrics: Mapping[str, np.ndarray],
         return float(np.mean([squash(float(v)) for v in vals]))
 
     ise, chat, mu = level("ise"), level("chattering"), level("max_u")
-    value = (_W_HYP * (int(hypotheses_failed) + squash(float(violation)))
-             + _W_CONV * (1 - nc / R) + _W_DIV * (nd / R)
-             + ise + 1e-3 * chat + 1e-6 * mu)
-    return Score(value, int(hypotheses_failed), R, nc, R - nc - nd, nd, ise, chat, mu)
+    st = np.asarray(settle, dtype=float)
+    settling = float(np.mean(np.where(np.isfinite(st) & (out == "converged"),
+                                      np.minimum(st / float(steps), 1.0), 1.0)))
+    value = (_W_CONV * (1 - nc / R) + _W_DIV * (nd / R) + ise + 1e-3 * settling
+             + 1e-6 * chat + 1e-9 * mu)
+    return Score(value, R, nc, R - nc - nd, nd, ise, settling, chat, mu,
+                 int(hypotheses_failed), bool(certified))

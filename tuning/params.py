@@ -18,7 +18,7 @@ import numpy as np
 
 from fsmc_sym.base.errors import DesignError
 
-__all__ = ["apply_params", "with_switching"]
+__all__ = ["apply_params", "with_switching", "candidate_design"]
 
 _NAME = re.compile(r"^(?P<base>[A-Za-z_0-9]+)(\[(?P<idx>[0-9]+)\])?$")
 _FIELDS = ("k1", "k2", "alpha", "beta", "eps_h", "boundary_layer")
@@ -96,3 +96,12 @@ def with_switching(design, switching: str):
         raise DesignError(f"switching must be 'sign' or 'sat', got {switching!r}")
     subs = tuple(replace(s, switching=switching) for s in design.subsystems)
     return replace(design, subsystems=subs)
+
+
+def candidate_design(design, cand, name: str | None = None):
+    """The design of a candidate (a :class:`tuning.search.Candidate`: its switching and
+    parameters applied), described as a tune candidate."""
+    d = apply_params(with_switching(design, cand.switching), cand.params)
+    return replace(d, name=name or d.name, description=(
+        f"fsmc tune candidate {cand.index} of {design.name}: " + ", ".join(
+            f"{k} = {v:g}" for k, v in cand.params.items()) + f", switching = {cand.switching}"))

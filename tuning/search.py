@@ -17,13 +17,19 @@ trial candidates: ``P * (budget // P) <= budget`` evaluations. A budget below
 rounded to 6 significant digits before it is evaluated, so the design written
 to a file is exactly the design evaluated.
 
-Each candidate is judged (:func:`evaluate_batch`) by its checkable hypotheses
-(:mod:`tuning.hypotheses`) and by a campaign from ``space.samples`` initial
-states around x0 (run 0 is x0 itself; the others uniform in the box
-``x0 +- x0_spread``, the same states for every candidate, drawn from the
-seed). Results are appended to ``DIR/candidates.jsonl`` after every batch;
-``resume`` reuses them (DE proposes the same candidates again for the same
-seed and the same answers).
+Each candidate is ranked (:func:`evaluate_batch`, :mod:`tuning.objective`) by a
+campaign from ``space.samples`` initial states (run 0 is the design's x0; the
+others uniform in the box ``x0 +- x0_spread`` or ``[x0_lower, x0_upper]``, the
+same states for every candidate, drawn from the seed) on the compiled C batch
+of the campaign engine: one build per switching function, with the tuned
+parameters as run-time inputs of the step graph (:mod:`fsmc_sym.model.parametric`,
+:mod:`fsmc_sym.codegen._cbatch`), so no candidate builds or compiles anything.
+The cheap exact hypotheses ((16), reaching, once per tune the polynomials and
+the structure) are recorded beside; the expensive ones wait for the finalists
+(:mod:`tuning.finalists`). The design searched is the tune's (its horizon and
+tolerance, :func:`tuning.command.tune_design`). Results are appended to
+``DIR/candidates.jsonl`` after every batch; ``resume`` reuses them (DE proposes
+the same candidates again for the same seed and the same answers).
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ from fsmc_sym.base.errors import DesignError
 
 from . import _execution
 from .hypotheses import candidate_checks, static_checks, summarize
-from .objective import score
+from .objective import rank_key, score
 from .params import apply_params, with_switching
 from .space import TuneSpace
 
@@ -52,8 +58,9 @@ __all__ = ["Candidate", "TuneRun", "initial_states", "decode", "evaluate_batch",
 
 CANDIDATES_FILE = "candidates.jsonl"
 #: How candidates are evaluated (recorded in tune.json).
-EVALUATOR = ("fsmc_sym.campaign.runner.evaluate_runs (compiled C batch) for the campaign runs; "
-             "the CasADi VM for each candidate's nominal run (box of Assumptions 1-2)")
+EVALUATOR = ("fsmc_sym.campaign.runner.evaluate_runs (compiled C batch, tuned parameters as "
+             "run-time inputs) over a ladder of horizons for every candidate; fsmc verify "
+             "(CasADi VM, interval proofs, IPOPT, SDP) for the finalists only")
 
 
 @dataclass
@@ -69,6 +76,8 @@ class Candidate:
     outcomes: list[str]
     score: dict[str, Any]
     objective: float
+    #: ``fsmc verify`` of the candidate (finalists and counterexample suspects), else None.
+    verified: dict[str, Any] | None = None
 
     @property
     def counts(self) -> dict[str, int]:
@@ -90,9 +99,15 @@ class TuneRun:
     static: list[Any] = field(default_factory=list)
 
     def best(self, pred: Callable[[Candidate], bool] | None = None) -> Candidate | None:
-        """The lowest objective (first in evaluation order on ties) among ``pred``."""
+        """The best by :func:`tuning.objective.rank_key` (first evaluated on ties) among
+        ``pred``."""
+        ranked = self.ranked(pred)
+        return ranked[0] if ranked else None
+
+    def ranked(self, pred: Callable[[Candidate], bool] | None = None) -> list[Candidate]:
+        """Candidates (among ``pred``) best first, by :func:`tuning.objective.rank_key`."""
         pool = [c for c in self.candidates if pred is None or pred(c)]
-        return min(pool, key=lambda c: (c.objective, c.index)) if pool else None
+        return sorted(pool, key=lambda c: (rank_key(c.score), c.index))
 
 
 class _Abort(BaseException):
@@ -108,11 +123,23 @@ def population_size(budget: int, dim: int) -> tuple[int, int]:
 
 
 def initial_states(design, space: TuneSpace, seed: int) -> np.ndarray:
-    """``(samples, n)`` initial states: x0, then uniform in ``x0 +- x0_spread``."""
+    """``(samples, n)`` initial states: x0, then uniform in ``x0 +- x0_spread`` or the box.
+
+    Raises
+    ------
+    DesignError
+        When the box ``x0_lower`` / ``x0_upper`` does not have n entries.
+    """
     x0 = np.asarray(design.simulation.x0, dtype=float)
     rng = np.random.default_rng([int(seed), 0x7E11])
-    extra = rng.uniform(-1.0, 1.0, size=(space.samples - 1, x0.size)) * space.x0_spread
-    return np.vstack([x0[None, :], x0[None, :] + extra])
+    u = rng.uniform(-1.0, 1.0, size=(space.samples - 1, x0.size))
+    if space.x0_lower is None or space.x0_upper is None:
+        return np.vstack([x0[None, :], x0[None, :] + u * space.x0_spread])
+    lo, hi = np.asarray(space.x0_lower, dtype=float), np.asarray(space.x0_upper, dtype=float)
+    if lo.size != x0.size or hi.size != x0.size:
+        raise DesignError(f"tune.x0_lower and tune.x0_upper must have {x0.size} entries (one "
+                          f"per state), got {lo.size} and {hi.size}")
+    return np.vstack([x0[None, :], 0.5 * (lo + hi) + u * 0.5 * (hi - lo)])
 
 
 def _dims(space: TuneSpace) -> list[tuple[float, float]]:
@@ -126,7 +153,7 @@ def decode(space: TuneSpace, x: Sequence[float]) -> tuple[str, dict[str, float]]
     """``(switching, params)`` of a point of the search box (values to 6 digits)."""
     params = {}
     for r, v in zip(space.ranges, x, strict=False):
-        params[r.key] = min(max(float(f"{float(v):.6g}"), r.lo), r.hi)
+        params[r.key] = min(max(float(f"{r.value(float(v)):.6g}"), r.lo), r.hi)
     if len(space.switching) > 1:
         j = min(math.floor(float(x[len(space.ranges)])), len(space.switching) - 1)
         return space.switching[max(j, 0)], params
@@ -137,52 +164,41 @@ def _key(switching: str, params: dict[str, float]) -> str:
     return switching + ";" + ";".join(f"{k}={v!r}" for k, v in params.items())
 
 
-def _nominal_sim(cand):
-    """The candidate's run from its own x0 on the VM (for the box Omega of Assumptions 1-2)."""
-    from fsmc_sym.model.loop import simulate
-
-    return simulate(cand, rollout=_execution.vm_rollout(cand))
-
-
 def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[str, float]]],
                    x0s: np.ndarray, run: TuneRun, *, client=None) -> list[Candidate]:
-    """Judge candidates (hypotheses + campaign); append them to ``run``.
+    """Rank candidates by their campaign, record the cheap hypotheses; append them to ``run``.
 
-    One campaign call per switching function covers every (candidate, initial
-    state) pair of the batch.
+    One ladder of campaign calls per switching function covers every
+    (candidate, initial state) pair of the batch.
     """
     new: list[Candidate] = []
-    todo: dict[str, list[tuple[str, dict[str, float]]]] = {}
+    todo: dict[str, list[dict[str, float]]] = {}
     for sw, params in points:
         k = _key(sw, params)
-        if k not in run.by_key and all(_key(s, p) != k for s, p in todo.get(sw, [])):
-            todo.setdefault(sw, []).append((sw, params))
-    n = design.n
+        if k not in run.by_key and all(_key(sw, p) != k for p in todo.get(sw, [])):
+            todo.setdefault(sw, []).append(params)
     S = x0s.shape[0]
     for sw, items in todo.items():
         base = with_switching(design, sw)
         runs: dict[str, np.ndarray] = {f"x0[{c}]": np.tile(x0s[:, c], len(items))
-                                       for c in range(n)}
-        for name in items[0][1]:
+                                       for c in range(design.n)}
+        for name in items[0]:
             if sw == "sign" and name.startswith("boundary_layer"):
                 continue  # no boundary layer with sgn: the campaign refuses the column
-            runs[name] = np.repeat([p[name] for _, p in items], S)
-        metrics = _execution.evaluate_runs(base, runs, client=client)
-        for j, (_, params) in enumerate(items):
-            cand = apply_params(base, params)
+            runs[name] = np.repeat([p[name] for p in items], S)
+        metrics, settle = _execution.evaluate_ladder(base, runs, client=client)
+        for j, params in enumerate(items):
             sl = slice(j * S, (j + 1) * S)
             mets = {k: np.asarray(v)[sl] for k, v in metrics.items()}
-            nominal_res = _nominal_sim(cand)
-            summ = summarize(list(run.static) + candidate_checks(cand, nominal_res))
-            sc = score(summ["failed_count"], mets, violation=summ["violation"])
-            c = Candidate(
-                index=len(run.candidates), key=_key(sw, params), switching=sw,
-                params=dict(params), hypotheses=summ,
-                nominal={k: (v[0].item() if hasattr(v[0], "item") else v[0])
-                         for k, v in mets.items()},
-                outcomes=[str(o) for o in mets["outcome"]],
-                score={k: v for k, v in vars(sc).items() if k != "value"},
-                objective=sc.value)
+            summ = summarize(list(run.static) + candidate_checks(apply_params(base, params)))
+            sc = score(mets, settle[sl], design.steps, hypotheses_failed=summ["failed_count"])
+            nominal = {k: (v[0].item() if hasattr(v[0], "item") else v[0])
+                       for k, v in mets.items()}
+            nominal["settling"] = float(settle[sl][0])
+            c = Candidate(index=len(run.candidates), key=_key(sw, params), switching=sw,
+                          params=dict(params), hypotheses=summ, nominal=nominal,
+                          outcomes=[str(o) for o in mets["outcome"]], score=sc.to_dict(),
+                          objective=sc.value)
             run.candidates.append(c)
             run.by_key[c.key] = c
             new.append(c)

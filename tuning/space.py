@@ -6,6 +6,7 @@ re-exported here as the tuning API.
 """
 
 from fsmc_sym.design.tune_spec import (
+    HORIZON_FACTOR,
     PARAMETERS,
     SETTINGS,
     Range,
@@ -16,5 +17,5 @@ from fsmc_sym.design.tune_spec import (
     validate_tune_table,
 )
 
-__all__ = ["PARAMETERS", "SETTINGS", "Range", "TuneSpace", "default_space", "load_space",
-           "space_from_table", "validate_tune_table"]
+__all__ = ["HORIZON_FACTOR", "PARAMETERS", "SETTINGS", "Range", "TuneSpace", "default_space",
+           "load_space", "space_from_table", "validate_tune_table"]

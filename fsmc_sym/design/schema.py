@@ -707,7 +707,7 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
     subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
                        for i, s in enumerate(subs_raw))
     if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym.design.tune_spec)
-        validate_tune_table(top["tune"], m)
+        validate_tune_table(top["tune"], m, n)
     design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
