@@ -301,16 +301,18 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
 
 def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
     """The ``tune`` subcommand."""
-    t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
-                                    "audit Theorem 1",
+    t = sub.add_parser("tune", help="search gains whose closed loop converges; audit "
+                                    "Theorem 1",
                        description="Search the controller parameters (the design's [tune] "
                                    "table, --space FILE, or a default space) with seeded "
-                                   "differential evolution; judge every candidate by the "
-                                   "checkable hypotheses and a campaign of initial states "
-                                   "around x0. Writes best.toml, claim_audit.json + figure, "
-                                   "counterexamples/ and tune.json into --out. Exit 0 only "
-                                   "when a candidate meets every condition and verifies as "
-                                   "converging.")
+                                   "differential evolution; rank every candidate by its "
+                                   "campaign of initial states around x0 (converged, then "
+                                   "bounded, then ISE, settling, chattering, max |u|), "
+                                   "record the paper's hypotheses beside, and fsmc verify "
+                                   "the finalists. Writes best.toml, claim_audit.json + "
+                                   "figure, counterexamples/ and tune.json into --out. Exit "
+                                   "0 only when the best candidate converges in every one of "
+                                   "its campaign runs.")
     design_arg(t)
     t.add_argument("--out", metavar="DIR", required=True, help="output folder")
     t.add_argument("--budget", type=int, metavar="N", default=None,

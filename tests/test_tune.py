@@ -402,7 +402,9 @@ def test_search_over_sign_and_sat_with_a_boundary_layer_range():
     run = search(d, sp, budget=8, seed=0, progress=False)
     assert len(run.candidates) == 8
     assert {c.switching for c in run.candidates} == {"sign", "sat"}
-    assert all("boundary_layer[2]" in c.params for c in run.candidates)
+    # sat candidates carry the boundary layer; sign ones have none (sgn does not use it)
+    assert all(("boundary_layer[2]" in c.params) == (c.switching == "sat")
+               for c in run.candidates)
 
 
 def test_population_and_decode():
@@ -430,6 +432,59 @@ def test_search_is_reproducible_with_a_seed():
     for x in a.candidates:
         assert x.hypotheses["verdicts"]["gain_16"] == ("PASS" if x.params["k2[1]"] > 0.1
                                                        else "FAIL")
+
+
+def test_ladder_settling_horizon_is_where_the_run_stays_converged():
+    from fsmc_sym.campaign.runner import evaluate_runs as campaign_runs
+    from tuning._execution import evaluate_ladder, ladder
+
+    assert ladder(200) == [25, 50, 75, 100, 125, 150, 175, 200]
+    assert ladder(3) == [1, 2, 3]
+    d = make_small_design(steps=400, references=[{"kind": "constant", "value": 0.0}] * 2)
+    rng = np.random.default_rng(0)
+    runs = {"x0[0]": rng.uniform(-0.3, 0.3, 6), "x0[1]": rng.uniform(-0.3, 0.3, 6),
+            "k1": np.array([0.2, 0.4, 0.6, 0.2, 0.4, 0.6])}
+    full, settle = evaluate_ladder(d, runs)
+    conv = full["outcome"] == "converged"
+    assert conv.any()
+    assert np.all(np.isinf(settle[~conv])) and np.all(np.isfinite(settle[conv]))
+    hs = ladder(d.steps)
+    for j in np.flatnonzero(conv):
+        one = {k: v[j:j + 1] for k, v in runs.items()}
+        h = int(settle[j])
+        assert h in hs
+        for hh in hs[hs.index(h):]:  # converged at its settling horizon and every longer one
+            assert campaign_runs(d, one, steps=hh).outcome[0] == "converged"
+        if h != hs[0]:  # and not at the rung before
+            assert campaign_runs(d, one, steps=hs[hs.index(h) - 1]).outcome[0] != "converged"
+
+
+def test_a_certified_finalist_ranks_first_among_equal_outcomes():
+    from tuning.finalists import CERTIFICATE, VerifyCache, judge_finalists
+    from tuning.search import TuneRun
+    from verification.result import CheckResult, Verdict, VerificationResult
+
+    d = make_small_design(steps=30)
+    base = score(_mets(["converged"] * 2, ise=0.1), np.array([10.0, 10.0]), 30).to_dict()
+    worse = {**base, "ise": 0.2}
+    run = TuneRun()
+    for i, sc in enumerate((base, worse)):
+        c = Candidate(i, f"c{i}", "sat", {"k1[1]": 0.1 + 0.1 * i}, {}, {"outcome": "converged"},
+                      ["converged"] * 2, sc, 0.0)
+        run.candidates.append(c)
+        run.by_key[c.key] = c
+
+    class FakeCache(VerifyCache):
+        def verify(self, design):  # candidate 1 (k1 = 0.2) is certified, candidate 0 is not
+            ok = design.subsystems[0].k1 == 0.2
+            return VerificationResult(design.name, design.hash(), [CheckResult(
+                CERTIFICATE, "certificate", Verdict.PASS if ok else Verdict.FAIL)])
+
+    assert run.best().index == 0
+    finals = judge_finalists(d, run, FakeCache(), count=2)
+    assert [c.index for c in finals] == [0, 1]
+    assert run.best().index == 1 and run.best().verified["certificate"] is True
+    assert run.candidates[0].verified["certificate"] is False
 
 
 # ---------------------------------------------------------------------------
@@ -526,6 +581,51 @@ def test_tune_end_to_end_tiny_budget_and_resume(tmp_path, capsys):
     assert main(["tune", str(p), "--out", str(out), "--budget", "6", "--seed", "2",
                  "--resume"]) == 2
     assert "another seed" in capsys.readouterr().err
+
+
+def _known_space(tmp_path, **kw):
+    """A --space file around issue 17's converging design of the cube reading: sat, boundary
+    layer 0.1, k1 = 0.1, k2 = 0.5, alpha = 0.01, beta = 0.9, G = 10 I (converges >= 100 steps)."""
+    table = {"plant_options": {"root": "cube"}, "switching": "sat", "samples": 4,
+             "boundary_layer": [0.099, 0.101], "k1": [0.099, 0.101], "k2": [0.499, 0.501],
+             "alpha": [0.0099, 0.0101], "beta": [0.899, 0.901], "G_scale": [9.99, 10.01]} | kw
+    p = tmp_path / "space.toml"
+    p.write_text(to_toml({"tune": table}))
+    return p
+
+
+def test_tune_cube_reading_exits_0_on_a_converging_design(tmp_path, capsys, monkeypatch):
+    from conftest import EXAMPLES_DIR
+
+    monkeypatch.setattr("tuning.command._save_maps", lambda *a: None)  # figures: tested above
+    out = tmp_path / "o"
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "2", "--space", str(_known_space(tmp_path))])
+    text = capsys.readouterr().out
+    summary = json.loads((out / "tune.json").read_text())
+    assert rc == 0 and summary["status"] == "tuned", text
+    assert "2 candidates, 8 runs of 200 steps" in text
+    assert summary["best"]["outcomes"] == ["converged"] * 4
+    best = fsmc_sym.load_design(out / "best.toml")
+    # best.toml carries the tune's horizon and reading, so fsmc verify judges what was ranked
+    assert best.steps == 200 and dict(best.plant_spec.options)["root"] == "cube"
+    assert summary["best_verification"]["closed_loop_converged"] is True
+    assert summary["verified"] >= 1 and summary["best"]["verified"]["role"] == "finalist"
+
+
+def test_tune_exit_1_says_why_when_the_best_does_not_converge_everywhere(tmp_path, capsys,
+                                                                         monkeypatch):
+    from conftest import EXAMPLES_DIR
+
+    monkeypatch.setattr("tuning.command._save_maps", lambda *a: None)
+    out = tmp_path / "o"
+    # the same design judged over the paper's 50 steps: it has not converged yet
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "1", "--space", str(_known_space(tmp_path, steps=50))])
+    text = capsys.readouterr().out
+    summary = json.loads((out / "tune.json").read_text())
+    assert rc == 1 and summary["status"] == "none_converged"
+    assert "converges in 0 of 4 campaign runs over 50 steps (bounded 4, diverged 0)" in text
 
 
 # ---------------------------------------------------------------------------

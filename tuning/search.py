@@ -150,14 +150,21 @@ def _dims(space: TuneSpace) -> list[tuple[float, float]]:
 
 
 def decode(space: TuneSpace, x: Sequence[float]) -> tuple[str, dict[str, float]]:
-    """``(switching, params)`` of a point of the search box (values to 6 digits)."""
-    params = {}
-    for r, v in zip(space.ranges, x, strict=False):
-        params[r.key] = min(max(float(f"{r.value(float(v)):.6g}"), r.lo), r.hi)
+    """``(switching, params)`` of a point of the search box (values to 6 digits).
+
+    A ``sign`` candidate has no boundary layer: its ``boundary_layer`` coordinates
+    are dropped, so sign candidates differing only there are one candidate.
+    """
+    sw = space.switching[0]
     if len(space.switching) > 1:
         j = min(math.floor(float(x[len(space.ranges)])), len(space.switching) - 1)
-        return space.switching[max(j, 0)], params
-    return space.switching[0], params
+        sw = space.switching[max(j, 0)]
+    params = {}
+    for r, v in zip(space.ranges, x, strict=False):
+        if sw == "sign" and r.name == "boundary_layer":
+            continue
+        params[r.key] = min(max(float(f"{r.value(float(v)):.6g}"), r.lo), r.hi)
+    return sw, params
 
 
 def _key(switching: str, params: dict[str, float]) -> str:
@@ -183,8 +190,6 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
         runs: dict[str, np.ndarray] = {f"x0[{c}]": np.tile(x0s[:, c], len(items))
                                        for c in range(design.n)}
         for name in items[0]:
-            if sw == "sign" and name.startswith("boundary_layer"):
-                continue  # no boundary layer with sgn: the campaign refuses the column
             runs[name] = np.repeat([p[name] for p in items], S)
         metrics, settle = _execution.evaluate_ladder(base, runs, client=client)
         for j, params in enumerate(items):
