@@ -140,6 +140,20 @@ def test_design_file_tune_box_is_checked_against_the_state_dimension(tmp_path):
         fsmc_sym.load_design(p)
 
 
+def test_a_space_file_of_settings_only_searches_the_default_ranges(tmp_path):
+    from tuning import resolve_space
+
+    d = make_small_design()
+    p = tmp_path / "space.toml"
+    p.write_text('[tune]\nplant_options = { coupling = 0.0 }\nsteps = 99\n')
+    sp = resolve_space(d, p)
+    assert sp.ranges == default_space(d).ranges and sp.switching == ("sign", "sat")
+    assert sp.plant_options == (("coupling", 0.0),) and sp.horizon(d.steps) == 99
+    p.write_text('[tune]\nx0_lower = [0.0]\nx0_upper = [1.0]\n')
+    with pytest.raises(DesignError, match=r"space\.toml:tune\.x0_lower must have 2 entries"):
+        resolve_space(d, p)
+
+
 def test_initial_states_in_the_box_start_at_x0():
     d = make_small_design()
     sp = space_from_table({"samples": 50, "x0_lower": [0.3, -0.2], "x0_upper": [0.5, -0.1]},

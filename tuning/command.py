@@ -248,6 +248,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     cex = _write_counterexamples(tdesign, run, out, cache)
     best = run.best()
     status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache)
+    t_verify = time.perf_counter() - t0 - t_search
     audit = claim_audit(run.candidates)
     audit["counterexample_files"] = [e for e in cex if e["confirmed"]]
     audit["counterexamples_checked"] = cex
@@ -281,7 +282,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                "status": status, "status_text": status_text,
                "best": None if best is None else best.to_dict(),
                "best_verification": best_ver,
-               "elapsed_search_s": t_search,
+               "elapsed_search_s": t_search, "elapsed_verify_s": t_verify,
                "candidates_per_s": len(run.candidates) / t_search if t_search > 0 else 0.0,
                "elapsed_s": elapsed}
     atomic_write_text(out / "tune.json", to_json(summary) + "\n")
