@@ -43,8 +43,9 @@ def _fsmc() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "fsmc_cli"]
 
 
-def _one(args: argparse.Namespace, space: str | None) -> tuple[list[float], list[int], dict]:
-    times, codes, summary = [], [], {}
+def _one(args: argparse.Namespace, space: str | None
+         ) -> tuple[list[float], list[int], list[dict]]:
+    times, codes, summaries = [], [], []
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory(prefix="bench_tune_") as tmp:
             out = Path(tmp) / "tune"
@@ -63,8 +64,8 @@ def _one(args: argparse.Namespace, space: str | None) -> tuple[list[float], list
             codes.append(rc)
             if rc > 1:
                 raise SystemExit(f"fsmc tune failed with exit {rc}: {' '.join(cmd)}")
-            summary = json.loads((out / "tune.json").read_text())
-    return times, codes, summary
+            summaries.append(json.loads((out / "tune.json").read_text()))
+    return times, codes, summaries
 
 
 def main() -> int:
@@ -83,13 +84,16 @@ def main() -> int:
         f"; command `python bench/bench_tune.py --repeats {args.repeats} --budget "
         f"{args.budget}{' --warm' if args.warm else ''}`.",
         "",
-        "| command | candidates (runs x steps) | wall time, median | search | candidates/s "
+        "| command | candidates (runs x steps) | wall time | search | candidates/s "
         "(search) | fsmc verify (designs) | exit | status | target | verdict |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, space in (("", None), (" --space cube.toml", CUBE_SPACE)):
-        times, codes, s = _one(args, space)
+        times, codes, runs = _one(args, space)
         med = statistics.median(times)
+        s = dict(runs[-1])
+        for k in ("elapsed_search_s", "candidates_per_s", "elapsed_verify_s"):
+            s[k] = statistics.median(r[k] for r in runs)
         verdict = "PASS" if med <= TARGET_S else "FAIL"
         lines.append(
             f"| `fsmc tune examples/paper_numerical.toml --budget {args.budget} --seed 0"
@@ -100,7 +104,9 @@ def main() -> int:
             f"<= {TARGET_S:.0f} s | {verdict} |")
         print(lines[-1], flush=True)
     flat = CUBE_SPACE.strip().replace("\n", " ")
-    lines += ["", f"cube.toml: `{flat}` (the cube reading of Sec. 5.1).",
+    lines += ["", "Times are medians over the repeats; the search time includes compiling the "
+              "two campaign builds (sign, sat).",
+              f"cube.toml: `{flat}` (the cube reading of Sec. 5.1).",
               f"Evaluator: {s['evaluator']}.", ""]
     text = "\n".join(lines)
     print(text)

@@ -499,6 +499,13 @@ def test_a_certified_finalist_ranks_first_among_equal_outcomes():
     assert [c.index for c in finals] == [0, 1]
     assert run.best().index == 1 and run.best().verified["certificate"] is True
     assert run.candidates[0].verified["certificate"] is False
+    # a candidate with a worse campaign outcome is no finalist: no certificate can lift it
+    low = Candidate(2, "c2", "sat", {"k1[1]": 0.2}, {}, {"outcome": "bounded"},
+                    ["converged", "bounded"], {**base, "converged": 1, "bounded": 1}, 0.0)
+    run.candidates.append(low)
+    run.by_key[low.key] = low
+    assert [c.index for c in judge_finalists(d, run, FakeCache(), count=5)] == [1, 0]
+    assert low.verified is None
 
 
 # ---------------------------------------------------------------------------

@@ -6,9 +6,9 @@ checks -- Assumptions 1-2 (interval branch-and-bound with IPOPT as the
 falsifier), Lemma 2 (an SDP), Lemma 1's estimate, and a closed-loop
 certificate where :func:`verification.verify` has one (a check named
 :data:`CERTIFICATE`) -- run in :func:`verification.verify` for the
-:data:`FINALISTS` best candidates only (and for counterexample suspects and
-``best.toml``), each design verified once per tune (:class:`VerifyCache`,
-keyed by :meth:`fsmc_sym.Design.hash`).
+:data:`FINALISTS` best candidates with the best's campaign outcome only (and
+for counterexample suspects and ``best.toml``), each design verified once per
+tune (:class:`VerifyCache`, keyed by :meth:`fsmc_sym.Design.hash`).
 
 A finalist's verification replaces its recorded hypotheses (now every check
 of Theorem 1 is known) and sets level 3 of its rank (certified or not), so
@@ -21,6 +21,7 @@ from dataclasses import replace
 from typing import Any
 
 from .hypotheses import summarize
+from .objective import rank_key
 from .params import candidate_design
 from .search import Candidate, TuneRun
 
@@ -92,14 +93,20 @@ def judge(design, cand: Candidate, cache: VerifyCache, role: str):
 
 def judge_finalists(design, run: TuneRun, cache: VerifyCache, count: int = FINALISTS
                     ) -> list[Candidate]:
-    """Verify the ``count`` best candidates of ``run`` (by the campaign rank).
+    """Verify the finalists: up to ``count`` best candidates of ``run`` (by the campaign
+    rank) with the same campaign outcome as the best (levels 1-2 of
+    :func:`tuning.objective.rank_key`), the only ones a certificate can reorder.
 
     Returns
     -------
     list of Candidate
         The finalists, best first by the campaign rank before verification.
     """
-    finals = run.ranked()[:count]
+    ranked = run.ranked()
+    if not ranked:
+        return []
+    top = rank_key(ranked[0].score)[:2]
+    finals = [c for c in ranked if rank_key(c.score)[:2] == top][:count]
     for c in finals:
         judge(design, c, cache, "finalist")
     return finals
