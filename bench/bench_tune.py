@@ -104,8 +104,10 @@ def main() -> int:
             f"<= {TARGET_S:.0f} s | {verdict} |")
         print(lines[-1], flush=True)
     flat = CUBE_SPACE.strip().replace("\n", " ")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     lines += ["", "Times are medians over the repeats; the search time includes compiling the "
-              "two campaign builds (sign, sat).",
+              "two campaign builds (sign, sat). Load average (1, 5, 15 min) at the end: "
+              f"{load} (the machine is shared).",
               f"cube.toml: `{flat}` (the cube reading of Sec. 5.1).",
               f"Evaluator: {s['evaluator']}.", ""]
     text = "\n".join(lines)
