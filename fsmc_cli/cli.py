@@ -166,7 +166,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     _outputs(args, {"--out": args.out})
     try:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
-                       workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+                       workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                       require_certificate=args.require_certificate)
     except (KeyboardInterrupt, Terminated):
         print("fsmc: interrupted; the candidates evaluated so far are kept in "
               f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
@@ -327,6 +328,9 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                    help="continue the tune in DIR (reuse its candidates.jsonl)")
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
+    t.add_argument("--require-certificate", action="store_true",
+                   help="exit 0 only when the best design also holds a passing "
+                        "closed_loop_certificate check of fsmc verify")
     t.set_defaults(func=_cmd_tune)
 
 

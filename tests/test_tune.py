@@ -78,6 +78,7 @@ def test_space_expands_global_and_per_subsystem_ranges():
      "give either x0_spread or the box x0_lower / x0_upper, got both"),
     ({"plant_options": "cube"}, "tune.plant_options must be a table, got str 'cube'"),
     ({"log_scale": ["k9"]}, "tune.log_scale[0] must be one of k1, k2"),
+    ({"finalists": -1}, "tune.finalists must be an integer >= 0, got -1"),
     ({"k2": [0.0, 1.0], "log_scale": ["k2"]},
      "tune.log_scale: k2[1] needs a range with lo > 0"),
 ])
@@ -615,6 +616,7 @@ def _known_space(tmp_path, **kw):
     return p
 
 
+@pytest.mark.slow
 def test_tune_cube_reading_exits_0_on_a_converging_design(tmp_path, capsys, monkeypatch):
     from conftest import EXAMPLES_DIR
 
@@ -632,6 +634,14 @@ def test_tune_cube_reading_exits_0_on_a_converging_design(tmp_path, capsys, monk
     assert best.steps == 200 and dict(best.plant_spec.options)["root"] == "cube"
     assert summary["best_verification"]["closed_loop_converged"] is True
     assert summary["verified"] >= 1 and summary["best"]["verified"]["role"] == "finalist"
+    # --require-certificate: exit 0 only with a passing closed_loop_certificate check
+    cert = summary["best"]["verified"]["certificate"]
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "2", "--space", str(_known_space(tmp_path)), "--resume",
+               "--require-certificate"])
+    again = json.loads((out / "tune.json").read_text())
+    assert rc == (0 if cert is True else 1)
+    assert again["status"] == ("tuned" if cert is True else "uncertified")
 
 
 def test_tune_exit_1_says_why_when_the_best_does_not_converge_everywhere(tmp_path, capsys,
@@ -642,10 +652,13 @@ def test_tune_exit_1_says_why_when_the_best_does_not_converge_everywhere(tmp_pat
     out = tmp_path / "o"
     # the same design judged over the paper's 50 steps: it has not converged yet
     rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
-               "--budget", "1", "--space", str(_known_space(tmp_path, steps=50))])
+               "--budget", "1", "--space", str(_known_space(tmp_path, steps=50,
+                                                                    finalists=0))])
     text = capsys.readouterr().out
     summary = json.loads((out / "tune.json").read_text())
     assert rc == 1 and summary["status"] == "none_converged"
+    # no finalists: the best alone is verified (for best.verification.json)
+    assert summary["finalists"] == [] and summary["best"]["verified"]["role"] == "best"
     assert "converges in 0 of 4 campaign runs over 50 steps (bounded 4, diverged 0)" in text
 
 

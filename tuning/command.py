@@ -3,7 +3,7 @@
 The tune's design is the given one with the space's plant options, horizon
 (``[tune].steps``, default 4x the design's) and tolerance (``[tune].tol``)
 applied (:func:`tune_design`); every candidate is ranked by its campaign over
-that horizon (:mod:`tuning.objective`), the :data:`~tuning.finalists.FINALISTS`
+that horizon (:mod:`tuning.objective`), the ``[tune].finalists`` (default 5)
 best are verified (:mod:`tuning.finalists`) and the best of all by the rank
 is written. Writes into DIR:
 
@@ -20,7 +20,9 @@ is written. Writes into DIR:
 * ``tune.json`` -- what was searched, how, the status and the timings.
 
 Exit code: 0 when the best candidate converges in every one of its campaign
-runs (status ``"tuned"``); 1 otherwise, with the reason in the status text;
+runs (status ``"tuned"``) and, with ``require_certificate``
+(``--require-certificate``), its ``fsmc verify`` holds a passing
+``closed_loop_certificate``; 1 otherwise, with the reason in the status text;
 2 for bad input.
 """
 
@@ -61,7 +63,8 @@ class TuneResult:
     ----------
     status : str
         ``"tuned"`` (the best candidate converges in every campaign run),
-        ``"partly_converged"`` (some run of some candidate converges, no
+        ``"uncertified"`` (it does, but ``require_certificate`` and it is not
+        certified), ``"partly_converged"`` (some run of some candidate converges, no
         candidate in all) or ``"none_converged"``.
     best : Candidate or None
         The best candidate by the rank.
@@ -223,7 +226,7 @@ def _settings(space: TuneSpace, budget: int | None, seed: int | None) -> tuple[i
 def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | None = None,
              space: TuneSpace | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False,
-             progress: bool | None = None) -> TuneResult:
+             progress: bool | None = None, require_certificate: bool = False) -> TuneResult:
     """Tune a design and audit Theorem 1 (module docstring); write everything into ``out``.
 
     Raises
@@ -244,10 +247,11 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                  workers=workers, scheduler=scheduler, progress=progress)
     t_search = time.perf_counter() - t0
     cache = VerifyCache()
-    finals = judge_finalists(tdesign, run, cache)
+    finals = judge_finalists(tdesign, run, cache, count=space.finalists)
     cex = _write_counterexamples(tdesign, run, out, cache)
     best = run.best()
-    status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache)
+    status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache,
+                                                             require_certificate)
     t_verify = time.perf_counter() - t0 - t_search
     audit = claim_audit(run.candidates)
     audit["counterexample_files"] = [e for e in cex if e["confirmed"]]
@@ -316,7 +320,8 @@ def _cert_text(best: Candidate) -> str:
 
 
 def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path,
-                  cache: VerifyCache) -> tuple[str, str, int, dict[str, Any] | None]:
+                  cache: VerifyCache, require_certificate: bool = False
+                  ) -> tuple[str, str, int, dict[str, Any] | None]:
     if best is None:
         return "none_converged", "no candidate was evaluated", 1, None
     d = candidate_design(design, best, name=f"{design.name}_tuned")
@@ -339,6 +344,9 @@ def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path,
     hyp = (f"hypotheses not met: {', '.join(best.hypotheses['failed']) or 'none'}; "
            f"{_cert_text(best)}; fsmc verify of best.toml: closed loop "
            f"{'converged' if v['closed_loop_passed'] else 'not converged'}")
+    if nc == R and require_certificate and v["certificate"] is not True:
+        return ("uncertified", f"--require-certificate: candidate {best.index} converges in "
+                f"{runs} but is not certified; {hyp}", 1, ver)
     if nc == R:
         return "tuned", f"tuned: candidate {best.index} converges in {runs}; {hyp}", 0, ver
     if any(c.counts["converged"] for c in run.candidates):

@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+from fsmc_sym.design.tune_spec import DEFAULT_FINALISTS
+
 from .hypotheses import summarize
 from .objective import rank_key
 from .params import candidate_design
@@ -28,8 +30,8 @@ from .search import Candidate, TuneRun
 __all__ = ["FINALISTS", "CERTIFICATE", "VerifyCache", "certificate_status", "judge",
            "judge_finalists"]
 
-#: Candidates verified after the search (the best by the campaign rank).
-FINALISTS = 5
+#: Candidates verified after the search by default (``[tune].finalists``).
+FINALISTS = DEFAULT_FINALISTS
 #: Name of the closed-loop certificate check of ``verify()``, when it has one.
 CERTIFICATE = "closed_loop_certificate"
 

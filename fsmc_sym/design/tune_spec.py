@@ -19,6 +19,7 @@ optional; ranges not given come from :func:`default_space`::
     eps_h = [0.0, 0.05]
     boundary_layer = [0.01, 1.0]  # used by switching = "sat"
     log_scale = ["G_scale"]     # searched uniformly in log10 (needs lo > 0)
+    finalists = 5               # candidates verified in full after the search
     switching = ["sign", "sat"] # structural: each is a separate design
     samples = 8                 # initial states per candidate (the design's x0 first)
     x0_spread = 0.1             # half-width of the box of initial states around x0, or
@@ -53,7 +54,7 @@ from fsmc_sym.base import limits
 from fsmc_sym.base._fields import got, table
 from fsmc_sym.base.errors import DesignError
 
-__all__ = ["PARAMETERS", "SETTINGS", "Range", "TuneSpace", "space_from_table",
+__all__ = ["PARAMETERS", "SETTINGS", "DEFAULT_FINALISTS", "Range", "TuneSpace", "space_from_table",
            "validate_tune_table", "load_space", "default_space", "HORIZON_FACTOR"]
 
 #: Tunable parameters and their domains ``(lo, hi, lo_open, hi_open)``.
@@ -68,7 +69,9 @@ PARAMETERS: dict[str, tuple[float, float, bool, bool]] = {
 }
 #: Settings keys of the ``[tune]`` table (not parameters).
 SETTINGS = ("switching", "samples", "x0_spread", "x0_lower", "x0_upper", "steps", "tol",
-            "plant_options", "log_scale", "budget", "seed")
+            "plant_options", "log_scale", "finalists", "budget", "seed")
+#: Finalists verified after the search when ``[tune].finalists`` is not given.
+DEFAULT_FINALISTS = 5
 #: Default horizon of the candidate campaigns: this many times the design's steps.
 HORIZON_FACTOR = 4
 _NAME = re.compile(r"^(?P<base>[A-Za-z_0-9]+)(\[(?P<idx>[0-9]+)\])?$")
@@ -143,6 +146,9 @@ class TuneSpace:
         An explicit box of initial states (both or neither).
     plant_options : tuple of (str, value)
         Plant options replaced for the whole tune (e.g. ``(("root", "cube"),)``).
+    finalists : int
+        Candidates verified in full after the search (``fsmc verify``; the best
+        is verified in any case).
     """
 
     ranges: tuple[Range, ...]
@@ -157,6 +163,7 @@ class TuneSpace:
     x0_lower: tuple[float, ...] | None = None
     x0_upper: tuple[float, ...] | None = None
     plant_options: tuple[tuple[str, Any], ...] = ()
+    finalists: int = DEFAULT_FINALISTS
 
     @property
     def dim(self) -> int:
@@ -182,7 +189,7 @@ class TuneSpace:
                 "x0_lower": None if self.x0_lower is None else list(self.x0_lower),
                 "x0_upper": None if self.x0_upper is None else list(self.x0_upper),
                 "steps": self.steps, "tol": self.tol,
-                "plant_options": dict(self.plant_options),
+                "plant_options": dict(self.plant_options), "finalists": self.finalists,
                 "budget": self.budget, "seed": self.seed, "source": self.source}
 
 
@@ -388,10 +395,11 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
     tol = _number(f"{path}.tol", raw["tol"], positive=True) if "tol" in raw else None
     popts = _plant_options(f"{path}.plant_options", raw["plant_options"]) \
         if "plant_options" in raw else ()
+    finalists = _int_setting(f"{path}.finalists", raw.get("finalists", DEFAULT_FINALISTS), 0)
     budget = _int_setting(f"{path}.budget", raw["budget"], 1) if "budget" in raw else None
     seed = _int_setting(f"{path}.seed", raw["seed"], 0) if "seed" in raw else None
     return TuneSpace(ranges, sw, samples, spread, budget, seed, source, steps, tol, lo, hi,
-                     popts)
+                     popts, finalists)
 
 
 def validate_tune_table(raw: Any, m: int, n: int | None = None) -> None:
