@@ -278,14 +278,16 @@ def test_writer_refuses_non_finite_and_python_plants():
 # ---------------------------------------------------------------------------
 
 
-def _mets(outcomes, ise=0.1, chat=0.0, mu=1.0):
+def _mets(outcomes, ise=0.1, chat=0.0, mu=1.0, div_step=20):
     k = len(outcomes)
     return {"outcome": np.array(outcomes), "ise": np.full(k, ise),
-            "chattering": np.full(k, chat), "max_u": np.full(k, mu)}
+            "chattering": np.full(k, chat), "max_u": np.full(k, mu),
+            "diverged_step": np.where(np.array(outcomes) == "diverged", div_step, -1)}
 
 
 def _sc(outcomes, settle=None, steps=100, **kw):
-    mets = _mets(outcomes, **{k: kw.pop(k) for k in ("ise", "chat", "mu") if k in kw})
+    mets = _mets(outcomes, **{k: kw.pop(k) for k in ("ise", "chat", "mu", "div_step")
+                              if k in kw})
     st = np.full(len(outcomes), 50.0) if settle is None else np.asarray(settle, dtype=float)
     return score(mets, st, steps, **kw)
 
@@ -304,6 +306,13 @@ def test_rank_is_the_closed_loop_first_hypotheses_last():
     assert _order(_sc(conv, ise=1e9), _sc(["converged"] * 3 + ["bounded"], ise=0.0))
     # bounded beats diverged at equal convergence
     assert _order(_sc(["bounded", "converged"]), _sc(["diverged", "converged"]))
+    # among diverging designs the one that stays bounded longer, whatever the hypotheses
+    late, early = _sc(["diverged"] * 4, div_step=80, hypotheses_failed=5), _sc(
+        ["diverged"] * 4, div_step=10, hypotheses_failed=0)
+    assert _order(late, early) and late.survival == pytest.approx(0.8)
+    # but never against the fraction diverged
+    assert _order(_sc(["diverged", "bounded"], div_step=1),
+                  _sc(["diverged", "diverged"], div_step=100))
     # then ISE, then the settling horizon, then chattering, then max |u|
     assert _order(_sc(conv, ise=0.1), _sc(conv, ise=0.2))
     assert _order(_sc(conv, settle=[10, 10, 10, 10]), _sc(conv, settle=[10, 10, 10, 60]))

@@ -5,7 +5,10 @@ plant (1) from ``samples`` initial states, over the tune's horizon), in this
 lexicographic order (lower is better; :func:`rank_key`):
 
 1. the fraction of its campaign runs that do **not** converge;
-2. the fraction that diverge (bounded beats diverged);
+2. the fraction that diverge (bounded beats diverged), then one minus the mean
+   survival (``diverged_step / steps`` for a diverged run, 1 for the others:
+   among diverging designs the one that stays bounded longer ranks first, and
+   the search is not left on a flat landscape when every candidate diverges);
 3. not certified: 0 when its verification holds a check named
    ``closed_loop_certificate`` and every instance passes, else 1 (only the
    finalists are verified, so this orders finalists among equal outcomes);
@@ -24,10 +27,12 @@ The paper's hypotheses do not decide the rank: a design that converges
 beats one that meets every hypothesis and diverges.
 
 scipy's differential evolution needs one float; :attr:`Score.value` is
-``1e8 (1 - f_conv) + 1e4 f_div + s(ISE) + 1e-3 settle + 1e-6 s(chat) + 1e-9 s(max|u|)``.
-For up to :data:`MAX_RUNS` runs per candidate one run changes level 1 by at
-least 1e5 > 1e4 + 2 and level 2 by at least 10 > 2, so levels 1-2 are exact in
-the scalar too; the final choice uses :func:`rank_key`, exact on every level.
+``1e10 (1 - f_conv) + 1e6 f_div + 1e2 (1 - survival) + s(ISE) + 1e-3 settle
++ 1e-6 s(chat) + 1e-9 s(max|u|)``. For up to :data:`MAX_RUNS` runs per
+candidate one run changes level 1 by at least 1e7 > 1e6 + 1e2 + 2 and the
+fraction diverged by at least 1e3 > 1e2 + 2, so levels 1-2 are exact in the
+scalar too (the lowest terms are below its rounding when level 1 is not 0);
+the final choice uses :func:`rank_key`, exact on every level.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ __all__ = ["Score", "score", "squash", "rank_key", "MAX_RUNS"]
 
 #: Largest number of runs per candidate for which levels 1-2 of the scalar are exact.
 MAX_RUNS = 1000
-_W_CONV, _W_DIV = 1e8, 1e4
+_W_CONV, _W_DIV, _W_SURV = 1e10, 1e6, 1e2
 
 
 def squash(v: float) -> float:
@@ -62,6 +67,8 @@ class Score:
         The scalar objective of the search (lower is better).
     runs, converged, bounded, diverged : int
         Campaign counts.
+    survival : float
+        Mean over runs of ``diverged_step / steps`` (diverged) or 1 (level 2).
     ise, settling, chattering, max_u : float
         Means over runs of the squashed ISE, settling fraction, chattering
         and max |u| (levels 4-7).
@@ -76,6 +83,7 @@ class Score:
     converged: int
     bounded: int
     diverged: int
+    survival: float
     ise: float
     settling: float
     chattering: float
@@ -99,8 +107,9 @@ def rank_key(s: Mapping[str, float | int | bool]) -> tuple[float, ...]:
     """The exact lexicographic rank of a candidate from its :meth:`Score.to_dict` levels."""
     R = int(s["runs"])
     return ((R - int(s["converged"])) / R, int(s["diverged"]) / R,
-            0.0 if s.get("certified") else 1.0, float(s["ise"]), float(s["settling"]),
-            float(s["chattering"]), float(s["max_u"]), float(s.get("hypotheses_failed", 0)))
+            1.0 - float(s.get("survival", 1.0)), 0.0 if s.get("certified") else 1.0,
+            float(s["ise"]), float(s["settling"]), float(s["chattering"]), float(s["max_u"]),
+            float(s.get("hypotheses_failed", 0)))
 
 
 def score(metrics: Mapping[str, np.ndarray], settle: np.ndarray, steps: int, *,
@@ -110,7 +119,8 @@ def score(metrics: Mapping[str, np.ndarray], settle: np.ndarray, steps: int, *,
     Parameters
     ----------
     metrics : mapping
-        ``outcome``, ``ise``, ``chattering``, ``max_u`` arrays over the runs.
+        ``outcome``, ``ise``, ``chattering``, ``max_u`` arrays over the runs, and
+        ``diverged_step`` (needed when a run diverged).
     settle : numpy.ndarray
         Settling horizon per run (inf when the run does not converge).
     steps : int
@@ -141,10 +151,16 @@ def score(metrics: Mapping[str, np.ndarray], settle: np.ndarray, steps: int, *,
         return float(np.mean([squash(float(v)) for v in vals]))
 
     ise, chat, mu = level("ise"), level("chattering"), level("max_u")
+    div = out == "diverged"
+    surv = np.ones(R)
+    if div.any():
+        ds = np.asarray(metrics["diverged_step"], dtype=float)
+        surv[div] = np.clip(ds[div] / float(steps), 0.0, 1.0)
+    survival = float(np.mean(surv))
     st = np.asarray(settle, dtype=float)
     settling = float(np.mean(np.where(np.isfinite(st) & (out == "converged"),
                                       np.minimum(st / float(steps), 1.0), 1.0)))
-    value = (_W_CONV * (1 - nc / R) + _W_DIV * (nd / R) + ise + 1e-3 * settling
-             + 1e-6 * chat + 1e-9 * mu)
-    return Score(value, R, nc, R - nc - nd, nd, ise, settling, chat, mu,
+    value = (_W_CONV * (1 - nc / R) + _W_DIV * (nd / R) + _W_SURV * (1.0 - survival) + ise
+             + 1e-3 * settling + 1e-6 * chat + 1e-9 * mu)
+    return Score(value, R, nc, R - nc - nd, nd, survival, ise, settling, chat, mu,
                  int(hypotheses_failed), bool(certified))
