@@ -168,7 +168,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     _outputs(args, {"--out": args.out})
     try:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
-                       workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+                       workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                       require_certificate=args.require_certificate)
     except (KeyboardInterrupt, Terminated):
         print("fsmc: interrupted; the candidates evaluated so far are kept in "
               f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
@@ -313,16 +314,18 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
 
 def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
     """The ``tune`` subcommand."""
-    t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
-                                    "audit Theorem 1",
+    t = sub.add_parser("tune", help="search gains whose closed loop converges; audit "
+                                    "Theorem 1",
                        description="Search the controller parameters (the design's [tune] "
                                    "table, --space FILE, or a default space) with seeded "
-                                   "differential evolution; judge every candidate by the "
-                                   "checkable hypotheses and a campaign of initial states "
-                                   "around x0. Writes best.toml, claim_audit.json + figure, "
-                                   "counterexamples/ and tune.json into --out. Exit 0 only "
-                                   "when a candidate meets every condition and verifies as "
-                                   "converging.")
+                                   "differential evolution; rank every candidate by its "
+                                   "campaign of initial states around x0 (converged, then "
+                                   "bounded, then ISE, settling, chattering, max |u|), "
+                                   "record the paper's hypotheses beside, and fsmc verify "
+                                   "the finalists. Writes best.toml, claim_audit.json + "
+                                   "figure, counterexamples/ and tune.json into --out. Exit "
+                                   "0 only when the best candidate converges in every one of "
+                                   "its campaign runs.")
     design_arg(t)
     t.add_argument("--out", metavar="DIR", required=True, help="output folder")
     t.add_argument("--budget", type=int, metavar="N", default=None,
@@ -337,6 +340,9 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                    help="continue the tune in DIR (reuse its candidates.jsonl)")
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
+    t.add_argument("--require-certificate", action="store_true",
+                   help="exit 0 only when the best design also holds a passing "
+                        "closed_loop_certificate check of fsmc verify")
     t.set_defaults(func=_cmd_tune)
 
 
