@@ -513,9 +513,11 @@ def test_gains_ill_conditioned_G_undecided():
 def test_gains_nonsymmetric_and_not_pd():
     res = check_gains(0.3, 0.1, np.array([[1.0, 0.5], [0.0, 1.0]]), 0.8, 10.0)
     assert res.verdict is Verdict.FAIL and res.evidence["asymmetry"] == 0.5
-    # asymmetry below 1e-12 relative is accepted as symmetric
-    ok = check_gains(0.3, 0.1, np.array([[1.0, 0.5], [0.5 + 1e-14, 1.0]]), 0.8, 10.0)
-    assert ok.verdict is Verdict.PASS
+    # symmetry is exact (issue 18): a tiny asymmetry of the decimals is not symmetric
+    no = check_gains(0.3, 0.1, np.array([[1.0, 0.5], [0.5 + 1e-14, 1.0]]), 0.8, 10.0)
+    assert no.verdict is Verdict.FAIL and no.kind == "proof"
+    ok = check_gains(0.3, 0.1, np.array([[1.0, 0.5], [0.5, 1.0]]), 0.8, 10.0)
+    assert ok.verdict is Verdict.PASS and ok.kind == "proof"
     for G in (-1.0, [1.0, 0.0], np.array([[1.0, 2.0], [2.0, 1.0]])):
         r = check_gains(0.3, 0.1, G, 0.8, 10.0)
         assert r.verdict is Verdict.FAIL

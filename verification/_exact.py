@@ -15,7 +15,9 @@ __all__: list[str] = []
 def subsystem_exact(design: Any, i: int) -> dict[str, Any]:
     """Exact values of subsystem ``i`` (1-based): scalars as Fractions, vectors as lists.
 
-    ``G`` is a Fraction (scalar form), a list (diagonal) or a list of lists (full).
+    ``G`` is a Fraction (scalar form), a list (diagonal) or a list of lists (full), each
+    entry the decimal as written in the design file (the design keeps G unsymmetrized,
+    so every entry's double is the nearest double of its decimal).
     """
     s = design.subsystems[i - 1]
     p = f"subsystems[{i}]"

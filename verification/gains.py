@@ -13,22 +13,48 @@ third condition of (16), ``eps_h > |eps|``, involves the unknown minimum
 approximation error of Lemma 1 and is not checked here.
 
 Every comparison is done exactly in rational arithmetic on the exact
-decimals of the inputs (equations.md section 10: a float ``x`` means
-``Fraction(repr(x))``, a :class:`~fractions.Fraction` itself), kind
-``"proof"``: directly for a diagonal ``G`` (a scalar, a 1-D array of the
-diagonal, or a 2-D array with zero off-diagonal entries); for a full ``G`` with
-``M <= exact_max_dim`` by exact Gaussian elimination of ``G`` and ``G - mu I``
-(``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` is ``lambda_min(G) > mu``). A
-larger full ``G`` is decided numerically (``numpy.linalg.eigvalsh`` with an
-error bound, kind ``"numerical"``): within the bound or with ``cond(G) >
-cond_limit`` it is UNDECIDED.
+decimals of the inputs (equations.md section 10: a design-file number is the
+decimal written there, a float ``x`` means ``Fraction(repr(x))``, a
+:class:`~fractions.Fraction` itself), kind ``"proof"``. The classification is
+exact too: a 2-D ``G`` is diagonal only when every off-diagonal decimal is
+exactly zero (``1e-400`` is not), and a full ``G`` must be symmetric exactly
+(``0.3`` against ``0.30000000000000000001`` is not). A diagonal ``G`` (a
+scalar, a 1-D array of the diagonal, or a 2-D array with zero off-diagonal
+entries) is decided directly; a full ``G`` with ``M <= exact_max_dim`` by
+exact LDL^T (Gaussian elimination over the rationals) of ``G`` and ``G - mu
+I`` (``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` is ``lambda_min(G) > mu``).
+A larger full ``G`` goes the float path (``numpy.linalg.eigvalsh`` with an
+error bound, kind ``"numerical"``), which may only choose PASS or UNDECIDED
+(within the bound, or with ``cond(G) > cond_limit``), never FAIL. Float
+figures in the evidence that are beyond the doubles are infinities; they never
+change a verdict.
+
+Synthesis hints
+---------------
+:func:`synthesize_gains` returns a dict with
+``reaching`` (None without bbar, else ``compatible``, ``k2_max``,
+``K_max``, ``message`` and, when incompatible, ``suggest`` with
+``alpha``, ``beta``, ``G_scale``, ``k1``, ``k2``), ``available`` (bool),
+``status`` (cvxpy status or ``"analytic"``),
+``method`` (``"sdp"`` or ``"analytic"``), ``reason``, ``M``, ``g_max``,
+``G_suggested`` (``{"form": "scaled_identity", "scale", "size"}``),
+``norm_G_inv``, ``k1_suggested``, ``k2_min`` (strict lower bound for
+the given ``beta``), ``k2_suggested``, ``beta_opt`` (minimizer of
+``alpha/(2 b) + b ||G^-1|| / 2`` over (0, 1): ``sqrt(alpha g_max)``,
+clipped to 0.999), ``beta_opt_clipped``, ``k2_min_at_beta_opt``,
+``k2_suggested_at_beta_opt``, ``k2_min_user_G`` (None without ``G``),
+and for the SDP ``sdp_t``, ``sdp_lambda_min``,
+``sdp_deviation_from_analytic``, ``solver``, ``solver_version``,
+``solve_time_s``.
 """
 
 from __future__ import annotations
 
+import decimal
 import math
 import numbers
 import time
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -40,19 +66,44 @@ from verification.result import CheckResult, Verdict
 
 __all__ = ["check_gains", "synthesize_gains"]
 
-#: Relative asymmetry of ``G`` accepted as symmetric (then ``(G + G') / 2`` is used).
+#: Evidence bound of "G symmetric" for a scalar or diagonal ``G`` (symmetric by form). A full
+#: ``G`` must be symmetric exactly, on its exact decimals (bound 0).
 _SYM_RTOL = 1e-12
-#: Relative rounding allowance of the ``k_2`` comparison for a full ``G``.
+#: Relative rounding allowance of the float ``k_2`` comparison for a full ``G`` above
+#: ``exact_max_dim`` (a float path may only choose PASS or UNDECIDED).
 _K2_RTOL = 1e-12
 #: Largest ``beta`` suggested when the unconstrained optimum is ``>= 1``.
 _BETA_CLIP_HI = 0.999
 _EPS_MACH = float(np.finfo(float).eps)
 
 
+def _safe_float(q: Any) -> float:
+    """``float(q)``, or a signed infinity when ``q`` is beyond the doubles (evidence only)."""
+    try:
+        return float(q)
+    except OverflowError:
+        return math.inf if q > 0 else -math.inf
+
+
+def _safe_div(a: float, b: float) -> float:
+    """``a / b`` for evidence: ``inf`` on division by zero or overflow."""
+    try:
+        return a / b
+    except (ZeroDivisionError, OverflowError):
+        return math.inf
+
+
 def _as_scalar(value: Any, name: str) -> float:
-    """Return ``value`` as a finite float or raise ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.ndarray)):
+    """The float (evidence) of a scalar input; raise ValueError naming ``name`` if invalid.
+
+    An exact number (Fraction, int, Decimal) is always accepted; its float is a
+    signed infinity when it is beyond the doubles (the decision uses the exact value).
+    """
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.ndarray,
+                                                          decimal.Decimal)):
         raise ValueError(f"{name} must be a finite real number, got {value!r}")
+    if isinstance(value, (numbers.Rational, decimal.Decimal)):
+        return _safe_float(to_exact(value))
     arr = np.asarray(value, dtype=float)
     if arr.ndim != 0 and arr.size != 1:
         raise ValueError(f"{name} must be a scalar, got an array of shape {arr.shape}")
@@ -62,36 +113,61 @@ def _as_scalar(value: Any, name: str) -> float:
     return v
 
 
-def _parse_G(G: Any) -> tuple[str, np.ndarray]:
-    """Classify ``G`` as ``"scalar"``, ``"diagonal"`` or ``"full"``.
+@dataclass(frozen=True)
+class _ParsedG:
+    """``G`` classified exactly: ``form`` (scalar/diagonal/full), floats and exact entries."""
 
-    Returns ``(form, data)``: the scalar as a length-1 array, the diagonal
-    entries (1-D input or a 2-D input with all off-diagonal entries zero) or
-    the full 2-D array.
+    form: str
+    data: np.ndarray
+    exact: np.ndarray
+
+
+def _exact_array(G: Any) -> np.ndarray:
+    """``G`` as an object array of exact Fractions (floats by their repr)."""
+    arr = np.asarray(G, dtype=object)
+    try:
+        flat = [to_exact(v) for v in arr.reshape(-1).tolist()]
+    except ValueError as exc:
+        raise ValueError("G must be finite, got NaN or inf entries") from exc
+    out = np.empty(len(flat), dtype=object)
+    out[:] = flat
+    return out.reshape(arr.shape)
+
+
+def _parse_G(G: Any) -> _ParsedG:
+    """Classify ``G`` exactly as ``"scalar"``, ``"diagonal"`` or ``"full"``.
+
+    ``data`` holds the scalar (length 1), the diagonal entries (1-D input, or a
+    2-D input whose off-diagonal entries are exactly zero) or the full matrix,
+    as floats; ``exact`` the same entries as Fractions (decimals as written).
     """
     if isinstance(G, bool):
         raise ValueError(f"G must be a scalar, a 1-D diagonal or a square 2-D array, got {G!r}")
     try:
-        arr = np.asarray(G, dtype=float)
+        shape = np.asarray(G, dtype=object).shape
+        q = _exact_array(G)
     except (TypeError, ValueError) as exc:
+        if "finite" in str(exc):
+            raise
         raise ValueError(
             f"G must be a scalar, a 1-D diagonal or a square 2-D array of reals, got {G!r}"
         ) from exc
-    if arr.size == 0:
-        raise ValueError(f"G must not be empty, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("G must be finite, got NaN or inf entries")
-    if arr.ndim == 0:
-        return "scalar", arr.reshape(1)
-    if arr.ndim == 1:
-        return "diagonal", arr
-    if arr.ndim == 2:
-        if arr.shape[0] != arr.shape[1]:
-            raise ValueError(f"G must be square, got shape {arr.shape}")
-        if np.count_nonzero(arr) == np.count_nonzero(np.diag(arr)):
-            return "diagonal", np.diag(arr)
-        return "full", arr
-    raise ValueError(f"G must be a scalar, 1-D or 2-D, got an array with {arr.ndim} dimensions")
+    if q.size == 0:
+        raise ValueError(f"G must not be empty, got shape {shape}")
+    if q.ndim > 2:
+        raise ValueError(f"G must be a scalar, 1-D or 2-D, got an array with {q.ndim} dimensions")
+    if q.ndim == 2 and q.shape[0] != q.shape[1]:
+        raise ValueError(f"G must be square, got shape {q.shape}")
+    if q.ndim == 0:
+        form, q = "scalar", q.reshape(1)
+    elif q.ndim == 1:
+        form = "diagonal"
+    elif all(q[i, j] == 0 for i in range(q.shape[0]) for j in range(q.shape[0]) if i != j):
+        form, q = "diagonal", np.array([q[i, i] for i in range(q.shape[0])], dtype=object)
+    else:
+        form = "full"
+    data = np.array([_safe_float(v) for v in q.reshape(-1)], dtype=float).reshape(q.shape)
+    return _ParsedG(form, data, q)
 
 
 def _fmt(x: float | None, digits: int = 12) -> str:
@@ -112,61 +188,262 @@ def _frac_bound(alpha: Any, beta: Any, lmin: Fraction) -> Fraction:
     return a / (2 * b) + b / (2 * lmin)
 
 
-def _exact_array(G: Any) -> np.ndarray:
-    """``G`` as an object array of exact Fractions (floats by their repr)."""
-    arr = np.asarray(G, dtype=object)
-    flat = [to_exact(v) for v in arr.reshape(-1).tolist()]
-    out = np.empty(len(flat), dtype=object)
-    out[:] = flat
-    return out.reshape(arr.shape)
+@dataclass
+class _GDecision:
+    """What the stages of :func:`check_gains` decided about ``G`` and the ``k_2`` bound."""
+
+    g_sym: bool = True
+    g_pd: bool | None = None
+    k2_holds: bool | None = None
+    lmin_f: float | None = None
+    exact_all: bool = True
+    undecided_reason: str | None = None
+    tol_used: float = 0.0
 
 
-def _exact_diag(G: Any, form: str) -> list[Fraction]:
-    """Exact diagonal entries of a scalar/diagonal ``G``."""
-    q = _exact_array(G)
-    if q.ndim == 2:
-        return list(np.diag(q))
-    return list(q.reshape(-1))
+@dataclass(frozen=True)
+class _Gains:
+    """The scalar inputs of (16): floats for the evidence, exact Fractions for the decision."""
+
+    a: float
+    b: float
+    g1: float
+    g2: float
+    aq: Fraction
+    bq: Fraction
+    k1q: Fraction
+    k2q: Fraction
+
+    @property
+    def beta_ok(self) -> bool:
+        return 0 < self.bq < 1
 
 
-def _sym_fractions(G: Any) -> list[list[Fraction]]:
-    """Exact ``(G + G') / 2`` of a matrix, as Fractions."""
-    q = _exact_array(G)
-    n = q.shape[0]
-    return [[(q[i, j] + q[j, i]) / 2 for j in range(n)] for i in range(n)]
+def _decide_diagonal(diag_q: list[Fraction], g: _Gains, ev: dict[str, Any]) -> _GDecision:
+    """Stage: a scalar or diagonal ``G``, decided on its exact entries (lambda = the diagonal)."""
+    ev["method"] = "exact rational arithmetic on the exact decimals (diagonal G)"
+    lmin_fr = min(diag_q)
+    dec = _GDecision(g_pd=lmin_fr > 0, lmin_f=_safe_float(lmin_fr))
+    lmax_f = _safe_float(max(diag_q))
+    ev["lambda_min_G"] = dec.lmin_f
+    ev["lambda_max_G"] = lmax_f
+    if dec.g_pd:
+        ev["cond_G"] = _safe_div(lmax_f, dec.lmin_f)
+        ev["norm_G_inv"] = _safe_float(1 / lmin_fr)
+        if g.beta_ok:
+            bound = _frac_bound(g.aq, g.bq, lmin_fr)
+            diff = g.k2q - bound
+            dec.k2_holds = diff > 0
+            ev["k2_bound"] = _safe_float(bound)
+            ev["k2_margin"] = _safe_float(diff)
+    return dec
 
 
-def _exact_full_decision(
-    G: Any, alpha: Any, beta: Any, k2: Any
-) -> tuple[bool, bool | None, dict[str, Any]]:
-    """Decide ``G > 0`` and the ``k_2`` bound exactly for a full symmetric ``G``.
+def _float_eigen(data: np.ndarray, ev: dict[str, Any]) -> tuple[float, float, float] | None:
+    """Float evidence of a full ``G``: ``(lambda_min, lambda_max, error bound)`` or None."""
+    try:
+        with np.errstate(all="ignore"):
+            w = np.linalg.eigvalsh(0.5 * (data + data.T))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not np.all(np.isfinite(w)):
+        return None
+    lmin_f, lmax_f = float(w[0]), float(w[-1])
+    eig_tol = 8.0 * data.shape[0] * _EPS_MACH * float(np.max(np.abs(w)))
+    ev["lambda_min_G"] = lmin_f
+    ev["lambda_max_G"] = lmax_f
+    ev["eig_error_bound"] = eig_tol
+    return lmin_f, lmax_f, eig_tol
 
-    Uses ``(G + G') / 2`` in rationals. ``k_2 > alpha/(2 beta) + beta/(2
-    lambda_min)`` with ``K = k_2 - alpha/(2 beta) > 0`` is equivalent to
-    ``lambda_min(G) > mu = beta / (2 K)``, i.e. ``G - mu I > 0``.
 
-    Returns ``(g_pd, k2_holds, info)``; ``k2_holds`` is None when ``G`` is not PD.
+def _exact_full_decision(Q: np.ndarray, g: _Gains) -> tuple[bool, bool | None, dict[str, Any]]:
+    """Decide ``G > 0`` and the ``k_2`` bound exactly for a full, exactly symmetric ``G``.
+
+    ``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` with ``K = k_2 - alpha/(2 beta) > 0``
+    is equivalent to ``lambda_min(G) > mu = beta / (2 K)``, i.e. ``G - mu I > 0``; both
+    positive definiteness tests are exact LDL^T (Gaussian elimination) over the rationals.
+
+    Returns ``(g_pd, k2_holds, info)``; ``k2_holds`` is None when ``G`` is not PD or
+    ``beta`` is outside (0, 1).
     """
-    F = _sym_fractions(G)
-    n = len(F)
+    n = Q.shape[0]
+    F = [[Q[i, j] for j in range(n)] for i in range(n)]
     g_pd, piv = _exact_pivots(F)
     info: dict[str, Any] = {
-        "method": "exact rational Gaussian elimination of (G + G')/2 and G - mu I",
-        "G_min_pivot": float(min(piv)),
+        "method": "exact rational Gaussian elimination (LDL^T) of G and G - mu I",
+        "G_min_pivot": _safe_float(min(piv)),
     }
-    if not g_pd:
-        return False, None, info
-    K = to_exact(k2) - to_exact(alpha) / (2 * to_exact(beta))
+    if not g_pd or not g.beta_ok:
+        return g_pd, None, info
+    K = g.k2q - g.aq / (2 * g.bq)
     if K <= 0:
         info["mu"] = None
         info["reason"] = "k2 <= alpha/(2 beta): the bound cannot hold"
         return True, False, info
-    mu = to_exact(beta) / (2 * K)
+    mu = g.bq / (2 * K)
     Fm = [[F[i][j] - (mu if i == j else 0) for j in range(n)] for i in range(n)]
     holds, piv2 = _exact_pivots(Fm)
-    info["mu"] = float(mu)
-    info["G_minus_mu_I_min_pivot"] = float(min(piv2))
+    info["mu"] = _safe_float(mu)
+    info["G_minus_mu_I_min_pivot"] = _safe_float(min(piv2))
     return True, holds, info
+
+
+def _asymmetry(Q: np.ndarray, ev: dict[str, Any]) -> bool:
+    """Stage: exact symmetry of a full ``G`` (evidence ``asymmetry``, ``asymmetry_rel``)."""
+    n = Q.shape[0]
+    asym = max(abs(Q[i, j] - Q[j, i]) for i in range(n) for j in range(n))
+    scale = max(abs(v) for v in Q.reshape(-1))
+    ev["asymmetry"] = _safe_float(asym)
+    ev["asymmetry_rel"] = _safe_float(asym / scale) if scale > 0 else 0.0
+    return asym == 0
+
+
+def _float_k2_evidence(lmin_f: float, lmax_f: float, g: _Gains, ev: dict[str, Any]) -> None:
+    """Float figures of ``cond``, ``||G^-1||`` and the bound (evidence, not a decision)."""
+    if lmin_f > 0:
+        ev["cond_G"] = _safe_div(lmax_f, lmin_f)
+        ev["norm_G_inv"] = _safe_div(1.0, lmin_f)
+        if g.beta_ok:
+            ev["k2_bound"] = g.a / (2 * g.b) + _safe_div(g.b, 2 * lmin_f)
+            ev["k2_margin"] = g.g2 - ev["k2_bound"]
+
+
+def _decide_full_float(eig: tuple[float, float, float] | None, g: _Gains, cl: float,
+                       size: int, exact_max_dim: int, ev: dict[str, Any]) -> _GDecision:
+    """Stage: a full ``G`` above ``exact_max_dim``: the float path, PASS or UNDECIDED only."""
+    ev["method"] = "numpy.linalg.eigvalsh"
+    dec = _GDecision(exact_all=False)
+    no_exact = f"M = {size} > exact_max_dim = {exact_max_dim}: no exact re-check"
+    if eig is None:
+        dec.undecided_reason = f"the float eigenvalues of G are not finite and {no_exact}"
+        return dec
+    lmin_f, lmax_f, eig_tol = eig
+    dec.lmin_f = lmin_f
+    if lmin_f <= eig_tol:
+        dec.undecided_reason = f"lambda_min(G) is within its error bound of 0 and {no_exact}"
+        return dec
+    dec.g_pd = True
+    cond = _safe_div(lmax_f, lmin_f)
+    ev["cond_G"] = cond
+    ev["norm_G_inv"] = 1.0 / lmin_f
+    if cond > cl:
+        dec.undecided_reason = (
+            f"cond(G) = {cond:.3g} > cond_limit = {cl:.3g}: ||G^-1|| cannot be trusted")
+        return dec
+    if not g.beta_ok:
+        return dec
+    bound_f = g.a / (2 * g.b) + g.b / (2 * lmin_f)
+    margin_f = g.g2 - bound_f
+    scale = max(1.0, abs(g.g2), abs(bound_f))
+    dec.tol_used = _K2_RTOL * scale + (g.b / 2) * eig_tol / (lmin_f * (lmin_f - eig_tol))
+    ev["k2_bound"] = bound_f
+    ev["k2_margin"] = margin_f
+    if margin_f > dec.tol_used:
+        dec.k2_holds = True
+    else:
+        dec.undecided_reason = f"k2 - bound is not above its error bound and {no_exact}"
+    return dec
+
+
+def _decide_full(pg: _ParsedG, g: _Gains, cl: float, exact_max_dim: int,
+                 ev: dict[str, Any]) -> _GDecision:
+    """Stage: a full ``G``: exact symmetry, then exact LDL^T (or the float path if large)."""
+    if not _asymmetry(pg.exact, ev):
+        ev["method"] = "symmetry check (exact, on the decimals as written)"
+        return _GDecision(g_sym=False)
+    size = int(pg.exact.shape[0])
+    eig = _float_eigen(pg.data, ev)
+    if size > exact_max_dim:
+        return _decide_full_float(eig, g, cl, size, exact_max_dim, ev)
+    if eig is not None:
+        _float_k2_evidence(eig[0], eig[1], g, ev)
+    pd_x, k2_x, info = _exact_full_decision(pg.exact, g)
+    ev["exact"] = info
+    ev["method"] = info["method"]
+    dec = _GDecision(g_pd=pd_x, k2_holds=k2_x, lmin_f=None if eig is None else eig[0])
+    # keep the float figures' signs consistent with the exact decisions
+    ev["k2_margin"] = _consistent(ev["k2_margin"], k2_x)
+    if eig is not None and (eig[0] > 0) != pd_x:
+        ev["lambda_min_G_float_disagrees"] = True
+    return dec
+
+
+def _base_subs(g: _Gains) -> list[dict[str, Any]]:
+    """Sub-conditions alpha > 0, 0 < beta < 1 and k1 > 0 (exact)."""
+    return [
+        {"name": "alpha > 0", "holds": g.aq > 0, "margin": g.a, "value": g.a, "bound": 0.0},
+        {"name": "0 < beta < 1", "holds": g.beta_ok, "margin": min(g.b, 1.0 - g.b),
+         "value": g.b, "bound": [0.0, 1.0]},
+        {"name": "k1 > 0", "holds": g.k1q > 0, "margin": g.g1, "value": g.g1, "bound": 0.0},
+    ]
+
+
+def _base_evidence(g: _Gains, pg: _ParsedG, cl: float) -> dict[str, Any]:
+    """The evidence keys every gain check carries (filled in by the stages)."""
+    return {
+        "alpha": g.a, "beta": g.b, "k1": g.g1, "k2": g.g2, "G_form": pg.form,
+        "G_size": None if pg.form == "scalar" else int(pg.data.shape[0]),
+        "asymmetry": 0.0, "asymmetry_rel": 0.0, "lambda_min_G": None, "lambda_max_G": None,
+        "cond_G": None, "norm_G_inv": None, "k2_bound": None, "k2_margin": None,
+        "exact": None, "cond_limit": cl,
+        "not_checked": "eps_h > |eps| (eps of Lemma 1 is unknown)",
+    }
+
+
+def _all_subs(subs: list[dict[str, Any]], dec: _GDecision, pg: _ParsedG, g: _Gains,
+              ev: dict[str, Any]) -> list[dict[str, Any]]:
+    """Insert the G and k2 sub-conditions (the order of the evidence list)."""
+    subs = list(subs)
+    subs.insert(2, {"name": "G symmetric", "holds": dec.g_sym, "margin": None,
+                    "value": ev["asymmetry_rel"],
+                    "bound": 0.0 if pg.form == "full" else _SYM_RTOL})
+    subs.insert(3, {"name": "G positive definite", "holds": dec.g_pd,
+                    "margin": _consistent(dec.lmin_f, dec.g_pd), "value": dec.lmin_f,
+                    "bound": 0.0})
+    subs.append({"name": "k2 > alpha/(2 beta) + (beta/2) ||G^-1||", "holds": dec.k2_holds,
+                 "margin": ev["k2_margin"] if dec.k2_holds is not None else None,
+                 "value": g.g2, "bound": ev["k2_bound"]})
+    return subs
+
+
+def _fail_message(subs: list[dict[str, Any]], g: _Gains, ev: dict[str, Any]) -> str:
+    """The FAIL message: one part per violated sub-condition."""
+    parts = []
+    for s in subs:
+        if s["holds"] is not False:
+            continue
+        if s["name"].startswith("k2"):
+            if ev["k2_bound"] is not None:
+                parts.append(f"k2 = {g.g2:.12g} <= bound {_fmt(ev['k2_bound'])}")
+            else:
+                parts.append(f"k2 = {g.g2:.12g} too small: lambda_min(G) <= beta / (2 (k2 - "
+                             "alpha/(2 beta))) (exact)")
+        elif s["name"] == "G symmetric":
+            parts.append(f"G not symmetric (relative asymmetry {ev['asymmetry_rel']:.3g})")
+        else:
+            parts.append(f"{s['name']} violated (value {s['value']!r})")
+    return "; ".join(parts)
+
+
+def _verdict(subs: list[dict[str, Any]], dec: _GDecision, g: _Gains,
+             ev: dict[str, Any]) -> tuple[Verdict, str]:
+    """Stage: the verdict and message from the sub-conditions."""
+    if any(s["holds"] is False for s in subs):
+        return Verdict.FAIL, _fail_message(subs, g, ev)
+    if dec.undecided_reason is not None or dec.k2_holds is None or dec.g_pd is None:
+        return Verdict.UNDECIDED, dec.undecided_reason or "a sub-condition could not be decided"
+    return Verdict.PASS, (
+        f"(16) holds: k2 = {g.g2:.12g} > {_fmt(ev['k2_bound'])} "
+        f"(margin {_fmt(ev['k2_margin'], 6)}), k1 > 0, G > 0, 0 < beta < 1, alpha > 0")
+
+
+def _gain_inputs(alpha: Any, beta: Any, k1: Any, k2: Any) -> _Gains:
+    """Stage: the scalar inputs as floats (evidence) and exact rationals (decision)."""
+    floats = [_as_scalar(v, name) for v, name in ((alpha, "alpha"), (beta, "beta"),
+                                                  (k1, "k1"), (k2, "k2"))]
+    exact = [to_exact(v if not isinstance(v, np.ndarray) else v.reshape(-1)[0].item())
+             for v in (alpha, beta, k1, k2)]
+    return _Gains(*floats, *exact)
 
 
 def check_gains(
@@ -189,36 +466,35 @@ def check_gains(
         Adaptation gain ``beta_i`` (needs ``0 < beta < 1``).
     G : float or array_like
         ``G_i``: a scalar ``g`` (``G = g I``), a 1-D array (the diagonal) or a
-        square 2-D array; must be symmetric (exactly, or to ``1e-12``
-        relative) and positive definite.
+        square 2-D array; must be symmetric exactly (on the exact decimals:
+        a float by its repr, a Fraction as is) and positive definite.
     k1, k2 : float
         Switching gains ``k_{i,1}`` and ``k_{i,2}``.
     subsystem : int or None, optional
         1-based subsystem index reported in the result.
     cond_limit : float, optional
-        For a full ``G``: above this condition number the verdict is
-        UNDECIDED (``||G^{-1}||`` cannot be trusted). Default ``1e12``.
+        For a full ``G`` above ``exact_max_dim``: above this condition number
+        the verdict is UNDECIDED (``||G^{-1}||`` cannot be trusted). Default ``1e12``.
     exact_max_dim : int, optional
-        Largest full ``G`` decided exactly (rational elimination); above, the
-        decision is numerical. Default 128.
+        Largest full ``G`` decided exactly (rational LDL^T); above, the float
+        path may only give PASS (kind ``"numerical"``) or UNDECIDED. Default 128.
 
     Returns
     -------
     CheckResult
         Name ``"gain_16"``. PASS iff ``alpha > 0``, ``0 < beta < 1``, ``G``
         symmetric positive definite, ``k1 > 0`` and ``k2 > alpha/(2 beta) +
-        (beta/2) ||G^{-1}||_2`` (strict: equality is FAIL). FAIL as soon as
-        one sub-condition fails; UNDECIDED when ``G`` is ill conditioned or a
-        full-``G`` comparison cannot be resolved. ``margin`` is the minimum of
-        the sub-condition margins (``alpha``, ``min(beta, 1 - beta)``,
-        ``lambda_min(G)``, ``k1``, ``k2 - bound``); kind ``"proof"`` when every
-        comparison was exact. Evidence: ``alpha``, ``beta``, ``k1``, ``k2``,
-        ``G_form`` (``"scalar"``, ``"diagonal"``, ``"full"``), ``G_size``,
-        ``asymmetry``, ``asymmetry_rel``, ``lambda_min_G``, ``lambda_max_G``,
-        ``cond_G``, ``norm_G_inv``, ``k2_bound``, ``k2_margin``, ``method``,
-        ``exact`` (dict or None), ``cond_limit``, ``sub_conditions`` (list of
-        dicts with ``name``, ``holds``, ``margin``, ``value``, ``bound``) and
-        ``not_checked``.
+        (beta/2) ||G^{-1}||_2`` (strict: equality is FAIL). The diagonal/full
+        classification, the symmetry, positive definiteness and the bound are
+        decided exactly on the decimals as written (``lambda_min(G) > mu`` iff
+        ``G - mu I > 0``, exact LDL^T); kind ``"proof"``. ``margin`` is the
+        minimum of the sub-condition margins (floats; their signs agree with
+        the exact decisions). Evidence: ``alpha``, ``beta``, ``k1``, ``k2``,
+        ``G_form``, ``G_size``, ``asymmetry``, ``asymmetry_rel``,
+        ``lambda_min_G``, ``lambda_max_G``, ``cond_G``, ``norm_G_inv``,
+        ``k2_bound``, ``k2_margin``, ``method``, ``exact`` (dict or None),
+        ``cond_limit``, ``sub_conditions`` and ``not_checked``. Float figures
+        beyond the doubles are given as infinities (evidence only).
 
     Raises
     ------
@@ -227,233 +503,28 @@ def check_gains(
         empty, not square or has more than 2 dimensions, or ``cond_limit`` is
         not a finite number ``> 1``.
     """
-    a = _as_scalar(alpha, "alpha")
-    b = _as_scalar(beta, "beta")
-    g1 = _as_scalar(k1, "k1")
-    g2 = _as_scalar(k2, "k2")
+    g = _gain_inputs(alpha, beta, k1, k2)
     cl = _as_scalar(cond_limit, "cond_limit")
     if cl <= 1.0:
         raise ValueError(f"cond_limit must be > 1, got {cond_limit!r}")
-    form, data = _parse_G(G)
-    aq, bq, k1q, k2q = (to_exact(v) for v in (alpha, beta, k1, k2))
-
-    subs: list[dict[str, Any]] = []
-    subs.append({"name": "alpha > 0", "holds": aq > 0, "margin": a, "value": a, "bound": 0.0})
-    subs.append(
-        {
-            "name": "0 < beta < 1",
-            "holds": 0 < bq < 1,
-            "margin": min(b, 1.0 - b),
-            "value": b,
-            "bound": [0.0, 1.0],
-        }
-    )
-    subs.append({"name": "k1 > 0", "holds": k1q > 0, "margin": g1, "value": g1, "bound": 0.0})
-
-    evidence: dict[str, Any] = {
-        "alpha": a,
-        "beta": b,
-        "k1": g1,
-        "k2": g2,
-        "G_form": form,
-        "G_size": None if form == "scalar" else int(data.shape[0]),
-        "asymmetry": 0.0,
-        "asymmetry_rel": 0.0,
-        "lambda_min_G": None,
-        "lambda_max_G": None,
-        "cond_G": None,
-        "norm_G_inv": None,
-        "k2_bound": None,
-        "k2_margin": None,
-        "exact": None,
-        "cond_limit": cl,
-        "not_checked": "eps_h > |eps| (eps of Lemma 1 is unknown)",
-    }
-    beta_ok = 0 < bq < 1
-    exact_all = True
-    undecided_reason: str | None = None
-    g_sym = True
-    g_pd: bool | None
-    k2_holds: bool | None = None
-    lmin_f: float | None = None
-    tol_used = 0.0
-
-    if form in ("scalar", "diagonal"):
-        evidence["method"] = "exact rational arithmetic on the exact decimals (diagonal G)"
-        diag_q = _exact_diag(G, form)
-        lmin_fr = min(diag_q)
-        lmin_f = float(lmin_fr)
-        lmax_f = float(max(diag_q))
-        g_pd = lmin_fr > 0
-        evidence["lambda_min_G"] = lmin_f
-        evidence["lambda_max_G"] = lmax_f
-        if g_pd:
-            evidence["cond_G"] = lmax_f / lmin_f
-            evidence["norm_G_inv"] = float(1 / lmin_fr)
-            if beta_ok:
-                bound = _frac_bound(aq, bq, lmin_fr)
-                diff = k2q - bound
-                k2_holds = diff > 0
-                evidence["k2_bound"] = float(bound)
-                evidence["k2_margin"] = float(diff)
+    pg = _parse_G(G)
+    ev = _base_evidence(g, pg, cl)
+    if pg.form in ("scalar", "diagonal"):
+        dec = _decide_diagonal(list(pg.exact.reshape(-1)), g, ev)
     else:
-        size = int(data.shape[0])
-        asym = float(np.max(np.abs(data - data.T)))
-        scale_g = float(np.max(np.abs(data)))
-        asym_rel = asym / scale_g if scale_g > 0 else 0.0
-        evidence["asymmetry"] = asym
-        evidence["asymmetry_rel"] = asym_rel
-        g_sym = asym == 0.0 or asym_rel <= _SYM_RTOL
-        g_pd = None
-        if g_sym:
-            Gs = 0.5 * (data + data.T)
-            w = np.linalg.eigvalsh(Gs)
-            lmin_f, lmax_f = float(w[0]), float(w[-1])
-            eig_tol = 8.0 * size * _EPS_MACH * float(np.max(np.abs(w)))
-            evidence["lambda_min_G"] = lmin_f
-            evidence["lambda_max_G"] = lmax_f
-            evidence["eig_error_bound"] = eig_tol
-            evidence["method"] = "numpy.linalg.eigvalsh"
-            exact_all = False
-            need_exact = size <= exact_max_dim
-            if need_exact:
-                if lmin_f > 0:  # float figures for the evidence; the decision is exact
-                    evidence["cond_G"] = lmax_f / lmin_f
-                    evidence["norm_G_inv"] = 1.0 / lmin_f
-                    if beta_ok:
-                        evidence["k2_bound"] = a / (2 * b) + b / (2 * lmin_f)
-                        evidence["k2_margin"] = g2 - evidence["k2_bound"]
-            elif lmin_f < -eig_tol:
-                g_pd = False
-            elif lmin_f <= eig_tol:
-                need_exact = True
-            else:
-                g_pd = True
-                cond = lmax_f / lmin_f
-                evidence["cond_G"] = cond
-                evidence["norm_G_inv"] = 1.0 / lmin_f
-                if cond > cl:
-                    undecided_reason = (
-                        f"cond(G) = {cond:.3g} > cond_limit = {cl:.3g}: ||G^-1|| cannot be trusted"
-                    )
-                elif beta_ok:
-                    bound_f = a / (2 * b) + b / (2 * lmin_f)
-                    margin_f = g2 - bound_f
-                    scale = max(1.0, abs(g2), abs(bound_f))
-                    tol_used = _K2_RTOL * scale + (b / 2) * eig_tol / (lmin_f * (lmin_f - eig_tol))
-                    evidence["k2_bound"] = bound_f
-                    evidence["k2_margin"] = margin_f
-                    if abs(margin_f) <= tol_used:
-                        need_exact = True
-                    else:
-                        k2_holds = margin_f > 0
-            if need_exact and (beta_ok or g_pd is None):
-                small = size <= exact_max_dim
-                if small and beta_ok:
-                    pd_x, k2_x, info = _exact_full_decision(G, aq, bq, k2q)
-                    evidence["exact"] = info
-                    evidence["method"] = info["method"]
-                    exact_all = True
-                    g_pd = pd_x
-                    k2_holds = k2_x
-                    # keep the float margin's sign consistent with the exact decision
-                    evidence["k2_margin"] = _consistent(evidence["k2_margin"], k2_holds)
-                elif small:
-                    g_pd, _ = _exact_pivots(_sym_fractions(G))
-                    evidence["exact"] = {
-                        "method": "exact rational Gaussian elimination of (G + G')/2"
-                    }
-                    evidence["method"] = evidence["exact"]["method"]
-                    exact_all = True
-                else:
-                    what = (
-                        "lambda_min(G) is within its error bound of 0"
-                        if g_pd is None
-                        else "k2 - bound is within its error bound of 0"
-                    )
-                    undecided_reason = (
-                        f"{what} and M = {size} > exact_max_dim = {exact_max_dim}: "
-                        "no exact re-check"
-                    )
-        else:
-            evidence["method"] = "symmetry check"
-
-    subs.insert(
-        2,
-        {
-            "name": "G symmetric",
-            "holds": g_sym,
-            "margin": None,
-            "value": evidence["asymmetry_rel"],
-            "bound": _SYM_RTOL,
-        },
-    )
-    subs.insert(
-        3,
-        {
-            "name": "G positive definite",
-            "holds": g_pd,
-            "margin": _consistent(lmin_f, g_pd),
-            "value": lmin_f,
-            "bound": 0.0,
-        },
-    )
-    subs.append(
-        {
-            "name": "k2 > alpha/(2 beta) + (beta/2) ||G^-1||",
-            "holds": k2_holds,
-            "margin": evidence["k2_margin"] if k2_holds is not None else None,
-            "value": g2,
-            "bound": evidence["k2_bound"],
-        }
-    )
-    evidence["sub_conditions"] = subs
+        dec = _decide_full(pg, g, cl, exact_max_dim, ev)
+    subs = _all_subs(_base_subs(g), dec, pg, g, ev)
+    ev["sub_conditions"] = subs
     margins = [s["margin"] for s in subs if s["margin"] is not None]
-    margin = float(min(margins)) if margins else None
-    failed = [s["name"] for s in subs if s["holds"] is False]
-
-    if failed:
-        verdict = Verdict.FAIL
-        parts = []
-        for s in subs:
-            if s["holds"] is False:
-                if s["name"].startswith("k2"):
-                    if evidence["k2_bound"] is not None:
-                        parts.append(f"k2 = {g2:.12g} <= bound {_fmt(evidence['k2_bound'])}")
-                    else:
-                        parts.append(
-                            f"k2 = {g2:.12g} too small: lambda_min(G) <= beta / (2 (k2 - "
-                            "alpha/(2 beta))) (exact)"
-                        )
-                elif s["name"] == "G symmetric":
-                    parts.append(
-                        f"G not symmetric (relative asymmetry {evidence['asymmetry_rel']:.3g})"
-                    )
-                else:
-                    parts.append(f"{s['name']} violated (value {s['value']!r})")
-        message = "; ".join(parts)
-    elif undecided_reason is not None or k2_holds is None or g_pd is None:
-        verdict = Verdict.UNDECIDED
-        message = undecided_reason or "a sub-condition could not be decided"
-    else:
-        verdict = Verdict.PASS
-        message = (
-            f"(16) holds: k2 = {g2:.12g} > {_fmt(evidence['k2_bound'])} "
-            f"(margin {_fmt(evidence['k2_margin'], 6)}), k1 > 0, G > 0, 0 < beta < 1, alpha > 0"
-        )
-    if undecided_reason is not None:
-        evidence["reason"] = undecided_reason
+    verdict, message = _verdict(subs, dec, g, ev)
+    if dec.undecided_reason is not None:
+        ev["reason"] = dec.undecided_reason
     return CheckResult(
         name="gain_16",
         title="Gain condition (16): k1 > 0, k2 > alpha/(2 beta) + beta ||G^-1|| / 2",
-        verdict=verdict,
-        subsystem=subsystem,
-        margin=margin,
-        tolerance=tol_used,
-        kind="proof" if exact_all else "numerical",
-        message=message,
-        evidence=evidence,
-    )
+        verdict=verdict, subsystem=subsystem,
+        margin=float(min(margins)) if margins else None, tolerance=dec.tol_used,
+        kind="proof" if dec.exact_all else "numerical", message=message, evidence=ev)
 
 
 def _norm2(form: str, data: np.ndarray) -> float:
@@ -536,20 +607,8 @@ def synthesize_gains(
     Returns
     -------
     dict
-        ``reaching`` (None without bbar, else ``compatible``, ``k2_max``,
-        ``K_max``, ``message`` and, when incompatible, ``suggest`` with
-        ``alpha``, ``beta``, ``G_scale``, ``k1``, ``k2``), ``available`` (bool),
-        ``status`` (cvxpy status or ``"analytic"``),
-        ``method`` (``"sdp"`` or ``"analytic"``), ``reason``, ``M``, ``g_max``,
-        ``G_suggested`` (``{"form": "scaled_identity", "scale", "size"}``),
-        ``norm_G_inv``, ``k1_suggested``, ``k2_min`` (strict lower bound for
-        the given ``beta``), ``k2_suggested``, ``beta_opt`` (minimizer of
-        ``alpha/(2 b) + b ||G^-1|| / 2`` over (0, 1): ``sqrt(alpha g_max)``,
-        clipped to 0.999), ``beta_opt_clipped``, ``k2_min_at_beta_opt``,
-        ``k2_suggested_at_beta_opt``, ``k2_min_user_G`` (None without ``G``),
-        and for the SDP ``sdp_t``, ``sdp_lambda_min``,
-        ``sdp_deviation_from_analytic``, ``solver``, ``solver_version``,
-        ``solve_time_s``. When the SDP status is not ``optimal`` (or the SDP
+        The hint; its keys are listed in the module docstring (section
+        "Synthesis hints"). When the SDP status is not ``optimal`` (or the SDP
         disagrees with the analytic optimum) ``available`` is False and the
         gain fields are None.
 
@@ -559,6 +618,31 @@ def synthesize_gains(
         If ``alpha <= 0``, ``beta`` not in (0, 1), ``M`` not a positive
         integer, ``g_max <= 0``, ``G`` malformed or ``rel_margin <= 0``.
     """
+    a, b, rm = _synth_checks(alpha, beta, M, rel_margin)
+    user_lmin, default_gmax = _user_G(G, M)
+    gm = default_gmax if g_max is None else _as_scalar(g_max, "g_max")
+    if not gm > 0:
+        raise ValueError(f"g_max must be > 0, got {gm!r}")
+    k1_s = 1e-3 * max(1.0, abs(_as_scalar(k1, "k1"))) if k1 is not None else 1e-3
+    out = _empty_hint(M, gm, a, b, user_lmin)
+    if int(M) <= sdp_max_dim:
+        if not _sdp_stage(out, M, gm, solver):
+            return out
+    else:
+        out["method"] = "analytic"
+        out["status"] = "analytic"
+        out["reason"] = (
+            f"M = {M} > sdp_max_dim = {sdp_max_dim}: analytic optimum G = g_max I (no SDP built)"
+        )
+    _analytic_hint(out, a, b, gm, rm, k1_s, M)
+    out["reaching"] = None
+    if bbar is not None:
+        _respect_reaching(out, a, b, gm, rm, bbar, c_r, eps_h, switching, boundary_layer)
+    return out
+
+
+def _synth_checks(alpha: Any, beta: Any, M: Any, rel_margin: Any) -> tuple[float, float, float]:
+    """Stage of :func:`synthesize_gains`: validate alpha, beta, M and rel_margin."""
     a = _as_scalar(alpha, "alpha")
     b = _as_scalar(beta, "beta")
     if not a > 0:
@@ -567,88 +651,79 @@ def synthesize_gains(
         raise ValueError(f"beta must be in (0, 1), got {beta!r}")
     if isinstance(M, bool) or not isinstance(M, numbers.Integral) or M < 1:
         raise ValueError(f"M must be a positive integer, got {M!r}")
-    n_rules = int(M)
     rm = _as_scalar(rel_margin, "rel_margin")
     if not rm > 0:
         raise ValueError(f"rel_margin must be > 0, got {rel_margin!r}")
-    user_lmin: float | None = None
-    if G is not None:
-        form, data = _parse_G(G)
-        if form != "scalar" and data.shape[0] != M:
-            raise ValueError(f"G must be {M} x {M} (M = {M}), got size {data.shape[0]}")
-        user_lmin = _lambda_min(form, data)
-        default_gmax = _norm2(form, data)
-    else:
-        default_gmax = 1.0
-    gm = default_gmax if g_max is None else _as_scalar(g_max, "g_max")
-    if not gm > 0:
-        raise ValueError(f"g_max must be > 0, got {gm!r}")
-    k1_s = 1e-3 * max(1.0, abs(_as_scalar(k1, "k1"))) if k1 is not None else 1e-3
+    return a, b, rm
 
-    out: dict[str, Any] = {
-        "available": False,
-        "status": None,
-        "method": None,
-        "reason": "",
-        "M": M,
-        "g_max": gm,
-        "G_suggested": None,
-        "norm_G_inv": None,
-        "k1_suggested": None,
-        "k2_min": None,
-        "k2_suggested": None,
-        "beta_opt": None,
-        "beta_opt_clipped": None,
-        "k2_min_at_beta_opt": None,
-        "k2_suggested_at_beta_opt": None,
+
+def _user_G(G: Any, M: int) -> tuple[float | None, float]:
+    """Stage: ``(lambda_min, ||G||_2)`` of the user's ``G`` (floats), ``(None, 1.0)`` without."""
+    if G is None:
+        return None, 1.0
+    pg = _parse_G(G)
+    if pg.form != "scalar" and pg.data.shape[0] != M:
+        raise ValueError(f"G must be {M} x {M} (M = {M}), got size {pg.data.shape[0]}")
+    return _lambda_min(pg.form, pg.data), _norm2(pg.form, pg.data)
+
+
+def _empty_hint(M: int, gm: float, a: float, b: float, user_lmin: float | None
+                ) -> dict[str, Any]:
+    """The hint dictionary before any solve (every gain field None)."""
+    return {
+        "available": False, "status": None, "method": None, "reason": "", "M": M,
+        "g_max": gm, "G_suggested": None, "norm_G_inv": None, "k1_suggested": None,
+        "k2_min": None, "k2_suggested": None, "beta_opt": None, "beta_opt_clipped": None,
+        "k2_min_at_beta_opt": None, "k2_suggested_at_beta_opt": None,
         "k2_min_user_G": (
             a / (2 * b) + b / (2 * user_lmin) if user_lmin is not None and user_lmin > 0 else None
         ),
     }
 
-    if n_rules <= sdp_max_dim:
-        import cvxpy as cp
 
-        out["method"] = "sdp"
-        out["solver"] = solver
-        out["solver_version"] = _solver_version(solver)
-        Gv = cp.Variable((M, M), symmetric=True, name="G")
-        t = cp.Variable(name="t")
-        eye = np.eye(M)
-        prob = cp.Problem(cp.Maximize(t), [Gv - t * eye >> 0, gm * eye - Gv >> 0])
-        t0 = time.perf_counter()
-        try:
-            status = _solve_problem(prob, solver)
-        except cp.error.SolverError as exc:
-            status = "solver_error"
-            out["error"] = str(exc) or type(exc).__name__
-        out["solve_time_s"] = time.perf_counter() - t0
-        out["status"] = status
-        if status != cp.OPTIMAL:
-            out["reason"] = f"SDP status {status!r} is not optimal; hint unavailable"
-            return out
-        if Gv.value is None or t.value is None:
-            out["reason"] = "SDP optimal but returned no point; hint unavailable"
-            return out
-        Gval = np.asarray(Gv.value, dtype=float)
-        lmin_sdp = float(np.linalg.eigvalsh(0.5 * (Gval + Gval.T))[0])
-        out["sdp_t"] = float(t.value)
-        out["sdp_lambda_min"] = lmin_sdp
-        out["sdp_deviation_from_analytic"] = float(np.max(np.abs(Gval - gm * eye)))
-        if not abs(lmin_sdp - gm) <= 1e-6 * gm:
-            out["reason"] = (
-                f"SDP optimal but lambda_min = {lmin_sdp!r} differs from the analytic "
-                f"g_max = {gm!r}"
-            )
-            return out
-        out["reason"] = "SDP confirms the analytic optimum G = g_max I"
-    else:
-        out["method"] = "analytic"
-        out["status"] = "analytic"
+def _sdp_stage(out: dict[str, Any], M: int, gm: float, solver: str) -> bool:
+    """Stage: confirm ``G = g_max I`` by the SDP; False (with the reason) when it does not."""
+    import cvxpy as cp
+
+    out["method"] = "sdp"
+    out["solver"] = solver
+    out["solver_version"] = _solver_version(solver)
+    Gv = cp.Variable((M, M), symmetric=True, name="G")
+    t = cp.Variable(name="t")
+    eye = np.eye(M)
+    prob = cp.Problem(cp.Maximize(t), [Gv - t * eye >> 0, gm * eye - Gv >> 0])
+    t0 = time.perf_counter()
+    try:
+        status = _solve_problem(prob, solver)
+    except cp.error.SolverError as exc:
+        status = "solver_error"
+        out["error"] = str(exc) or type(exc).__name__
+    out["solve_time_s"] = time.perf_counter() - t0
+    out["status"] = status
+    if status != cp.OPTIMAL:
+        out["reason"] = f"SDP status {status!r} is not optimal; hint unavailable"
+        return False
+    if Gv.value is None or t.value is None:
+        out["reason"] = "SDP optimal but returned no point; hint unavailable"
+        return False
+    Gval = np.asarray(Gv.value, dtype=float)
+    lmin_sdp = float(np.linalg.eigvalsh(0.5 * (Gval + Gval.T))[0])
+    out["sdp_t"] = float(t.value)
+    out["sdp_lambda_min"] = lmin_sdp
+    out["sdp_deviation_from_analytic"] = float(np.max(np.abs(Gval - gm * eye)))
+    if not abs(lmin_sdp - gm) <= 1e-6 * gm:
         out["reason"] = (
-            f"M = {M} > sdp_max_dim = {sdp_max_dim}: analytic optimum G = g_max I (no SDP built)"
+            f"SDP optimal but lambda_min = {lmin_sdp!r} differs from the analytic "
+            f"g_max = {gm!r}"
         )
+        return False
+    out["reason"] = "SDP confirms the analytic optimum G = g_max I"
+    return True
 
+
+def _analytic_hint(out: dict[str, Any], a: float, b: float, gm: float, rm: float,
+                   k1_s: float, M: int) -> None:
+    """Stage: the gains of the optimum ``G = g_max I`` (and at the optimal beta)."""
     g_inv = 1.0 / gm
     k2_min = a / (2 * b) + b * g_inv / 2
     b_star = math.sqrt(a / g_inv)
@@ -669,10 +744,6 @@ def synthesize_gains(
             "k2_suggested_at_beta_opt": k2_opt * (1.0 + rm),
         }
     )
-    out["reaching"] = None
-    if bbar is not None:
-        _respect_reaching(out, a, b, gm, rm, bbar, c_r, eps_h, switching, boundary_layer)
-    return out
 
 
 def _between(lo: float, hi: float, rm: float) -> float:

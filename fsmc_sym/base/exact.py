@@ -27,8 +27,14 @@ from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["CONVENTION", "ExactNumbers", "exact_numbers", "exact_of_double", "exact_of_table",
-           "floats_of_table", "to_exact", "exact_value"]
+__all__ = ["CONVENTION", "ExactNumbers", "check_representable", "exact_numbers",
+           "exact_of_double", "exact_of_table", "exact_singular", "floats_of_table", "to_exact",
+           "exact_value"]
+
+#: Largest integer a design file may hold (int64): larger ones are refused by name.
+INT_LIMIT = 2**63 - 1
+#: Largest decimal exponent (|adjusted exponent|) of a design-file float read exactly.
+EXP_LIMIT = 100000
 
 #: The number convention, stated once in reports.
 CONVENTION = ("numbers of kind proof are exact rationals: a design-file number is the decimal "
@@ -204,3 +210,58 @@ def exact_value(design: Any, path: str, value: Any = None) -> Fraction:
         except (TypeError, ValueError, OverflowError):
             pass
     return to_exact(value)
+
+
+def check_representable(raw: Any, path: str = "") -> None:
+    """Refuse a number of a parsed design table that the reader cannot hold.
+
+    An integer beyond int64 or a decimal with an exponent beyond ``EXP_LIMIT`` (whose
+    exact rational would not fit in memory) raises ValueError naming the field
+    (subsystems numbered from 1, list entries from 0), what is expected and what was
+    found. Decimals beyond the doubles (``1e400``) pass: the field checks report them
+    as not finite, and an underflowing one (``1e-400``) is kept exactly.
+
+    Raises
+    ------
+    ValueError
+        The first number that cannot be held.
+    """
+    if isinstance(raw, bool):
+        return
+    if isinstance(raw, int):
+        if abs(raw) > INT_LIMIT:
+            raise ValueError(f"{path or 'value'} must be an integer of at most 64 bits "
+                             f"(|n| <= {INT_LIMIT}), got an integer of {raw.bit_length()} bits")
+        return
+    if isinstance(raw, decimal.Decimal):
+        if raw.is_finite() and raw != 0 and abs(raw.adjusted()) > EXP_LIMIT:
+            raise ValueError(f"{path or 'value'} must have a decimal exponent within "
+                             f"+-{EXP_LIMIT}, got 1e{raw.adjusted()}")
+        return
+    if isinstance(raw, Mapping):
+        for k, v in raw.items():
+            check_representable(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(raw, list):
+        one_based = path == "subsystems"
+        for j, v in enumerate(raw):
+            check_representable(v, f"{path}[{j + 1 if one_based else j}]")
+
+
+def exact_singular(rows: list[list[Any]]) -> bool:
+    """Whether a square matrix is exactly singular (Gaussian elimination over the rationals).
+
+    Entries are converted with :func:`to_exact` (a float as the shortest decimal of its
+    double). A float rank test would refuse a valid ``G`` with ``lambda_min = 1e-17``.
+    """
+    A = [[to_exact(v) for v in row] for row in rows]
+    n = len(A)
+    for k in range(n):
+        piv = next((i for i in range(k, n) if A[i][k] != 0), None)
+        if piv is None:
+            return True
+        A[k], A[piv] = A[piv], A[k]
+        for i in range(k + 1, n):
+            if A[i][k] != 0:
+                f = A[i][k] / A[k][k]
+                A[i] = [a - f * b for a, b in zip(A[i], A[k], strict=True)]
+    return False

@@ -32,7 +32,14 @@ from fsmc_sym.base._fields import type_name as _type_name
 from fsmc_sym.base._files import read_design_text
 from fsmc_sym.base._io import sha256_text, to_json
 from fsmc_sym.base.errors import DesignError, PlantError
-from fsmc_sym.base.exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
+from fsmc_sym.base.exact import (
+    ExactNumbers,
+    check_representable,
+    exact_of_table,
+    exact_singular,
+    exact_value,
+    floats_of_table,
+)
 from fsmc_sym.blocks.fuzzy import MEMBERSHIPS
 from fsmc_sym.blocks.plant import Plant, make_plant, split_user_plant_name
 from fsmc_sym.blocks.reference import SIGNAL_KINDS, ReferenceSignal
@@ -405,7 +412,11 @@ def _num(path: str, value: Any, *, lo: float | None = None, hi: float | None = N
          lo_open: bool = False, hi_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DesignError(f"{path} must be a number, got {_type_name(value)} {_got(value)}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise DesignError(f"{path} must be a number a double can hold (|x| < 1.8e308), got "
+                          f"an integer of {value.bit_length()} bits") from None
     if not math.isfinite(v):
         raise DesignError(f"{path} must be finite, got {v}")
     bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
@@ -424,9 +435,16 @@ def _g(v: float) -> str:
     return repr(v) if abs(v) < 1e-4 or abs(v) >= 1e6 else f"{v:g}"
 
 
+#: Largest integer a design-file integer field may hold (int64).
+_INT_MAX = 2**63 - 1
+
+
 def _int(path: str, value: Any, lo: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise DesignError(f"{path} must be an integer, got {_type_name(value)} {_got(value)}")
+    if abs(value) > _INT_MAX:
+        raise DesignError(f"{path} must be an integer of at most 64 bits (|n| <= {_INT_MAX}), "
+                          f"got an integer of {value.bit_length()} bits")
     if lo is not None and value < lo:
         raise DesignError(f"{path} must be >= {lo}, got {value}")
     return int(value)
@@ -558,8 +576,10 @@ def _G(path: str, raw: Any, M: int) -> tuple[str, np.ndarray]:
             i, j = np.unravel_index(int(np.argmax(np.abs(G - G.T))), G.shape)
             raise DesignError(f"{path} must be symmetric, got G[{i}][{j}] = {G[i, j]:g} but "
                               f"G[{j}][{i}] = {G[j, i]:g}")
-        G = 0.5 * (G + G.T)
-        if np.linalg.matrix_rank(G) < M:
+        # no float symmetrization: G keeps the doubles of the decimals as written, so the
+        # exact view (fsmc_sym.base.exact) of every entry stays valid; verification decides
+        # symmetry and definiteness exactly on those decimals (issue 18)
+        if exact_singular(G.tolist()):
             raise DesignError(f"{path} must be invertible, got a singular {M}x{M} matrix")
         return "full", G
     if isinstance(raw, Sequence) and not isinstance(raw, str):
@@ -738,10 +758,16 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
         parsed = tomllib.loads(text, parse_float=decimal.Decimal)
     except (tomllib.TOMLDecodeError, decimal.InvalidOperation) as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
+    except ValueError as exc:  # e.g. an integer beyond Python's int-string conversion limit
+        raise DesignError(f"{path}: a number cannot be read: {exc}") from exc
     except RecursionError as exc:
         raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
                           f"{limits.MAX_NESTING} levels)") from exc
     limits.check_nesting(parsed, str(path))
+    try:
+        check_representable(parsed)
+    except ValueError as exc:
+        raise DesignError(str(exc)) from None
     design = design_from_dict(floats_of_table(parsed), name=path.stem, source=str(path),
                               allow_plant_module=allow_plant_module)
     return replace(design, exact=exact_of_table(parsed))
