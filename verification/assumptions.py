@@ -51,9 +51,9 @@ import numpy as np
 
 from fsmc_sym.base.exact import to_exact
 
-from .intervals import BoundProof, EnclosureError, Interval, prove_bounds
+from .intervals import BoundProof, EnclosureError, Expr, Interval, prove_bounds, sfloat
 from .result import CheckResult, Verdict
-from .structure import _input_labels, _state_labels, _symbolic_f
+from .structure import ExactPlant, _input_labels, _state_labels, _symbolic_f, exact_plant
 
 __all__ = ["check_assumptions", "omega_box"]
 
@@ -326,22 +326,22 @@ def _box_text(box: dict[str, Any], labels: list[str], deps: list[int]) -> str:
 
 
 def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResult,
-                    bbar_q, box_txt: str, n: int) -> CheckResult:
+                    bbar_q, box_txt: str, n: int, m: int) -> CheckResult:
     """Turn one branch-and-bound outcome into the verdict of Assumption ``which``."""
     name = f"assumption_{which}"
     cond = (f"df_{sub}/du_{sub} > 0" if which == 1
-            else f"0 < df_{sub}/du_{sub} <= bbar_{sub} = {float(bbar_q):g}")
+            else f"0 < df_{sub}/du_{sub} <= bbar_{sub} = {sfloat(bbar_q):g}")
     pe = {"status": proof.status, "boxes": proof.boxes, "seconds": round(proof.seconds, 3),
           "reason": proof.reason, "unresolved": proof.unresolved,
           "n_unresolved": proof.n_unresolved,
           "method": "interval branch-and-bound (exact rationals + arb enclosures)"}
     if proof.enclosure is not None:
-        pe["enclosure"] = [float(proof.enclosure[0]), float(proof.enclosure[1])]
+        pe["enclosure"] = [sfloat(proof.enclosure[0]), sfloat(proof.enclosure[1])]
         pe["enclosure_exact"] = [str(proof.enclosure[0]), str(proof.enclosure[1])]
     evid = dict(sampled.evidence) | {"interval_proof": pe, "box_text": box_txt}
     if proof.status == "proved":
         lo, hi = proof.enclosure
-        proved_margin = float(lo) if which == 1 else float(min(lo, bbar_q - hi))
+        proved_margin = sfloat(lo) if which == 1 else sfloat(min(lo, bbar_q - hi))
         # the sampled margin is an upper estimate of the true one, the proved one a lower
         # bound: report the sampled value, never below what is proved
         margin = max(proved_margin, sampled.margin if sampled.margin is not None
@@ -351,16 +351,16 @@ def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResul
                ("upper end = bbar exactly: the bound is attained and <= holds" if hi == bbar_q
                 else "inside (0, bbar]"))
         msg = (f"proved: {cond} on the whole box, df_{sub}/du_{sub} enclosed in "
-               f"[{float(lo):.6g}, {float(hi):.6g}] ({rel}; {proof.boxes} boxes, "
+               f"[{sfloat(lo):.6g}, {sfloat(hi):.6g}] ({rel}; {proof.boxes} boxes, "
                f"{proof.seconds:.2f} s); {box_txt}")
         return CheckResult(name, sampled.title, Verdict.PASS, sub, margin, 0.0, "proof", msg,
                            evid)
     if proof.status == "violated":
         w = proof.witness
         vals = list(w["point"].values())
-        evid["witness"] = {"x": vals[:n], "u": vals[n:], "value": w["enclosure"][0]} | w
+        evid["witness"] = {"x": vals[:n], "u": vals[n:n + m], "value": w["enclosure"][0]} | w
         val = w["enclosure"][0]
-        margin = val if w["violates"] == "lower" else float(bbar_q) - val
+        margin = val if w["violates"] == "lower" else sfloat(bbar_q) - val
         msg = (f"disproved: df_{sub}/du_{sub} = {val:.17g} (exact enclosure "
                f"[{w['enclosure'][0]:.17g}, {w['enclosure'][1]:.17g}]) violates {cond} at "
                f"{w['point']}; {box_txt}")
@@ -433,6 +433,7 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     max_boxes = getattr(ver, "interval_max_boxes", 20000)
     max_seconds = getattr(ver, "interval_max_seconds", 10.0)
     exact_box = _exact_box(design, box)
+    ex = exact_plant(design)
     results: list[CheckResult] = []
     for i, s in enumerate(design.subsystems):
         sub = i + 1
@@ -455,20 +456,66 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
             results += [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
                         _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
             continue
-        cands = _candidates(found, center, deps)
-        try:
-            p1 = prove_bounds(dfun, exact_box, lower=Fraction(0), active=deps, labels=labels,
-                              max_boxes=max_boxes, max_seconds=max_seconds, candidates=cands)
-            p2 = prove_bounds(dfun, exact_box, lower=Fraction(0), upper=bbar_q, active=deps,
-                              labels=labels, max_boxes=max_boxes, max_seconds=max_seconds,
-                              candidates=cands)
-        except (ValueError, EnclosureError, RuntimeError) as exc:
-            why = f"interval proof unavailable ({type(exc).__name__}: {exc})"
+        p1, p2, why = _interval_proofs(ex, i, exact_box, bbar_q, labels, found, center, deps,
+                                       max_boxes, max_seconds)
+        if why is not None:
             results += [_note(r1, why), _note(r2, why)]
             continue
-        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n))
-        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n))
+        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n, m))
+        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n, m))
     return results
+
+
+def _exact_derivative(ex: ExactPlant, i: int) -> Expr:
+    """df_i/du_i of the graph as written: exact constants, guarded non-smooth primitives."""
+    f = ex.fn
+    ins = f.sx_in()
+    fi = ca.Function(f"f{i + 1}", ins, [f.call(ins)[0][i]])
+    expr = Expr.from_function(fi)
+    d = expr.derivative(ex.n + i)
+    return d if d is not None else Expr(expr.graph, expr.graph.const(0), expr.n_vars)
+
+
+def _kink_candidates(box: list[Interval], active: list[int], center: list[Fraction]
+                     ) -> list[list[Fraction]]:
+    """Points where a sign/fabs (0) or floor (an integer) of one coordinate may switch."""
+    out = []
+    for j in active:
+        for q in (Fraction(0), Fraction(math.floor(center[j])), Fraction(math.ceil(center[j]))):
+            if box[j].lo <= q <= box[j].hi:
+                p = list(center)
+                p[j] = q
+                if p not in out:
+                    out.append(p)
+    return out
+
+
+def _interval_proofs(ex: ExactPlant, i: int, exact_box: list[Interval], bbar_q: Fraction,
+                     labels: list[str], found: dict[str, Any], center: np.ndarray,
+                     deps: list[int], max_boxes: int, max_seconds: float
+                     ) -> tuple[BoundProof | None, BoundProof | None, str | None]:
+    """The branch-and-bound proofs of Assumptions 1 and 2 for subsystem i (0-based)."""
+    if ex.blocker is not None:
+        return None, None, f"interval proof not run: {ex.blocker}"
+    try:
+        dexpr = _exact_derivative(ex, i)
+    except (ValueError, EnclosureError, RuntimeError) as exc:
+        return None, None, f"interval proof unavailable ({type(exc).__name__}: {exc})"
+    pts = [Interval.point(q) for q in ex.p_values]
+    box = exact_box + pts
+    labs = labels + ex.p_names
+    active = sorted(j for j in dexpr.graph.inputs_of(dexpr.node) if j < len(exact_box))
+    mid = [(b.lo + b.hi) / 2 for b in box]
+    cands = [c + list(ex.p_values) for c in _candidates(found, center, deps)]
+    cands += _kink_candidates(box, active, mid)
+    kw = dict(active=active, labels=labs, max_boxes=max_boxes, max_seconds=max_seconds,
+              candidates=cands)
+    try:
+        p1 = prove_bounds(dexpr, box, lower=Fraction(0), **kw)
+        p2 = prove_bounds(dexpr, box, lower=Fraction(0), upper=bbar_q, **kw)
+    except (ValueError, EnclosureError, RuntimeError) as exc:
+        return None, None, f"interval proof unavailable ({type(exc).__name__}: {exc})"
+    return p1, p2, None
 
 
 def _note(res: CheckResult, why: str) -> CheckResult:

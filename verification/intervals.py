@@ -48,20 +48,36 @@ from typing import Any
 
 import casadi as ca
 
-__all__ = ["Interval", "EnclosureError", "enclose", "prove_bounds", "BoundProof",
-           "sx_function"]
+from . import _symdiff as _sd
+
+__all__ = ["Interval", "EnclosureError", "EnclosureBudget", "NonSmooth", "Expr", "enclose",
+           "prove_bounds", "BoundProof", "sx_function"]
 
 _PREC = 128
 _MAX_BITS = 256
+
+
+def sfloat(q: Fraction | int) -> float:
+    """``float(q)`` for evidence and messages: a signed infinity beyond the doubles."""
+    try:
+        return float(q)
+    except OverflowError:
+        return math.inf if q > 0 else -math.inf
 
 
 class EnclosureError(ArithmeticError):
     """An operation cannot be enclosed on the given interval (e.g. 1 / [-1, 1])."""
 
 
+def _too_big(q: Fraction) -> bool:
+    return q.numerator.bit_length() - q.denominator.bit_length() > 4096
+
+
 def _round_down(q: Fraction) -> Fraction:
     if q.denominator.bit_length() <= _MAX_BITS and q.numerator.bit_length() <= 2 * _MAX_BITS:
         return q
+    if _too_big(q):
+        raise EnclosureError("an enclosure end beyond 2^4096 (about 1e1233)")
     s = 1 << _MAX_BITS
     return Fraction(math.floor(q * s), s)
 
@@ -69,6 +85,8 @@ def _round_down(q: Fraction) -> Fraction:
 def _round_up(q: Fraction) -> Fraction:
     if q.denominator.bit_length() <= _MAX_BITS and q.numerator.bit_length() <= 2 * _MAX_BITS:
         return q
+    if _too_big(q):
+        raise EnclosureError("an enclosure end beyond 2^4096 (about 1e1233)")
     s = 1 << _MAX_BITS
     return Fraction(math.ceil(q * s), s)
 
@@ -113,7 +131,7 @@ class Interval:
 
     def inv(self) -> Interval:
         if self.contains_zero():
-            raise EnclosureError(f"1/x with x in [{float(self.lo):.6g}, {float(self.hi):.6g}] "
+            raise EnclosureError(f"1/x with x in [{sfloat(self.lo):.6g}, {sfloat(self.hi):.6g}] "
                                  f"(contains 0)")
         return Interval(_round_down(1 / self.hi), _round_up(1 / self.lo))
 
@@ -137,6 +155,8 @@ class Interval:
             return self.ipow(-k).inv()
         if k % 2 == 0:
             return self.sq().ipow(k // 2) if k > 2 else self.sq()
+        if k > 16:  # monotone; arb keeps the ends small (a huge k would build huge rationals)
+            return _monotone(self, lambda a: a ** k)
         return Interval(_round_down(self.lo ** k), _round_up(self.hi ** k))
 
     def fabs(self) -> Interval:
@@ -152,7 +172,7 @@ class Interval:
         return Interval(Fraction(lo), Fraction(hi))
 
     def __repr__(self) -> str:
-        return f"[{float(self.lo):.17g}, {float(self.hi):.17g}]"
+        return f"[{sfloat(self.lo):.17g}, {sfloat(self.hi):.17g}]"
 
 
 # ---------------------------------------------------------------------------
@@ -170,19 +190,41 @@ def _arb(q: Fraction):
     return fl.arb(fl.fmpq(q.numerator, q.denominator))
 
 
-def _dyadic(a) -> Fraction:
+#: Largest binary exponent of an enclosure end: beyond, the end is clamped outward
+#: (a tiny value to 0 or +-2^-_MAX_EXP) or the enclosure fails (a huge one). Keeps every
+#: rational small: exp(-1e20) is enclosed in [0, 2^-4096], never as a 1e20-bit fraction.
+_MAX_EXP = 4096
+
+
+def _dyadic_clamped(a, upward: bool) -> Fraction:
+    """An exact arb midpoint or radius as a Fraction, clamped to +-2^+-_MAX_EXP outward."""
     m, e = a.man_exp()
     m, e = int(m), int(e)
+    if m == 0:
+        return Fraction(0)
+    top = e + abs(m).bit_length()
+    if top > _MAX_EXP:
+        raise EnclosureError(f"an enclosure end beyond 2^{_MAX_EXP} (about 1e1233)")
+    if top < -_MAX_EXP:  # tiny: round outward to 0 or to the smallest kept magnitude
+        tiny = Fraction(1, 1 << _MAX_EXP)
+        if upward:
+            return tiny if m > 0 else Fraction(0)
+        return Fraction(0) if m > 0 else -tiny
     return Fraction(m * 2 ** e) if e >= 0 else Fraction(m, 2 ** -e)
+
+
+def _dyadic(a) -> Fraction:
+    return _dyadic_clamped(a, True)
 
 
 def _ball_bounds(b) -> tuple[Fraction, Fraction]:
     if not b.is_finite():
         raise EnclosureError("arb enclosure not finite")
-    mid = _dyadic(b.mid())
     r = b.rad()
-    rad = _dyadic(r.mid()) + _dyadic(r.rad())
-    return _round_down(mid - rad), _round_up(mid + rad)
+    rad = _dyadic_clamped(r.mid(), True) + _dyadic_clamped(r.rad(), True)
+    lo = _dyadic_clamped(b.mid(), False) - rad
+    hi = _dyadic_clamped(b.mid(), True) + rad
+    return _round_down(lo), _round_up(hi)
 
 
 def _monotone(iv: Interval, fn, increasing: bool = True) -> Interval:
@@ -223,13 +265,13 @@ def _real_pow(x: Interval, p: Fraction) -> Interval:
     if p.denominator == 1:
         return x.ipow(int(p))
     if x.lo < 0:
-        raise EnclosureError(f"x^{float(p):g} with x < 0 (x in {x!r})")
+        raise EnclosureError(f"x^{sfloat(p):g} with x < 0 (x in {x!r})")
     if p > 0:
         lo = Fraction(0) if x.lo == 0 else _ball_bounds(_arb(x.lo) ** _arb(p))[0]
         hi = Fraction(0) if x.hi == 0 else _ball_bounds(_arb(x.hi) ** _arb(p))[1]
         return Interval(lo, hi)
     if x.lo == 0:
-        raise EnclosureError(f"x^{float(p):g} with x = 0 in the interval")
+        raise EnclosureError(f"x^{sfloat(p):g} with x = 0 in the interval")
     return _monotone(x, lambda a: a ** _arb(p), increasing=False)
 
 
@@ -324,42 +366,197 @@ def sx_function(fn: ca.Function) -> ca.Function:
                          f"{exc}") from exc
 
 
-class _Program:
-    """The instruction list of an SX Function (first output), pre-read once."""
+class NonSmooth(EnclosureError):
+    """A non-smooth primitive (sign, fabs, floor, fmin/fmax, a comparison, if_else) may have
+    its kink in a neighbourhood of the box: the derivative may not exist there."""
 
-    def __init__(self, fn: ca.Function, scalar: bool = True) -> None:
-        fn = sx_function(fn)
-        if scalar and (fn.n_out() != 1 or fn.nnz_out(0) != 1):
+
+class EnclosureBudget(TimeoutError):
+    """The time budget ran out inside an enclosure."""
+
+
+#: Deadline (``time.perf_counter()``) checked inside every enclosure; None: no deadline.
+_DEADLINE: list[float | None] = [None]
+
+
+@dataclass(frozen=True)
+class Expr:
+    """One node of an exact expression graph (:mod:`verification._symdiff`) as a scalar
+    function of ``n_vars`` entries (the box). Constants are exact, as written."""
+
+    graph: _sd.Graph
+    node: int
+    n_vars: int
+
+    @staticmethod
+    def from_function(fn: ca.Function) -> Expr:
+        """The first (scalar) output of an SX (or expandable MX) Function."""
+        fs = sx_function(fn)
+        if fs.n_out() != 1 or fs.nnz_out(0) != 1:
             raise ValueError("enclose: the Function must have one scalar output")
-        self.n_out = fn.nnz_out(0)
-        self.offsets = [0]
-        for j in range(fn.n_in()):
-            self.offsets.append(self.offsets[-1] + fn.nnz_in(j))
-        self.code = []
-        for k in range(fn.n_instructions()):
-            op = fn.instruction_id(k)
-            const = Fraction(repr(float(fn.instruction_constant(k)))) if op == ca.OP_CONST \
-                else None
-            self.code.append((op, list(fn.instruction_input(k)), list(fn.instruction_output(k)),
-                              const))
+        try:
+            g, outs = _sd.from_casadi(fs)
+        except _sd.UnsupportedOperation as exc:
+            raise EnclosureError(str(exc)) from None
+        return Expr(g, outs[0], sum(fs.nnz_in(j) for j in range(fs.n_in())))
+
+    def derivative(self, var: int) -> Expr | None:
+        """d/d(entry var), exact and guarded (None: a structural zero)."""
+        try:
+            d = self.graph.diff(self.node, var)
+        except _sd.UnsupportedOperation as exc:
+            raise EnclosureError(str(exc)) from None
+        return None if d is None else Expr(self.graph, d, self.n_vars)
+
+
+def _truth(x: Interval) -> int | None:
+    """1 when x excludes 0, 0 when x is the point 0, None when undecided."""
+    if x.lo > 0 or x.hi < 0:
+        return 1
+    return 0 if x.lo == x.hi == 0 else None
+
+
+def _bool_iv(t: int | None) -> Interval:
+    return Interval(Fraction(0), Fraction(1)) if t is None else Interval.point(t)
+
+
+def _compare(op: str, a: Interval, b: Interval) -> Interval:
+    if op == "lt":
+        return _bool_iv(1 if a.hi < b.lo else (0 if a.lo >= b.hi else None))
+    if op == "le":
+        return _bool_iv(1 if a.hi <= b.lo else (0 if a.lo > b.hi else None))
+    eq = 1 if a.lo == a.hi == b.lo == b.hi else (0 if a.hi < b.lo or b.hi < a.lo else None)
+    if op == "eq":
+        return _bool_iv(eq)
+    return _bool_iv(None if eq is None else 1 - eq)
+
+
+def _logic(op: str, a: Interval, b: Interval) -> Interval:
+    ta, tb = _truth(a), _truth(b)
+    if op == "and":
+        return _bool_iv(0 if 0 in (ta, tb) else (1 if ta == tb == 1 else None))
+    return _bool_iv(1 if 1 in (ta, tb) else (0 if ta == tb == 0 else None))
+
+
+def _guard(op: str, args: list[Interval]) -> Interval:
+    """Guard nodes of the exact derivative (see :mod:`verification._symdiff`)."""
+    a = args[0]
+    if op == "g_nonzero":
+        if _truth(a) == 1:
+            return Interval.point(0)
+        raise NonSmooth(f"a sign, fabs, comparison or if_else switches where its argument "
+                        f"{a!r} is 0: the derivative may not exist")
+    if op == "g_nonint":
+        if math.ceil(a.lo) > a.hi:
+            return Interval.point(0)
+        raise NonSmooth(f"floor/ceil jumps at an integer in {a!r}: the derivative may not exist")
+    if op == "gsign":
+        if _truth(a) == 1:
+            return Interval.point(1 if a.lo > 0 else -1)
+        raise NonSmooth(f"fabs has its kink where its argument {a!r} is 0: the derivative may "
+                        f"not exist")
+    if _truth(a) == 1:  # select_neg(d, x, y)
+        return args[1] if a.hi < 0 else args[2]
+    raise NonSmooth(f"fmin/fmax switches where its arguments are equal ({a!r} contains 0): "
+                    f"the derivative may not exist")
+
+
+_NAMED_UNARY = {v: k for k, v in _sd._UNARY.items()}
+_NAMED_BINARY = {"add": ca.OP_ADD, "sub": ca.OP_SUB, "mul": ca.OP_MUL, "div": ca.OP_DIV,
+                 "pow": ca.OP_POW, "fmin": ca.OP_FMIN, "fmax": ca.OP_FMAX}
+
+
+def _two_over_sqrt_pi() -> Interval:
+    fl = _flint()
+    return Interval(*_ball_bounds(2 / fl.arb.pi().sqrt()))
+
+
+def _eval_node(node: _sd.Node, args: list[Interval], box: Sequence[Interval]) -> Interval:
+    """The enclosure of one node given its arguments' enclosures."""
+    op = node.op
+    if op == "const":
+        return Interval.point(node.const)
+    if op == "input":
+        return box[node.index]
+    if op in _NAMED_BINARY:
+        return _binary(_NAMED_BINARY[op], args[0], args[1])
+    if op in ("floor", "ceil"):
+        f = math.floor if op == "floor" else math.ceil
+        return Interval(Fraction(f(args[0].lo)), Fraction(f(args[0].hi)))
+    if op == "not":
+        t = _truth(args[0])
+        return _bool_iv(None if t is None else 1 - t)
+    if op in ("lt", "le", "eq", "ne"):
+        return _compare(op, args[0], args[1])
+    if op in ("and", "or"):
+        return _logic(op, args[0], args[1])
+    if op == "if_else_zero":
+        t = _truth(args[0])
+        x = args[1]
+        if t is None:
+            return Interval(min(x.lo, Fraction(0)), max(x.hi, Fraction(0)))
+        return x if t == 1 else Interval.point(0)
+    if op in ("g_nonzero", "g_nonint", "gsign", "select_neg"):
+        return _guard(op, args)
+    if op == "two_over_sqrt_pi":
+        return _two_over_sqrt_pi()
+    if op in _NAMED_UNARY:
+        return _unary(_NAMED_UNARY[op], args[0])
+    raise EnclosureError(f"operation {op} is not supported by the interval evaluator")
+
+
+class _Program:
+    """Nodes of an exact expression graph to evaluate on boxes (the needed ones, in order)."""
+
+    def __init__(self, fn: ca.Function | Expr, scalar: bool = True,
+                 extra: Sequence[int | None] = ()) -> None:
+        if isinstance(fn, Expr):
+            self.graph, self.outputs, self.n_vars = fn.graph, [fn.node], fn.n_vars
+        else:
+            fs = sx_function(fn)
+            if scalar and (fs.n_out() != 1 or fs.nnz_out(0) != 1):
+                raise ValueError("enclose: the Function must have one scalar output")
+            try:
+                self.graph, self.outputs = _sd.from_casadi(fs)
+            except _sd.UnsupportedOperation as exc:
+                raise EnclosureError(str(exc)) from None
+            self.n_vars = sum(fs.nnz_in(j) for j in range(fs.n_in()))
+        self.targets = list(self.outputs) + [k for k in extra if k is not None]
+        self.extra = list(extra)
+        need: set[int] = set()
+        stack = list(self.targets)
+        while stack:
+            k = stack.pop()
+            if k not in need:
+                need.add(k)
+                stack.extend(self.graph.nodes[k].args)
+        self.order = sorted(need)
+
+    @property
+    def n_out(self) -> int:
+        return len(self.outputs)
+
+    def _values(self, box: Sequence[Interval]) -> dict[int, Interval]:
+        vals: dict[int, Interval] = {}
+        nodes = self.graph.nodes
+        deadline = _DEADLINE[0]
+        for count, k in enumerate(self.order):
+            if deadline is not None and count % 64 == 0 and time.perf_counter() > deadline:
+                raise EnclosureBudget("the time budget ran out inside an enclosure")
+            node = nodes[k]
+            vals[k] = _eval_node(node, [vals[a] for a in node.args], box)
+        return vals
 
     def run_all(self, box: Sequence[Interval]) -> list[Interval]:
         """Enclosures of every nonzero of the first output (structural zeros are 0)."""
-        w: dict[int, Interval] = {}
-        out = [Interval.point(0)] * self.n_out
-        for op, ins, outs, const in self.code:
-            if op == ca.OP_CONST:
-                w[outs[0]] = Interval.point(const)
-            elif op == ca.OP_INPUT:
-                w[outs[0]] = box[self.offsets[ins[0]] + ins[1]]
-            elif op == ca.OP_OUTPUT:
-                if outs[0] == 0:
-                    out[outs[1]] = w[ins[0]]
-            elif len(ins) >= 2:
-                w[outs[0]] = _binary(op, w[ins[0]], w[ins[1]])
-            else:
-                w[outs[0]] = _unary(op, w[ins[0]])
-        return out
+        vals = self._values(box)
+        return [vals[k] for k in self.outputs]
+
+    def run_with_extra(self, box: Sequence[Interval]) -> tuple[Interval, list[Interval]]:
+        """The first output and the extra nodes (None: the point 0)."""
+        vals = self._values(box)
+        zero = Interval.point(0)
+        return vals[self.outputs[0]], [zero if k is None else vals[k] for k in self.extra]
 
     def run(self, box: Sequence[Interval]) -> Interval:
         return self.run_all(box)[0]
@@ -373,28 +570,28 @@ class _Refined:
     theorem); where G_j >= 0 (<= 0) the maximum over B is attained on the upper
     (lower) face in j, so the upper end is the enclosure over that face, and
     symmetrically for the minimum. Each is intersected with the naive enclosure.
+    The partial derivatives are the exact, guarded symbolic derivatives of
+    :mod:`verification._symdiff` (not CasADi's AD, which gives ``sign`` the
+    derivative 0): where one may not exist on the box (a kink of a non-smooth
+    primitive), :class:`NonSmooth` is raised and the naive enclosure stands.
     """
 
-    def __init__(self, fn: ca.Function, active: Sequence[int]) -> None:
-        self.prog = _Program(fn)
+    def __init__(self, prog: _Program, active: Sequence[int]) -> None:
+        self.prog = prog
         self.active = list(active)
         self.grad = None
         if not self.active:
             return
-        fs = sx_function(fn)
-        ins = [ca.SX.sym(f"i{j}", fs.sparsity_in(j)) for j in range(fs.n_in())]
-        expr = fs(*ins)
-        flat = ca.vertcat(*[ca.vec(v) for v in ins])
-        J = ca.jacobian(expr, flat)
-        g = ca.vertcat(*[J[0, j] for j in self.active])
-        self.grad = _Program(ca.Function("grad", ins, [ca.densify(g)]), scalar=False)
+        g, node = prog.graph, prog.outputs[0]
+        grads = [g.diff(node, j) for j in self.active]
+        self.grad = _Program(Expr(g, node, prog.n_vars), extra=grads)
 
     def run(self, box: Sequence[Interval], mid_value: Interval | None) -> Interval:
         e = self.prog.run(box)
         if self.grad is None or mid_value is None:
             return e
         try:
-            G = self.grad.run_all(box)
+            _, G = self.grad.run_with_extra(box)
         except EnclosureError:
             return e
         mid = [(b.lo + b.hi) / 2 for b in box]
@@ -418,28 +615,37 @@ class _Refined:
         return Interval(lo, hi) if lo <= hi else e
 
 
-
-def enclose(fn: ca.Function, box: Sequence[Interval]) -> Interval:
-    """Rigorous enclosure of a scalar SX Function over a box of all its inputs' entries.
+def enclose(fn: ca.Function | Expr, box: Sequence[Interval],
+            max_seconds: float | None = None) -> Interval:
+    """Rigorous enclosure of a scalar SX Function (or an :class:`Expr`) over a box.
 
     Parameters
     ----------
-    fn : casadi.Function
-        SX (or expandable MX) Function with one scalar output.
+    fn : casadi.Function or Expr
+        SX (or expandable MX) Function with one scalar output, or an exact expression.
     box : sequence of Interval
         One interval per input entry (inputs concatenated in order).
+    max_seconds : float, optional
+        Time budget of this one enclosure (default: none).
 
     Raises
     ------
     EnclosureError
-        When an operation cannot be enclosed on the box.
+        When an operation cannot be enclosed on the box (:class:`NonSmooth` where a
+        derivative's non-smooth primitive may switch on it).
+    EnclosureBudget
+        When ``max_seconds`` ran out.
     """
     prev = _flint().ctx.prec
     _flint().ctx.prec = _PREC
+    old = _DEADLINE[0]
+    if max_seconds is not None:
+        _DEADLINE[0] = time.perf_counter() + max_seconds
     try:
         return _Program(fn).run(box)
     finally:
         _flint().ctx.prec = prev
+        _DEADLINE[0] = old
 
 
 @dataclass
@@ -473,10 +679,10 @@ class BoundProof:
 
 
 def _box_dict(box: Sequence[Interval], labels: Sequence[str]) -> dict[str, list[float]]:
-    return {lab: [float(b.lo), float(b.hi)] for lab, b in zip(labels, box, strict=True)}
+    return {lab: [sfloat(b.lo), sfloat(b.hi)] for lab, b in zip(labels, box, strict=True)}
 
 
-def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | None = None,
+def prove_bounds(fn: ca.Function | Expr, box: Sequence[Interval], *, lower: Fraction | None = None,
                  lower_strict: bool = True, upper: Fraction | None = None,
                  upper_strict: bool = False, active: Sequence[int] | None = None,
                  labels: Sequence[str] | None = None, max_boxes: int = 20000,
@@ -486,8 +692,9 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
 
     Parameters
     ----------
-    fn : casadi.Function
-        Scalar SX Function of the concatenated box entries.
+    fn : casadi.Function or Expr
+        Scalar SX Function of the concatenated box entries, or an exact expression
+        (e.g. the guarded exact derivative :meth:`Expr.derivative`).
     box : sequence of Interval
         The box (one interval per input entry).
     lower, upper : Fraction, optional
@@ -499,13 +706,14 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
     labels : sequence of str, optional
         Names of the entries (for the evidence).
     max_boxes, max_seconds : int, float
-        Budget.
+        Budget; the time is checked inside every enclosure too (the whole proof
+        stops within ``max_seconds`` plus one node's evaluation).
     candidates : sequence of points
         Points evaluated first as potential witnesses (e.g. a sampled argmax).
     refine : bool
         Tighten a box's naive enclosure, when it does not decide, by the
         mean-value form and the monotonicity test (partial derivatives enclosed
-        over the box, from the Function's SX Jacobian).
+        over the box: the exact, guarded symbolic derivatives, never CasADi's AD).
 
     Returns
     -------
@@ -516,18 +724,27 @@ def prove_bounds(fn: ca.Function, box: Sequence[Interval], *, lower: Fraction | 
     prev = _flint().ctx.prec
     _flint().ctx.prec = _PREC
     t0 = time.perf_counter()
+    old_deadline = _DEADLINE[0]
+    _DEADLINE[0] = t0 + max_seconds
     try:
         prog = _Program(fn)
         refined = None
         if refine:
             try:
-                refined = _Refined(fn, active)
-            except (RuntimeError, ValueError):
+                refined = _Refined(prog, active)
+            except (RuntimeError, ValueError, EnclosureError):
                 refined = None
         return _branch_and_bound(prog, list(box), lower, lower_strict, upper, upper_strict,
                                  active, labels, max_boxes, max_seconds, candidates, t0, refined)
+    except EnclosureBudget:
+        return BoundProof("undecided", 0, time.perf_counter() - t0, None, None,
+                          [{"box": _box_dict(box, labels),
+                            "enclosure": "not finished: the time budget ran out inside it"}], 1,
+                          f"budget exhausted inside one enclosure ({max_seconds:g} s): the "
+                          f"expression is too costly to enclose within the budget")
     finally:
         _flint().ctx.prec = prev
+        _DEADLINE[0] = old_deadline
 
 
 def _violates(e: Interval, lower, lower_strict, upper, upper_strict) -> str | None:
@@ -545,6 +762,11 @@ def _holds(e: Interval, lower, lower_strict, upper, upper_strict) -> bool:
     return ok_lo and ok_hi
 
 
+def _point_text(point, labels) -> str:
+    return "(" + ", ".join(f"{lab} = {sfloat(q):.17g}" for lab, q in zip(labels, point,
+                                                                          strict=True)) + ")"
+
+
 def _witness(prog, point, bounds, labels, t0, boxes) -> BoundProof | None:
     return _witness_and_value(prog, point, bounds, labels, t0, boxes)[0]
 
@@ -556,18 +778,20 @@ def _witness_and_value(prog, point, bounds, labels, t0, boxes
     try:
         e = prog.run(pbox)
     except EnclosureError as exc:
+        why = (f"at a point of the box {_point_text(point, labels)}: {exc}"
+               if isinstance(exc, NonSmooth) else
+               f"the function cannot be evaluated at a point of the box ({exc}): "
+               f"not defined (or not finite) there")
         return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
-                          [{"point": {lab: float(q) for lab, q in zip(labels, point,
+                          [{"point": {lab: sfloat(q) for lab, q in zip(labels, point,
                                                                       strict=True)},
-                            "enclosure": str(exc)}], 1,
-                          f"the function cannot be evaluated at a point of the box ({exc}): "
-                          f"not defined (or not finite) there"), None
+                            "enclosure": str(exc)}], 1, why), None
     side = _violates(e, *bounds)
     if side is None:
         return None, e
-    wit = {"point": {lab: float(q) for lab, q in zip(labels, point, strict=True)},
+    wit = {"point": {lab: sfloat(q) for lab, q in zip(labels, point, strict=True)},
            "point_exact": {lab: str(q) for lab, q in zip(labels, point, strict=True)},
-           "enclosure": [float(e.lo), float(e.hi)],
+           "enclosure": [sfloat(e.lo), sfloat(e.hi)],
            "enclosure_exact": [str(e.lo), str(e.hi)], "violates": side}
     return BoundProof("violated", boxes, time.perf_counter() - t0, witness=wit,
                       reason=f"the value at the witness point is enclosed in {e!r}, "
@@ -582,8 +806,8 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
     for cand in candidates:
         if all(b.lo <= q <= b.hi for b, q in zip(box, cand, strict=True)):
             hit = _witness(prog, cand, bounds, labels, t0, boxes)
-            if hit is not None and hit.status == "violated":
-                return hit
+            if hit is not None and (hit.status == "violated" or "may not exist" in hit.reason):
+                return hit  # a witness, or a kink of a non-smooth primitive at a point
             undefined = undefined or hit
     scale = [max(b.width, Fraction(1, 10**12)) for b in box]
     heap: list[tuple[float, int, list[Interval]]] = [(0.0, 0, box)]
@@ -593,11 +817,12 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
     while heap:
         if boxes >= max_boxes or time.perf_counter() - t0 > max_seconds:
             unresolved = []
+            _DEADLINE[0] = time.perf_counter() + 1.0  # a short grace for the evidence
             for _, _, b in heap[:10]:
                 try:
                     e = prog.run(b)
-                    enc = [float(e.lo), float(e.hi)]
-                except EnclosureError as exc:
+                    enc = [sfloat(e.lo), sfloat(e.hi)]
+                except (EnclosureError, EnclosureBudget) as exc:
                     enc = str(exc)
                 unresolved.append({"box": _box_dict(b, labels), "enclosure": enc})
             why = (f"budget exhausted ({boxes} boxes of {max_boxes}, "
@@ -633,7 +858,7 @@ def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, activ
         widths = [(b[j].width / scale[j], j) for j in active]
         if not widths or max(widths)[0] == 0:
             # a point box that is neither proved nor violated: cannot be decided
-            enc = why_open or f"[{float(e.lo)!r}, {float(e.hi)!r}]"
+            enc = why_open or f"[{sfloat(e.lo)!r}, {sfloat(e.hi)!r}]"
             return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
                               [{"box": _box_dict(b, labels), "enclosure": enc}], 1,
                               "a degenerate box cannot be separated from the bound")

@@ -20,6 +20,8 @@ df_i/du_j = 0 everywhere.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 import casadi as ca
@@ -56,6 +58,96 @@ def _symbolic_f(plant: Plant) -> tuple[Any, Any, Any, Any]:
         except (RuntimeError, NotImplementedError, TypeError):  # MX-only Function
             continue
     raise ValueError(f"plant {plant.name!r}: f(x, u) cannot be evaluated symbolically")
+
+
+@dataclass
+class ExactPlant:
+    """The plant's ``f(x, u)`` with the design-file numbers that reach it exact.
+
+    ``fn`` is the SX Function ``(x, u, p) -> f`` where ``p`` holds the numeric
+    ``plant.options`` (and ``Ts`` when the plant accepts it as a symbol) whose exact
+    decimals are ``p_values``; ``p_names`` names them (``plant.options.b``,
+    ``simulation.Ts``). ``blocker`` says why a proof on this graph would not be on
+    the decimals as written (a number that is not the shortest decimal of its double
+    and could not be made a symbol), else None.
+    """
+
+    fn: ca.Function
+    n: int
+    m: int
+    p_names: list[str]
+    p_values: list[Fraction]
+    blocker: str | None
+
+
+def _numeric_options(design: Any) -> dict[str, Any]:
+    """The float-valued plant options (an integer is exact as it is, and often a size)."""
+    return {k: v for k, v in design.plant_spec.options if isinstance(v, float)}
+
+
+def _rebuild(design: Any, nums: dict[str, Any], ts_symbolic: bool
+             ) -> tuple[Any, dict[str, Any]] | None:
+    """The built-in plant rebuilt with ``nums`` (and Ts) as SX symbols, or None."""
+    from fsmc_sym.blocks.plant import make_plant
+
+    spec = design.plant_spec
+    syms: dict[str, Any] = {f"plant.options.{k}": ca.SX.sym(f"plant_{k}") for k in nums}
+    if ts_symbolic:
+        syms["simulation.Ts"] = ca.SX.sym("Ts")
+    opts = {**dict(spec.options), **{k: syms[f"plant.options.{k}"] for k in nums}}
+    try:
+        plant = make_plant(name=spec.name, Ts=syms.get("simulation.Ts", design.Ts),
+                           options=opts)
+        x, u = ca.SX.sym("x", plant.n), ca.SX.sym("u", plant.m)
+        fx = plant.f(x, u)
+        if not isinstance(fx, ca.SX):
+            return None
+    except Exception:
+        return None
+    return (x, u, fx), syms
+
+
+def _not_double_decimals(design: Any, names: list[str]) -> list[str]:
+    """The fields among ``names`` whose decimal is not the shortest decimal of its double."""
+    out = []
+    for name in names:
+        v = design.Ts if name == "simulation.Ts" else dict(design.plant_spec.options)[
+            name.split(".", 2)[2]]
+        q = design.exact_value(name, v)
+        if q != Fraction(repr(float(v))):
+            out.append(f"{name} = {q}")
+    return out
+
+
+def exact_plant(design: Any) -> ExactPlant:
+    """:class:`ExactPlant` of a design (a bare Plant: its graph as is)."""
+    if isinstance(design, Plant):
+        x, u, fx, _ = _symbolic_f(design)
+        return ExactPlant(ca.Function("f_exact", [x, u, ca.SX(0, 1)], [fx]), design.n,
+                          design.m, [], [], None)
+    nums = _numeric_options(design)
+    names = [f"plant.options.{k}" for k in nums] + ["simulation.Ts"]
+    built = None
+    if design.plant_spec.module is None:
+        built = _rebuild(design, nums, True) or _rebuild(design, nums, False)
+    if built is None:
+        x, u, fx, _ = _symbolic_f(design.plant)
+        bad = _not_double_decimals(design, names)
+        why = (None if not bad else
+               f"{', '.join(bad)} is not the shortest decimal of a double and the plant "
+               f"cannot take it as a symbol: a proof would be on its nearest double")
+        return ExactPlant(ca.Function("f_exact", [x, u, ca.SX(0, 1)], [fx]), design.n,
+                          design.m, [], [], why)
+    (x, u, fx), syms = built
+    keys = list(syms)
+    vals = [design.exact_value(k, design.Ts if k == "simulation.Ts" else nums[k.split(".", 2)[2]])
+            for k in keys]
+    bad = [] if "simulation.Ts" in syms else _not_double_decimals(design, ["simulation.Ts"])
+    why = (f"{bad[0]} is not the shortest decimal of a double and the plant cannot take Ts "
+           f"as a symbol" if bad else None)
+    p = ca.vertcat(*syms.values()) if syms else ca.SX(0, 1)
+    return ExactPlant(ca.Function("f_exact", [x, u, p], [fx]), design.n, design.m, keys,
+                      vals, why)
 
 
 def _resolve_plant(plant: Any) -> Plant:
