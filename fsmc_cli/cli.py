@@ -17,6 +17,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
@@ -24,6 +25,9 @@ from fsmc_sym.base._files import check_output_dir, check_output_file, remove_cre
 from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
 from fsmc_sym.design.schema import Design, load_design
+
+if TYPE_CHECKING:
+    from verification.result import VerificationResult
 
 __all__ = ["main"]
 
@@ -102,11 +106,32 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.json:
         result.to_json(args.json)
         print(f"wrote {args.json}")
-    if args.require_proof and not result.proof_complete:
-        names = sorted({c.name for c in result.unproved_hypotheses()})
+    if args.require_proof:
+        return _require_proof(result)
+    return result.exit_code
+
+
+#: Hypothesis checks that are estimates by nature (no proof exists): the minimum
+#: approximation error eps of Lemma 1 is unknown, so eps_h > |eps| can only be estimated.
+_ESTIMATES_BY_NATURE = {"lemma1_eps_h": "Lemma 1: eps_h > |eps| (eps is unknown)"}
+
+
+def _require_proof(result: VerificationResult) -> int:
+    """``--require-proof``: 0 when every hypothesis that can be proven is PASS of kind proof
+    (closed-loop checks excluded); the estimates by nature are listed, never required."""
+    open_ = [c for c in result.unproved_hypotheses() if c.name not in _ESTIMATES_BY_NATURE]
+    est = [c for c in result.checks if c.name in _ESTIMATES_BY_NATURE]
+    if est:
+        print("--require-proof: estimates by nature, not required: " + "; ".join(
+            f"{_ESTIMATES_BY_NATURE[c.name]}"
+            + (f" subsystem {c.subsystem}" if c.subsystem else "")
+            + f" {c.verdict.value} ({c.kind})" for c in est))
+    if open_:
+        names = sorted({c.name for c in open_})
         print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
         return _EXIT_FAIL
-    return result.exit_code
+    print("--require-proof: every hypothesis that can be proven is proved")
+    return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -250,9 +275,10 @@ def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
     design_arg(v)
     v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
     v.add_argument("--require-proof", action="store_true",
-                   help="exit 1 unless every hypothesis check is PASS of kind proof (the "
-                        "closed-loop simulation, chattering and linearization checks are "
-                        "excluded)")
+                   help="exit 0 when every hypothesis check that can be proven is PASS of "
+                        "kind proof, else 1 (the closed-loop simulation, chattering and "
+                        "linearization checks are excluded; Lemma 1's eps_h > |eps| is an "
+                        "estimate by nature: listed, not required)")
     v.set_defaults(func=_cmd_verify)
 
 

@@ -161,7 +161,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
             suggestions[f"subsystem_{i}"] = {"available": False,
                                              "error": f"{type(exc).__name__}: {exc}"}
     checks += _guard("structure", "Structure of class (1)", None,
-                     lambda: check_structure(design.plant))
+                     lambda: check_structure(design))
     assum = _guard("assumption_1", "Assumptions 1-2", None,
                    lambda: check_assumptions(design, sim_result))
     checks += assum
