@@ -125,8 +125,14 @@ def test_structure_user_plants():
 
 
 def test_structure_dependency_only_in_the_graph_is_undecided():
-    # sin^2 + cos^2 - 1 references u_2 but is identically zero (derivative exactly 0)
+    # sin^2 + cos^2 - 1 references u_2 but is identically zero: proved by the exact normal
+    # form of the derivative (issue 18), so no coupling
     p = _plant_2("fake", lambda x, u: (u[0] + ca.sin(u[1]) ** 2 + ca.cos(u[1]) ** 2 - 1, u[1]))
+    res = check_structure(p)
+    assert res.verdict is Verdict.PASS and res.kind == "proof"
+    assert res.evidence["dependency_matrix"][0][1] is True
+    # fmax(u_2 - 2, 0)^2 depends on u_2 only beyond the probe region [-1, 1]: not decided
+    p = _plant_2("fake", lambda x, u: (u[0] + ca.fmax(u[1] - 2, 0) ** 2, u[1]))
     res = check_structure(p)
     assert res.verdict is Verdict.UNDECIDED
     assert res.evidence["structural_only_couplings"][0]["f"] == 1

@@ -23,6 +23,10 @@ a neighbourhood of the box:
 * comparisons ``a < b`` etc.: ``a - b`` must exclude 0 strictly;
 * ``if_else_zero(c, x)``: the truth of ``c`` must be locally constant.
 
+A guard also carries the derivative of its argument, so that evaluating it
+checks that the argument is itself smooth (hence continuous) around the box: a
+jump of the argument just outside the box could otherwise cross the kink.
+
 A guard only appears where the argument depends on the variable: ``sign(y)``
 is constant in ``u`` whatever ``y``. :func:`is_identically_zero` proves an
 expression identically zero by exact polynomial normalization over its
@@ -198,7 +202,7 @@ def _truth_guard(g: Graph, c: int, var: int) -> int | None:
         return None
     if g.nodes[c].op in BOOLEAN:
         return g.diff(c, var)  # the comparisons' own guards
-    return g.add("g_nonzero", c)
+    return g.add("g_nonzero", c, g.diff(c, var))
 
 
 def _diff_smooth_unary(g: Graph, k: int, op: str, a: int, da: int) -> int:
@@ -245,10 +249,12 @@ def _diff_unary(g: Graph, k: int, var: int) -> int | None:
     da = g.diff(a, var)
     if da is None:
         return None
+    # a guard carries da too: evaluating it checks that a itself is smooth (so continuous)
+    # around the box, else a jump of a could cross the kink just outside the box
     if node.op == "sign":
-        return g.add("g_nonzero", a)
+        return g.add("g_nonzero", a, da)
     if node.op in ("floor", "ceil"):
-        return g.add("g_nonint", a)
+        return g.add("g_nonint", a, da)
     if node.op == "fabs":
         return g.times(g.add("gsign", a), da)
     if node.op == "not":
@@ -299,7 +305,9 @@ def _diff_binary(g: Graph, k: int, var: int) -> int | None:
         # fmin: a - b < 0 -> da, > 0 -> db; the evaluator raises where a - b may be 0
         return g.add("select_neg", g.add("sub", a, b), first, second)
     if op in ("lt", "le", "eq", "ne"):
-        return g.add("g_nonzero", g.add("sub", a, b))
+        zero = g.const(0)
+        return g.add("g_nonzero", g.add("sub", a, b), g.add("sub", zero if da is None else da,
+                                                             zero if db is None else db))
     if op in ("and", "or"):
         return g.plus(_truth_guard(g, a, var), _truth_guard(g, b, var))
     raise UnsupportedOperation(f"no derivative rule for {op}")
@@ -312,13 +320,14 @@ def _diff_node(g: Graph, k: int, var: int) -> int | None:
     if node.op in ("const", "two_over_sqrt_pi", "gsign") or node.op in GUARDS:
         return None  # constant, or constant wherever its guard lets the evaluator through
     if node.op == "select_neg":
-        d, x, y = node.args
-        dx, dy = g.diff(x, var), g.diff(y, var)
+        d, x, y = node.args[:3]
+        dx, dy, dd = g.diff(x, var), g.diff(y, var), g.diff(d, var)
         if dx is None and dy is None:
             return None
         zero = g.const(0)
+        extra = () if dd is None else (dd,)  # the switch d must be smooth around the box
         return g.add("select_neg", d, dx if dx is not None else zero,
-                     dy if dy is not None else zero)
+                     dy if dy is not None else zero, *extra)
     if len(node.args) == 1:
         return _diff_unary(g, k, var)
     return _diff_binary(g, k, var)
@@ -333,6 +342,8 @@ class _TooLarge(Exception):
 
 
 def _poly_mul(p: dict, q: dict) -> dict:
+    if len(p) * len(q) > 50 * _MAX_TERMS:
+        raise _TooLarge
     out: dict = {}
     for m1, c1 in p.items():
         for m2, c2 in q.items():

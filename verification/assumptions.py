@@ -43,6 +43,7 @@ so a coordinate that never moved still gets a box of positive width.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -420,7 +421,7 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     """
     box = omega_box(design, sim_result)
     plant = design.plant
-    n, m = plant.n, plant.m
+    m = plant.m
     lo = np.array(box["x_lower"] + box["u_lower"], dtype=float)
     hi = np.array(box["x_upper"] + box["u_upper"], dtype=float)
     center = 0.5 * (lo + hi)
@@ -433,37 +434,63 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     max_boxes = getattr(ver, "interval_max_boxes", 20000)
     max_seconds = getattr(ver, "interval_max_seconds", 10.0)
     exact_box = _exact_box(design, box)
-    ex = exact_plant(design)
+    ctx = _Ctx(design, box, lo, hi, center, labels, x, u, fx, rng, note, max_boxes,
+               max_seconds, exact_box, exact_plant(design))
     results: list[CheckResult] = []
-    for i, s in enumerate(design.subsystems):
-        sub = i + 1
-        expr = ca.jacobian(fx[i], u[i])
-        spx, spu = ca.jacobian(expr, x).sparsity(), ca.jacobian(expr, u).sparsity()
-        deps = ([j for j in range(n) if spx.has_nz(0, j)]
-                + [n + j for j in range(m) if spu.has_nz(0, j)])
-        dfun = ca.Function(f"df{i + 1}du{i + 1}", [x, u], [expr])
-        found = _Search(dfun, n, deps, lo, hi, ver.samples, rng).run()
-        ev: dict[str, Any] = {
-            "box": box, "derivative": f"df_{sub}/du_{sub}",
-            "depends_on": [labels[j] for j in deps], "exact": found["exact"],
-            "grid": found.get("grid"), "random_points": found.get("random_points", 0),
-            "refinement": found.get("refinement", []), "note": note,
-        }
-        r1, r2 = _sampled_pair(sub, s.bbar, found, ev, center, deps, n)
-        bbar_q = design.exact_value(f"subsystems[{sub}].bbar", s.bbar)
-        box_txt = _box_text(box, labels, deps)
-        if max_boxes <= 0:
-            results += [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
-                        _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
-            continue
-        p1, p2, why = _interval_proofs(ex, i, exact_box, bbar_q, labels, found, center, deps,
-                                       max_boxes, max_seconds)
-        if why is not None:
-            results += [_note(r1, why), _note(r2, why)]
-            continue
-        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n, m))
-        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n, m))
+    for i in range(m):
+        results += _one_subsystem(ctx, i)
     return results
+
+
+@dataclass
+class _Ctx:
+    """What every subsystem of :func:`check_assumptions` shares."""
+
+    design: Any
+    box: dict[str, Any]
+    lo: np.ndarray
+    hi: np.ndarray
+    center: np.ndarray
+    labels: list[str]
+    x: Any
+    u: Any
+    fx: Any
+    rng: np.random.Generator
+    note: str
+    max_boxes: int
+    max_seconds: float
+    exact_box: list[Interval]
+    ex: ExactPlant
+
+
+def _one_subsystem(c: _Ctx, i: int) -> list[CheckResult]:
+    """Stage: the falsifier, then the interval proofs, of subsystem i (0-based)."""
+    sub, n, m = i + 1, c.design.n, c.design.m
+    s = c.design.subsystems[i]
+    expr = ca.jacobian(c.fx[i], c.u[i])
+    spx, spu = ca.jacobian(expr, c.x).sparsity(), ca.jacobian(expr, c.u).sparsity()
+    deps = ([j for j in range(n) if spx.has_nz(0, j)]
+            + [n + j for j in range(m) if spu.has_nz(0, j)])
+    dfun = ca.Function(f"df{i + 1}du{i + 1}", [c.x, c.u], [expr])
+    found = _Search(dfun, n, deps, c.lo, c.hi, c.design.verification.samples, c.rng).run()
+    ev: dict[str, Any] = {
+        "box": c.box, "derivative": f"df_{sub}/du_{sub}",
+        "depends_on": [c.labels[j] for j in deps], "exact": found["exact"],
+        "grid": found.get("grid"), "random_points": found.get("random_points", 0),
+        "refinement": found.get("refinement", []), "note": c.note,
+    }
+    r1, r2 = _sampled_pair(sub, s.bbar, found, ev, c.center, deps, n)
+    bbar_q = c.design.exact_value(f"subsystems[{sub}].bbar", s.bbar)
+    box_txt = _box_text(c.box, c.labels, deps)
+    if c.max_boxes <= 0:
+        return [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
+                _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
+    p1, p2, why = _interval_proofs(c.ex, i, c.exact_box, bbar_q, c.labels, found, c.center,
+                                   deps, c.max_boxes, c.max_seconds)
+    if why is not None:
+        return [_note(r1, why), _note(r2, why)]
+    return [_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n, m),
+            _proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n, m)]
 
 
 def _exact_derivative(ex: ExactPlant, i: int) -> Expr:

@@ -31,6 +31,20 @@ change a verdict.
 
 Synthesis hints
 ---------------
+The lower bound of ``k2`` comes from (16); with ``bbar`` given, the upper
+bound from the discrete-time reaching condition
+(:func:`verification.reaching.reaching_bound`) is respected too: the
+suggested ``k1`` and ``k2`` satisfy both, and when no ``k2`` can for the
+given alpha, beta, G the hint says so and suggests alpha, beta, G that
+make the two bounds compatible (``reaching`` entry).
+
+``||G^{-1}|| = 1/lambda_min(G)`` can be made arbitrarily small by scaling
+``G`` up, so ``G`` is normalized by ``G << g_max I``; the problem
+``maximize t s.t. t I << G << g_max I`` has the solution ``G = g_max I``,
+``t = g_max``. For ``M <= sdp_max_dim`` this is confirmed by an SDP
+(cvxpy/Clarabel); above, the analytic solution is used (no ``M x M`` SDP is
+built).
+
 :func:`synthesize_gains` returns a dict with
 ``reaching`` (None without bbar, else ``compatible``, ``k2_max``,
 ``K_max``, ``message`` and, when incompatible, ``suggest`` with
@@ -304,7 +318,7 @@ def _float_k2_evidence(lmin_f: float, lmax_f: float, g: _Gains, ev: dict[str, An
         ev["cond_G"] = _safe_div(lmax_f, lmin_f)
         ev["norm_G_inv"] = _safe_div(1.0, lmin_f)
         if g.beta_ok:
-            ev["k2_bound"] = g.a / (2 * g.b) + _safe_div(g.b, 2 * lmin_f)
+            ev["k2_bound"] = _safe_div(g.a, 2 * g.b) + _safe_div(g.b, 2 * lmin_f)
             ev["k2_margin"] = g.g2 - ev["k2_bound"]
 
 
@@ -325,17 +339,18 @@ def _decide_full_float(eig: tuple[float, float, float] | None, g: _Gains, cl: fl
     dec.g_pd = True
     cond = _safe_div(lmax_f, lmin_f)
     ev["cond_G"] = cond
-    ev["norm_G_inv"] = 1.0 / lmin_f
+    ev["norm_G_inv"] = _safe_div(1.0, lmin_f)
     if cond > cl:
         dec.undecided_reason = (
             f"cond(G) = {cond:.3g} > cond_limit = {cl:.3g}: ||G^-1|| cannot be trusted")
         return dec
     if not g.beta_ok:
         return dec
-    bound_f = g.a / (2 * g.b) + g.b / (2 * lmin_f)
+    bound_f = _safe_div(g.a, 2 * g.b) + _safe_div(g.b, 2 * lmin_f)
     margin_f = g.g2 - bound_f
     scale = max(1.0, abs(g.g2), abs(bound_f))
-    dec.tol_used = _K2_RTOL * scale + (g.b / 2) * eig_tol / (lmin_f * (lmin_f - eig_tol))
+    dec.tol_used = _K2_RTOL * scale + _safe_div((g.b / 2) * eig_tol,
+                                                lmin_f * (lmin_f - eig_tol))
     ev["k2_bound"] = bound_f
     ev["k2_margin"] = margin_f
     if margin_f > dec.tol_used:
@@ -565,19 +580,9 @@ def synthesize_gains(
 ) -> dict[str, Any]:
     """Synthesis hints for (16) and the reaching condition: ``G``, ``k1``, ``k2``.
 
-    The lower bound of ``k2`` comes from (16); with ``bbar`` given, the upper
-    bound from the discrete-time reaching condition
-    (:func:`verification.reaching.reaching_bound`) is respected too: the
-    suggested ``k1`` and ``k2`` satisfy both, and when no ``k2`` can for the
-    given alpha, beta, G the hint says so and suggests alpha, beta, G that
-    make the two bounds compatible (``reaching`` entry).
-
-    ``||G^{-1}|| = 1/lambda_min(G)`` can be made arbitrarily small by scaling
-    ``G`` up, so ``G`` is normalized by ``G << g_max I``; the problem
-    ``maximize t s.t. t I << G << g_max I`` has the solution ``G = g_max I``,
-    ``t = g_max``. For ``M <= sdp_max_dim`` this is confirmed by an SDP
-    (cvxpy/Clarabel); above, the analytic solution is used (no ``M x M`` SDP is
-    built). These are hints, not verdicts.
+    How the hint is made (the SDP ``maximize t s.t. t I << G << g_max I``, the
+    reaching condition's upper bound of ``k2``) is in the module docstring,
+    section "Synthesis hints". These are hints, not verdicts.
 
     Parameters
     ----------

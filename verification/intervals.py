@@ -798,83 +798,123 @@ def _witness_and_value(prog, point, bounds, labels, t0, boxes
                              f"outside the required range ({side} bound)"), e
 
 
-def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, active, labels,
-                      max_boxes, max_seconds, candidates, t0, refined=None) -> BoundProof:
-    bounds = (lower, lower_strict, upper, upper_strict)
-    boxes = 0
-    undefined: BoundProof | None = None
-    for cand in candidates:
-        if all(b.lo <= q <= b.hi for b, q in zip(box, cand, strict=True)):
-            hit = _witness(prog, cand, bounds, labels, t0, boxes)
-            if hit is not None and (hit.status == "violated" or "may not exist" in hit.reason):
-                return hit  # a witness, or a kink of a non-smooth primitive at a point
-            undefined = undefined or hit
-    scale = [max(b.width, Fraction(1, 10**12)) for b in box]
-    heap: list[tuple[float, int, list[Interval]]] = [(0.0, 0, box)]
-    counter = 1
-    hull_lo: Fraction | None = None
-    hull_hi: Fraction | None = None
-    while heap:
-        if boxes >= max_boxes or time.perf_counter() - t0 > max_seconds:
-            unresolved = []
-            _DEADLINE[0] = time.perf_counter() + 1.0  # a short grace for the evidence
-            for _, _, b in heap[:10]:
-                try:
-                    e = prog.run(b)
-                    enc = [sfloat(e.lo), sfloat(e.hi)]
-                except (EnclosureError, EnclosureBudget) as exc:
-                    enc = str(exc)
-                unresolved.append({"box": _box_dict(b, labels), "enclosure": enc})
-            why = (f"budget exhausted ({boxes} boxes of {max_boxes}, "
-                   f"{time.perf_counter() - t0:.1f} s of {max_seconds:g} s) with "
-                   f"{len(heap)} boxes unresolved: their interval enclosures still cross "
-                   f"the bound (dependency/wrapping effect of naive interval arithmetic)")
-            return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
-                              unresolved, len(heap), why)
-        _, _, b = heapq.heappop(heap)
-        boxes += 1
+def _budget_result(prog, heap, labels, boxes, max_boxes, max_seconds, t0) -> BoundProof:
+    """UNDECIDED with (up to 10 of) the unresolved boxes and why they stayed open."""
+    unresolved = []
+    kinks = 0
+    _DEADLINE[0] = time.perf_counter() + 1.0  # a short grace for the evidence
+    for _, _, b in heap[:10]:
         try:
             e = prog.run(b)
-            why_open = None
+            enc = [sfloat(e.lo), sfloat(e.hi)]
+        except (EnclosureError, EnclosureBudget) as exc:
+            kinks += isinstance(exc, NonSmooth)
+            enc = str(exc)
+        unresolved.append({"box": _box_dict(b, labels), "enclosure": enc})
+    cause = ("some contain a possible kink of a non-smooth primitive (the derivative may not "
+             "exist there)" if kinks else
+             "their interval enclosures still cross the bound (dependency/wrapping effect of "
+             "naive interval arithmetic)")
+    why = (f"budget exhausted ({boxes} boxes of {max_boxes}, "
+           f"{time.perf_counter() - t0:.1f} s of {max_seconds:g} s) with "
+           f"{len(heap)} boxes unresolved: {cause}")
+    return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
+                      unresolved, len(heap), why)
+
+
+def _try_candidates(prog, box, candidates, bounds, labels, t0
+                    ) -> tuple[BoundProof | None, BoundProof | None]:
+    """(a final outcome at a candidate point or None, an undefined-point outcome or None)."""
+    undefined = None
+    for cand in candidates:
+        if all(b.lo <= q <= b.hi for b, q in zip(box, cand, strict=True)):
+            hit = _witness(prog, cand, bounds, labels, t0, 0)
+            if hit is not None and (hit.status == "violated" or "may not exist" in hit.reason):
+                return hit, None  # a witness, or a kink of a non-smooth primitive at a point
+            undefined = undefined or hit
+    return None, undefined
+
+
+class _BnB:
+    """State of one branch and bound: the heap of open boxes and the proved hull."""
+
+    def __init__(self, prog, box, bounds, active, labels, t0, refined) -> None:
+        self.prog, self.bounds, self.active, self.labels = prog, bounds, active, labels
+        self.t0, self.refined = t0, refined
+        self.scale = [max(b.width, Fraction(1, 10**12)) for b in box]
+        self.heap: list[tuple[float, int, list[Interval]]] = [(0.0, 0, box)]
+        self.counter = 1
+        self.boxes = 0
+        self.hull: tuple[Fraction, Fraction] | None = None
+        self.undefined: BoundProof | None = None
+
+    def _resolved(self, e: Interval) -> None:
+        lo, hi = (e.lo, e.hi) if self.hull is None else (min(self.hull[0], e.lo),
+                                                         max(self.hull[1], e.hi))
+        self.hull = (lo, hi)
+
+    def step(self, b: list[Interval]) -> BoundProof | None:
+        """Resolve, refute or split one box; a final outcome or None."""
+        try:
+            e, why_open = self.prog.run(b), None
         except EnclosureError as exc:
             e, why_open = None, str(exc)
-        if e is not None and _holds(e, *bounds):
-            hull_lo = e.lo if hull_lo is None else min(hull_lo, e.lo)
-            hull_hi = e.hi if hull_hi is None else max(hull_hi, e.hi)
-            continue
+        if e is not None and _holds(e, *self.bounds):
+            self._resolved(e)
+            return None
         mid = [(x.lo + x.hi) / 2 for x in b]
-        hit, mid_e = _witness_and_value(prog, mid, bounds, labels, t0, boxes)
+        hit, mid_e = _witness_and_value(self.prog, mid, self.bounds, self.labels, self.t0,
+                                        self.boxes)
         if hit is not None and hit.status == "violated":
             return hit
         if hit is not None:  # not defined at the midpoint: keep it as the reason, do not split
-            undefined = undefined or hit
-            continue
-        if refined is not None and e is not None:
-            e2 = refined.run(b, mid_e)
-            if _holds(e2, *bounds):
-                hull_lo = e2.lo if hull_lo is None else min(hull_lo, e2.lo)
-                hull_hi = e2.hi if hull_hi is None else max(hull_hi, e2.hi)
-                continue
-        widths = [(b[j].width / scale[j], j) for j in active]
+            self.undefined = self.undefined or hit
+            return None
+        if self.refined is not None and e is not None:
+            e2 = self.refined.run(b, mid_e)
+            if _holds(e2, *self.bounds):
+                self._resolved(e2)
+                return None
+        widths = [(b[j].width / self.scale[j], j) for j in self.active]
         if not widths or max(widths)[0] == 0:
             # a point box that is neither proved nor violated: cannot be decided
             enc = why_open or f"[{sfloat(e.lo)!r}, {sfloat(e.hi)!r}]"
-            return BoundProof("undecided", boxes, time.perf_counter() - t0, None, None,
-                              [{"box": _box_dict(b, labels), "enclosure": enc}], 1,
+            return BoundProof("undecided", self.boxes, time.perf_counter() - self.t0, None,
+                              None, [{"box": _box_dict(b, self.labels), "enclosure": enc}], 1,
                               "a degenerate box cannot be separated from the bound")
         w, j = max(widths)
-        m = mid[j]
-        left = list(b)
-        right = list(b)
-        left[j] = Interval(b[j].lo, m)
-        right[j] = Interval(m, b[j].hi)
+        left, right = list(b), list(b)
+        left[j] = Interval(b[j].lo, mid[j])
+        right[j] = Interval(mid[j], b[j].hi)
         for part in (left, right):
-            heapq.heappush(heap, (-float(w), counter, part))
-            counter += 1
-    if undefined is not None:
-        undefined.boxes, undefined.seconds = boxes, time.perf_counter() - t0
-        return undefined
-    enc = None if hull_lo is None else (hull_lo, hull_hi)
-    return BoundProof("proved", boxes, time.perf_counter() - t0, enc,
+            heapq.heappush(self.heap, (-float(w), self.counter, part))
+            self.counter += 1
+        return None
+
+
+def _branch_and_bound(prog, box, lower, lower_strict, upper, upper_strict, active, labels,
+                      max_boxes, max_seconds, candidates, t0, refined=None) -> BoundProof:
+    bounds = (lower, lower_strict, upper, upper_strict)
+    final, undefined = _try_candidates(prog, box, candidates, bounds, labels, t0)
+    if final is not None:
+        return final
+    s = _BnB(prog, box, bounds, active, labels, t0, refined)
+    s.undefined = undefined
+    while s.heap:
+        if s.boxes >= max_boxes or time.perf_counter() - t0 > max_seconds:
+            return _budget_result(prog, s.heap, labels, s.boxes, max_boxes, max_seconds, t0)
+        item = heapq.heappop(s.heap)
+        s.boxes += 1
+        try:
+            out = s.step(item[2])
+        except EnclosureBudget:  # the deadline passed inside this box's enclosure
+            heapq.heappush(s.heap, item)
+            return _budget_result(prog, s.heap, labels, s.boxes, max_boxes, max_seconds, t0)
+        if out is not None:
+            return out
+    if s.undefined is not None:
+        s.undefined.boxes, s.undefined.seconds = s.boxes, time.perf_counter() - t0
+        return s.undefined
+    return BoundProof("proved", s.boxes, time.perf_counter() - t0, s.hull,
                       reason=f"every one of the resolved boxes is enclosed in the required "
-                             f"range ({boxes} boxes evaluated)")
+                             f"range ({s.boxes} boxes evaluated)")

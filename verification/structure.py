@@ -297,6 +297,13 @@ def _structure_evidence(pairs: list[list[_Pair]], graph: str, plant: Plant, prob
     return ev
 
 
+def _blocked(ev: dict[str, Any], why: str) -> CheckResult:
+    """UNDECIDED: the graph does not hold the design-file decimals (see ExactPlant.blocker)."""
+    ev["exact_graph_blocker"] = why
+    return _structure_result(Verdict.UNDECIDED, f"not decided on the decimals as written: "
+                             f"{why}", ev)
+
+
 def check_structure(plant: Plant, *, probes: int = 32, seed: int = 0,
                     max_seconds: float = 10.0) -> CheckResult:
     """Check that the plant belongs to the class (1): f_i depends on u_i and on no u_j.
@@ -339,6 +346,8 @@ def check_structure(plant: Plant, *, probes: int = 32, seed: int = 0,
     ex, blocker = _exact_or_none(plant if not isinstance(plant, Plant) else bare)
     pairs, graph = _pairs(bare, ex, probes, seed, max_seconds)
     ev = _structure_evidence(pairs, graph, bare, probes, seed, blocker)
+    if ex is not None and ex.blocker is not None:
+        return _blocked(ev, ex.blocker)
     return _structure_verdict(pairs, ev, bare.m)
 
 
