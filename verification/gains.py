@@ -139,10 +139,13 @@ class _ParsedG:
 def _exact_array(G: Any) -> np.ndarray:
     """``G`` as an object array of exact Fractions (floats by their repr)."""
     arr = np.asarray(G, dtype=object)
+    flat = arr.reshape(-1).tolist()
+    if any(isinstance(v, (float, np.floating)) and not math.isfinite(v) for v in flat):
+        raise ValueError("G must be finite, got NaN or inf entries")
     try:
-        flat = [to_exact(v) for v in arr.reshape(-1).tolist()]
+        flat = [to_exact(v) for v in flat]
     except ValueError as exc:
-        raise ValueError("G must be finite, got NaN or inf entries") from exc
+        raise TypeError(str(exc)) from exc
     out = np.empty(len(flat), dtype=object)
     out[:] = flat
     return out.reshape(arr.shape)
@@ -161,7 +164,7 @@ def _parse_G(G: Any) -> _ParsedG:
         shape = np.asarray(G, dtype=object).shape
         q = _exact_array(G)
     except (TypeError, ValueError) as exc:
-        if "finite" in str(exc):
+        if isinstance(exc, ValueError) and str(exc).startswith("G must be finite"):
             raise
         raise ValueError(
             f"G must be a scalar, a 1-D diagonal or a square 2-D array of reals, got {G!r}"
@@ -376,11 +379,48 @@ def _decide_full(pg: _ParsedG, g: _Gains, cl: float, exact_max_dim: int,
     ev["exact"] = info
     ev["method"] = info["method"]
     dec = _GDecision(g_pd=pd_x, k2_holds=k2_x, lmin_f=None if eig is None else eig[0])
+    if pd_x and (eig is None or eig[0] <= 0) and size <= _BRACKET_MAX_DIM:
+        _bracket_evidence(pg.exact, g, ev, dec)
     # keep the float figures' signs consistent with the exact decisions
     ev["k2_margin"] = _consistent(ev["k2_margin"], k2_x)
     if eig is not None and (eig[0] > 0) != pd_x:
         ev["lambda_min_G_float_disagrees"] = True
     return dec
+
+
+#: Largest full G whose lambda_min is bracketed exactly for the evidence when the float
+#: eigenvalues disagree with the exact decision (bisection with exact LDL^T of G - t I).
+_BRACKET_MAX_DIM = 32
+
+
+def _bracket_evidence(Q: np.ndarray, g: _Gains, ev: dict[str, Any], dec: _GDecision) -> None:
+    """Evidence only: a certified bracket of lambda_min(G) of a PD ``G`` (40 bisections)."""
+    n = Q.shape[0]
+    F = [[Q[i, j] for j in range(n)] for i in range(n)]
+
+    def above(t: Fraction) -> bool:  # lambda_min(G) > t, exactly
+        return _exact_pivots([[F[i][j] - (t if i == j else 0) for j in range(n)]
+                              for i in range(n)])[0]
+
+    top = min(F[i][i] for i in range(n))  # lambda_min <= min G_ii
+    lo_k, hi_k = 1, 4096  # binary search of the exponent: above(top 2^-k) is monotone in k
+    if not above(top / 2 ** hi_k):
+        lo, hi = Fraction(0), top / 2 ** hi_k
+    else:
+        while hi_k - lo_k > 1:
+            k = (lo_k + hi_k) // 2
+            lo_k, hi_k = (lo_k, k) if above(top / 2 ** k) else (k, hi_k)
+        lo, hi = top / 2 ** hi_k, top / 2 ** lo_k if lo_k > 1 or not above(top / 2) else top
+        for _ in range(24):  # relative bisection of the bracket
+            t = (lo + hi) / 2
+            lo, hi = (t, hi) if above(t) else (lo, t)
+    ev["lambda_min_G_bracket"] = [_safe_float(lo), _safe_float(hi)]
+    ev["lambda_min_G"] = dec.lmin_f = _safe_float(hi)
+    if lo > 0:
+        ev["norm_G_inv"] = _safe_float(1 / lo)
+        if g.beta_ok:
+            ev["k2_bound"] = _safe_float(g.aq / (2 * g.bq) + g.bq / (2 * lo))
+            ev["k2_margin"] = g.g2 - ev["k2_bound"]
 
 
 def _base_subs(g: _Gains) -> list[dict[str, Any]]:
