@@ -652,10 +652,8 @@ def synthesize_gains(
     Returns
     -------
     dict
-        The hint; its keys are listed in the module docstring (section
-        "Synthesis hints"). When the SDP status is not ``optimal`` (or the SDP
-        disagrees with the analytic optimum) ``available`` is False and the
-        gain fields are None.
+        The hint (keys: module docstring, "Synthesis hints"); ``available`` is False
+        and the gain fields None when the SDP is not ``optimal`` or off the optimum.
 
     Raises
     ------

@@ -32,7 +32,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.blocks.plant import Plant
+from fsmc_sym.blocks.plant import Plant, make_plant
 
 from . import _symdiff as _sd
 from .intervals import EnclosureBudget, EnclosureError, Expr, Interval, enclose, sfloat
@@ -95,8 +95,6 @@ def _numeric_options(design: Any) -> dict[str, Any]:
 def _rebuild(design: Any, nums: dict[str, Any], ts_symbolic: bool
              ) -> tuple[Any, dict[str, Any]] | None:
     """The built-in plant rebuilt with ``nums`` (and Ts) as SX symbols, or None."""
-    from fsmc_sym.blocks.plant import make_plant
-
     spec = design.plant_spec
     syms: dict[str, Any] = {f"plant.options.{k}": ca.SX.sym(f"plant_{k}") for k in nums}
     if ts_symbolic:
