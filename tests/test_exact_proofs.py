@@ -409,6 +409,14 @@ def test_structure_own_input_needs_a_nonzero_derivative():
     assert r.verdict is Verdict.FAIL and "f_1 does not depend on u_1" in r.message
 
 
+def test_structure_jumps_never_cancel_into_independence():
+    # d/du2 of sign(u2) - (u2 < 0) is 0 wherever it exists, but the function jumps at 0
+    p = _plant2(lambda x, u: u[0] + ca.sign(u[1]) - (u[1] < 0), lambda x, u: u[1])
+    assert check_structure(p).verdict is Verdict.UNDECIDED
+    p = _plant2(lambda x, u: ca.sign(u[0]) - (u[0] < 0), lambda x, u: u[1])
+    assert check_structure(p).verdict is Verdict.UNDECIDED
+
+
 def test_structure_tiny_true_coupling_is_found():
     p = _plant2(lambda x, u: u[0] + 1e-20 * u[1], lambda x, u: u[1])
     r = check_structure(p)

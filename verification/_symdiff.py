@@ -416,12 +416,32 @@ def is_identically_zero(g: Graph, k: int | None) -> bool:
     """Whether node k is proven identically zero (None, a structural zero, is).
 
     Exact polynomial normalization with the non-polynomial sub-terms as atoms: a zero
-    normal form is an identity of the expression wherever it is defined. False means
-    "not proven", not "nonzero".
+    normal form is an identity of the expression wherever it is defined. A derivative
+    holding a guard (a non-smooth primitive of the variable) is never proven zero. False
+    means "not proven", not "nonzero".
     """
     if k is None:
         return True
+    if any(g.nodes[j].op in _GUARDED for j in _reachable(g, k)):
+        # a derivative that is 0 wherever a sign/floor/comparison does not switch says
+        # nothing of the jumps: sign(u) - (u < 0) has such a derivative and is not constant
+        return False
     try:
         return not _poly_of(g, k, {})
     except _TooLarge:
         return False
+
+
+#: Nodes that stand for "the derivative where a non-smooth primitive does not switch".
+_GUARDED = GUARDS | {"gsign", "select_neg"}
+
+
+def _reachable(g: Graph, k: int) -> set[int]:
+    seen: set[int] = set()
+    stack = [k]
+    while stack:
+        j = stack.pop()
+        if j not in seen:
+            seen.add(j)
+            stack.extend(g.nodes[j].args)
+    return seen

@@ -578,11 +578,13 @@ class _Refined:
 
     def __init__(self, prog: _Program, active: Sequence[int]) -> None:
         self.prog = prog
-        self.active = list(active)
+        g, node = prog.graph, prog.outputs[0]
+        # every entry the expression references (not only the split ones): the mean-value
+        # form needs all of them; an entry of zero width adds nothing
+        self.active = sorted(set(active) | g.inputs_of(node))
         self.grad = None
         if not self.active:
             return
-        g, node = prog.graph, prog.outputs[0]
         grads = [g.diff(node, j) for j in self.active]
         self.grad = _Program(Expr(g, node, prog.n_vars), extra=grads)
 
