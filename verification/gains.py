@@ -21,8 +21,11 @@ exactly zero (``1e-400`` is not), and a full ``G`` must be symmetric exactly
 (``0.3`` against ``0.30000000000000000001`` is not). A diagonal ``G`` (a
 scalar, a 1-D array of the diagonal, or a 2-D array with zero off-diagonal
 entries) is decided directly; a full ``G`` with ``M <= exact_max_dim`` by
-exact LDL^T (Gaussian elimination over the rationals) of ``G`` and ``G - mu
-I`` (``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` is ``lambda_min(G) > mu``).
+LDL^T (Gaussian elimination) of the exact ``G`` and ``G - mu I`` (``k_2 >
+alpha/(2 beta) + beta/(2 lambda_min)`` is ``lambda_min(G) > mu``): in rigorous
+arb balls (128, then 1024 bits), and in exact rationals where a pivot ball
+contains 0 (an exactly singular ``G - mu I`` at the boundary), within a time
+budget (past it: UNDECIDED).
 A larger full ``G`` goes the float path (``numpy.linalg.eigvalsh`` with an
 error bound, kind ``"numerical"``), which may only choose PASS or UNDECIDED
 (within the bound, or with ``cond(G) > cond_limit``), never FAIL. Float
@@ -75,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from fsmc_sym.base.exact import to_exact
-from verification.lmi import _exact_pivots, _solver_version
+from verification.lmi import _solver_version
 from verification.result import CheckResult, Verdict
 
 __all__ = ["check_gains", "synthesize_gains"]
@@ -273,22 +276,93 @@ def _float_eigen(data: np.ndarray, ev: dict[str, Any]) -> tuple[float, float, fl
     return lmin_f, lmax_f, eig_tol
 
 
+#: Time budget of the exact LDL^T fallback of one positive definiteness test (seconds).
+_EXACT_SECONDS = 20.0
+
+
+def _ball_pivots(F: list[list[Fraction]], prec: int) -> bool | None:
+    """Positive definiteness from rigorous arb-ball LDL^T at ``prec`` bits: True when every
+    pivot ball is > 0, False when one is < 0 with all earlier ones > 0, None otherwise."""
+    import flint
+
+    old = flint.ctx.prec
+    flint.ctx.prec = prec
+    try:
+        n = len(F)
+        A = [[flint.arb(flint.fmpq(v.numerator, v.denominator)) for v in row] for row in F]
+        for k in range(n):
+            p = A[k][k]
+            if p < 0:
+                return False
+            if not p > 0:
+                return None
+            for i in range(k + 1, n):
+                f = A[i][k] / p
+                for j in range(k + 1, n):
+                    A[i][j] -= f * A[k][j]
+        return True
+    finally:
+        flint.ctx.prec = old
+
+
+def _pd(F: list[list[Fraction]]) -> tuple[bool | None, Fraction | None, str]:
+    """Stage: is the exactly symmetric ``F`` positive definite? ``(pd, min pivot, how)``.
+
+    Rigorous arb-ball LDL^T (128 and 1024 bits) first; where a pivot ball contains 0 (an
+    exactly singular matrix, or one within rounding of it) the exact rational LDL^T
+    decides, within ``_EXACT_SECONDS`` (else None: UNDECIDED, never a guess).
+    """
+    for prec in (128, 1024):
+        got = _ball_pivots(F, prec)
+        if got is not None:
+            return got, None, f"arb-ball LDL^T at {prec} bits"
+    deadline = time.perf_counter() + _EXACT_SECONDS
+    got, piv = _timed_exact_pivots(F, deadline)
+    return got, (min(piv) if piv else None), "exact rational LDL^T"
+
+
+def _timed_exact_pivots(F: list[list[Fraction]], deadline: float
+                        ) -> tuple[bool | None, list[Fraction]]:
+    """Exact LDL^T (python-flint fmpq) stopping at the first pivot <= 0; None past deadline."""
+    import flint
+
+    n = len(F)
+    A = [[flint.fmpq(v.numerator, v.denominator) for v in row] for row in F]
+    pivots: list[Fraction] = []
+    for k in range(n):
+        if time.perf_counter() > deadline:
+            return None, pivots
+        p = A[k][k]
+        pivots.append(Fraction(int(p.p), int(p.q)))
+        if p <= 0:
+            return False, pivots
+        for i in range(k + 1, n):
+            if A[i][k] != 0:
+                f = A[i][k] / p
+                for j in range(k + 1, n):
+                    if A[k][j] != 0:
+                        A[i][j] -= f * A[k][j]
+    return True, pivots
+
+
 def _exact_full_decision(Q: np.ndarray, g: _Gains) -> tuple[bool, bool | None, dict[str, Any]]:
     """Decide ``G > 0`` and the ``k_2`` bound exactly for a full, exactly symmetric ``G``.
 
     ``k_2 > alpha/(2 beta) + beta/(2 lambda_min)`` with ``K = k_2 - alpha/(2 beta) > 0``
     is equivalent to ``lambda_min(G) > mu = beta / (2 K)``, i.e. ``G - mu I > 0``; both
-    positive definiteness tests are exact LDL^T (Gaussian elimination) over the rationals.
+    positive definiteness tests are LDL^T (Gaussian elimination) of the exact rationals, in
+    rigorous arb balls first and in exact rationals where a pivot ball contains 0.
 
     Returns ``(g_pd, k2_holds, info)``; ``k2_holds`` is None when ``G`` is not PD or
     ``beta`` is outside (0, 1).
     """
     n = Q.shape[0]
     F = [[Q[i, j] for j in range(n)] for i in range(n)]
-    g_pd, piv = _exact_pivots(F)
+    g_pd, piv, how = _pd(F)
     info: dict[str, Any] = {
-        "method": "exact rational Gaussian elimination (LDL^T) of G and G - mu I",
-        "G_min_pivot": _safe_float(min(piv)),
+        "method": "exact rational decision by LDL^T of G and G - mu I (rigorous arb balls; "
+                  "exact rationals where a pivot is within rounding of 0)",
+        "G_min_pivot": None if piv is None else _safe_float(piv), "G_test": how,
     }
     if not g_pd or not g.beta_ok:
         return g_pd, None, info
@@ -299,9 +373,10 @@ def _exact_full_decision(Q: np.ndarray, g: _Gains) -> tuple[bool, bool | None, d
         return True, False, info
     mu = g.bq / (2 * K)
     Fm = [[F[i][j] - (mu if i == j else 0) for j in range(n)] for i in range(n)]
-    holds, piv2 = _exact_pivots(Fm)
+    holds, piv2, how2 = _pd(Fm)
     info["mu"] = _safe_float(mu)
-    info["G_minus_mu_I_min_pivot"] = _safe_float(min(piv2))
+    info["G_minus_mu_I_min_pivot"] = None if piv2 is None else _safe_float(piv2)
+    info["G_minus_mu_I_test"] = how2
     return True, holds, info
 
 
@@ -365,7 +440,7 @@ def _decide_full_float(eig: tuple[float, float, float] | None, g: _Gains, cl: fl
 
 def _decide_full(pg: _ParsedG, g: _Gains, cl: float, exact_max_dim: int,
                  ev: dict[str, Any]) -> _GDecision:
-    """Stage: a full ``G``: exact symmetry, then exact LDL^T (or the float path if large)."""
+    """Stage: a full ``G``: exact symmetry, then rigorous LDL^T (or the float path if large)."""
     if not _asymmetry(pg.exact, ev):
         ev["method"] = "symmetry check (exact, on the decimals as written)"
         return _GDecision(g_sym=False)
@@ -379,6 +454,9 @@ def _decide_full(pg: _ParsedG, g: _Gains, cl: float, exact_max_dim: int,
     ev["exact"] = info
     ev["method"] = info["method"]
     dec = _GDecision(g_pd=pd_x, k2_holds=k2_x, lmin_f=None if eig is None else eig[0])
+    if pd_x is None or (pd_x and g.beta_ok and k2_x is None):
+        dec.undecided_reason = (f"the exact LDL^T of G{' - mu I' if pd_x else ''} ran over its "
+                                f"budget ({_EXACT_SECONDS:g} s): not decided")
     if pd_x and (eig is None or eig[0] <= 0) and size <= _BRACKET_MAX_DIM:
         _bracket_evidence(pg.exact, g, ev, dec)
     # keep the float figures' signs consistent with the exact decisions
@@ -388,8 +466,28 @@ def _decide_full(pg: _ParsedG, g: _Gains, cl: float, exact_max_dim: int,
     return dec
 
 
+class _NoBracket(Exception):
+    """A bisection step could not be decided rigorously (evidence only: no bracket)."""
+
+
+def _bracket_search(above: Any, top: Fraction) -> tuple[Fraction, Fraction]:
+    """``[lo, hi]`` with ``lo < lambda_min <= hi`` from a rigorous test ``above(t)``."""
+    lo_k, hi_k = 1, 4096  # binary search of the exponent: above(top 2^-k) is monotone in k
+    if not above(top / 2 ** hi_k):
+        return Fraction(0), top / 2 ** hi_k
+    while hi_k - lo_k > 1:
+        k = (lo_k + hi_k) // 2
+        lo_k, hi_k = (lo_k, k) if above(top / 2 ** k) else (k, hi_k)
+    lo = top / 2 ** hi_k
+    hi = top / 2 ** lo_k if lo_k > 1 or not above(top / 2) else top
+    for _ in range(24):  # relative bisection of the bracket
+        t = (lo + hi) / 2
+        lo, hi = (t, hi) if above(t) else (lo, t)
+    return lo, hi
+
+
 #: Largest full G whose lambda_min is bracketed exactly for the evidence when the float
-#: eigenvalues disagree with the exact decision (bisection with exact LDL^T of G - t I).
+#: eigenvalues disagree with the exact decision (bisection with arb-ball LDL^T of G - t I).
 _BRACKET_MAX_DIM = 32
 
 
@@ -398,22 +496,17 @@ def _bracket_evidence(Q: np.ndarray, g: _Gains, ev: dict[str, Any], dec: _GDecis
     n = Q.shape[0]
     F = [[Q[i, j] for j in range(n)] for i in range(n)]
 
-    def above(t: Fraction) -> bool:  # lambda_min(G) > t, exactly
-        return _exact_pivots([[F[i][j] - (t if i == j else 0) for j in range(n)]
-                              for i in range(n)])[0]
+    def above(t: Fraction) -> bool:  # lambda_min(G) > t, rigorously (arb balls)
+        got = _ball_pivots([[F[i][j] - (t if i == j else 0) for j in range(n)]
+                            for i in range(n)], 1024)
+        if got is None:
+            raise _NoBracket
+        return got
 
-    top = min(F[i][i] for i in range(n))  # lambda_min <= min G_ii
-    lo_k, hi_k = 1, 4096  # binary search of the exponent: above(top 2^-k) is monotone in k
-    if not above(top / 2 ** hi_k):
-        lo, hi = Fraction(0), top / 2 ** hi_k
-    else:
-        while hi_k - lo_k > 1:
-            k = (lo_k + hi_k) // 2
-            lo_k, hi_k = (lo_k, k) if above(top / 2 ** k) else (k, hi_k)
-        lo, hi = top / 2 ** hi_k, top / 2 ** lo_k if lo_k > 1 or not above(top / 2) else top
-        for _ in range(24):  # relative bisection of the bracket
-            t = (lo + hi) / 2
-            lo, hi = (t, hi) if above(t) else (lo, t)
+    try:
+        lo, hi = _bracket_search(above, min(F[i][i] for i in range(n)))
+    except _NoBracket:
+        return
     ev["lambda_min_G_bracket"] = [_safe_float(lo), _safe_float(hi)]
     ev["lambda_min_G"] = dec.lmin_f = _safe_float(hi)
     if lo > 0:
