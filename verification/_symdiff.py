@@ -185,7 +185,7 @@ def from_casadi(fn: ca.Function) -> tuple[Graph, list[int]]:
             work[outs[0]] = g.add(_UNARY[op], work[ins[0]])
         else:
             raise UnsupportedOperation(f"operation {_op_name(op)} is not supported by the "
-                                       f"exact derivative")
+                                       f"exact expression graph (interval proofs)")
     return g, out
 
 

@@ -729,7 +729,11 @@ def prove_bounds(fn: ca.Function | Expr, box: Sequence[Interval], *, lower: Frac
     old_deadline = _DEADLINE[0]
     _DEADLINE[0] = t0 + max_seconds
     try:
-        prog = _Program(fn)
+        try:
+            prog = _Program(fn)
+        except EnclosureError as exc:  # e.g. an operation the evaluator does not read
+            return BoundProof("undecided", 0, time.perf_counter() - t0, None, None, [], 0,
+                              f"the function cannot be enclosed: {exc}")
         refined = None
         if refine:
             try:

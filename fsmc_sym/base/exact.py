@@ -34,7 +34,7 @@ __all__ = ["CONVENTION", "ExactNumbers", "check_representable", "exact_numbers",
 #: Largest integer a design file may hold (int64): larger ones are refused by name.
 INT_LIMIT = 2**63 - 1
 #: Largest decimal exponent (|adjusted exponent|) of a design-file float read exactly.
-EXP_LIMIT = 100000
+EXP_LIMIT = 10000
 
 #: The number convention, stated once in reports.
 CONVENTION = ("numbers of kind proof are exact rationals: a design-file number is the decimal "
