@@ -87,7 +87,7 @@ def static_checks(design) -> list[CheckResult]:
                       lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
         out += _guard("reference_polynomial", i,
                       lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
-    out += _guard("structure", None, lambda: check_structure(design.plant))
+    out += _guard("structure", None, lambda: check_structure(design))
     return out
 
 
