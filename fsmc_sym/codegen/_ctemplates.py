@@ -709,3 +709,107 @@ def makefile(ctx: CContext) -> str:
         "\n"
         ".PHONY: all lib run clean\n"
     )
+
+
+# ---------------------------------------------------------------------------
+# The N-step rollout: a C loop over the generated closed-loop step
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RolloutLoop:
+    """What :func:`rollout_source` needs: names, sizes and the step's work sizes.
+
+    Attributes
+    ----------
+    name, step : str
+        C symbols of the rollout and of the closed-loop step it calls.
+    nw, nrec, steps : int
+        State length, record length and the horizon N.
+    step_sz : tuple of int
+        ``(sz_arg, sz_res, sz_iw, sz_w)`` of the step (from its ``<step>_work``).
+    """
+
+    name: str
+    step: str
+    nw: int
+    nrec: int
+    steps: int
+    step_sz: tuple[int, int, int, int]
+
+    @property
+    def sizes(self) -> tuple[int, int, int, int]:
+        """Work sizes of the rollout: 2 + the step's pointers, the step's ``iw``, the
+        step's ``w`` plus two state buffers and one record (used when an output is NULL)."""
+        a, r, iw, w = self.step_sz
+        return 2 + a, 2 + r, iw, w + 2 * self.nw + self.nrec
+
+
+def _switch(fn: str, rtype: str, cases: Sequence[str]) -> list[str]:
+    out = [f"CASADI_SYMBOL_EXPORT {rtype} {fn}(casadi_int i) {{", "  switch (i) {"]
+    out += [f"    case {i}: return {c};" for i, c in enumerate(cases)]
+    return [*out, "    default: return 0;", "  }", "}", ""]
+
+
+def rollout_source(r: RolloutLoop) -> str:
+    """C of ``<prefix>_rollout(w0, k0) -> (W, REC)``: N calls of the step in a C loop.
+
+    Step ``j`` is called on the state after step ``j - 1`` (``w0`` for ``j = 0``) with
+    ``k = k0 + j``, and writes column ``j`` of ``W`` and ``REC`` -- the same
+    operations in the same order as the ``mapaccum`` of the step on the CasADi virtual
+    machine, so the outputs are bit for bit those of the VM rollout. A NULL input is
+    read as zeros and a NULL output is skipped, as in CasADi's generated functions. The
+    CasADi C API around it (``_work``, ``_sparsity_in``, ...) has CasADi's signatures;
+    the code's size does not grow with N (the CasADi expression of N steps did).
+    """
+    f, s, nw, nrec, N = r.name, r.step, r.nw, r.nrec, r.steps
+    sa, sr, siw, sw = r.sizes
+    sw_step = r.step_sz[3]
+    out = [
+        "", f"/* {f}:(w0[{nw}],k0)->(W[{nw}x{N}],REC[{nrec}x{N}]): N = {N} calls of {s} in a "
+        "C loop", "   (fsmc_sym.codegen; bit for bit the mapaccum of the step on the VM). */",
+        f"static const casadi_int {f}_sp_w0_[3] = {{{nw}, 1, 1}};",
+        f"static const casadi_int {f}_sp_k0_[3] = {{1, 1, 1}};",
+        f"static const casadi_int {f}_sp_W_[3] = {{{nw}, {N}, 1}};",
+        f"static const casadi_int {f}_sp_REC_[3] = {{{nrec}, {N}, 1}};", "",
+        f"CASADI_SYMBOL_EXPORT int {f}(const casadi_real** arg, casadi_real** res, "
+        "casadi_int* iw, casadi_real* w, int mem) {",
+        "  casadi_int j;",
+        "  casadi_real kj, k0 = arg[1] ? arg[1][0] : 0;",
+        "  const casadi_real* wk = arg[0];     /* NULL: zeros, as in CasADi */",
+        f"  casadi_real* buf[2] = {{w + {sw_step}, w + {sw_step + nw}}};",
+        f"  casadi_real* rec = w + {sw_step + 2 * nw};",
+        "  const casadi_real** arg1 = arg + 2;",
+        "  casadi_real** res1 = res + 2;",
+        "  (void)mem;",
+        f"  for (j = 0; j < {N}; ++j) {{",
+        f"    casadi_real* wn = res[0] ? res[0] + j * {nw} : buf[j % 2];",
+        "    kj = k0 + (casadi_real)j;",
+        "    arg1[0] = wk;",
+        "    arg1[1] = &kj;",
+        "    res1[0] = wn;",
+        f"    res1[1] = res[1] ? res[1] + j * {nrec} : rec;",
+        f"    if ({s}(arg1, res1, iw, w, 0)) return 1;",
+        "    wk = wn;",
+        "  }",
+        "  return 0;",
+        "}", "",
+        f"CASADI_SYMBOL_EXPORT int {f}_checkout(void) {{", "  return 0;", "}", "",
+        f"CASADI_SYMBOL_EXPORT void {f}_release(int mem) {{", "  (void)mem;", "}", "",
+        f"CASADI_SYMBOL_EXPORT void {f}_incref(void) {{", "}", "",
+        f"CASADI_SYMBOL_EXPORT void {f}_decref(void) {{", "}", "",
+        f"CASADI_SYMBOL_EXPORT casadi_int {f}_n_in(void) {{ return 2;}}", "",
+        f"CASADI_SYMBOL_EXPORT casadi_int {f}_n_out(void) {{ return 2;}}", "",
+        *_switch(f"{f}_default_in", "casadi_real", ()),
+        *_switch(f"{f}_name_in", "const char*", ('"w0"', '"k0"')),
+        *_switch(f"{f}_name_out", "const char*", ('"W"', '"REC"')),
+        *_switch(f"{f}_sparsity_in", "const casadi_int*", (f"{f}_sp_w0_", f"{f}_sp_k0_")),
+        *_switch(f"{f}_sparsity_out", "const casadi_int*", (f"{f}_sp_W_", f"{f}_sp_REC_")),
+    ]
+    for fn, unit in (("work", ""), ("work_bytes", "*sizeof({})")):
+        out.append(f"CASADI_SYMBOL_EXPORT int {f}_{fn}(casadi_int *sz_arg, casadi_int* sz_res, "
+                   "casadi_int *sz_iw, casadi_int *sz_w) {")
+        for key, v, t in (("sz_arg", sa, "const casadi_real*"), ("sz_res", sr, "casadi_real*"),
+                          ("sz_iw", siw, "casadi_int"), ("sz_w", sw, "casadi_real")):
+            out.append(f"  if ({key}) *{key} = {v}{unit.format(t)};")
+        out += ["  return 0;", "}", ""]
+    return "\n".join(out)

@@ -66,7 +66,6 @@ from fsmc_sym.model.controller import (
 )
 from fsmc_sym.model.loop import (
     SimulationResult,
-    closed_loop_rollout,
     closed_loop_step,
     initial_state,
     simulate,
@@ -90,7 +89,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the generated files change for the same design.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 
 def _source_hash() -> str:
@@ -439,14 +438,18 @@ def _cse(f: ca.Function) -> ca.Function:
 
 
 def _graphs(design: Design) -> dict[str, ca.Function]:
-    """The five Functions to generate, by role, named ``<prefix>_<role>``."""
+    """The four CasADi Functions to generate, by role, named ``<prefix>_<role>``.
+
+    The fifth role, the N-step rollout, is no CasADi expression: it is a C loop over
+    the generated step (:func:`_rollout_loop`). The expression of N steps (a
+    ``mapaccum``) materialized the concatenated states and took 75 % of the time and
+    memory of code generation at n = 8 (issue 21).
+    """
     ctrl = _cse(_densify(controller_function(design)))
     ref = _cse(_densify(reference_function(design)))
     plant = _cse(_densify(_plant_function(design)))
     step = _cse(_densify(closed_loop_step(design)))
-    roll = closed_loop_rollout(design, design.steps, step=step)
-    return {"controller": ctrl, "reference": ref, "plant": plant, "step": step,
-            "rollout": _densify(roll)}
+    return {"controller": ctrl, "reference": ref, "plant": plant, "step": step}
 
 
 def _meanings(design: Design) -> dict[str, tuple[str, dict[str, str]]]:
@@ -474,7 +477,8 @@ def _meanings(design: Design) -> dict[str, tuple[str, dict[str, str]]]:
                  {"w": "closed-loop state w_k = [x; xr; z]", "k": "step index k",
                   "w_next": "closed-loop state w_{k+1}",
                   "rec": f"record of step k: [y, ybar, e, S, u, ghat] ({6 * m})"}),
-        "rollout": (f"N = {N} closed-loop steps (mapaccum of the step), k = k0 .. k0+N-1.",
+        "rollout": (f"N = {N} closed-loop steps (a C loop over {design.codegen.prefix}_step; "
+                    f"bit for bit the mapaccum of the step on the VM), k = k0 .. k0+N-1.",
                     {"w0": f"closed-loop state at step k0 ({2 * n + adaptive_size(design)})",
                      "k0": "first step index",
                      "W": "column j = closed-loop state after step k0+j",
@@ -973,8 +977,34 @@ def _install(root: Path, work: Path, installed: list[str], old: dict[str, Any] |
     atomic_write_text(mpath, to_json(man) + "\n")
 
 
-#: The CasADi translation units and the roles each holds.
-_UNITS = {"controller_gen": ("controller", "reference"), "loop_gen": ("plant", "step", "rollout")}
+#: The CasADi translation units and the roles each holds. The rollout (a C loop over the
+#: step, :func:`_rollout_loop`) is appended to the unit of the step, :data:`_ROLLOUT_UNIT`.
+_UNITS = {"controller_gen": ("controller", "reference"), "loop_gen": ("plant", "step")}
+_ROLLOUT_UNIT = "loop_gen"
+_CPP_END = '#ifdef __cplusplus\n} /* extern "C" */\n#endif'
+
+
+def _rollout_loop(design: Design, step: ca.Function, step_text: str) -> T.RolloutLoop:
+    """The rollout of N = ``design.steps`` closed-loop steps as a C loop over the step."""
+    sz = _parse_work(step_text, step.name())
+    return T.RolloutLoop(name=f"{design.codegen.prefix}_rollout", step=step.name(),
+                         nw=step.size1_in(0), nrec=step.size1_out(1), steps=design.steps,
+                         step_sz=(sz["sz_arg"], sz["sz_res"], sz["sz_iw"], sz["sz_w"]))
+
+
+def _append_rollout(text: str, loop: T.RolloutLoop) -> str:
+    """The step's unit with the rollout's C inserted before its closing ``extern "C"``."""
+    at = text.rfind(_CPP_END)
+    if at < 0:
+        raise CodegenError("cannot find the end of the generated C unit of the step")
+    return text[:at] + T.rollout_source(loop).lstrip("\n") + "\n" + text[at:]
+
+
+def _rollout_info(loop: T.RolloutLoop) -> FunctionInfo:
+    sa, sr, siw, sw = loop.sizes
+    return FunctionInfo("rollout", loop.name, sa, sr, siw, sw,
+                        (("w0", loop.nw, 1), ("k0", 1, 1)),
+                        (("W", loop.nw, loop.steps), ("REC", loop.nrec, loop.steps)))
 
 
 def _casadi_units(graphs: dict[str, ca.Function], work: Path, names: dict[str, str], mode: str,
@@ -1013,9 +1043,10 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
     prefix = design.codegen.prefix
     graph = "sx" if graph_type(design) is ca.SX else "mx"
     texts = _casadi_units(graphs, work, names, mode, real)
+    loop = _rollout_loop(design, graphs["step"], texts[_ROLLOUT_UNIT])
+    texts[_ROLLOUT_UNIT] = _append_rollout(texts[_ROLLOUT_UNIT], loop)
     meanings = _meanings(design)
     funcs: dict[str, FunctionInfo] = {}
-    cfuncs = []
     for unit, roles in _UNITS.items():
         for r in roles:
             f = graphs[r]
@@ -1025,12 +1056,16 @@ def _write_sources(design: Design, work: Path, names: dict[str, str], lib_name: 
                          for i in range(f.n_out()))
             funcs[r] = FunctionInfo(r, f.name(), sz["sz_arg"], sz["sz_res"], sz["sz_iw"],
                                     sz["sz_w"], ins, outs)
-            summary, mean = meanings[r]
-            cfuncs.append(T.CFunc(
-                r, f.name(), summary,
-                tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in ins),
-                tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in outs),
-                sz["sz_arg"], sz["sz_res"], sz["sz_iw"], sz["sz_w"], wrapper=r != "rollout"))
+    funcs["rollout"] = _rollout_info(loop)
+    cfuncs = []
+    for r in ROLES:
+        fi = funcs[r]
+        summary, mean = meanings[r]
+        cfuncs.append(T.CFunc(
+            r, fi.name, summary,
+            tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in fi.inputs),
+            tuple(T.CArg(n, rr, cc_, mean.get(n, "")) for n, rr, cc_ in fi.outputs),
+            fi.sz_arg, fi.sz_res, fi.sz_iw, fi.sz_w, wrapper=r != "rollout"))
     x_layout = []
     for i, r in enumerate(design.plant.r):
         for j in range(r):
