@@ -18,13 +18,18 @@ repeats. Prints a markdown table and writes it to bench/results.md (atomically).
 
 Usage::
 
-    python bench/bench_codegen.py [--repeats R] [--quick] [--with-sx-n8]
+    python bench/bench_codegen.py [--repeats R] [--quick] [--with-sx-n8] [--memory]
+
+``--memory`` runs only the code-generation time and memory table (n = 4 .. 10, one fresh
+process per build, issue 21), written to its own section of bench/results.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import json
+import os
 import platform
 import statistics
 import subprocess
@@ -45,6 +50,83 @@ from fsmc_sym.model.controller import adaptive_layout
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
+
+
+# ---------------------------------------------------------------------------
+# Code generation in bounded memory (issue 21 item 2): one fresh process per build
+# ---------------------------------------------------------------------------
+
+#: Child process: generate the C of one design (no compiler run) and report the time of
+#: code generation, the process's CPU time and its peak memory. ``mapaccum`` instead
+#: generates the C of the N-step CasADi mapaccum rollout alone (how the rollout was
+#: generated before issue 21), for comparison.
+_GEN_CHILD = r"""
+import json, resource, sys, tempfile, time
+import casadi as ca
+import fsmc_sym
+from fsmc_sym.codegen import generator as cg
+d = fsmc_sym.load_design(sys.argv[1])
+t = time.perf_counter()
+with tempfile.TemporaryDirectory() as tmp:
+    if sys.argv[2] == "mapaccum":
+        step = cg._cse(cg._densify(fsmc_sym.closed_loop_step(d)))
+        cgen = ca.CodeGenerator("roll", {"with_header": False})
+        cgen.add(cg._densify(fsmc_sym.closed_loop_rollout(d, d.steps, step=step)))
+        cgen.generate(tmp + "/")
+        gen = time.perf_counter() - t
+    else:
+        gen = cg.generate(d, tmp, compile=False, force=True).generate_time_s
+ru = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"generate_s": gen, "process_cpu_s": ru.ru_utime + ru.ru_stime,
+                  "rss_mb": ru.ru_maxrss / 1024}))
+"""
+
+#: Designs of the memory table (n = 4, 6, 8 examples and the n = 10 bench design) and the
+#: targets of issue 21 (seconds, MB) where it sets one.
+_GEN_DESIGNS = (("examples/chain_n4.toml", None), ("examples/chain_n6.toml", None),
+                ("examples/chain_n8.toml", (1.0, 200)),
+                ("bench/designs/chain_n10.toml", (5.0, 400)))
+
+
+def _gen_child(rel: str, how: str) -> dict[str, float]:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    out = subprocess.run([sys.executable, "-c", _GEN_CHILD, str(REPO / rel), how],
+                         capture_output=True, text=True, check=True, timeout=3600, env=env)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def codegen_memory(with_mapaccum: bool = True) -> str:
+    """Markdown: generation time and peak memory per design, each in a fresh process."""
+    rows, tgt = [], []
+    for rel, target in _GEN_DESIGNS:
+        d = fsmc_sym.load_design(REPO / rel)
+        print(f"[mem] {d.name}", file=sys.stderr)
+        r = _gen_child(rel, "generate")
+        rules = f"{d.m} x {d.subsystems[0].fuzzy.n_rules}"
+        rows.append([f"`{rel}`", str(d.n), rules, str(d.steps), "C loop over the step",
+                     f"{r['generate_s']:.2f}", f"{r['process_cpu_s']:.2f}", f"{r['rss_mb']:.0f}"])
+        if with_mapaccum and d.n == 8:
+            a = _gen_child(rel, "mapaccum")
+            rows.append([f"`{rel}`", str(d.n), rules, str(d.steps),
+                         "CasADi mapaccum of N steps, alone (before issue 21)",
+                         f"{a['generate_s']:.2f}", f"{a['process_cpu_s']:.2f}",
+                         f"{a['rss_mb']:.0f}"])
+        if target:
+            ok = r["generate_s"] <= target[0] and r["rss_mb"] <= target[1]
+            tgt.append([f"n = {d.n} code generation <= {target[0]:g} s and {target[1]} MB",
+                        f"{r['generate_s']:.2f} s (CPU of the whole process "
+                        f"{r['process_cpu_s']:.2f} s), {r['rss_mb']:.0f} MB",
+                        "PASS" if ok else "FAIL"])
+    return "\n".join([
+        "## Code generation in bounded memory (bench/bench_codegen.py --memory)", "",
+        f"Machine: {_machine()}. Each build in a fresh process (`fsmc_sym.codegen.generate`, "
+        "compile=False): generate s is the wall time of building the CasADi graphs and writing "
+        "the C (`Build.generate_time_s`); process CPU s includes the imports; peak MB is the "
+        "process's max RSS. On a shared machine the wall times include waiting for a core.", "",
+        _table(["target", "measured", "verdict"], tgt), "",
+        _table(["design", "n", "m x rules", "N", "rollout", "generate s", "process CPU s",
+                "peak MB"], rows), ""])
 
 
 # ---------------------------------------------------------------------------
@@ -283,7 +365,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--with-sx-n8", action="store_true",
                     help="also build n = 8 with SX graphs (gcc takes many minutes)")
     ap.add_argument("--out", default=str(BENCH / "results.md"), help="markdown output file")
+    ap.add_argument("--memory", action="store_true",
+                    help="only the code-generation time and memory table (section "
+                         "codegen_memory of --out)")
     args = ap.parse_args(argv)
+    from _sections import keep_sections, write_section  # other benchmarks' sections
+
+    mem = codegen_memory()
+    print(mem)
+    write_section(args.out, "codegen_memory", mem)
+    if args.memory:
+        return 0
     rep = 3 if args.quick else max(1, args.repeats)
     work = Path(tempfile.mkdtemp(prefix="fsmc_bench_"))
     print(f"building in {work}", file=sys.stderr)
@@ -444,9 +536,9 @@ def main(argv: list[str] | None = None) -> int:
    parentheses: other processes share the 2 cores), µs per closed-loop step. "C step loop" is the
    standalone `fsmc_demo --bench` (C calling `<prefix>_step` in a loop, no Python);
    "C `_run`" the same loop (`<prefix>_run`) called once from Python for 100000 steps, writing
-   W and REC; "C rollout" the CasADi-generated mapaccum rollout (N = design steps), which
-   copies W through its nested accumulations. The numpy loop is checked against the VM before
-   it is timed. Default flags: {' '.join(cg.DEFAULT_CFLAGS)}.
+   W and REC; "C rollout" the generated `<prefix>_rollout` (N = design steps; since issue 21
+   a C loop over the generated step, called through the CasADi C API). The numpy
+   loop is checked against the VM before it is timed. Default flags: {' '.join(cg.DEFAULT_CFLAGS)}.
 5. `blocked_dot=True` (opt-in, `fsmc_sym.codegen.generator.generate`) replaces CasADi's serial dot
    product -- a latency-bound chain of 6561 dependent additions; at n = 8 one per subsystem and
    step remains (Theta' p: p'G^-1 p comes from the Kronecker factors for a scalar G, and |Theta|
@@ -461,8 +553,6 @@ def main(argv: list[str] | None = None) -> int:
           f"SX/MX crossover (the core's graph='auto' picks SX up to 81 rules):\n\n{tab2b}\n\n"
           f"## n = 8: the 50 µs target\n\n{tab3}\n\n{notes}")
     print(md)
-    from _sections import keep_sections  # other benchmarks' sections of results.md
-
     atomic_write_text(args.out, keep_sections(args.out, md))
     print(f"wrote {args.out}", file=sys.stderr)
     import shutil
