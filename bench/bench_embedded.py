@@ -10,8 +10,9 @@ the machine is shared, so the fastest round is printed too):
    against each other along a closed-loop run; target fast <= 1.5 x hand-written;
 2. the paper's numerical controller (examples/paper_numerical.toml, 2 x 81 rules)
    step on the host, double/float, bitwise/fast; target <= 0.3 us;
-3. n = 10 (chain, 5 subsystems of order 2: 59,049 rules per subsystem): generate +
-   compile time (target <= 60 s) and the controller / closed-loop step time;
+3. n = 10 (bench/designs/chain_n10.toml: chain, 5 subsystems of order 2, 59,049 rules
+   per subsystem, inside the limits since issue 21): generate + compile time (target
+   <= 60 s) and the controller / closed-loop step time;
 4. the Cortex-M4F footprint (flash, RAM, stack of the controller object) of the
    paper's numerical controller and the chain designs, float and double (target for
    the paper's controller in float: <= 32 KiB flash, <= 4 KiB RAM), and the QEMU run of
@@ -132,21 +133,6 @@ def gen(design, out: Path, **kw) -> cg.Build:
     return b
 
 
-def chain_design(subsystems: int, order: int, steps: int) -> fsmc_sym.Design:
-    """chain_n8.toml with another number of subsystems (n = subsystems x order)."""
-    import tomllib
-
-    raw = tomllib.loads((ROOT / "examples" / "chain_n8.toml").read_text())
-    n = subsystems * order
-    raw["name"] = f"chain_n{n}"
-    raw["plant"]["options"] = {"subsystems": subsystems, "order": order, "coupling": 0.2}
-    raw["simulation"]["steps"] = steps
-    raw["simulation"]["x0"] = [(0.2 if j % 2 == 0 else -0.1) / (1 + j // 2) for j in range(n)]
-    base = raw["subsystems"][0]
-    raw["subsystems"] = [dict(base) for _ in range(subsystems)]
-    return fsmc_sym.design_from_dict(raw)
-
-
 def _us(ns: float) -> str:
     return f"{ns / 1000:.3g}"
 
@@ -200,7 +186,7 @@ def bench_paper(work: Path, rounds: int) -> tuple[list[str], dict]:
 
 
 def bench_n10(work: Path, rounds: int) -> tuple[list[str], dict]:
-    d10 = chain_design(5, 2, 20)
+    d10 = fsmc_sym.load_design(BENCH / "designs" / "chain_n10.toml")   # within the limits
     t0 = time.perf_counter()
     b = gen(d10, work / "n10_fast", mode="fast", jobs=2)
     total = time.perf_counter() - t0

@@ -52,13 +52,19 @@ MAX_FILE_BYTES = 16 * 1024 * 1024
 MAX_NESTING = 16
 #: Longest design name (characters); it appears in titles, headers and folder names.
 MAX_NAME_CHARS = 200
-#: Largest state dimension n (= number of fuzzy inputs): 3^9 = 19683 rules per subsystem.
-MAX_STATES = 9
-#: Largest total number of rules over all subsystems (sum of 3^n): the size of the
-#: adaptive state and of the expression graphs (``python bench/bench_limits.py
-#: --beyond``: 3 x 3^9 rules simulate 20 steps in 0.6 s with 300 MB; 9 x 3^9 take 2.2 s
-#: and 790 MB, 5 x 3^10 4.3 s and 1.3 GB).
-MAX_TOTAL_RULES = 60_000
+#: Largest state dimension n (= number of fuzzy inputs): 3^10 = 59049 rules per subsystem.
+#: It protects the memory of one subsystem's fuzzy basis (10) and Theta_i: 3^n doubles
+#: each in every graph and work array (3^10: 0.47 MB per vector), and the n-fold
+#: Kronecker product that builds the basis (3^n grows 3 x per state).
+MAX_STATES = 10
+#: Largest total number of rules over all subsystems (sum of 3^n; 5 x 3^10 = 295245 is
+#: the n = 10 chain of bench/designs/chain_n10.toml). It protects the memory that grows
+#: with the adaptive state z (one double per rule, plus ghat_i): above all the VM rollout
+#: of ``fsmc simulate``, whose mapaccum holds copies of the states (5 x 3^10 rules, 20
+#: steps: 1.3 GB max RSS, 3.7 s CPU, ``/usr/bin/time -v fsmc simulate
+#: bench/designs/chain_n10.toml --no-figures``; it grows with the horizon too), then the
+#: step graphs and code generation (87 MB, ``python bench/bench_codegen.py --memory``).
+MAX_TOTAL_RULES = 300_000
 #: Largest rule count for a full (dense) G matrix: M^2 entries in the file, M^3 work.
 MAX_FULL_G_RULES = 729
 #: Largest number of DFLS repetitions per plant step (fuzzy.substeps): each adds a
@@ -98,10 +104,10 @@ LIMITS: tuple[Limit, ...] = (
     Limit("MAX_NAME_CHARS", MAX_NAME_CHARS, "name (characters)",
           "used in titles, C comments and folder names"),
     Limit("MAX_STATES", MAX_STATES, "state dimension n (plant)",
-          "3^n rules per subsystem: 19683 at n = 9"),
+          "3^n rules per subsystem: 59049 at n = 10 (0.47 MB per basis or Theta vector)"),
     Limit("MAX_TOTAL_RULES", MAX_TOTAL_RULES, "sum of 3^n over the subsystems",
-          "3 x 3^9 rules: 20 steps in 0.6 s, 300 MB; 9 x 3^9: 2.2 s, 790 MB; 5 x 3^10: "
-          "4.3 s, 1.3 GB"),
+          "5 x 3^10 rules (n = 10): VM simulation of 20 steps 1.3 GB; code generation "
+          "87 MB (bench/bench_codegen.py --memory)"),
     Limit("MAX_FULL_G_RULES", MAX_FULL_G_RULES, "rules of a full (matrix) G",
           "M^2 numbers in the file, M^3 work to check it"),
     Limit("MAX_SUBSTEPS", MAX_SUBSTEPS, "fuzzy.substeps",

@@ -89,7 +89,7 @@ def main() -> None:
     files["rules_3pow20.toml"] = design(m=20, r=1).encode()
     files["subsystems_100.toml"] = design(m=2, subs=100).encode()
     files["n12.toml"] = design(m=4, r=3).encode()
-    files["rules_total.toml"] = design(m=9, r=1).encode()
+    files["rules_total.toml"] = design(m=10, r=1).encode()
     files["substeps_1e9.toml"] = design(substeps=10 ** 9).encode()
     files["substeps_override.toml"] = design(sub_extra="fuzzy = { substeps = 5000 }\n").encode()
     files["rk4_substeps_1e6.toml"] = ok.replace(
