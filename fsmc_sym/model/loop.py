@@ -302,6 +302,11 @@ RolloutFn = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 #: steps (building a mapaccum over 10^5 steps is slow), and a chunk that
 #: diverges ends the run early.
 VM_CHUNK = 2000
+#: At most this many state values (chunk x len(w)) per VM rollout call: the mapaccum
+#: materializes its chunk of states, and at n = 10 (295 245 state values) a chunk of 160
+#: steps grew past 9.8 GB of memory (``fsmc simulate bench/designs/chain_n10.toml --steps
+#: 160``, stopped), while 40 steps took 1.3 GB (issue 21). The numbers do not depend on it.
+VM_CHUNK_VALUES = 3_000_000
 
 
 def vm_rollout(design: Design, N: int | None = None, *, chunk: int = VM_CHUNK) -> RolloutFn:
@@ -310,11 +315,12 @@ def vm_rollout(design: Design, N: int | None = None, *, chunk: int = VM_CHUNK) -
     Evaluated in chunks of at most ``chunk`` steps, stopping after the chunk in
     which the run diverged (or at a signal). Building a ``mapaccum`` costs time
     proportional to its length, so short horizons run faster with a smaller
-    chunk; the numbers do not depend on it (the same step graph in the same
-    order).
+    chunk; a chunk holds at most :data:`VM_CHUNK_VALUES` state values (memory);
+    the numbers do not depend on it (the same step graph in the same order).
     """
     N = design.steps if N is None else N
     step = closed_loop_step(design)
+    chunk = max(1, min(chunk, VM_CHUNK_VALUES // step.size1_in(0)))
     cache: dict[int, ca.Function] = {}
     thr = design.simulation.divergence_threshold
 
