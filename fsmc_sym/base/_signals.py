@@ -84,6 +84,20 @@ def handle_signals() -> Iterator[None]:
             signal.signal(sig, h)
 
 
+def _raise_lost_signal() -> None:
+    """Raise the exception of a received signal whose exception was lost.
+
+    The handler raises KeyboardInterrupt (or :class:`Terminated`) wherever the main
+    thread is; inside a Python callback of a C extension it can be swallowed (CasADi's
+    SWIG type checks, e.g. ``DM_from_csc`` during ``ca.plus`` while a graph is built),
+    and only :func:`cancelled` remembers it. Raised here instead of running on.
+    """
+    if _cancel.is_set() and _received:
+        if _received[0] == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Terminated(_received[0])
+
+
 def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """``fn(*args, **kwargs)`` in a worker thread, the main thread waiting for it.
 
@@ -95,6 +109,7 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     if threading.current_thread() is not threading.main_thread() or \
             getattr(_state, "inside", False):
         return fn(*args, **kwargs)
+    _raise_lost_signal()
     box: dict[str, Any] = {}
     stop = threading.Event()
 
@@ -114,6 +129,7 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     except BaseException:
         stop.set()
         raise
+    _raise_lost_signal()
     if "error" in box:
         raise box["error"]
     return box["value"]
