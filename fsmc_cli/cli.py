@@ -19,13 +19,24 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
 from fsmc_sym.base._files import check_output_dir, check_output_file, remove_created
 from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
-from fsmc_sym.design.schema import Design, load_design
+
+if TYPE_CHECKING:
+    from fsmc_sym.design.schema import Design
+
+
+def load_design(path: str | os.PathLike[str], **kwargs: object) -> Design:
+    """:func:`fsmc_sym.design.schema.load_design`, imported on first use: ``fsmc --help``
+    and a bad argument then need no CasADi or numpy (start-up time, issue 21)."""
+    from fsmc_sym.design.schema import load_design as _load_design
+
+    return _load_design(path, **kwargs)
 
 __all__ = ["main"]
 
