@@ -7,8 +7,10 @@ Generates, from the CasADi graphs of the symbolic core, C code of
   (:func:`fsmc_sym.model.controller.controller_function`) -- what runs on the target;
 * the reference model step ``<prefix>_reference(xr, k) -> xr_next`` of (2);
 * the plant step ``<prefix>_plant(x, u) -> x_next`` of (1);
-* the closed-loop step ``<prefix>_step(w, k) -> (w_next, rec)`` and the N-step rollout
-  ``<prefix>_rollout(w0, k0) -> (W, REC)`` (:mod:`fsmc_sym.model.loop`, N = ``design.steps``);
+* the closed-loop step ``<prefix>_step(w, k) -> (w_next, rec)`` (:mod:`fsmc_sym.model.loop`)
+  and the N-step rollout ``<prefix>_rollout(w0, k0) -> (W, REC)`` (N = ``design.steps``),
+  a C loop over the generated step with CasADi's C API (:func:`_ctemplates.rollout_source`:
+  bit for bit the VM's ``mapaccum``, in code and work memory independent of N);
 
 plus a documented header, wrappers with static work arrays (``<prefix>_<role>_eval``)
 and ``<prefix>_run`` (the closed loop for any horizon), a standalone ``main.c``
@@ -1001,6 +1003,7 @@ def _append_rollout(text: str, loop: T.RolloutLoop) -> str:
 
 
 def _rollout_info(loop: T.RolloutLoop) -> FunctionInfo:
+    """Name, work sizes and dense shapes of the rollout (as ``<name>_work`` reports them)."""
     sa, sr, siw, sw = loop.sizes
     return FunctionInfo("rollout", loop.name, sa, sr, siw, sw,
                         (("w0", loop.nw, 1), ("k0", 1, 1)),
