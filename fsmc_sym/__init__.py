@@ -9,6 +9,8 @@ Public API (re-exported here): :func:`load_design`, :func:`design_from_dict`,
 :class:`SimulationResult`, the graph builders, C code generation
 (:func:`generate`, :func:`simulate_c`, :func:`load_library`), campaigns
 (:func:`run_batch`, :func:`evaluate_runs`, :func:`run_campaign`) and the errors.
+Each name is imported from its module on first use (:data:`_EXPORTS`), so importing the
+package -- or any ``fsmc_sym.base`` module -- costs no CasADi, numpy or campaign import.
 """
 
 from __future__ import annotations
