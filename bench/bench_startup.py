@@ -95,6 +95,19 @@ def _run_once(cmd: list[str], ok: tuple[int, ...], root: Path) -> tuple[float, f
     return wall, ru.ru_utime + ru.ru_stime
 
 
+#: Reference runs: the interpreter alone and the import of what ``fsmc verify`` needs
+#: (cvxpy for the Lemma 2 SDP, with the scipy and solver imports it makes itself).
+REFERENCES = ("pass", "import numpy, casadi", "import cvxpy")
+
+
+def time_python(code: str, runs: int) -> Timing:
+    """``runs`` fresh runs of ``python -c code`` after one warm-up run."""
+    cmd = [sys.executable, "-c", code]
+    _run_once(cmd, (0,), REPO)
+    res = [_run_once(cmd, (0,), REPO) for _ in range(runs)]
+    return Timing(tuple(w for w, _ in res), tuple(c for _, c in res))
+
+
 def time_command(args: list[str], ok: tuple[int, ...], runs: int,
                  roots: tuple[Path, ...] = (REPO,)) -> dict[Path, Timing]:
     """``runs`` fresh runs of ``fsmc <args>`` per checkout in ``roots``, interleaved (one
@@ -188,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         parts += [*lines, ""]
         if other is not None:
             cmp_rows.append([f"`{label}`", _measured(times[REPO]), _measured(times[other])])
+    ref = [[f"`python -c {code!r}`", _measured(time_python(code, runs))]
+           for code in REFERENCES]
     cmp = [] if other is None else [
         f"Side by side (interleaved runs) with `{other}`:", "",
         *_table(["command", "this checkout", str(other)], cmp_rows), ""]
@@ -197,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
           f" s. Load average {load0[0]:.1f} at the start and {load1[0]:.1f} at the end on "
           f"{os.cpu_count()} cores: on a shared, loaded machine the wall time includes waiting "
           "for a core, so the CPU time (user + system of the process) is given beside it.", "",
-          *_table(["target", "measured", "verdict"], rows), "", *cmp, *parts]
+          *_table(["target", "measured", "verdict"], rows), "",
+          "For reference, the bare interpreter and the packages verify needs (fresh processes):",
+          "", *_table(["command", "measured"], ref), "", *cmp, *parts]
     text = "\n".join(md)
     print(text)
     atomic_write_text(args.out, text)
