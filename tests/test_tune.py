@@ -28,8 +28,11 @@ from tuning import (
     score,
     search,
     space_from_table,
+    tune_design,
 )
-from tuning.search import Candidate, decode, population_size
+from tuning.audit import counterexample_suspects
+from tuning.objective import rank_key
+from tuning.search import Candidate, decode, initial_states, population_size
 from tuning.space import default_space
 from tuning.writer import toml_value
 
@@ -61,12 +64,45 @@ def test_space_expands_global_and_per_subsystem_ranges():
     ({"k1": [0.0, "a"]}, "tune.k1[1] must be a finite number"),
     ({"k1": [0.0, 1.0], "switching": ["sign", "tanh"]}, "tune.switching[1] must be 'sign'"),
     ({"k1": [0.0, 1.0], "samples": 0}, "tune.samples must be an integer >= 1"),
-    ({"samples": 4}, "tune gives no parameter range"),
+    ({"steps": 0}, "tune.steps must be an integer in 1..1000000, got 0"),
+    ({"steps": 2.5}, "tune.steps must be an integer in 1..1000000, got 2.5"),
+    ({"tol": 0.0}, "tune.tol must be a finite number > 0, got 0.0"),
+    ({"tol": "small"}, "tune.tol must be a finite number > 0, got 'small'"),
+    ({"x0_lower": [0.0, 0.0]}, "tune.x0_lower needs tune.x0_upper too"),
+    ({"x0_lower": [0.0, 0.0], "x0_upper": [1.0]},
+     "tune.x0_upper must have 2 entries (one per state), got 1"),
+    ({"x0_lower": [0.0, 2.0], "x0_upper": [1.0, 1.0]},
+     "tune.x0_lower[1] must be <= x0_upper[1], got 2 > 1"),
+    ({"x0_lower": [0.0, "a"], "x0_upper": [1.0, 1.0]}, "tune.x0_lower[1] must be a finite"),
+    ({"x0_lower": [0.0, 0.0], "x0_upper": [1.0, 1.0], "x0_spread": 0.1},
+     "give either x0_spread or the box x0_lower / x0_upper, got both"),
+    ({"plant_options": "cube"}, "tune.plant_options must be a table, got str 'cube'"),
+    ({"log_scale": ["k9"]}, "tune.log_scale[0] must be one of k1, k2"),
+    ({"finalists": -1}, "tune.finalists must be an integer >= 0, got -1"),
+    ({"k2": [0.0, 1.0], "log_scale": ["k2"]},
+     "tune.log_scale: k2[1] needs a range with lo > 0"),
 ])
 def test_space_rejects_bad_tables_naming_the_field(table, needle):
     with pytest.raises(DesignError) as exc:
-        space_from_table(table, m=2)
+        space_from_table(table, m=2, n=2)
     assert needle in str(exc.value)
+
+
+def test_space_settings_are_optional_and_read():
+    dflt = default_space(make_small_design())
+    sp = space_from_table({"steps": 400, "tol": 0.001, "x0_lower": [-0.1, 0.0],
+                           "x0_upper": [0.1, 0.2], "plant_options": {"coupling": 0.0}},
+                          m=2, n=2, defaults={"ranges": dflt.ranges,
+                                              "switching": dflt.switching})
+    assert sp.ranges == dflt.ranges and sp.switching == ("sign", "sat")
+    assert (sp.steps, sp.tol, sp.x0_lower, sp.x0_upper) == (400, 0.001, (-0.1, 0.0),
+                                                            (0.1, 0.2))
+    assert sp.plant_options == (("coupling", 0.0),)
+    assert sp.horizon(50) == 400 and dflt.horizon(50) == 200
+    lg = space_from_table({"G_scale": [0.1, 100.0], "log_scale": ["G_scale"]}, m=1)
+    (r,) = lg.ranges
+    assert r.log and r.search_bounds() == (-1.0, 2.0) and r.value(1.0) == 10.0
+    assert lg.to_dict()["log_scale"] == ["G_scale[1]"]
 
 
 def test_design_file_with_bad_tune_table_is_rejected_by_load_design(tmp_path):
@@ -87,7 +123,59 @@ def test_default_space_scales_with_bbar(paper_designs):
     k2 = {r.key: r.hi for r in sp.ranges if r.name == "k2"}
     assert k2["k2[1]"] == pytest.approx(1.5 / 0.4 ** 2)
     assert k2["k2[2]"] == pytest.approx(1.5)
-    assert sp.dim == 12
+    assert sp.dim == 14
+    # issue 17: sign and sat, a boundary-layer range, G up to 100, a horizon 4x the design's
+    assert sp.switching == ("sign", "sat")
+    by = {r.key: r for r in sp.ranges}
+    assert (by["boundary_layer[1]"].lo, by["boundary_layer[1]"].hi) == (0.01, 1.0)
+    assert by["G_scale[2]"].hi == 100.0 and by["G_scale[2]"].log
+    assert sp.horizon(d.steps) == 4 * d.steps
+
+
+def test_design_file_tune_box_is_checked_against_the_state_dimension(tmp_path):
+    raw = make_small_design_dict()
+    raw["tune"] = {"x0_lower": [0.0, 0.0, 0.0], "x0_upper": [1.0, 1.0, 1.0]}
+    p = tmp_path / "d.toml"
+    p.write_text(to_toml(raw))
+    with pytest.raises(DesignError, match=r"tune\.x0_lower must have 2 entries"):
+        fsmc_sym.load_design(p)
+
+
+def test_a_space_file_of_settings_only_searches_the_default_ranges(tmp_path):
+    from tuning import resolve_space
+
+    d = make_small_design()
+    p = tmp_path / "space.toml"
+    p.write_text('[tune]\nplant_options = { coupling = 0.0 }\nsteps = 99\n')
+    sp = resolve_space(d, p)
+    assert sp.ranges == default_space(d).ranges and sp.switching == ("sign", "sat")
+    assert sp.plant_options == (("coupling", 0.0),) and sp.horizon(d.steps) == 99
+    p.write_text('[tune]\nx0_lower = [0.0]\nx0_upper = [1.0]\n')
+    with pytest.raises(DesignError, match=r"space\.toml:tune\.x0_lower must have 2 entries"):
+        resolve_space(d, p)
+
+
+def test_initial_states_in_the_box_start_at_x0():
+    d = make_small_design()
+    sp = space_from_table({"samples": 50, "x0_lower": [0.3, -0.2], "x0_upper": [0.5, -0.1]},
+                          m=2, n=2, defaults={"ranges": default_space(d).ranges})
+    X = initial_states(d, sp, seed=1)
+    assert X.shape == (50, 2) and np.array_equal(X[0], d.simulation.x0)
+    assert np.all(X[1:] >= [0.3, -0.2]) and np.all(X[1:] <= [0.5, -0.1])
+    assert X[1:, 0].max() - X[1:, 0].min() > 0.15  # spread over the box, not a point
+
+
+def test_tune_design_applies_horizon_tol_and_plant_options():
+    d = make_small_design(steps=30)
+    sp = space_from_table({"tol": 0.002, "plant_options": {"coupling": 0.0}}, m=2, n=2,
+                          defaults={"ranges": default_space(d).ranges})
+    t = tune_design(d, sp)
+    assert t.steps == 120 and t.verification.convergence_tol == 0.002
+    assert dict(t.plant_spec.options)["coupling"] == 0.0 and t.hash() != d.hash()
+    assert dict(d.plant_spec.options)["coupling"] == 0.2  # the original is untouched
+    bad = space_from_table({"plant_options": {"nonsense": 1}}, m=2)
+    with pytest.raises(DesignError, match=r"tune\.plant_options"):
+        tune_design(d, bad)
 
 
 # ---------------------------------------------------------------------------
@@ -190,33 +278,66 @@ def test_writer_refuses_non_finite_and_python_plants():
 # ---------------------------------------------------------------------------
 
 
-def _mets(outcomes, ise=0.1, chat=0.0, mu=1.0):
+def _mets(outcomes, ise=0.1, chat=0.0, mu=1.0, div_step=20):
     k = len(outcomes)
     return {"outcome": np.array(outcomes), "ise": np.full(k, ise),
-            "chattering": np.full(k, chat), "max_u": np.full(k, mu)}
+            "chattering": np.full(k, chat), "max_u": np.full(k, mu),
+            "diverged_step": np.where(np.array(outcomes) == "diverged", div_step, -1)}
 
 
-def test_objective_is_lexicographic():
+def _sc(outcomes, settle=None, steps=100, **kw):
+    mets = _mets(outcomes, **{k: kw.pop(k) for k in ("ise", "chat", "mu", "div_step")
+                              if k in kw})
+    st = np.full(len(outcomes), 50.0) if settle is None else np.asarray(settle, dtype=float)
+    return score(mets, st, steps, **kw)
+
+
+def _order(*scores):
+    keys = [rank_key(s.to_dict()) for s in scores]
+    vals = [s.value for s in scores]
+    return keys == sorted(keys) and vals == sorted(vals) and len(set(keys)) == len(keys)
+
+
+def test_rank_is_the_closed_loop_first_hypotheses_last():
     conv = ["converged"] * 4
-    # hypotheses first: 0 failing and all diverged beats 1 failing and all converged
-    assert score(0, _mets(["diverged"] * 4)).value < score(1, _mets(conv)).value
-    # then the fraction converged, even against a huge ISE
-    assert score(0, _mets(conv, ise=1e9)).value < score(
-        0, _mets(["converged"] * 3 + ["bounded"], ise=0.0)).value
+    # issue 17: converging and failing every hypothesis beats diverging and meeting them all
+    assert _order(_sc(conv, hypotheses_failed=9), _sc(["diverged"] * 4, hypotheses_failed=0))
+    # the fraction converged first, even against a huge ISE
+    assert _order(_sc(conv, ise=1e9), _sc(["converged"] * 3 + ["bounded"], ise=0.0))
     # bounded beats diverged at equal convergence
-    assert score(0, _mets(["bounded", "converged"])).value < score(
-        0, _mets(["diverged", "converged"])).value
-    # then ISE, then chattering
-    assert score(0, _mets(conv, ise=0.1)).value < score(0, _mets(conv, ise=0.2)).value
-    assert score(0, _mets(conv, chat=0.1)).value < score(0, _mets(conv, chat=0.5)).value
-    # within one hypothesis count the size of the violation breaks ties, never across counts
-    assert score(1, _mets(["diverged"] * 4), violation=0.1).value < score(
-        1, _mets(conv), violation=0.5).value < score(2, _mets(conv), violation=0.0).value
-    assert score(1, _mets(conv), violation=1e9).value < score(2, _mets(conv)).value
-    s = score(2, _mets(["converged", "bounded", "diverged"]))
+    assert _order(_sc(["bounded", "converged"]), _sc(["diverged", "converged"]))
+    # among diverging designs the one that stays bounded longer, whatever the hypotheses
+    late, early = _sc(["diverged"] * 4, div_step=80, hypotheses_failed=5), _sc(
+        ["diverged"] * 4, div_step=10, hypotheses_failed=0)
+    assert _order(late, early) and late.survival == pytest.approx(0.8)
+    # but never against the fraction diverged
+    assert _order(_sc(["diverged", "bounded"], div_step=1),
+                  _sc(["diverged", "diverged"], div_step=100))
+    # then ISE, then the settling horizon, then chattering, then max |u|
+    assert _order(_sc(conv, ise=0.1), _sc(conv, ise=0.2))
+    assert _order(_sc(conv, settle=[10, 10, 10, 10]), _sc(conv, settle=[10, 10, 10, 60]))
+    assert _order(_sc(conv, chat=0.1), _sc(conv, chat=0.5))
+    assert _order(_sc(conv, mu=1.0), _sc(conv, mu=2.0))
+    # the hypotheses only break an exact tie
+    a, b = _sc(conv, hypotheses_failed=0), _sc(conv, hypotheses_failed=3)
+    assert rank_key(a.to_dict()) < rank_key(b.to_dict()) and a.value == b.value
+    assert rank_key(_sc(conv, ise=0.1, hypotheses_failed=5).to_dict()) < rank_key(
+        _sc(conv, ise=0.2, hypotheses_failed=0).to_dict())
+    # a settling horizon counts only for a converged run
+    s = _sc(["bounded", "converged"], settle=[10, 20], steps=100)
+    assert s.settling == pytest.approx((1.0 + 0.2) / 2)
+    s = _sc(["converged", "bounded", "diverged"], hypotheses_failed=2)
     assert (s.converged, s.bounded, s.diverged, s.hypotheses_failed) == (1, 1, 1, 2)
     with pytest.raises(ValueError, match="unknown outcome"):
-        score(0, _mets(["exploded"]))
+        _sc(["exploded"])
+
+
+def test_certified_ranks_above_uncertified_only_among_equal_outcomes():
+    conv, part = ["converged"] * 4, ["converged"] * 3 + ["bounded"]
+    cert = _sc(conv, ise=0.5, certified=True).to_dict()
+    assert rank_key(cert) < rank_key(_sc(conv, ise=0.1).to_dict())
+    assert rank_key(_sc(conv, ise=0.9).to_dict()) < rank_key(
+        _sc(part, ise=0.0, certified=True).to_dict())
 
 
 # ---------------------------------------------------------------------------
@@ -258,6 +379,22 @@ def test_audit_counts_the_contingency_table():
         "converged": 2, "bounded": 1, "diverged": 2}
 
 
+def test_audit_separates_unchecked_hypotheses_and_suspects():
+    cands = [_cand(0, True, None, False, "diverged", ["diverged"]),
+             _cand(1, True, False, True, "diverged", ["diverged"]),
+             _cand(2, False, None, True, "diverged", ["diverged"]),
+             _cand(3, True, None, True, "converged", ["converged"])]
+    a = claim_audit(cands)
+    assert a["theorem1_x_outcome"] == {
+        "every Theorem-1 hypothesis holds": {"converged": 0, "bounded": 0, "diverged": 0},
+        "some Theorem-1 hypothesis fails": {"converged": 0, "bounded": 0, "diverged": 1},
+        "not every Theorem-1 hypothesis checked": {"converged": 1, "bounded": 0,
+                                                   "diverged": 2}}
+    # a suspect meets (16), has no known failing hypothesis and diverges: only candidate 0
+    assert [c.index for c in counterexample_suspects(cands)] == [0]
+    assert a["counterexample_suspects"] == 1 and a["counterexamples_found"] == 0
+
+
 # ---------------------------------------------------------------------------
 # search
 # ---------------------------------------------------------------------------
@@ -289,7 +426,9 @@ def test_search_over_sign_and_sat_with_a_boundary_layer_range():
     run = search(d, sp, budget=8, seed=0, progress=False)
     assert len(run.candidates) == 8
     assert {c.switching for c in run.candidates} == {"sign", "sat"}
-    assert all("boundary_layer[2]" in c.params for c in run.candidates)
+    # sat candidates carry the boundary layer; sign ones have none (sgn does not use it)
+    assert all(("boundary_layer[2]" in c.params) == (c.switching == "sat")
+               for c in run.candidates)
 
 
 def test_population_and_decode():
@@ -317,6 +456,66 @@ def test_search_is_reproducible_with_a_seed():
     for x in a.candidates:
         assert x.hypotheses["verdicts"]["gain_16"] == ("PASS" if x.params["k2[1]"] > 0.1
                                                        else "FAIL")
+
+
+def test_ladder_settling_horizon_is_where_the_run_stays_converged():
+    from fsmc_sym.campaign.runner import evaluate_runs as campaign_runs
+    from tuning._execution import evaluate_ladder, ladder
+
+    assert ladder(200) == [25, 50, 75, 100, 125, 150, 175, 200]
+    assert ladder(3) == [1, 2, 3]
+    d = make_small_design(steps=400, references=[{"kind": "constant", "value": 0.0}] * 2)
+    rng = np.random.default_rng(0)
+    runs = {"x0[0]": rng.uniform(-0.3, 0.3, 6), "x0[1]": rng.uniform(-0.3, 0.3, 6),
+            "k1": np.array([0.2, 0.4, 0.6, 0.2, 0.4, 0.6])}
+    full, settle = evaluate_ladder(d, runs)
+    conv = full["outcome"] == "converged"
+    assert conv.any()
+    assert np.all(np.isinf(settle[~conv])) and np.all(np.isfinite(settle[conv]))
+    hs = ladder(d.steps)
+    for j in np.flatnonzero(conv):
+        one = {k: v[j:j + 1] for k, v in runs.items()}
+        h = int(settle[j])
+        assert h in hs
+        for hh in hs[hs.index(h):]:  # converged at its settling horizon and every longer one
+            assert campaign_runs(d, one, steps=hh).outcome[0] == "converged"
+        if h != hs[0]:  # and not at the rung before
+            assert campaign_runs(d, one, steps=hs[hs.index(h) - 1]).outcome[0] != "converged"
+
+
+def test_a_certified_finalist_ranks_first_among_equal_outcomes():
+    from tuning.finalists import CERTIFICATE, VerifyCache, judge_finalists
+    from tuning.search import TuneRun
+    from verification.result import CheckResult, Verdict, VerificationResult
+
+    d = make_small_design(steps=30)
+    base = score(_mets(["converged"] * 2, ise=0.1), np.array([10.0, 10.0]), 30).to_dict()
+    worse = {**base, "ise": 0.2}
+    run = TuneRun()
+    for i, sc in enumerate((base, worse)):
+        c = Candidate(i, f"c{i}", "sat", {"k1[1]": 0.1 + 0.1 * i}, {}, {"outcome": "converged"},
+                      ["converged"] * 2, sc, 0.0)
+        run.candidates.append(c)
+        run.by_key[c.key] = c
+
+    class FakeCache(VerifyCache):
+        def verify(self, design):  # candidate 1 (k1 = 0.2) is certified, candidate 0 is not
+            ok = design.subsystems[0].k1 == 0.2
+            return VerificationResult(design.name, design.hash(), [CheckResult(
+                CERTIFICATE, "certificate", Verdict.PASS if ok else Verdict.FAIL)])
+
+    assert run.best().index == 0
+    finals = judge_finalists(d, run, FakeCache(), count=2)
+    assert [c.index for c in finals] == [0, 1]
+    assert run.best().index == 1 and run.best().verified["certificate"] is True
+    assert run.candidates[0].verified["certificate"] is False
+    # a candidate with a worse campaign outcome is no finalist: no certificate can lift it
+    low = Candidate(2, "c2", "sat", {"k1[1]": 0.2}, {}, {"outcome": "bounded"},
+                    ["converged", "bounded"], {**base, "converged": 1, "bounded": 1}, 0.0)
+    run.candidates.append(low)
+    run.by_key[low.key] = low
+    assert [c.index for c in judge_finalists(d, run, FakeCache(), count=5)] == [1, 0]
+    assert low.verified is None
 
 
 # ---------------------------------------------------------------------------
@@ -415,6 +614,63 @@ def test_tune_end_to_end_tiny_budget_and_resume(tmp_path, capsys):
     assert "another seed" in capsys.readouterr().err
 
 
+def _known_space(tmp_path, **kw):
+    """A --space file around issue 17's converging design of the cube reading: sat, boundary
+    layer 0.1, k1 = 0.1, k2 = 0.5, alpha = 0.01, beta = 0.9, G = 10 I (converges >= 100 steps)."""
+    table = {"plant_options": {"root": "cube"}, "switching": "sat", "samples": 4,
+             "boundary_layer": [0.099, 0.101], "k1": [0.099, 0.101], "k2": [0.499, 0.501],
+             "alpha": [0.0099, 0.0101], "beta": [0.899, 0.901], "G_scale": [9.99, 10.01]} | kw
+    p = tmp_path / "space.toml"
+    p.write_text(to_toml({"tune": table}))
+    return p
+
+
+@pytest.mark.slow
+def test_tune_cube_reading_exits_0_on_a_converging_design(tmp_path, capsys, monkeypatch):
+    from conftest import EXAMPLES_DIR
+
+    monkeypatch.setattr("tuning.command._save_maps", lambda *a: None)  # figures: tested above
+    out = tmp_path / "o"
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "2", "--space", str(_known_space(tmp_path))])
+    text = capsys.readouterr().out
+    summary = json.loads((out / "tune.json").read_text())
+    assert rc == 0 and summary["status"] == "tuned", text
+    assert "2 candidates, 8 runs of 200 steps" in text
+    assert summary["best"]["outcomes"] == ["converged"] * 4
+    best = fsmc_sym.load_design(out / "best.toml")
+    # best.toml carries the tune's horizon and reading, so fsmc verify judges what was ranked
+    assert best.steps == 200 and dict(best.plant_spec.options)["root"] == "cube"
+    assert summary["best_verification"]["closed_loop_converged"] is True
+    assert summary["verified"] >= 1 and summary["best"]["verified"]["role"] == "finalist"
+    # --require-certificate: exit 0 only with a passing closed_loop_certificate check
+    cert = summary["best"]["verified"]["certificate"]
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "2", "--space", str(_known_space(tmp_path)), "--resume",
+               "--require-certificate"])
+    again = json.loads((out / "tune.json").read_text())
+    assert rc == (0 if cert is True else 1)
+    assert again["status"] == ("tuned" if cert is True else "uncertified")
+
+
+def test_tune_exit_1_says_why_when_the_best_does_not_converge_everywhere(tmp_path, capsys,
+                                                                         monkeypatch):
+    from conftest import EXAMPLES_DIR
+
+    monkeypatch.setattr("tuning.command._save_maps", lambda *a: None)
+    out = tmp_path / "o"
+    # the same design judged over the paper's 50 steps: it has not converged yet
+    rc = main(["tune", str(EXAMPLES_DIR / "paper_numerical.toml"), "--out", str(out),
+               "--budget", "1", "--space", str(_known_space(tmp_path, steps=50,
+                                                                    finalists=0))])
+    text = capsys.readouterr().out
+    summary = json.loads((out / "tune.json").read_text())
+    assert rc == 1 and summary["status"] == "none_converged"
+    # no finalists: the best alone is verified (for best.verification.json)
+    assert summary["finalists"] == [] and summary["best"]["verified"]["role"] == "best"
+    assert "converges in 0 of 4 campaign runs over 50 steps (bounded 4, diverged 0)" in text
+
+
 # ---------------------------------------------------------------------------
 # the committed results of reports/claim_audit.sh
 # ---------------------------------------------------------------------------
@@ -434,12 +690,13 @@ def _files_or_skip(files, what):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", _files_or_skip(_TUNED, "examples/tuned_*.toml"),
                          ids=lambda p: getattr(p, "stem", "none"))
-def test_committed_tuned_design_converges_with_16_met(path):
+def test_committed_tuned_design_converges(path):
     from verification import verify
 
+    # issue 17: a tuned design is one whose closed loop converges; (16) is audited, not required
     res = verify(fsmc_sym.load_design(path))
-    for name in ("gain_16", "closed_loop_simulation"):
-        assert res.by_name(name) and all(c.passed for c in res.by_name(name)), name
+    cl = res.by_name("closed_loop_simulation")
+    assert cl and all(c.passed for c in cl)
 
 
 @pytest.mark.slow
