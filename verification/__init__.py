@@ -17,7 +17,11 @@
 
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
-7. the closed loop: simulation verdict, chattering, linearization at the target.
+7. the closed loop: simulation verdict, chattering, linearization at the target;
+8. the closed-loop certificate (:mod:`verification.certificate`, kind proof): finite
+   horizon enclosed in arb balls, then a local contraction theorem
+   (docs/certificate.md); the synthesis hints are kept only when it passes the
+   hinted design.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
@@ -121,6 +125,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     from ._exact import subsystem_exact
     from .approximation import check_lemma1, g_affine_for_lemma2
     from .assumptions import check_assumptions
+    from .certificate import certify_hints, check_closed_loop_certificate
     from .closed_loop import check_closed_loop
     from .gains import check_gains, synthesize_gains
     from .lmi import check_lemma2
@@ -171,6 +176,14 @@ def verify(design, *, sim_result=None) -> VerificationResult:
                      lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
     checks += _guard("closed_loop_simulation", "Closed loop", None,
                      lambda: check_closed_loop(design, sim_result))
+    checks += _guard("closed_loop_certificate", "Closed-loop certificate", None,
+                     lambda: check_closed_loop_certificate(design))
+    try:  # hints only for designs the point certificate passes (issue 16, item 5)
+        suggestions = certify_hints(design, suggestions)
+    except Exception as exc:
+        for h in suggestions.values():
+            h.update(available=False, reason=f"hint certification raised "
+                                             f"{type(exc).__name__}: {exc}")
     return VerificationResult(design_name=design.name, input_hash=design.hash(),
                               checks=checks, versions=tool_versions(),
                               suggestions=suggestions,

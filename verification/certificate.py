@@ -22,6 +22,7 @@ UNDECIDED otherwise, with the reason and what would help.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,7 +48,7 @@ from ._cert_norm import make_block_norm
 from .result import CheckResult, Verdict
 
 __all__ = ["CertificateOutcome", "check_closed_loop_certificate", "point_certificate",
-           "certificate_budgets", "NOT_COVERED"]
+           "box_certificate", "certificate_budgets", "NOT_COVERED"]
 
 #: What the certificate says about the floating-point C build.
 NOT_COVERED = ("the floating-point C build is not covered: the certificate is about the real "
@@ -254,12 +255,20 @@ def _basis_check(design: Design, co: Coordinates):
 
 
 def _setup(design: Design, pilot: dict, prog: ArbProgram):
+    """Coordinates, the norm |.|_W, and the first step N0 whose float zeta is within
+    1e-9 of the target in |.|_W (stored in ``pilot["N0"]``)."""
     co = Coordinates(design.n, design.m, adaptive_layout(design), pilot["phat"], pilot["v"])
-    last = pilot["sim"].states[-1]
-    _, tht = co.split([flint_module().arb(float(a)) for a in last])
+    states = pilot["sim"].states
+    _, tht = co.split([flint_module().arb(float(a)) for a in states[-1]])
     thm = [[float(t.mid()) for t in ti] for ti in tht]
     A = _float_jacobian(prog, co, pilot["zhat"], thm)
-    return co, make_block_norm(A)
+    norm = make_block_norm(A)
+    zeta = _float_coords(design, states, pilot["phat"], pilot["v"])
+    y = np.linalg.solve(norm.W, (zeta - pilot["zhat"]).T).T
+    dist = np.max([np.linalg.norm(y[:, list(b)], axis=1) for b in norm.blocks], axis=0)
+    far = np.flatnonzero(dist > 1e-9)
+    pilot["N0"] = max(1, int(far[-1]) + 1 if far.size else 1)
+    return co, norm
 
 
 def _candidates(N0: int, budget: int) -> list[int]:
@@ -359,24 +368,22 @@ def _point(design: Design, x0, steps: int, deadline: float, t0: float) -> Certif
     step = closed_loop_step(design, ca.SX)
     pilot = _pilot(design, w0, steps)
     fl = flint_module()
-    fl.ctx.prec = _horizon_prec(steps)
+    why = _nonsmooth_law(design) or (f"no convergence to certify: {pilot['reason']}"
+                                     if pilot["diverged"] or not pilot["converged"] else None)
+    norm = co = ball = None
+    if why is None:
+        fl.ctx.prec = _PREC
+        ball = ArbProgram(step, "ball")
+        co, norm = _setup(design, pilot, ball)
+        if norm.q_float >= 1:
+            why = (f"the linearization at the target is not a contraction in |.|_W (float "
+                   f"estimate {norm.q_float:.6g})")
+    fl.ctx.prec = _horizon_prec(steps, pilot.get("N0") if why is None else None)
     readings = {r: (ArbProgram(step, r), [const_reading(float(a), r) for a in w0])
                 for r in _READINGS}
-    prog, w = readings["double"]
-    if pilot["diverged"] or not pilot["converged"]:
-        return _no_local(design, prog, w, pilot, f"no convergence to certify: {pilot['reason']}",
-                         steps, deadline)
-    ns = _nonsmooth_law(design)
-    if ns is not None:
-        return _no_local(design, prog, w, pilot, ns, steps, deadline)
-    fl.ctx.prec = _PREC
-    ball = ArbProgram(step, "ball")
-    co, norm = _setup(design, pilot, ball)
-    if norm.q_float >= 1:
-        fl.ctx.prec = _horizon_prec(steps)
-        return _no_local(design, prog, w, pilot, f"the linearization at the target is not a "
-                         f"contraction in |.|_W (float estimate {norm.q_float:.6g})", steps,
-                         deadline)
+    if why is not None:
+        prog, w = readings["double"]
+        return _no_local(design, prog, w, pilot, why, steps, deadline)
     return _point_local(design, readings, ball, co, norm, pilot, steps, deadline)
 
 
@@ -385,9 +392,14 @@ def _point(design: Design, x0, steps: int, deadline: float, t0: float) -> Certif
 _READINGS = ("double", "decimal")
 
 
-def _horizon_prec(steps: int) -> int:
-    """Bits for the finite horizon: rounding radii may grow ~8x per step by wrapping."""
-    return int(min(8192, 128 + 3 * steps))
+def _horizon_prec(steps: int, N0: int | None = None) -> int:
+    """Bits for the finite horizon: rounding radii may grow ~8x per step by wrapping.
+
+    Enough for ``min(steps, 3 N0 + 100)`` steps (N0: the pilot's first step near the
+    target); a longer horizon may lose the enclosure (UNDECIDED, never wrong).
+    """
+    horizon = steps if N0 is None else min(steps, 3 * N0 + 100)
+    return int(min(8192, 128 + 3 * horizon))
 
 
 def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> CertificateOutcome:
@@ -396,8 +408,9 @@ def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> Ce
     basis_ok = _basis_check(design, co)
     ws = {r: w for r, (_, w) in readings.items()}
     k, last = 0, None
+    prec = fl.ctx.prec
     for N in _candidates(pilot["N0"], steps):
-        fl.ctx.prec = _horizon_prec(steps)
+        fl.ctx.prec = prec
         for r, (prog, _) in readings.items():
             ws[r], ev = _propagate(prog, design, ws[r], k, N, track, deadline)
             if ev is not None:
@@ -410,6 +423,8 @@ def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> Ce
         loc = local_certificate(ball, co, norm, wN, _k_ball(N), basis_ok)
         if loc.ok:
             return _proved(design, co, norm, N, loc.numbers, track)
+        if os.environ.get("FSMC_CERT_DEBUG"):
+            print(f"certificate: N = {N}: {loc.reason}")
         last = loc
     return CertificateOutcome("undecided", f"local theorem not established up to step {k} "
                               f"of {steps}: {last.reason if last else 'no candidate step'}",
@@ -449,3 +464,273 @@ def _proved(design, co, norm, N, num, track) -> CertificateOutcome:
     msg = (f"proved: every trajectory from X0 stays finite and |e|, |S| -> 0 geometrically "
            f"(rate {_f(qp):.4g}) from step N* = {N}")
     return CertificateOutcome("proved", msg, evidence=ev)
+
+
+# ---------------------------------------------------------------------------
+# the box certificate: mean-value form over sub-boxes of X0, split on failure
+# ---------------------------------------------------------------------------
+
+def _box_step(design, progs, ball, state, k: int):
+    """One step of the centred form: centres (both readings), tangents A, enclosure W.
+
+    ``state`` = (centres: dict reading -> list of arb, W: list of arb, A: list of tangent
+    lists, delta: list of arb). Returns the next state and the record enclosure.
+    """
+    fl = flint_module()
+    centres, W, A, delta = state
+    kk = fl.arb(k)
+    nw = len(W)
+    nxt = {}
+    for r, prog in progs.items():
+        vals, _ = prog.run([*centres[r], kk])
+        nxt[r] = vals
+    vals, tans = ball.run([*W, kk], [*A, None])
+    enc = []
+    for i, naive in enumerate(vals):
+        t = tans[i]
+        spread = (sum((a * d for a, d in zip(t, delta, strict=True)), fl.arb(0))
+                  if t is not None else fl.arb(0))
+        mv = None
+        for r in progs:
+            c = nxt[r][i] + spread
+            mv = c if mv is None else mv.union(c)
+        both = mv.intersection(naive) if mv.overlaps(naive) else mv
+        enc.append(both)
+    new_state = ({r: v[:nw] for r, v in nxt.items()}, enc[:nw], list(tans[:nw]), delta)
+    return new_state, enc[nw:], {r: v[nw:] for r, v in nxt.items()}
+
+
+def _box_init(design, lo, hi, w0):
+    """Initial centred form of the box [lo, hi] of x0 (its ends taken with both readings)."""
+    fl = flint_module()
+    n = design.n
+    lo_b = [const_ball(float(a)).lower() for a in lo]
+    hi_b = [const_ball(float(a)).upper() for a in hi]
+    c = [(a + b) / 2 for a, b in zip(lo_b, hi_b, strict=True)]
+    delta = [fl.arb(0, float(((b - a) / 2).upper())) if b > a else fl.arb(0)
+             for a, b in zip(lo_b, hi_b, strict=True)]
+    centres = {r: [*c, *[const_reading(float(a), r) for a in w0[n:]]] for r in _READINGS}
+    W = [ci + di for ci, di in zip(c, delta, strict=True)]
+    W += [const_ball(float(a)) for a in w0[n:]]
+    A = [[fl.arb(1 if i == j else 0) for j in range(n)] for i in range(n)]
+    A += [None] * (len(w0) - n)
+    return (centres, W, A, delta)
+
+
+def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
+    """Enclose steps k0 .. k1 - 1 of a sub-box; (state, None) or (state, event)."""
+    from ._cert_arb import NonSmoothError
+
+    thr = design.simulation.divergence_threshold
+    for k in range(k0, k1):
+        if time.perf_counter() > deadline:
+            return state, {"kind": "timeout", "step": k}
+        try:
+            nxt, rec, crec = _box_step(design, progs, ball, state, k)
+        except NonSmoothError as exc:
+            return state, {"kind": "split", "step": k, "detail": str(exc)}
+        except (EnclosureLost, ZeroDivisionError) as exc:
+            return state, {"kind": "split", "step": k, "detail": f"enclosure lost: {exc}"}
+        for r in progs:
+            j = _exceeds(crec[r], thr)
+            if j is not None:
+                return state, {"kind": "violated", "step": k,
+                               "detail": f"record entry {j} of step {k} (box centre)"}
+        if any(not a.is_finite() or a.rad() > 1e6 for a in nxt[1]):
+            return state, {"kind": "split", "step": k, "detail": "enclosure too wide"}
+        track.add(design, state[1], rec)
+        state = nxt
+    return state, None
+
+
+def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOutcome:
+    """The certificate for one sub-box: ``proved``, ``violated``, ``split`` or ``undecided``."""
+    fl = flint_module()
+    w0 = initial_state(design)
+    w0[:design.n] = (np.asarray(lo) + np.asarray(hi)) / 2
+    pilot = _pilot(design, w0, steps)
+    if pilot["diverged"] or not pilot["converged"]:
+        return CertificateOutcome("undecided", f"from the centre of a sub-box: {pilot['reason']}",
+                                  "a smaller box")
+    fl.ctx.prec = _PREC
+    co, norm = _setup(design, pilot, ball)
+    if norm.q_float >= 1:
+        return CertificateOutcome("undecided", "the linearization at the target is not a "
+                                  f"contraction in |.|_W ({norm.q_float:.6g})", "")
+    basis_ok = _basis_check(design, co)
+    track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
+    fl.ctx.prec = _horizon_prec(steps)
+    state = _box_init(design, lo, hi, w0)
+    k, last = 0, "no candidate step"
+    for N in _candidates(pilot["N0"], steps):
+        fl.ctx.prec = _horizon_prec(steps)
+        state, ev = _box_horizon(design, step_progs, ball, state, k, N, track, deadline)
+        if ev is not None:
+            if ev["kind"] == "split":
+                return CertificateOutcome("split", f"step {ev['step']}: {ev['detail']}")
+            return _event_outcome(ev, design)
+        k = N
+        fl.ctx.prec = _PREC
+        loc = local_certificate(ball, co, norm, state[1], _k_ball(N), basis_ok)
+        if loc.ok:
+            return _proved(design, co, norm, N, loc.numbers, track)
+        last = loc.reason
+    return CertificateOutcome("split", f"local theorem not established: {last}")
+
+
+def _bisect(lo, hi, widths):
+    rel = [(h - lo_) / w if w > 0 else 0.0 for lo_, h, w in zip(lo, hi, widths, strict=True)]
+    j = int(np.argmax(rel))
+    mid = (lo[j] + hi[j]) / 2
+    a_hi, b_lo = list(hi), list(lo)
+    a_hi[j], b_lo[j] = mid, mid
+    return (list(lo), a_hi), (b_lo, list(hi))
+
+
+def box_certificate(design: Design, lo, hi, *, steps: int | None = None,
+                    seconds: float | None = None, max_boxes: int | None = None
+                    ) -> CertificateOutcome:
+    """The certificate for every x0 in the box [lo, hi] (split up to ``max_boxes``)."""
+    b = certificate_budgets(design)
+    steps, seconds = int(steps or b["steps"]), float(seconds or b["seconds"])
+    max_boxes = int(max_boxes or b["max_boxes"])
+    t0 = time.perf_counter()
+    fl = flint_module()
+    prev = fl.ctx.prec
+    try:
+        out = _box_driver(design, list(lo), list(hi), steps, t0 + seconds, max_boxes)
+    finally:
+        fl.ctx.prec = prev
+    out.evidence["seconds"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+def _box_driver(design, lo, hi, steps, deadline, max_boxes) -> CertificateOutcome:
+    fl = flint_module()
+    why = _preconditions(design) or _nonsmooth_law(design)
+    if why is not None:
+        c = (np.asarray(lo) + np.asarray(hi)) / 2
+        out = _point(design, c, steps, deadline, 0.0)
+        if out.status == "violated":
+            out.reason += " (from the centre of X0)"
+            return out
+        return CertificateOutcome("undecided", why, "a sat law and a constant reference")
+    step = closed_loop_step(design, ca.SX)
+    fl.ctx.prec = _horizon_prec(steps)
+    progs = {r: ArbProgram(step, r) for r in _READINGS}
+    fl.ctx.prec = _PREC
+    ball = ArbProgram(step, "ball")
+    widths = [h - a for a, h in zip(lo, hi, strict=True)]
+    queue, done, boxes, last = [(lo, hi)], [], 0, ""
+    while queue:
+        if boxes >= max_boxes or time.perf_counter() > deadline:
+            return CertificateOutcome(
+                "undecided", f"budget exhausted: {boxes} boxes of {max_boxes}, {len(done)} "
+                f"proved, {len(queue)} open (last: {last})",
+                "a smaller box, a larger max_boxes or seconds budget",
+                evidence={"boxes": boxes, "proved_boxes": len(done)})
+        blo, bhi = queue.pop(0)
+        boxes += 1
+        res = _one_box(design, progs, ball, blo, bhi, steps, deadline)
+        if res.status == "proved":
+            done.append(res)
+        elif res.status == "split":
+            last = res.reason
+            queue.extend(_bisect(blo, bhi, widths))
+        elif res.status == "violated":
+            return res
+        else:
+            return CertificateOutcome("undecided", res.reason, res.hint,
+                                      evidence={"boxes": boxes})
+    return _combine(done, boxes)
+
+
+def _combine(done: list[CertificateOutcome], boxes: int) -> CertificateOutcome:
+    ev = dict(done[0].evidence)
+    for key in ("N_star", "q", "q_prime", "r", "D_N", "rho", "gamma"):
+        ev[key] = max(d.evidence[key] for d in done)
+    for key in ("bound_abs_u", "bound_theta_norm", "bound_abs_ghat"):
+        ev[key] = [max(v) for v in zip(*(d.evidence[key] for d in done), strict=True)]
+    ev["S_rate"] = [r for d in done for r in d.evidence["S_rate"]][:8]
+    ev["e_rate"] = [r for d in done for r in d.evidence["e_rate"]][:8]
+    ev["boxes"] = boxes
+    ev["proved_boxes"] = len(done)
+    msg = (f"proved on {len(done)} sub-boxes of X0: every trajectory stays finite and |e|, "
+           f"|S| -> 0 geometrically (rate <= {ev['q_prime']:.4g}) from step N* = "
+           f"{ev['N_star']}")
+    return CertificateOutcome("proved", msg, evidence=ev)
+
+
+# ---------------------------------------------------------------------------
+# the check
+# ---------------------------------------------------------------------------
+
+_TITLE = "Closed-loop certificate (real arithmetic, from X0)"
+
+
+def check_closed_loop_certificate(design: Design) -> CheckResult:
+    """The check ``closed_loop_certificate`` (kind proof).
+
+    PASS: the theorem of docs/certificate.md holds for X0 (the design's x0, or the
+    ``[certificate]`` box), with N*, the rate q' and the bounds in the evidence.
+    FAIL: an enclosure of a trajectory from X0 is proven to exceed
+    ``simulation.divergence_threshold``. UNDECIDED otherwise (reason and hint).
+    The margin is 1 - q' (PASS only).
+    """
+    b = certificate_budgets(design)
+    if b["x0_lower"] is not None and any(a != c for a, c in zip(b["x0_lower"], b["x0_upper"],
+                                                                 strict=True)):
+        x0_set = {"kind": "box", "lower": list(b["x0_lower"]), "upper": list(b["x0_upper"])}
+        out = box_certificate(design, b["x0_lower"], b["x0_upper"])
+    else:
+        x0 = b["x0_lower"] if b["x0_lower"] is not None else design.simulation.x0
+        x0_set = {"kind": "point", "x0": list(x0)}
+        out = point_certificate(design, np.asarray(x0, dtype=float))
+    verdict = {"proved": Verdict.PASS, "violated": Verdict.FAIL}.get(out.status,
+                                                                      Verdict.UNDECIDED)
+    ev = {"X0": x0_set, "status": out.status, "reason": out.reason, "hint": out.hint,
+          "budgets": {k: b[k] for k in ("steps", "seconds", "max_boxes")},
+          "c_build": NOT_COVERED, **out.evidence}
+    margin = 1.0 - out.evidence["q_prime"] if out.status == "proved" else None
+    msg = out.reason if verdict is not Verdict.UNDECIDED else (
+        f"{out.reason}; would help: {out.hint}" if out.hint else out.reason)
+    return CheckResult(name="closed_loop_certificate", title=_TITLE, verdict=verdict,
+                       margin=margin, kind="proof", message=msg, evidence=ev)
+
+
+def certify_hints(design: Design, suggestions: dict[str, Any], *,
+                  seconds: float = 30.0) -> dict[str, Any]:
+    """Keep the gain-synthesis hints only if the point certificate passes the hinted design.
+
+    The hinted design takes every available hint (k1, k2 and the suggested G = g I)
+    at once; ``closed_loop_certificate`` from its x0 must PASS, otherwise each hint is
+    marked unavailable with the reason ("no certified hint found").
+    """
+    from dataclasses import replace
+
+    subs, hinted_keys = [], []
+    for i, s in enumerate(design.subsystems, start=1):
+        h = suggestions.get(f"subsystem_{i}") or {}
+        if h.get("available") and h.get("k2_suggested") is not None \
+                and h.get("k1_suggested") is not None:
+            kw: dict[str, Any] = {"k1": float(h["k1_suggested"]), "k2": float(h["k2_suggested"])}
+            g = h.get("G_suggested") or {}
+            if g.get("form") == "scaled_identity":
+                kw.update(G_kind="scalar", G=np.asarray(float(g["scale"])))
+            subs.append(replace(s, **kw))
+            hinted_keys.append(f"subsystem_{i}")
+        else:
+            subs.append(s)
+    if not hinted_keys:
+        return suggestions
+    out = point_certificate(replace(design, subsystems=tuple(subs)), seconds=seconds)
+    for key in hinted_keys:
+        h = dict(suggestions[key])
+        h["certificate"] = {"status": out.status, "reason": out.reason}
+        if out.status != "proved":
+            h["available"] = False
+            h["reason"] = (f"no certified hint found: the hinted design (every subsystem's hint "
+                           f"together) is not certified by closed_loop_certificate "
+                           f"({out.status}: {out.reason})")
+        suggestions[key] = h
+    return suggestions

@@ -46,6 +46,7 @@ __all__ = [
     "SimulationSettings",
     "VerificationSettings",
     "CodegenSettings",
+    "CertificateSettings",
     "Design",
     "design_from_dict",
     "load_design",
@@ -250,6 +251,29 @@ class VerificationSettings:
 
 
 @dataclass(frozen=True)
+class CertificateSettings:
+    """The optional ``[certificate]`` table (verification.certificate; issue 16).
+
+    Attributes
+    ----------
+    x0_lower, x0_upper : tuple of float or None
+        The initial box X0 of the plant state (length n); None: the point x0.
+    steps : int or None
+        Finite-horizon budget (steps enclosed before the local theorem).
+    seconds : float or None
+        Time budget of the certificate.
+    max_boxes : int or None
+        Splitting budget of a box X0.
+    """
+
+    x0_lower: tuple[float, ...] | None = None
+    x0_upper: tuple[float, ...] | None = None
+    steps: int | None = None
+    seconds: float | None = None
+    max_boxes: int | None = None
+
+
+@dataclass(frozen=True)
 class CodegenSettings:
     """Code-generation settings.
 
@@ -315,6 +339,8 @@ class Design:
     exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
     #: The validated ``[campaign]`` table (fsmc_sym.design.campaign_spec.CampaignSpec) or None.
     campaign: Any = None
+    #: The validated ``[certificate]`` table (CertificateSettings) or None.
+    certificate: CertificateSettings | None = None
 
     def exact_value(self, path: str, value: Any = None):
         """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (see
@@ -387,6 +413,8 @@ class Design:
         """
         payload = self.to_dict()
         payload.pop("description", None)
+        if self.certificate is not None:  # only when present: existing hashes do not change
+            payload["certificate"] = asdict(self.certificate)
         payload["plant_f"] = sha256_text(self.plant.f.serialize())
         payload["plant_d"] = sha256_text(self.plant.d.serialize())
         k = ca.SX.sym("k")
@@ -460,7 +488,7 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen", "campaign", "tune")
+             "verification", "codegen", "campaign", "tune", "certificate")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
              "switching", "boundary_layer", "fuzzy")
@@ -641,6 +669,28 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
     )
 
 
+def _certificate(raw: Any, n: int) -> CertificateSettings:
+    tbl = _table("certificate", raw, ("x0_lower", "x0_upper", "steps", "seconds", "max_boxes"))
+    lo = _optional_vec("certificate", tbl, "x0_lower", n)
+    hi = _optional_vec("certificate", tbl, "x0_upper", n)
+    if (lo is None) != (hi is None):
+        raise DesignError("certificate.x0_lower and certificate.x0_upper must be given together")
+    if lo is not None:
+        for j, (x, y) in enumerate(zip(lo, hi, strict=True)):
+            if not x <= y:
+                raise DesignError(f"certificate.x0_lower[{j}] must be <= "
+                                  f"certificate.x0_upper[{j}], got {x:g} > {y:g}")
+    steps = _int("certificate.steps", tbl["steps"], 1) if "steps" in tbl else None
+    if steps is not None and steps > 100000:
+        raise DesignError(f"certificate.steps must be <= 100000, got {steps}")
+    secs = (_num("certificate.seconds", tbl["seconds"], lo=0.0, lo_open=True, hi=86400.0)
+            if "seconds" in tbl else None)
+    boxes = _int("certificate.max_boxes", tbl["max_boxes"], 1) if "max_boxes" in tbl else None
+    if boxes is not None and boxes > 10**6:
+        raise DesignError(f"certificate.max_boxes must be <= 1000000, got {boxes}")
+    return CertificateSettings(lo, hi, steps, secs, boxes)
+
+
 def _codegen(raw: Any) -> CodegenSettings:
     tbl = _table("codegen", raw, ("prefix", "graph", "real", "mode"))
     prefix = _str("codegen.prefix", tbl.get("prefix", "fsmc"))
@@ -713,6 +763,7 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
         verification=_verification(top.get("verification", {}), n, m),
         codegen=_codegen(top.get("codegen", {})), source=source,
+        certificate=_certificate(top["certificate"], n) if "certificate" in top else None,
     )
     limits.check_design(design)
     if "campaign" in top:
