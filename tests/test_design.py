@@ -240,7 +240,7 @@ BAD_CASES: list[tuple[str, Callable[[dict], None], str]] = [
     # unknown keys
     ("unknown-top", _set("solver", "x"),
      "design has an unknown key 'solver'; allowed keys: name, description, plant, simulation, "
-     "fuzzy, subsystems, verification, codegen, campaign, tune"),
+     "fuzzy, subsystems, verification, codegen, campaign, tune, certificate"),
     ("unknown-subsystem", _sub(2, gain=1.0),
      f"subsystems[2] has an unknown key 'gain'; allowed keys: {_SUB_KEYS}"),
     ("unknown-fuzzy", _set("fuzzy.width", 1.0),

@@ -316,7 +316,7 @@ def _hull(da, db):
     return [x.union(y) for x, y in zip(da, db, strict=True)]
 
 
-def _tangent(op: int, a, b, val, da, db):  # noqa: C901 - one branch per primitive
+def _tangent(op: int, a, b, val, da, db):
     fl = flint_module()
     if da is None and db is None:
         return None

@@ -110,7 +110,7 @@ def phi_eval(prog: ArbProgram, co: Coordinates, zeta: list, tht: list[list], k,
             if fwd:
                 dw[z0 + off + 1 + j] = t
         theta_in_tan.append(tans)
-    vals, dvals = prog.run(w + [k], (dw + [None]) if fwd else None)
+    vals, dvals = prog.run([*w, k], [*dw, None] if fwd else None)
     out = {"rec": vals[nw:], "zeta": None, "dzeta": None, "ddelta": None}
     znext = list(vals[:2 * n])
     dz = list(dvals[:2 * n]) if fwd else None
@@ -219,7 +219,6 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
         the box (so that S = 0 at a fixed point), else the reason.
     """
     fl = flint_module()
-    d = co.d
     zN, thN = co.split(wN)
     zh = [a.mid() for a in zN]      # centre of Z: exact numbers (need not be a fixed point)
     d0 = norm.dist([a - b for a, b in zip(zN, zh, strict=True)])
@@ -276,7 +275,6 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
 
 def _numbers(co, norm, q, qp, jp, rho, rstar, d0, DN, R, boxZ, T) -> dict:
     """Bounds valid for every k >= N (docs/certificate.md, theorem 1 (iii)-(v))."""
-    fl = flint_module()
     n, m = co.n, co.m
     rec = jp["rec"]
     u = [abs(rec[4 * m + i]).upper() for i in range(m)]

@@ -140,7 +140,7 @@ def make_block_norm(A: np.ndarray) -> BlockNorm:
     S = np.eye(d)
     for b in blocks:
         if len(b) == 2:
-            ev, V = np.linalg.eig(T[np.ix_(b, b)])
+            _, V = np.linalg.eig(T[np.ix_(b, b)])
             v = V[:, 0]
             Sb = np.column_stack([v.real, v.imag])
             Sb /= np.linalg.norm(Sb[:, 0])

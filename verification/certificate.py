@@ -142,7 +142,8 @@ def _pilot(design: Design, w0: np.ndarray, steps: int) -> dict:
     """Float simulation: target, coordinates and the first step N0 near the target."""
     sim = simulate(design, steps, w0=w0)
     if sim.diverged:
-        return {"diverged": True, "reason": sim.reason, "sim": sim}
+        return {"diverged": True, "reason": sim.reason, "sim": sim,
+                "hint": "other gains: the float run diverges"}
     last = sim.states[-1]
     basis = _basis_functions(design)
     phat = [np.asarray(b(last[:design.n])).ravel() for b in basis]
@@ -153,6 +154,7 @@ def _pilot(design: Design, w0: np.ndarray, steps: int) -> dict:
     scale = max(1e-300, float(np.max(np.abs(zhat))) + 1.0)
     if err[-1] > 1e-8 * scale:
         return {"diverged": False, "converged": False, "sim": sim,
+                "hint": "a larger [certificate] steps budget",
                 "reason": f"the float trajectory has not converged after {steps} steps "
                           f"(final max(|e|, |S|) = {err[-1]:.3g})"}
     dist = np.max(np.abs(zeta - zhat), axis=1)
@@ -210,7 +212,7 @@ def _w0_balls(design: Design, w0: np.ndarray, exact_x0: bool) -> list:
 
 def _horizon_step(prog: ArbProgram, design: Design, w: list, k: int):
     fl = flint_module()
-    vals, _ = prog.run(w + [fl.arb(k)])
+    vals, _ = prog.run([*w, fl.arb(k)])
     nw = len(w)
     return vals[:nw], vals[nw:]
 
@@ -220,6 +222,11 @@ def _k_ball(N: int):
     fl = flint_module()
     half = fl.arb(2) ** 79
     return fl.arb(N) + half + fl.arb(0, 1) * half
+
+
+def _nonzero(a) -> bool:
+    """Whether the ball a is proven != 0 (arb: ``a != 0`` is true only when certain)."""
+    return bool(a > 0 or a < 0)
 
 
 def _basis_check(design: Design, co: Coordinates):
@@ -234,7 +241,7 @@ def _basis_check(design: Design, co: Coordinates):
     def check(boxZ: list) -> str | None:
         x = boxZ[:design.n]
         for i, s in enumerate(design.subsystems):
-            if not sum((const_ball(c) for c in s.C), fl.arb(0)) != 0:
+            if not _nonzero(sum((const_ball(c) for c in s.C), fl.arb(0))):
                 return f"sum of C_{i + 1} is not proven nonzero"
             p, _ = progs[i].run(x)
             g = ginv[i]
@@ -273,7 +280,7 @@ def _setup(design: Design, pilot: dict, prog: ArbProgram):
 
 def _candidates(N0: int, budget: int) -> list[int]:
     out, N = [], N0
-    while N <= budget and len(out) < 12:
+    while len(out) < 12 and N - budget <= 0:
         out.append(N)
         N = N + max(5, N // 2)
     return out
@@ -325,8 +332,7 @@ def _no_local(design: Design, prog, w, pilot: dict, why: str, steps: int,
     _, ev = _propagate(prog, design, w, 0, k1, track, deadline)
     if ev is not None and ev["kind"] == "violated":
         return _event_outcome(ev, design)
-    return CertificateOutcome("undecided", why,
-                              pilot.get("hint", "a sat law whose target is differentiable"))
+    return CertificateOutcome("undecided", why, pilot.get("hint", ""))
 
 
 def point_certificate(design: Design, x0: np.ndarray | None = None, *,
@@ -368,8 +374,11 @@ def _point(design: Design, x0, steps: int, deadline: float, t0: float) -> Certif
     step = closed_loop_step(design, ca.SX)
     pilot = _pilot(design, w0, steps)
     fl = flint_module()
-    why = _nonsmooth_law(design) or (f"no convergence to certify: {pilot['reason']}"
-                                     if pilot["diverged"] or not pilot["converged"] else None)
+    why = _nonsmooth_law(design)
+    if why is not None:
+        pilot["hint"] = "sat switching (a law differentiable at the target)"
+    elif pilot["diverged"] or not pilot["converged"]:
+        why = f"no convergence to certify: {pilot['reason']}"
     norm = co = ball = None
     if why is None:
         fl.ctx.prec = _PREC
@@ -378,6 +387,7 @@ def _point(design: Design, x0, steps: int, deadline: float, t0: float) -> Certif
         if norm.q_float >= 1:
             why = (f"the linearization at the target is not a contraction in |.|_W (float "
                    f"estimate {norm.q_float:.6g})")
+            pilot["hint"] = "gains whose linearization at the target is Schur"
     fl.ctx.prec = _horizon_prec(steps, pilot.get("N0") if why is None else None)
     readings = {r: (ArbProgram(step, r), [const_reading(float(a), r) for a in w0])
                 for r in _READINGS}
@@ -432,7 +442,7 @@ def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> Ce
 
 
 def _proved(design, co, norm, N, num, track) -> CertificateOutcome:
-    n, m = design.n, design.m
+    n = design.n
     fl = flint_module()
     sig, eps = [], []
     offs = design.plant.offsets
