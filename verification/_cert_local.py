@@ -11,6 +11,7 @@ theorem on a W-ball Z around the float target and a box T of Thetat.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -241,6 +242,9 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
         except (EnclosureLost, ZeroDivisionError) as exc:
             return LocalOutcome(False, f"enclosure on Z lost: {exc}", "a later step N")
         q = jp["q"]
+        if os.environ.get("FSMC_CERT_DEBUG"):
+            print(f"  local: R = {float(R.mid()):.3g} d0 = {float(d0.mid()):.3g} "
+                  f"q = {float(q.mid()):.4g} gamma = {float(jp['gamma'].mid()):.3g}")
         if not q < 1:
             return LocalOutcome(False, f"the interval Jacobian of Phi on Z has |.|_W norm "
                                 f"<= {float(q.upper()):.6g}, not < 1 (float estimate at the "
@@ -253,6 +257,9 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
             return LocalOutcome(False, f"q + gamma / (1 - q) = {float(qp.upper()):.6g} "
                                 f"is not < 1 (fixed-point drift)", "a later step N")
         rho = norm.dist([a - b for a, b in zip(r3["zeta"], zh, strict=True)])
+        if os.environ.get("FSMC_CERT_DEBUG"):
+            yy = norm.coords([a - b for a, b in zip(r3["zeta"], zh, strict=True)])
+            print(f"  rho = {float(rho.mid()):.3g}", [f"{float(abs(y).upper()):.1e}" for y in yy])
         rstar = rho / (1 - q)
         DN = d0 + rstar
         needR = DN + rstar

@@ -9,6 +9,7 @@ float matrix; every bound below is an arb upper bound (docs/certificate.md, sect
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +120,39 @@ def _float_block_norm(T: np.ndarray, blocks) -> float:
     return best
 
 
+def _eigen_basis(A: np.ndarray):
+    """(q, cond, W, blocks) from the real eigenvector basis (None if defective or complex
+    eigenvalues cannot be paired)."""
+    lam, V = np.linalg.eig(A)
+    d = A.shape[0]
+    tol = 1e-10 * max(1.0, float(np.abs(lam).max()))
+    cols, blocks, used = [], [], set()
+    for i in range(d):
+        if i in used:
+            continue
+        used.add(i)
+        if abs(lam[i].imag) <= tol:
+            v = V[:, i].real if np.linalg.norm(V[:, i].real) > 1e-8 else V[:, i].imag
+            blocks.append((len(cols),))
+            cols.append(v / np.linalg.norm(v))
+            continue
+        j = next((j for j in range(d) if j not in used and abs(lam[j] - lam[i].conj()) <= tol),
+                 None)
+        if j is None:
+            return None
+        used.add(j)
+        v = V[:, i]
+        blocks.append((len(cols), len(cols) + 1))
+        sc = np.linalg.norm(v.real) or 1.0
+        cols += [v.real / sc, v.imag / sc]
+    W = np.column_stack(cols)
+    cond = float(np.linalg.cond(W))
+    if not np.isfinite(cond) or cond > 1e8:
+        return None
+    blocks = tuple(blocks)
+    return (_float_block_norm(np.linalg.solve(W, A @ W), blocks), cond, W, blocks)
+
+
 def make_block_norm(A: np.ndarray) -> BlockNorm:
     """Build |.|_W from the float Jacobian A at the target.
 
@@ -131,7 +165,7 @@ def make_block_norm(A: np.ndarray) -> BlockNorm:
     d = A.shape[0]
     blocks, i = [], 0
     while i < d:
-        if i + 1 < d and abs(T[i + 1, i]) > 0:
+        if i + 1 < d and abs(T[i + 1, i]) > 1e-12 * max(1.0, np.abs(T).max()):
             blocks.append((i, i + 1))
             i += 2
         else:
@@ -144,16 +178,26 @@ def make_block_norm(A: np.ndarray) -> BlockNorm:
             v = V[:, 0]
             Sb = np.column_stack([v.real, v.imag])
             Sb /= np.linalg.norm(Sb[:, 0])
-            S[np.ix_(b, b)] = Sb
-    best = None
+            # a nearly defective pair: keep the Schur block (its norm may exceed |lambda|)
+            S[np.ix_(b, b)] = Sb if np.linalg.cond(Sb) < 1e3 else np.eye(2)
+    cands = []
     for delta in (1.0, 0.5, 0.3, 0.2, 0.1, 0.05, 0.03, 0.01):
         scale = np.ones(d)
         for bi, b in enumerate(blocks):
             scale[list(b)] = delta ** bi
         Wc = (Q @ S) * scale[None, :]
         qf = _float_block_norm(np.linalg.solve(Wc, A @ Wc), blocks)
-        if best is None or qf < best[0] - 1e-9:
-            best = (qf, Wc)
-    qf, W = best
+        cands.append((qf, float(np.linalg.cond(Wc)), Wc))
+    eig = _eigen_basis(A)
+    if eig is not None:
+        cands.append(eig)
+    # the best contraction within a quarter of its gap to 1, then the best conditioned W
+    qbest = min(c[0] for c in cands)
+    ok = [c for c in cands if c[0] <= qbest + 0.25 * max(0.0, 1.0 - qbest)]
+    qf, _, W, *rest = min(ok, key=lambda c: c[1])
+    if rest:
+        blocks = rest[0]
+    if os.environ.get("FSMC_CERT_DEBUG"):
+        print("norm candidates (q, cond):", [(round(c[0], 4), f"{c[1]:.2g}") for c in cands])
     Winv = fl.arb_mat([[float(x) for x in row] for row in W]).inv()
     return BlockNorm(W=W, Winv=Winv, blocks=tuple(blocks), q_float=float(qf))

@@ -273,7 +273,11 @@ def _setup(design: Design, pilot: dict, prog: ArbProgram):
     zeta = _float_coords(design, states, pilot["phat"], pilot["v"])
     y = np.linalg.solve(norm.W, (zeta - pilot["zhat"]).T).T
     dist = np.max([np.linalg.norm(y[:, list(b)], axis=1) for b in norm.blocks], axis=0)
-    far = np.flatnonzero(dist > 1e-9)
+    floor = float(np.min(dist[-50:]))      # the float noise of the pilot, in |.|_W
+    far = np.flatnonzero(dist > max(1e-9, 100 * floor))
+    if os.environ.get("FSMC_CERT_DEBUG"):
+        print(f"certificate: float noise in |.|_W {floor:.3g}, cond(W) "
+              f"{np.linalg.cond(norm.W):.3g}, q_float {norm.q_float:.4g}")
     pilot["N0"] = max(1, int(far[-1]) + 1 if far.size else 1)
     return co, norm
 
@@ -388,13 +392,12 @@ def _point(design: Design, x0, steps: int, deadline: float, t0: float) -> Certif
             why = (f"the linearization at the target is not a contraction in |.|_W (float "
                    f"estimate {norm.q_float:.6g})")
             pilot["hint"] = "gains whose linearization at the target is Schur"
-    fl.ctx.prec = _horizon_prec(steps, pilot.get("N0") if why is None else None)
-    readings = {r: (ArbProgram(step, r), [const_reading(float(a), r) for a in w0])
-                for r in _READINGS}
     if why is not None:
-        prog, w = readings["double"]
+        fl.ctx.prec = _horizon_prec(steps)
+        prog = ArbProgram(step, "double")
+        w = [const_reading(float(a), "double") for a in w0]
         return _no_local(design, prog, w, pilot, why, steps, deadline)
-    return _point_local(design, readings, ball, co, norm, pilot, steps, deadline)
+    return _point_local(design, step, w0, ball, co, norm, pilot, steps, deadline)
 
 
 #: The two readings of a number (equations.md section 10): the finite horizon is
@@ -412,7 +415,27 @@ def _horizon_prec(steps: int, N0: int | None = None) -> int:
     return int(min(8192, 128 + 3 * horizon))
 
 
-def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> CertificateOutcome:
+def _point_local(design, step, w0, ball, co, norm, pilot, steps, deadline) -> CertificateOutcome:
+    """Finite horizon (both readings) then the local theorem at the candidate steps.
+
+    An enclosure lost by wrapping is retried from step 0 at a precision scaled by the
+    observed loss (up to 8192 bits).
+    """
+    fl = flint_module()
+    prec = _horizon_prec(steps, pilot["N0"])
+    while True:
+        fl.ctx.prec = prec
+        readings = {r: (ArbProgram(step, r), [const_reading(float(a), r) for a in w0])
+                    for r in _READINGS}
+        out, lost_at = _point_attempt(design, readings, ball, co, norm, pilot, steps, deadline)
+        if lost_at is None or prec >= 8192 or time.perf_counter() > deadline:
+            return out
+        target = min(steps, _candidates(pilot["N0"], steps)[-1])
+        prec = int(min(8192, max(2 * prec, prec * 1.3 * target / max(lost_at, 1) + 128)))
+
+
+def _point_attempt(design, readings, ball, co, norm, pilot, steps, deadline):
+    """One attempt at the current precision: (outcome, step of a lost enclosure or None)."""
     fl = flint_module()
     track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
     basis_ok = _basis_check(design, co)
@@ -424,21 +447,24 @@ def _point_local(design, readings, ball, co, norm, pilot, steps, deadline) -> Ce
         for r, (prog, _) in readings.items():
             ws[r], ev = _propagate(prog, design, ws[r], k, N, track, deadline)
             if ev is not None:
-                return _event_outcome(ev, design, f" ({r} reading)")
+                lost = ev["step"] if ev["kind"] == "lost" else None
+                return _event_outcome(ev, design, f" ({r} reading, {prec} bits)"), lost
         k = N
         if time.perf_counter() > deadline:
-            return _event_outcome({"kind": "timeout", "step": N}, design)
+            return _event_outcome({"kind": "timeout", "step": N}, design), None
         wN = [a.union(b) for a, b in zip(ws["double"], ws["decimal"], strict=True)]
         fl.ctx.prec = _PREC
         loc = local_certificate(ball, co, norm, wN, _k_ball(N), basis_ok)
         if loc.ok:
-            return _proved(design, co, norm, N, loc.numbers, track)
+            out = _proved(design, co, norm, N, loc.numbers, track)
+            out.evidence["precision_bits"] = prec
+            return out, None
         if os.environ.get("FSMC_CERT_DEBUG"):
             print(f"certificate: N = {N}: {loc.reason}")
         last = loc
     return CertificateOutcome("undecided", f"local theorem not established up to step {k} "
                               f"of {steps}: {last.reason if last else 'no candidate step'}",
-                              (last.hint if last else "") or "a larger steps budget")
+                              (last.hint if last else "") or "a larger steps budget"), None
 
 
 def _proved(design, co, norm, N, num, track) -> CertificateOutcome:
