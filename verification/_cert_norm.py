@@ -132,9 +132,20 @@ def _eigen_basis(A: np.ndarray):
             continue
         used.add(i)
         if abs(lam[i].imag) <= tol:
-            v = V[:, i].real if np.linalg.norm(V[:, i].real) > 1e-8 else V[:, i].imag
-            blocks.append((len(cols),))
-            cols.append(v / np.linalg.norm(v))
+            group = [j for j in range(d) if j not in used and abs(lam[j].imag) <= tol
+                     and abs(lam[j] - lam[i]) <= 1e-7 * max(1.0, abs(lam[i]))]
+            used.update(group)
+            if group:   # a repeated real eigenvalue: an orthonormal basis of its eigenspace
+                ns = scipy.linalg.null_space(A - lam[i].real * np.eye(d), rcond=1e-7)
+                if ns.shape[1] != len(group) + 1:
+                    return None
+                vs = list(ns.T)
+            else:
+                v = V[:, i].real if np.linalg.norm(V[:, i].real) > 1e-8 else V[:, i].imag
+                vs = [v / np.linalg.norm(v)]
+            for v in vs:
+                blocks.append((len(cols),))
+                cols.append(v)
             continue
         j = next((j for j in range(d) if j not in used and abs(lam[j] - lam[i].conj()) <= tol),
                  None)
