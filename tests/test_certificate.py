@@ -164,6 +164,7 @@ def test_hints_of_the_paper_example_are_not_kept_uncertified():
             eps_h=s.eps_h, switching=s.switching,
             boundary_layer=s.boundary_layer if s.switching == "sat" else None)
     out = certify_hints(design, sugg)
+    assert all("certificate" in h for h in out.values())   # the hints diverge (issue 16)
     for h in out.values():
         if "certificate" in h:
             assert h["certificate"]["status"] != "proved"

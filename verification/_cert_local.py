@@ -257,9 +257,6 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
             return LocalOutcome(False, f"q + gamma / (1 - q) = {float(qp.upper()):.6g} "
                                 f"is not < 1 (fixed-point drift)", "a later step N")
         rho = norm.dist([a - b for a, b in zip(r3["zeta"], zh, strict=True)])
-        if os.environ.get("FSMC_CERT_DEBUG"):
-            yy = norm.coords([a - b for a, b in zip(r3["zeta"], zh, strict=True)])
-            print(f"  rho = {float(rho.mid()):.3g}", [f"{float(abs(y).upper()):.1e}" for y in yy])
         rstar = rho / (1 - q)
         DN = d0 + rstar
         needR = DN + rstar

@@ -734,25 +734,40 @@ def check_closed_loop_certificate(design: Design) -> CheckResult:
                        margin=margin, kind="proof", message=msg, evidence=ev)
 
 
+def _hinted_fields(h: dict[str, Any]) -> dict[str, Any]:
+    """The subsystem fields a hint suggests: k1, k2 (+ G = g I), or the alternative
+    (alpha, beta, G, k1, k2) of an incompatible reaching condition; {} if none."""
+    if not h.get("available"):
+        return {}
+    if h.get("k2_suggested") is not None and h.get("k1_suggested") is not None:
+        kw: dict[str, Any] = {"k1": float(h["k1_suggested"]), "k2": float(h["k2_suggested"])}
+        g = h.get("G_suggested") or {}
+        if g.get("form") == "scaled_identity":
+            kw.update(G_kind="scalar", G=np.asarray(float(g["scale"])))
+        return kw
+    alt = (h.get("reaching") or {}).get("suggest")
+    if alt:
+        return {"alpha": float(alt["alpha"]), "beta": float(alt["beta"]),
+                "k1": float(alt["k1"]), "k2": float(alt["k2"]), "G_kind": "scalar",
+                "G": np.asarray(float(alt["G_scale"]))}
+    return {}
+
+
 def certify_hints(design: Design, suggestions: dict[str, Any], *,
                   seconds: float = 30.0) -> dict[str, Any]:
     """Keep the gain-synthesis hints only if the point certificate passes the hinted design.
 
-    The hinted design takes every available hint (k1, k2 and the suggested G = g I)
-    at once; ``closed_loop_certificate`` from its x0 must PASS, otherwise each hint is
+    The hinted design takes every available hint at once (k1, k2 and the suggested
+    G = g I, or the alternative alpha, beta, G, k1, k2 of an incompatible reaching
+    condition); ``closed_loop_certificate`` from its x0 must PASS, otherwise each hint is
     marked unavailable with the reason ("no certified hint found").
     """
     from dataclasses import replace
 
     subs, hinted_keys = [], []
     for i, s in enumerate(design.subsystems, start=1):
-        h = suggestions.get(f"subsystem_{i}") or {}
-        if h.get("available") and h.get("k2_suggested") is not None \
-                and h.get("k1_suggested") is not None:
-            kw: dict[str, Any] = {"k1": float(h["k1_suggested"]), "k2": float(h["k2_suggested"])}
-            g = h.get("G_suggested") or {}
-            if g.get("form") == "scaled_identity":
-                kw.update(G_kind="scalar", G=np.asarray(float(g["scale"])))
+        kw = _hinted_fields(suggestions.get(f"subsystem_{i}") or {})
+        if kw:
             subs.append(replace(s, **kw))
             hinted_keys.append(f"subsystem_{i}")
         else:
