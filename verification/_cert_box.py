@@ -1,0 +1,233 @@
+"""The box certificate of :mod:`verification.certificate`: the centred (mean-value) form
+over sub-boxes of X0, bisected on failure up to ``max_boxes`` (docs/certificate.md, section 2).
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from fsmc_sym.design.schema import Design
+from fsmc_sym.model.loop import closed_loop_step, initial_state
+
+from ._cert_arb import (
+    ArbProgram,
+    EnclosureLost,
+    NonSmoothError,
+    const_ball,
+    const_reading,
+    flint_module,
+)
+from ._cert_local import local_certificate
+from ._cert_point import (
+    _PREC,
+    _READINGS,
+    CertificateOutcome,
+    _basis_check,
+    _candidates,
+    _event_outcome,
+    _exceeds,
+    _horizon_prec,
+    _k_ball,
+    _nonsmooth_law,
+    _pilot,
+    _point,
+    _preconditions,
+    _proved,
+    _setup,
+    _Track,
+    certificate_budgets,
+)
+
+__all__ = ["box_certificate"]
+
+
+def _box_step(design, progs, ball, state, k: int):
+    """One step of the centred form: centres (both readings), tangents A, enclosure W.
+
+    ``state`` = (centres: dict reading -> list of arb, W: list of arb, A: list of tangent
+    lists, delta: list of arb). Returns the next state and the record enclosure.
+    """
+    fl = flint_module()
+    centres, W, A, delta = state
+    kk = fl.arb(k)
+    nw = len(W)
+    nxt = {}
+    for r, prog in progs.items():
+        vals, _ = prog.run([*centres[r], kk])
+        nxt[r] = vals
+    vals, tans = ball.run([*W, kk], [*A, None])
+    enc = []
+    for i, naive in enumerate(vals):
+        t = tans[i]
+        spread = (sum((a * d for a, d in zip(t, delta, strict=True)), fl.arb(0))
+                  if t is not None else fl.arb(0))
+        mv = None
+        for r in progs:
+            c = nxt[r][i] + spread
+            mv = c if mv is None else mv.union(c)
+        both = mv.intersection(naive) if mv.overlaps(naive) else mv
+        enc.append(both)
+    new_state = ({r: v[:nw] for r, v in nxt.items()}, enc[:nw], list(tans[:nw]), delta)
+    return new_state, enc[nw:], {r: v[nw:] for r, v in nxt.items()}
+
+
+def _box_init(design, lo, hi, w0):
+    """Initial centred form of the box [lo, hi] of x0 (its ends taken with both readings)."""
+    fl = flint_module()
+    n = design.n
+    lo_b = [const_ball(float(a)).lower() for a in lo]
+    hi_b = [const_ball(float(a)).upper() for a in hi]
+    c = [(a + b) / 2 for a, b in zip(lo_b, hi_b, strict=True)]
+    delta = [fl.arb(0, float(((b - a) / 2).upper())) if b > a else fl.arb(0)
+             for a, b in zip(lo_b, hi_b, strict=True)]
+    centres = {r: [*c, *[const_reading(float(a), r) for a in w0[n:]]] for r in _READINGS}
+    W = [ci + di for ci, di in zip(c, delta, strict=True)]
+    W += [const_ball(float(a)) for a in w0[n:]]
+    A = [[fl.arb(1 if i == j else 0) for j in range(n)] for i in range(n)]
+    A += [None] * (len(w0) - n)
+    return (centres, W, A, delta)
+
+
+def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
+    """Enclose steps k0 .. k1 - 1 of a sub-box; (state, None) or (state, event)."""
+    thr = design.simulation.divergence_threshold
+    for k in range(k0, k1):
+        if time.perf_counter() > deadline:
+            return state, {"kind": "timeout", "step": k}
+        try:
+            nxt, rec, crec = _box_step(design, progs, ball, state, k)
+        except NonSmoothError as exc:
+            return state, {"kind": "split", "step": k, "detail": str(exc)}
+        except (EnclosureLost, ZeroDivisionError) as exc:
+            return state, {"kind": "split", "step": k, "detail": f"enclosure lost: {exc}"}
+        for r in progs:
+            j = _exceeds(crec[r], thr)
+            if j is not None:
+                return state, {"kind": "violated", "step": k,
+                               "detail": f"record entry {j} of step {k} (box centre)"}
+        if any(not a.is_finite() or a.rad() > 1e6 for a in nxt[1]):
+            return state, {"kind": "split", "step": k, "detail": "enclosure too wide"}
+        track.add(design, state[1], rec)
+        state = nxt
+    return state, None
+
+
+def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOutcome:
+    """The certificate for one sub-box: ``proved``, ``violated``, ``split`` or ``undecided``."""
+    fl = flint_module()
+    w0 = initial_state(design)
+    w0[:design.n] = (np.asarray(lo) + np.asarray(hi)) / 2
+    pilot = _pilot(design, w0, steps)
+    if pilot["diverged"] or not pilot["converged"]:
+        return CertificateOutcome("undecided", f"from the centre of a sub-box: {pilot['reason']}",
+                                  "a smaller box")
+    fl.ctx.prec = _PREC
+    co, norm = _setup(design, pilot, ball)
+    if norm.q_float >= 1:
+        return CertificateOutcome("undecided", "the linearization at the target is not a "
+                                  f"contraction in |.|_W ({norm.q_float:.6g})", "")
+    basis_ok = _basis_check(design, co)
+    track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
+    fl.ctx.prec = _horizon_prec(steps)
+    state = _box_init(design, lo, hi, w0)
+    k, last = 0, "no candidate step"
+    for N in _candidates(pilot["N0"], steps):
+        fl.ctx.prec = _horizon_prec(steps)
+        state, ev = _box_horizon(design, step_progs, ball, state, k, N, track, deadline)
+        if ev is not None:
+            if ev["kind"] == "split":
+                return CertificateOutcome("split", f"step {ev['step']}: {ev['detail']}")
+            return _event_outcome(ev, design)
+        k = N
+        fl.ctx.prec = _PREC
+        loc = local_certificate(ball, co, norm, state[1], _k_ball(N), basis_ok)
+        if loc.ok:
+            return _proved(design, co, norm, N, loc.numbers, track)
+        last = loc.reason
+    return CertificateOutcome("split", f"local theorem not established: {last}")
+
+
+def _bisect(lo, hi, widths):
+    rel = [(h - lo_) / w if w > 0 else 0.0 for lo_, h, w in zip(lo, hi, widths, strict=True)]
+    j = int(np.argmax(rel))
+    mid = (lo[j] + hi[j]) / 2
+    a_hi, b_lo = list(hi), list(lo)
+    a_hi[j], b_lo[j] = mid, mid
+    return (list(lo), a_hi), (b_lo, list(hi))
+
+
+def box_certificate(design: Design, lo, hi, *, steps: int | None = None,
+                    seconds: float | None = None, max_boxes: int | None = None
+                    ) -> CertificateOutcome:
+    """The certificate for every x0 in the box [lo, hi] (split up to ``max_boxes``)."""
+    b = certificate_budgets(design)
+    steps, seconds = int(steps or b["steps"]), float(seconds or b["seconds"])
+    max_boxes = int(max_boxes or b["max_boxes"])
+    t0 = time.perf_counter()
+    fl = flint_module()
+    prev = fl.ctx.prec
+    try:
+        out = _box_driver(design, list(lo), list(hi), steps, t0 + seconds, max_boxes)
+    finally:
+        fl.ctx.prec = prev
+    out.evidence["seconds"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+def _box_driver(design, lo, hi, steps, deadline, max_boxes) -> CertificateOutcome:
+    fl = flint_module()
+    why = _preconditions(design) or _nonsmooth_law(design)
+    if why is not None:
+        c = (np.asarray(lo) + np.asarray(hi)) / 2
+        out = _point(design, c, steps, deadline, 0.0)
+        if out.status == "violated":
+            out.reason += " (from the centre of X0)"
+            return out
+        return CertificateOutcome("undecided", why, "a sat law and a constant reference")
+    step = closed_loop_step(design, ca.SX)
+    fl.ctx.prec = _horizon_prec(steps)
+    progs = {r: ArbProgram(step, r) for r in _READINGS}
+    fl.ctx.prec = _PREC
+    ball = ArbProgram(step, "ball")
+    widths = [h - a for a, h in zip(lo, hi, strict=True)]
+    queue, done, boxes, last = [(lo, hi)], [], 0, ""
+    while queue:
+        if boxes >= max_boxes or time.perf_counter() > deadline:
+            return CertificateOutcome(
+                "undecided", f"budget exhausted: {boxes} boxes of {max_boxes}, {len(done)} "
+                f"proved, {len(queue)} open (last: {last})",
+                "a smaller box, a larger max_boxes or seconds budget",
+                evidence={"boxes": boxes, "proved_boxes": len(done)})
+        blo, bhi = queue.pop(0)
+        boxes += 1
+        res = _one_box(design, progs, ball, blo, bhi, steps, deadline)
+        if res.status == "proved":
+            done.append(res)
+        elif res.status == "split":
+            last = res.reason
+            queue.extend(_bisect(blo, bhi, widths))
+        elif res.status == "violated":
+            return res
+        else:
+            return CertificateOutcome("undecided", res.reason, res.hint,
+                                      evidence={"boxes": boxes})
+    return _combine(done, boxes)
+
+
+def _combine(done: list[CertificateOutcome], boxes: int) -> CertificateOutcome:
+    ev = dict(done[0].evidence)
+    for key in ("N_star", "q", "q_prime", "r", "D_N", "rho", "gamma"):
+        ev[key] = max(d.evidence[key] for d in done)
+    for key in ("bound_abs_u", "bound_theta_norm", "bound_abs_ghat"):
+        ev[key] = [max(v) for v in zip(*(d.evidence[key] for d in done), strict=True)]
+    ev["S_rate"] = [r for d in done for r in d.evidence["S_rate"]][:8]
+    ev["e_rate"] = [r for d in done for r in d.evidence["e_rate"]][:8]
+    ev["boxes"] = boxes
+    ev["proved_boxes"] = len(done)
+    msg = (f"proved on {len(done)} sub-boxes of X0: every trajectory stays finite and |e|, "
+           f"|S| -> 0 geometrically (rate <= {ev['q_prime']:.4g}) from step N* = "
+           f"{ev['N_star']}")
+    return CertificateOutcome("proved", msg, evidence=ev)
