@@ -296,9 +296,9 @@ def _event_outcome(ev: dict, design: Design, extra: str = "") -> CertificateOutc
     thr = design.simulation.divergence_threshold
     if ev["kind"] == "violated":
         return CertificateOutcome(
-            "violated", f"the arb enclosure of the trajectory from x0 proves |{ev['detail']}| "
-            f"> simulation.divergence_threshold = {thr:g} (the design's definition of "
-            f"divergence): a rigorous witness", evidence={"witness_step": ev["step"]})
+            "violated", f"the arb enclosure of the trajectory from x0{extra} proves "
+            f"|{ev['detail']}| > simulation.divergence_threshold = {thr:g} (the design's "
+            f"definition of divergence): a rigorous witness", evidence={"witness_step": ev["step"]})
     if ev["kind"] == "timeout":
         return CertificateOutcome("undecided", f"time budget exhausted at step {ev['step']}"
                                   + extra, "a larger [certificate] seconds budget")
@@ -315,7 +315,7 @@ def _no_local(design: Design, prog, w, pilot: dict, why: str, steps: int,
     k1 = min(steps, sim.n_steps + 1)
     _, ev = _propagate(prog, design, w, 0, k1, track, deadline)
     if ev is not None and ev["kind"] == "violated":
-        return _event_outcome(ev, design)
+        return _event_outcome(ev, design, " (double reading)")
     return CertificateOutcome("undecided", why, pilot.get("hint", ""))
 
 
