@@ -30,9 +30,20 @@ def _raw(path: Path) -> dict:
     return tomllib.loads(path.read_text())
 
 
-@pytest.fixture(scope="module")
-def certified():
-    design = load_design(CERTIFIED)
+def _second_design():
+    """Another converging cube/sat design (drawn by bench/bench_certificate.py, rounded)."""
+    raw = _raw(CERTIFIED)
+    raw["name"] = "random_cube_sat"
+    for s, (k1, k2, a, b, g) in zip(raw["subsystems"], [(0.5785, 0.1943, 0.04345, 0.3166, 9.374),
+                                                        (0.5507, 0.5258, 0.02412, 0.8527, 6.417)],
+                                    strict=True):
+        s.update(k1=k1, k2=k2, alpha=a, beta=b, G=g)
+    return design_from_dict(raw)
+
+
+@pytest.fixture(scope="module", params=["certified_example", "second"])
+def certified(request):
+    design = load_design(CERTIFIED) if request.param == "certified_example" else _second_design()
     return design, check_closed_loop_certificate(design)
 
 
