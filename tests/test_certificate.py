@@ -158,8 +158,13 @@ def test_tangents_follow_clarke_and_refuse_non_lipschitz():
     with pytest.raises(NonSmoothError, match="sign"):
         ArbProgram(ca.Function("g", [x], [ca.sign(x) * x])).run([fl.arb(0, 1)], [[fl.arb(1)]])
     sat = ca.if_else(x > 1, 1, x)
-    with pytest.raises(NonSmoothError, match="if_else"):
+    with pytest.raises(NonSmoothError, match="undecided"):
         ArbProgram(ca.Function("h", [x], [sat])).run([fl.arb(1, 0.5)], [[fl.arb(1)]])
+    step = ca.if_else(x > 1, 1, 0)    # a jump with constant branches: no zero derivative
+    with pytest.raises(NonSmoothError, match="undecided"):
+        ArbProgram(ca.Function("s", [x], [step])).run([fl.arb(1, 0.5)], [[fl.arb(1)]])
+    _, t = ArbProgram(ca.Function("h", [x], [sat])).run([fl.arb(0, 0.5)], [[fl.arb(1)]])
+    assert t[0][0].contains(fl.arb(1)) and t[0][0].rad() < 1e-10   # decided: sat is x
     vals, _ = ArbProgram(ca.Function("h", [x], [sat])).run([fl.arb(1, 0.5)])
     assert vals[0].contains(fl.arb(0.5)) and vals[0].contains(fl.arb(1))
 

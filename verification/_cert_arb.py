@@ -373,7 +373,12 @@ def _tangent(op: int, a, b, val, da, db):
         if second:
             return db
         return _hull(da, db)
-    if op in (ca.OP_LT, ca.OP_LE, ca.OP_NOT):
+    if op in (ca.OP_LT, ca.OP_LE):
+        if not (_is_one(val) or _is_zero(val)):  # a step of the seeded inputs: a jump
+            raise NonSmoothError("a comparison of the seeded inputs is undecided on the balls "
+                                 "(a switching surface crosses them)")
+        return None
+    if op == ca.OP_NOT:
         return None
     if op == ca.OP_IF_ELSE_ZERO:
         if _is_one(a):

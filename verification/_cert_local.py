@@ -261,7 +261,7 @@ def local_certificate(prog: ArbProgram, co: Coordinates, norm: BlockNorm, wN: li
         DN = d0 + rstar
         needR = DN + rstar
         need_infl = [[(bj * DN / (1 - qp)).upper() for bj in bi] for bi in jp["b"]]
-        ok_T = all(float(nr.upper()) <= fr for ni, fi in zip(need_infl, infl, strict=True)
+        ok_T = all(nr <= fl.arb(fr) for ni, fi in zip(need_infl, infl, strict=True)
                    for nr, fr in zip(ni, fi, strict=True))
         if needR <= R and ok_T:
             why = basis_ok(boxZ)

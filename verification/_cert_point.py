@@ -83,9 +83,10 @@ def _f(a) -> float:
 
 def _preconditions(design: Design) -> str | None:
     for i, s in enumerate(design.subsystems, start=1):
-        if s.reference.kind not in ("constant", "step"):
+        if s.reference.kind not in ("constant", "step") or \
+                (s.reference.kind == "step" and s.reference.start > 0):
             return (f"time-varying reference: not covered (subsystem {i}: "
-                    f"{s.reference.kind})")
+                    f"{s.reference.describe()})")
         if s.fuzzy.n_rules > _MAX_RULES:
             return f"subsystem {i} has {s.fuzzy.n_rules} rules (> {_MAX_RULES}): too costly"
     return None
