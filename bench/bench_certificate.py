@@ -69,6 +69,20 @@ def _converges(d) -> bool:
     return float(np.max(np.abs(np.hstack([sim.e[-1], sim.S[-1]])))) < 1e-6
 
 
+def _rates_hold(d, ev: dict) -> bool:
+    """Soundness spot check: the float run obeys the proven |S| rates for 100 steps after N*."""
+    N, qp = ev["N_star"], ev["q_prime"]
+    sim = simulate(d, N + 100)
+    if sim.diverged:
+        return False
+    k = np.arange(N, N + 100)
+    for i, rate in enumerate(ev["S_rate"]):
+        coef = float(rate.split("<=")[1].split("*")[0])
+        if not np.all(np.abs(sim.S[N:, i]) <= coef * qp ** (k - N) + 1e-12):
+            return False
+    return True
+
+
 def coverage(n_designs: int, seed: int = 0, max_draws: int = 5000) -> dict:
     """Point-certificate coverage on random converging cube/sat designs."""
     raw = tomllib.loads((ROOT / "examples" / "paper_numerical.toml").read_text())
@@ -83,11 +97,15 @@ def coverage(n_designs: int, seed: int = 0, max_draws: int = 5000) -> dict:
             continue
         t0 = time.perf_counter()
         c = check_closed_loop_certificate(d)
-        rows.append((d.name, c.verdict.value, time.perf_counter() - t0, c.message[:160]))
+        secs = time.perf_counter() - t0
+        ok = _rates_hold(d, c.evidence) if c.verdict.value == "PASS" else None
+        rows.append((d.name, c.verdict.value, secs, c.message[:160], ok))
         print(f"{len(rows):3d} {d.name}: {c.verdict.value} {rows[-1][2]:.1f} s  "
               f"{c.message[:100]}", flush=True)
     passed = sum(r[1] == "PASS" for r in rows)
-    return {"draws": draws, "designs": len(rows), "passed": passed, "rows": rows}
+    broken = sum(r[4] is False for r in rows)
+    return {"draws": draws, "designs": len(rows), "passed": passed, "rows": rows,
+            "rate_violations": broken}
 
 
 def main() -> None:
@@ -119,9 +137,12 @@ def main() -> None:
         lines += ["", "## Coverage", "",
                   f"{cov['passed']} of {cov['designs']} random converging cube/sat designs "
                   f"({100 * frac:.0f} %) get a point certificate ({cov['draws']} designs "
-                  f"drawn, seed 0; target >= 80 %).", "",
-                  "| design | verdict | seconds | message |", "|---|---|---|---|"]
-        lines += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]} |" for r in cov["rows"]]
+                  f"drawn, seed 0; target >= 80 %). Soundness spot check: the float run of "
+                  f"each certified design obeys its proven |S| rate for 100 steps after N* in "
+                  f"{cov['passed'] - cov['rate_violations']} of {cov['passed']} designs.", "",
+                  "| design | verdict | seconds | rates hold | message |", "|---|---|---|---|---|"]
+        lines += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {'' if r[4] is None else r[4]} | {r[3]} |"
+                  for r in cov["rows"]]
     OUT.write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT}")
 

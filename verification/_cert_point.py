@@ -185,12 +185,6 @@ def _exceeds(vals: list, thr: float) -> int | None:
     return None
 
 
-def _w0_balls(design: Design, w0: np.ndarray, exact_x0: bool) -> list:
-    """Balls of w_0: each double together with its shortest decimal (both readings)."""
-    fl = flint_module()
-    return [const_ball(float(a)) if exact_x0 else fl.arb(float(a)) for a in w0]
-
-
 def _horizon_step(prog: ArbProgram, design: Design, w: list, k: int):
     fl = flint_module()
     vals, _ = prog.run([*w, fl.arb(k)])
