@@ -34,6 +34,11 @@ from verification.certificate import (  # noqa: E402
 OUT = ROOT / "bench" / "results_certificate.md"
 
 
+def _cell(text: str) -> str:
+    """A message as one Markdown table cell (| escaped)."""
+    return text.replace("|", "\\|")
+
+
 def _timed_point(path: Path) -> tuple[str, float, str]:
     d = load_design(path)
     t0 = time.perf_counter()
@@ -125,12 +130,12 @@ def main() -> None:
                  "paper_arm_step.toml"):
         v, t, msg = _timed_point(ROOT / "examples" / name)
         print(f"point {name}: {v} {t:.2f} s {msg[:100]}", flush=True)
-        lines.append(f"| point, examples/{name} | {v} | {t:.2f} | <= 30 | {msg[:120]} |")
+        lines.append(f"| point, examples/{name} | {v} | {t:.2f} | <= 30 | {_cell(msg[:120])} |")
     st, t, msg = _timed_box(ROOT / "examples" / "certified_paper_numerical_cube.toml",
                             args.box_radius, args.max_boxes, args.box_seconds)
     print(f"box +-{args.box_radius:g}: {st} {t:.2f} s {msg[:100]}", flush=True)
     lines.append(f"| box x0 +- {args.box_radius:g}, examples/certified_paper_numerical_cube.toml"
-                 f" | {st} | {t:.2f} | <= 120 | {msg[:160]} |")
+                 f" | {st} | {t:.2f} | <= 120 | {_cell(msg[:160])} |")
     if args.coverage:
         cov = coverage(args.coverage)
         frac = cov["passed"] / max(1, cov["designs"])
@@ -141,7 +146,8 @@ def main() -> None:
                   f"each certified design obeys its proven |S| rate for 100 steps after N* in "
                   f"{cov['passed'] - cov['rate_violations']} of {cov['passed']} designs.", "",
                   "| design | verdict | seconds | rates hold | message |", "|---|---|---|---|---|"]
-        lines += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {'' if r[4] is None else r[4]} | {r[3]} |"
+        lines += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {'' if r[4] is None else r[4]} | "
+                  f"{_cell(r[3])} |"
                   for r in cov["rows"]]
     OUT.write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT}")
