@@ -674,7 +674,8 @@ def _certificate(raw: Any, n: int) -> CertificateSettings:
     lo = _optional_vec("certificate", tbl, "x0_lower", n)
     hi = _optional_vec("certificate", tbl, "x0_upper", n)
     if (lo is None) != (hi is None):
-        raise DesignError("certificate.x0_lower and certificate.x0_upper must be given together")
+        raise DesignError("certificate.x0_lower and certificate.x0_upper must be given together, "
+                          f"got only {'x0_lower' if hi is None else 'x0_upper'}")
     if lo is not None:
         for j, (x, y) in enumerate(zip(lo, hi, strict=True)):
             if not x <= y:
