@@ -304,10 +304,13 @@ def _event_outcome(ev: dict, design: Design, extra: str = "") -> CertificateOutc
 
 def _no_local(design: Design, prog, w, pilot: dict, why: str, steps: int,
               deadline: float) -> CertificateOutcome:
-    """No local argument: enclose up to the float horizon looking for a FAIL witness."""
-    track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
+    """No local argument: when the float run diverged, enclose up to its divergence step
+    (plus one) looking for a FAIL witness; UNDECIDED with ``why`` otherwise."""
     sim = pilot["sim"]
-    k1 = min(steps, sim.n_steps + 1)
+    if not sim.diverged:
+        return CertificateOutcome("undecided", why, pilot.get("hint", ""))
+    track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
+    k1 = min(steps, sim.n_steps + 2)
     _, ev = _propagate(prog, design, w, 0, k1, track, deadline)
     if ev is not None and ev["kind"] == "violated":
         return _event_outcome(ev, design, " (double reading)")
