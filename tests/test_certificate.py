@@ -185,3 +185,12 @@ def test_hints_of_the_paper_example_are_not_kept_uncertified():
         if "certificate" in h:
             assert h["certificate"]["status"] != "proved"
             assert h["available"] is False and "no certified hint" in h["reason"]
+
+
+def test_box_budget_exhaustion_is_undecided():
+    raw = _raw(CERTIFIED)
+    raw["certificate"] = {"x0_lower": [0.1999, 0.0, 0.4999, 0.0],
+                          "x0_upper": [0.2001, 0.0, 0.5001, 0.0], "max_boxes": 1, "seconds": 20}
+    c = check_closed_loop_certificate(design_from_dict(raw))
+    assert c.verdict is Verdict.UNDECIDED and c.evidence["X0"]["kind"] == "box"
+    assert "budget exhausted" in c.message and "max_boxes" in c.message
