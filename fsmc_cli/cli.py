@@ -1,7 +1,9 @@
 """The ``fsmc`` command line: simulate, codegen, verify, report, campaign, tune.
 
-Exit codes: 0 success (for ``verify`` and ``report``: every check PASS);
-1 a check failed or was undecided (or ``simulate --fail-on-divergence`` and
+Exit codes: 0 success (for ``verify`` and ``report``: VERIFIED, i.e. the
+closed-loop certificate PASS -- with ``--paper``: every check but the
+certificate PASS, the rule before issue 16);
+1 NOT VERIFIED (or ``simulate --fail-on-divergence`` and
 the run diverged, or code generation failed); 2 a bad design file, bad
 arguments or an output path that cannot be used (always with a message, never
 a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM; 141 (quietly)
@@ -19,13 +21,27 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
 from fsmc_sym.base._files import check_output_dir, check_output_file, remove_created
 from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
-from fsmc_sym.design.schema import Design, load_design
+
+if TYPE_CHECKING:
+    from fsmc_sym.design.schema import Design
+
+
+def load_design(path: str | os.PathLike[str], **kwargs: object) -> Design:
+    """:func:`fsmc_sym.design.schema.load_design`, imported on first use: ``fsmc --help``
+    and a bad argument then need no CasADi or numpy (start-up time, issue 21)."""
+    from fsmc_sym.design.schema import load_design as _load_design
+
+    return _load_design(path, **kwargs)
+
+if TYPE_CHECKING:
+    from verification.result import VerificationResult
 
 __all__ = ["main"]
 
@@ -96,7 +112,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     design = _load(args)
     _outputs(args, files={"--json": args.json})
     result = verify(design)
-    print(result.table())
+    print(result.table(paper=args.paper))
     hints = result.suggestions_text()
     if hints:
         print()
@@ -104,11 +120,32 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.json:
         result.to_json(args.json)
         print(f"wrote {args.json}")
-    if args.require_proof and not result.proof_complete:
-        names = sorted({c.name for c in result.unproved_hypotheses()})
+    if args.require_proof:
+        return _require_proof(result)
+    return result.overall(paper=args.paper).exit_code
+
+
+#: Hypothesis checks that are estimates by nature (no proof exists): the minimum
+#: approximation error eps of Lemma 1 is unknown, so eps_h > |eps| can only be estimated.
+_ESTIMATES_BY_NATURE = {"lemma1_eps_h": "Lemma 1: eps_h > |eps| (eps is unknown)"}
+
+
+def _require_proof(result: VerificationResult) -> int:
+    """``--require-proof``: 0 when every hypothesis that can be proven is PASS of kind proof
+    (closed-loop checks excluded); the estimates by nature are listed, never required."""
+    open_ = [c for c in result.unproved_hypotheses() if c.name not in _ESTIMATES_BY_NATURE]
+    est = [c for c in result.checks if c.name in _ESTIMATES_BY_NATURE]
+    if est:
+        print("--require-proof: estimates by nature, not required: " + "; ".join(
+            f"{_ESTIMATES_BY_NATURE[c.name]}"
+            + (f" subsystem {c.subsystem}" if c.subsystem else "")
+            + f" {c.verdict.value} ({c.kind})" for c in est))
+    if open_:
+        names = sorted({c.name for c in open_})
         print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
         return _EXIT_FAIL
-    return result.exit_code
+    print("--require-proof: every hypothesis that can be proven is proved")
+    return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -124,7 +161,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         build = None                   # write_report says what it does with it
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
     rep = write_report(design, args.out, build_dir=args.build_dir,
-                       campaign_dir=args.campaign)
+                       campaign_dir=args.campaign, paper=args.paper)
     print(rep.summary_text())
     return rep.exit_code
 
@@ -169,7 +206,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     _outputs(args, {"--out": args.out})
     try:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
-                       workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+                       workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                       require_certificate=args.require_certificate)
     except (KeyboardInterrupt, Terminated):
         kept = Path(args.out) / "candidates.jsonl"
         if kept.is_file() and not kept.is_symlink() and kept.stat().st_size:
@@ -246,19 +284,29 @@ def _add_codegen(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> Non
     c.set_defaults(func=_cmd_codegen)
 
 
+_PAPER_HELP = ("decide the exit code by the paper's rule, the rule before issue 16: every "
+               "check but the closed-loop certificate PASS (Theorem 1's hypotheses and the "
+               "diagnostics), instead of the certificate")
+
+
 def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
     """The ``verify`` subcommand."""
     v = sub.add_parser("verify", help="check Lemma 2, the gain inequality (16), assumptions, "
                                       "structure and the closed loop",
                        description="Run every verification check; print a table of verdicts "
-                                   "(PASS / FAIL / UNDECIDED with margins). Exit 0 only when "
-                                   "every check passes.")
+                                   "(PASS / FAIL / UNDECIDED with margins) by section: the "
+                                   "closed-loop certificate, Theorem 1 hypotheses (paper), "
+                                   "diagnostics. Exit 0 only when VERIFIED: the closed-loop "
+                                   "certificate PASS.")
     design_arg(v)
     v.add_argument("--json", metavar="FILE", help="write every check with its evidence as JSON")
     v.add_argument("--require-proof", action="store_true",
-                   help="exit 1 unless every hypothesis check is PASS of kind proof (the "
-                        "closed-loop simulation, chattering and linearization checks are "
-                        "excluded)")
+                   help="decide on the proofs of Theorem 1's hypotheses instead of the "
+                        "certificate: exit 0 when every hypothesis check that can be proven is "
+                        "PASS of kind proof, else 1 (the certificate and the diagnostics are "
+                        "excluded; Lemma 1's eps_h > |eps| is an estimate by nature: listed, "
+                        "not required)")
+    v.add_argument("--paper", action="store_true", help=_PAPER_HELP)
     v.set_defaults(func=_cmd_verify)
 
 
@@ -275,6 +323,7 @@ def _add_report(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
                    help="where to build the C code (default DIR/c)")
     r.add_argument("--campaign", metavar="DIR", default=None,
                    help="add the figures, counts and settings of a finished campaign folder")
+    r.add_argument("--paper", action="store_true", help=_PAPER_HELP)
     r.set_defaults(func=_cmd_report)
 
 
@@ -307,16 +356,18 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
 
 def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
     """The ``tune`` subcommand."""
-    t = sub.add_parser("tune", help="search gains that meet every condition and converge; "
-                                    "audit Theorem 1",
+    t = sub.add_parser("tune", help="search gains whose closed loop converges; audit "
+                                    "Theorem 1",
                        description="Search the controller parameters (the design's [tune] "
                                    "table, --space FILE, or a default space) with seeded "
-                                   "differential evolution; judge every candidate by the "
-                                   "checkable hypotheses and a campaign of initial states "
-                                   "around x0. Writes best.toml, claim_audit.json + figure, "
-                                   "counterexamples/ and tune.json into --out. Exit 0 only "
-                                   "when a candidate meets every condition and verifies as "
-                                   "converging.")
+                                   "differential evolution; rank every candidate by its "
+                                   "campaign of initial states around x0 (converged, then "
+                                   "bounded, then ISE, settling, chattering, max |u|), "
+                                   "record the paper's hypotheses beside, and fsmc verify "
+                                   "the finalists. Writes best.toml, claim_audit.json + "
+                                   "figure, counterexamples/ and tune.json into --out. Exit "
+                                   "0 only when the best candidate converges in every one of "
+                                   "its campaign runs.")
     design_arg(t)
     t.add_argument("--out", metavar="DIR", required=True, help="output folder")
     t.add_argument("--budget", type=int, metavar="N", default=None,
@@ -331,6 +382,9 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                    help="continue the tune in DIR (reuse its candidates.jsonl)")
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
+    t.add_argument("--require-certificate", action="store_true",
+                   help="exit 0 only when the best design also holds a passing "
+                        "closed_loop_certificate check of fsmc verify")
     t.set_defaults(func=_cmd_tune)
 
 

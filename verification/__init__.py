@@ -17,7 +17,11 @@
 
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
-7. the closed loop: simulation verdict, chattering, linearization at the target.
+7. the closed loop: simulation verdict, chattering, linearization at the target;
+8. the closed-loop certificate (:mod:`verification.certificate`, kind proof): finite
+   horizon enclosed in arb balls, then a local contraction theorem
+   (docs/certificate.md); the synthesis hints are kept only when it passes the
+   hinted design.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
@@ -114,13 +118,15 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     Returns
     -------
     VerificationResult
-        ``.exit_code`` is 0 only when every check passes.
+        ``.exit_code`` is 0 only when VERIFIED (``closed_loop_certificate`` PASS;
+        :meth:`VerificationResult.overall`, ``paper=True`` for the rule before issue 16).
     """
     from fsmc_sym.model.loop import simulate
 
     from ._exact import subsystem_exact
     from .approximation import check_lemma1, g_affine_for_lemma2
     from .assumptions import check_assumptions
+    from .certificate import certify_hints, check_closed_loop_certificate
     from .closed_loop import check_closed_loop
     from .gains import check_gains, synthesize_gains
     from .lmi import check_lemma2
@@ -161,7 +167,7 @@ def verify(design, *, sim_result=None) -> VerificationResult:
             suggestions[f"subsystem_{i}"] = {"available": False,
                                              "error": f"{type(exc).__name__}: {exc}"}
     checks += _guard("structure", "Structure of class (1)", None,
-                     lambda: check_structure(design.plant))
+                     lambda: check_structure(design))
     assum = _guard("assumption_1", "Assumptions 1-2", None,
                    lambda: check_assumptions(design, sim_result))
     checks += assum
@@ -171,6 +177,14 @@ def verify(design, *, sim_result=None) -> VerificationResult:
                      lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
     checks += _guard("closed_loop_simulation", "Closed loop", None,
                      lambda: check_closed_loop(design, sim_result))
+    checks += _guard("closed_loop_certificate", "Closed-loop certificate", None,
+                     lambda: check_closed_loop_certificate(design))
+    try:  # hints only for designs the point certificate passes (issue 16, item 5)
+        suggestions = certify_hints(design, suggestions)
+    except Exception as exc:
+        for h in suggestions.values():
+            h.update(available=False, reason=f"hint certification raised "
+                                             f"{type(exc).__name__}: {exc}")
     return VerificationResult(design_name=design.name, input_hash=design.hash(),
                               checks=checks, versions=tool_versions(),
                               suggestions=suggestions,

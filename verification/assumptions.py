@@ -43,6 +43,7 @@ so a coordinate that never moved still gets a box of positive width.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -52,9 +53,9 @@ import numpy as np
 from fsmc_sym.base._signals import deferred_signals
 from fsmc_sym.base.exact import to_exact
 
-from .intervals import BoundProof, EnclosureError, Interval, prove_bounds
+from .intervals import BoundProof, EnclosureError, Expr, Interval, prove_bounds, sfloat
 from .result import CheckResult, Verdict
-from .structure import _input_labels, _state_labels, _symbolic_f
+from .structure import ExactPlant, _input_labels, _state_labels, _symbolic_f, exact_plant
 
 __all__ = ["check_assumptions", "omega_box"]
 
@@ -329,22 +330,22 @@ def _box_text(box: dict[str, Any], labels: list[str], deps: list[int]) -> str:
 
 
 def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResult,
-                    bbar_q, box_txt: str, n: int) -> CheckResult:
+                    bbar_q, box_txt: str, n: int, m: int) -> CheckResult:
     """Turn one branch-and-bound outcome into the verdict of Assumption ``which``."""
     name = f"assumption_{which}"
     cond = (f"df_{sub}/du_{sub} > 0" if which == 1
-            else f"0 < df_{sub}/du_{sub} <= bbar_{sub} = {float(bbar_q):g}")
+            else f"0 < df_{sub}/du_{sub} <= bbar_{sub} = {sfloat(bbar_q):g}")
     pe = {"status": proof.status, "boxes": proof.boxes, "seconds": round(proof.seconds, 3),
           "reason": proof.reason, "unresolved": proof.unresolved,
           "n_unresolved": proof.n_unresolved,
           "method": "interval branch-and-bound (exact rationals + arb enclosures)"}
     if proof.enclosure is not None:
-        pe["enclosure"] = [float(proof.enclosure[0]), float(proof.enclosure[1])]
+        pe["enclosure"] = [sfloat(proof.enclosure[0]), sfloat(proof.enclosure[1])]
         pe["enclosure_exact"] = [str(proof.enclosure[0]), str(proof.enclosure[1])]
     evid = dict(sampled.evidence) | {"interval_proof": pe, "box_text": box_txt}
     if proof.status == "proved":
         lo, hi = proof.enclosure
-        proved_margin = float(lo) if which == 1 else float(min(lo, bbar_q - hi))
+        proved_margin = sfloat(lo) if which == 1 else sfloat(min(lo, bbar_q - hi))
         # the sampled margin is an upper estimate of the true one, the proved one a lower
         # bound: report the sampled value, never below what is proved
         margin = max(proved_margin, sampled.margin if sampled.margin is not None
@@ -354,16 +355,16 @@ def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResul
                ("upper end = bbar exactly: the bound is attained and <= holds" if hi == bbar_q
                 else "inside (0, bbar]"))
         msg = (f"proved: {cond} on the whole box, df_{sub}/du_{sub} enclosed in "
-               f"[{float(lo):.6g}, {float(hi):.6g}] ({rel}; {proof.boxes} boxes, "
+               f"[{sfloat(lo):.6g}, {sfloat(hi):.6g}] ({rel}; {proof.boxes} boxes, "
                f"{proof.seconds:.2f} s); {box_txt}")
         return CheckResult(name, sampled.title, Verdict.PASS, sub, margin, 0.0, "proof", msg,
                            evid)
     if proof.status == "violated":
         w = proof.witness
         vals = list(w["point"].values())
-        evid["witness"] = {"x": vals[:n], "u": vals[n:], "value": w["enclosure"][0]} | w
+        evid["witness"] = {"x": vals[:n], "u": vals[n:n + m], "value": w["enclosure"][0]} | w
         val = w["enclosure"][0]
-        margin = val if w["violates"] == "lower" else float(bbar_q) - val
+        margin = val if w["violates"] == "lower" else sfloat(bbar_q) - val
         msg = (f"disproved: df_{sub}/du_{sub} = {val:.17g} (exact enclosure "
                f"[{w['enclosure'][0]:.17g}, {w['enclosure'][1]:.17g}]) violates {cond} at "
                f"{w['point']}; {box_txt}")
@@ -423,7 +424,7 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     """
     box = omega_box(design, sim_result)
     plant = design.plant
-    n, m = plant.n, plant.m
+    m = plant.m
     lo = np.array(box["x_lower"] + box["u_lower"], dtype=float)
     hi = np.array(box["x_upper"] + box["u_upper"], dtype=float)
     center = 0.5 * (lo + hi)
@@ -436,42 +437,115 @@ def check_assumptions(design, sim_result=None) -> list[CheckResult]:
     max_boxes = getattr(ver, "interval_max_boxes", 20000)
     max_seconds = getattr(ver, "interval_max_seconds", 10.0)
     exact_box = _exact_box(design, box)
+    ctx = _Ctx(design, box, lo, hi, center, labels, x, u, fx, rng, note, max_boxes,
+               max_seconds, exact_box, exact_plant(design))
     results: list[CheckResult] = []
-    for i, s in enumerate(design.subsystems):
-        sub = i + 1
-        expr = ca.jacobian(fx[i], u[i])
-        spx, spu = ca.jacobian(expr, x).sparsity(), ca.jacobian(expr, u).sparsity()
-        deps = ([j for j in range(n) if spx.has_nz(0, j)]
-                + [n + j for j in range(m) if spu.has_nz(0, j)])
-        dfun = ca.Function(f"df{i + 1}du{i + 1}", [x, u], [expr])
-        found = _Search(dfun, n, deps, lo, hi, ver.samples, rng).run()
-        ev: dict[str, Any] = {
-            "box": box, "derivative": f"df_{sub}/du_{sub}",
-            "depends_on": [labels[j] for j in deps], "exact": found["exact"],
-            "grid": found.get("grid"), "random_points": found.get("random_points", 0),
-            "refinement": found.get("refinement", []), "note": note,
-        }
-        r1, r2 = _sampled_pair(sub, s.bbar, found, ev, center, deps, n)
-        bbar_q = design.exact_value(f"subsystems[{sub}].bbar", s.bbar)
-        box_txt = _box_text(box, labels, deps)
-        if max_boxes <= 0:
-            results += [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
-                        _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
-            continue
-        cands = _candidates(found, center, deps)
-        try:
-            p1 = prove_bounds(dfun, exact_box, lower=Fraction(0), active=deps, labels=labels,
-                              max_boxes=max_boxes, max_seconds=max_seconds, candidates=cands)
-            p2 = prove_bounds(dfun, exact_box, lower=Fraction(0), upper=bbar_q, active=deps,
-                              labels=labels, max_boxes=max_boxes, max_seconds=max_seconds,
-                              candidates=cands)
-        except (ValueError, EnclosureError, RuntimeError) as exc:
-            why = f"interval proof unavailable ({type(exc).__name__}: {exc})"
-            results += [_note(r1, why), _note(r2, why)]
-            continue
-        results.append(_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n))
-        results.append(_proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n))
+    for i in range(m):
+        results += _one_subsystem(ctx, i)
     return results
+
+
+@dataclass
+class _Ctx:
+    """What every subsystem of :func:`check_assumptions` shares."""
+
+    design: Any
+    box: dict[str, Any]
+    lo: np.ndarray
+    hi: np.ndarray
+    center: np.ndarray
+    labels: list[str]
+    x: Any
+    u: Any
+    fx: Any
+    rng: np.random.Generator
+    note: str
+    max_boxes: int
+    max_seconds: float
+    exact_box: list[Interval]
+    ex: ExactPlant
+
+
+def _one_subsystem(c: _Ctx, i: int) -> list[CheckResult]:
+    """Stage: the falsifier, then the interval proofs, of subsystem i (0-based)."""
+    sub, n, m = i + 1, c.design.n, c.design.m
+    s = c.design.subsystems[i]
+    expr = ca.jacobian(c.fx[i], c.u[i])
+    spx, spu = ca.jacobian(expr, c.x).sparsity(), ca.jacobian(expr, c.u).sparsity()
+    deps = ([j for j in range(n) if spx.has_nz(0, j)]
+            + [n + j for j in range(m) if spu.has_nz(0, j)])
+    dfun = ca.Function(f"df{i + 1}du{i + 1}", [c.x, c.u], [expr])
+    found = _Search(dfun, n, deps, c.lo, c.hi, c.design.verification.samples, c.rng).run()
+    ev: dict[str, Any] = {
+        "box": c.box, "derivative": f"df_{sub}/du_{sub}",
+        "depends_on": [c.labels[j] for j in deps], "exact": found["exact"],
+        "grid": found.get("grid"), "random_points": found.get("random_points", 0),
+        "refinement": found.get("refinement", []), "note": c.note,
+    }
+    r1, r2 = _sampled_pair(sub, s.bbar, found, ev, c.center, deps, n)
+    bbar_q = c.design.exact_value(f"subsystems[{sub}].bbar", s.bbar)
+    box_txt = _box_text(c.box, c.labels, deps)
+    if c.max_boxes <= 0:
+        return [_note(r1, "interval proof disabled (interval_max_boxes = 0)"),
+                _note(r2, "interval proof disabled (interval_max_boxes = 0)")]
+    p1, p2, why = _interval_proofs(c.ex, i, c.exact_box, bbar_q, c.labels, found, c.center,
+                                   deps, c.max_boxes, c.max_seconds)
+    if why is not None:
+        return [_note(r1, why), _note(r2, why)]
+    return [_proof_verdicts(sub, 1, p1, r1, bbar_q, box_txt, n, m),
+            _proof_verdicts(sub, 2, p2, r2, bbar_q, box_txt, n, m)]
+
+
+def _exact_derivative(ex: ExactPlant, i: int) -> Expr:
+    """df_i/du_i of the graph as written: exact constants, guarded non-smooth primitives."""
+    f = ex.fn
+    ins = f.sx_in()
+    fi = ca.Function(f"f{i + 1}", ins, [f.call(ins)[0][i]])
+    expr = Expr.from_function(fi)
+    d = expr.derivative(ex.n + i)
+    return d if d is not None else Expr(expr.graph, expr.graph.const(0), expr.n_vars)
+
+
+def _kink_candidates(box: list[Interval], active: list[int], center: list[Fraction]
+                     ) -> list[list[Fraction]]:
+    """Points where a sign/fabs (0) or floor (an integer) of one coordinate may switch."""
+    out = []
+    for j in active:
+        for q in (Fraction(0), Fraction(math.floor(center[j])), Fraction(math.ceil(center[j]))):
+            if box[j].lo <= q <= box[j].hi:
+                p = list(center)
+                p[j] = q
+                if p not in out:
+                    out.append(p)
+    return out
+
+
+def _interval_proofs(ex: ExactPlant, i: int, exact_box: list[Interval], bbar_q: Fraction,
+                     labels: list[str], found: dict[str, Any], center: np.ndarray,
+                     deps: list[int], max_boxes: int, max_seconds: float
+                     ) -> tuple[BoundProof | None, BoundProof | None, str | None]:
+    """The branch-and-bound proofs of Assumptions 1 and 2 for subsystem i (0-based)."""
+    if ex.blocker is not None:
+        return None, None, f"interval proof not run: {ex.blocker}"
+    try:
+        dexpr = _exact_derivative(ex, i)
+    except (ValueError, EnclosureError, RuntimeError) as exc:
+        return None, None, f"interval proof unavailable ({type(exc).__name__}: {exc})"
+    pts = [Interval.point(q) for q in ex.p_values]
+    box = exact_box + pts
+    labs = labels + ex.p_names
+    active = sorted(j for j in dexpr.graph.inputs_of(dexpr.node) if j < len(exact_box))
+    mid = [(b.lo + b.hi) / 2 for b in box]
+    cands = [c + list(ex.p_values) for c in _candidates(found, center, deps)]
+    cands += _kink_candidates(box, active, mid)
+    kw = dict(active=active, labels=labs, max_boxes=max_boxes, max_seconds=max_seconds,
+              candidates=cands)
+    try:
+        p1 = prove_bounds(dexpr, box, lower=Fraction(0), **kw)
+        p2 = prove_bounds(dexpr, box, lower=Fraction(0), upper=bbar_q, **kw)
+    except (ValueError, EnclosureError, RuntimeError) as exc:
+        return None, None, f"interval proof unavailable ({type(exc).__name__}: {exc})"
+    return p1, p2, None
 
 
 def _note(res: CheckResult, why: str) -> CheckResult:

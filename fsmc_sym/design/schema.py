@@ -32,7 +32,14 @@ from fsmc_sym.base._fields import type_name as _type_name
 from fsmc_sym.base._files import read_design_text
 from fsmc_sym.base._io import sha256_text, to_json
 from fsmc_sym.base.errors import DesignError, PlantError
-from fsmc_sym.base.exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
+from fsmc_sym.base.exact import (
+    ExactNumbers,
+    check_representable,
+    exact_of_table,
+    exact_singular,
+    exact_value,
+    floats_of_table,
+)
 from fsmc_sym.blocks.fuzzy import MEMBERSHIPS
 from fsmc_sym.blocks.plant import Plant, make_plant, split_user_plant_name
 from fsmc_sym.blocks.reference import SIGNAL_KINDS, ReferenceSignal
@@ -46,8 +53,10 @@ __all__ = [
     "SimulationSettings",
     "VerificationSettings",
     "CodegenSettings",
+    "CertificateSettings",
     "Design",
     "design_from_dict",
+    "law_keys",
     "load_design",
 ]
 
@@ -123,6 +132,21 @@ class SubsystemDesign:
         Boundary-layer width phi_b (used with ``"sat"``).
     fuzzy : FuzzySettings
         The DFLS settings.
+    law : {"paper", "gao"}
+        Control law: ``"paper"`` is (15); ``"gao"`` the discrete-time reaching-law variant
+        (L1)-(L4) of docs/law_variants.md.
+    contraction : float
+        Contraction factor q_i in [0, 1) of the reaching law (L1) (``law = "gao"`` only).
+    leakage : float
+        Leakage sigma_i in [0, 1) of the sigma-modified adaptive law (L4) (default 0:
+        the paper's (17)).
+    nominal : tuple of float
+        Coefficients ``[n_0, ..., n_{r-1}]`` of the known nominal free response
+        f0_i = sum_j n_j y_{i,k+j} of (L2) (``law = "gao"`` only; default zeros: all of
+        f_i is unknown, as in the paper).
+    max_increment : float or None
+        Bound delta_i > 0 of the demanded increment |v_i - f0_i| per step, (L2') (``law =
+        "gao"`` only; None, the default: no bound).
     """
 
     r: int
@@ -140,6 +164,11 @@ class SubsystemDesign:
     switching: str
     boundary_layer: float
     fuzzy: FuzzySettings
+    law: str = "paper"
+    contraction: float = 0.5
+    leakage: float = 0.0
+    nominal: tuple[float, ...] = ()
+    max_increment: float | None = None
 
     @property
     def G_matrix(self) -> np.ndarray:
@@ -250,6 +279,29 @@ class VerificationSettings:
 
 
 @dataclass(frozen=True)
+class CertificateSettings:
+    """The optional ``[certificate]`` table (verification.certificate; issue 16).
+
+    Attributes
+    ----------
+    x0_lower, x0_upper : tuple of float or None
+        The initial box X0 of the plant state (length n); None: the point x0.
+    steps : int or None
+        Finite-horizon budget (steps enclosed before the local theorem).
+    seconds : float or None
+        Time budget of the certificate.
+    max_boxes : int or None
+        Splitting budget of a box X0.
+    """
+
+    x0_lower: tuple[float, ...] | None = None
+    x0_upper: tuple[float, ...] | None = None
+    steps: int | None = None
+    seconds: float | None = None
+    max_boxes: int | None = None
+
+
+@dataclass(frozen=True)
 class CodegenSettings:
     """Code-generation settings.
 
@@ -315,6 +367,11 @@ class Design:
     exact: ExactNumbers | None = field(default=None, repr=False, compare=False)
     #: The validated ``[campaign]`` table (fsmc_sym.design.campaign_spec.CampaignSpec) or None.
     campaign: Any = None
+    #: Nominal input-gain matrix B0 (m x m tuple of rows) of the ``"gao"`` law (L2), or None
+    #: (then B0 = diag(bbar)); see docs/law_variants.md.
+    input_gain: tuple[tuple[float, ...], ...] | None = None
+    #: The validated ``[certificate]`` table (CertificateSettings) or None.
+    certificate: CertificateSettings | None = None
 
     def exact_value(self, path: str, value: Any = None):
         """The exact rational of a field, e.g. ``"subsystems[1].k2"`` (see
@@ -366,6 +423,7 @@ class Design:
                           "n_rules": s.fuzzy.n_rules, "ghat0": s.fuzzy.ghat0,
                           "theta0_zero": not any(s.fuzzy.theta0)},
             })
+            subs[-1].update(_law_dict(s))
         return {
             "name": self.name,
             "description": self.description,
@@ -376,7 +434,8 @@ class Design:
             "subsystems": subs,
             "verification": asdict(self.verification),
             "codegen": asdict(self.codegen),
-        }
+        } | ({} if self.input_gain is None else {"input_gain": [list(r) for r in
+                                                                 self.input_gain]})
 
     def hash(self) -> str:
         """SHA-256 of everything that determines the generated graphs and results.
@@ -387,6 +446,8 @@ class Design:
         """
         payload = self.to_dict()
         payload.pop("description", None)
+        if self.certificate is not None:  # only when present: existing hashes do not change
+            payload["certificate"] = asdict(self.certificate)
         payload["plant_f"] = sha256_text(self.plant.f.serialize())
         payload["plant_d"] = sha256_text(self.plant.d.serialize())
         k = ca.SX.sym("k")
@@ -397,6 +458,27 @@ class Design:
         return sha256_text(to_json(payload))
 
 
+def law_keys(s: SubsystemDesign) -> dict[str, Any]:
+    """The design-file keys of subsystem ``s``'s law (docs/law_variants.md), for writers of
+    design files: empty for the paper's law without leakage; values as a TOML table takes."""
+    out = {k: v for k, v in _law_dict(s).items() if v is not None}
+    if "nominal" in out and not any(out["nominal"]):
+        del out["nominal"]
+    return out
+
+
+def _law_dict(s: SubsystemDesign) -> dict[str, Any]:
+    """The law keys of a subsystem summary: none for the paper's law without leakage, so
+    that the hash and JSON of a design that does not use them are unchanged."""
+    out: dict[str, Any] = {}
+    if s.law != "paper":
+        out.update(law=s.law, contraction=s.contraction, nominal=list(s.nominal),
+                   max_increment=s.max_increment)
+    if s.leakage != 0.0:
+        out["leakage"] = s.leakage
+    return out
+
+
 # ---------------------------------------------------------------------------
 # Field validators (private)
 # ---------------------------------------------------------------------------
@@ -405,7 +487,11 @@ def _num(path: str, value: Any, *, lo: float | None = None, hi: float | None = N
          lo_open: bool = False, hi_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DesignError(f"{path} must be a number, got {_type_name(value)} {_got(value)}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise DesignError(f"{path} must be a number a double can hold (|x| < 1.8e308), got "
+                          f"an integer of {value.bit_length()} bits") from None
     if not math.isfinite(v):
         raise DesignError(f"{path} must be finite, got {v}")
     bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
@@ -424,9 +510,16 @@ def _g(v: float) -> str:
     return repr(v) if abs(v) < 1e-4 or abs(v) >= 1e6 else f"{v:g}"
 
 
+#: Largest integer a design-file integer field may hold (int64).
+_INT_MAX = 2**63 - 1
+
+
 def _int(path: str, value: Any, lo: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise DesignError(f"{path} must be an integer, got {_type_name(value)} {_got(value)}")
+    if abs(value) > _INT_MAX:
+        raise DesignError(f"{path} must be an integer of at most 64 bits (|n| <= {_INT_MAX}), "
+                          f"got an integer of {value.bit_length()} bits")
     if lo is not None and value < lo:
         raise DesignError(f"{path} must be >= {lo}, got {value}")
     return int(value)
@@ -460,10 +553,14 @@ def _scalar_or_vec(path: str, value: Any, length: int, **bounds: Any) -> tuple[f
 # ---------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "plant", "simulation", "fuzzy", "subsystems",
-             "verification", "codegen", "campaign", "tune")
+             "verification", "codegen", "campaign", "tune", "law", "input_gain",
+             "certificate")
+#: Control laws (docs/law_variants.md): the paper's (15) and the reaching-law variant.
+LAWS = ("paper", "gao")
 _FUZZY_KEYS = ("membership", "phi", "sigma", "substeps", "theta0", "ghat0")
 _SUB_KEYS = ("C", "a", "reference", "bbar", "alpha", "beta", "G", "eps_h", "k1", "k2",
-             "switching", "boundary_layer", "fuzzy")
+             "switching", "boundary_layer", "fuzzy", "law", "contraction", "leakage",
+             "nominal", "max_increment")
 _REF_KEYS = ("kind", "value", "amplitude", "omega", "phase", "offset", "start")
 
 
@@ -558,8 +655,10 @@ def _G(path: str, raw: Any, M: int) -> tuple[str, np.ndarray]:
             i, j = np.unravel_index(int(np.argmax(np.abs(G - G.T))), G.shape)
             raise DesignError(f"{path} must be symmetric, got G[{i}][{j}] = {G[i, j]:g} but "
                               f"G[{j}][{i}] = {G[j, i]:g}")
-        G = 0.5 * (G + G.T)
-        if np.linalg.matrix_rank(G) < M:
+        # no float symmetrization: G keeps the doubles of the decimals as written, so the
+        # exact view (fsmc_sym.base.exact) of every entry stays valid; verification decides
+        # symmetry and definiteness exactly on those decimals (issue 18)
+        if exact_singular(G.tolist()):
             raise DesignError(f"{path} must be invertible, got a singular {M}x{M} matrix")
         return "full", G
     if isinstance(raw, Sequence) and not isinstance(raw, str):
@@ -572,8 +671,48 @@ def _G(path: str, raw: Any, M: int) -> tuple[str, np.ndarray]:
                       f"got {_type_name(raw)} {_got(raw)}")
 
 
-def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, Any]
-               ) -> SubsystemDesign:
+def _law_fields(path: str, tbl: Mapping[str, Any], default_law: str,
+                C: tuple[float, ...]) -> dict[str, Any]:
+    """``law``, ``contraction``, ``leakage``, ``nominal``, ``max_increment`` of a subsystem
+    table, validated (docs/law_variants.md section 1)."""
+    law = _str(f"{path}.law", tbl.get("law", default_law), LAWS)
+    for key in ("contraction", "nominal", "max_increment"):
+        if law != "gao" and key in tbl:
+            raise DesignError(f"{path}.{key} applies only to law = 'gao', got law = {law!r}")
+    nominal = _vec(f"{path}.nominal", tbl.get("nominal", [0.0] * len(C)), len(C))
+    q = _num(f"{path}.contraction", tbl.get("contraction", 0.5), lo=0.0, hi=1.0, hi_open=True)
+    if law == "gao" and C[-1] == 0:
+        raise DesignError(f"{path}.C: law = 'gao' divides by the last coefficient c_r, "
+                          f"which must be nonzero, got C = {list(C)}")
+    leak = _num(f"{path}.leakage", tbl.get("leakage", 0.0), lo=0.0, hi=1.0, hi_open=True)
+    inc = (_num(f"{path}.max_increment", tbl["max_increment"], lo=0.0, lo_open=True)
+           if "max_increment" in tbl else None)
+    return {"law": law, "contraction": q, "leakage": leak,
+            "nominal": nominal if law == "gao" else (), "max_increment": inc}
+
+
+def _input_gain(raw: Any, m: int, subsystems: Sequence[SubsystemDesign]
+                ) -> tuple[tuple[float, ...], ...]:
+    """The design's ``input_gain`` B0: m x m, finite, well conditioned, only with 'gao'."""
+    paper = [i + 1 for i, s in enumerate(subsystems) if s.law != "gao"]
+    if paper:
+        raise DesignError(f"input_gain is a constant of law = 'gao' and couples all "
+                          f"subsystems; every subsystem must use it, got subsystems[{paper[0]}]"
+                          f".law = {subsystems[paper[0] - 1].law!r}")
+    if isinstance(raw, (str, bytes, Mapping)) or not isinstance(raw, Sequence) or \
+            len(raw) != m:
+        raise DesignError(f"input_gain must be a list of {m} rows of {m} numbers (a {m}x{m} "
+                          f"matrix), got {_type_name(raw)} {_got(raw)}")
+    rows = tuple(_vec(f"input_gain[{j}]", row, m) for j, row in enumerate(raw))
+    cond = float(np.linalg.cond(np.array(rows)))
+    if not cond < 1e12:
+        raise DesignError(f"input_gain must be invertible (condition number < 1e12), got "
+                          f"condition number {cond:.3g}")
+    return rows
+
+
+def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, Any],
+               default_law: str = "paper") -> SubsystemDesign:
     path = f"subsystems[{i}]"
     tbl = _table(path, raw, _SUB_KEYS, ("C", "a", "bbar", "alpha", "beta", "G", "eps_h",
                                         "k1", "k2"))
@@ -598,7 +737,7 @@ def _subsystem(i: int, raw: Any, r: int, n: int, fuzzy_defaults: Mapping[str, An
     G_kind, G = _G(f"{path}.G", tbl["G"], fuzzy.n_rules)
     G.setflags(write=False)
     return SubsystemDesign(r, C, a, ref, bbar, alpha, beta, G_kind, G, eps_h, k1, k2,
-                           switching, bl, fuzzy)
+                           switching, bl, fuzzy, **_law_fields(path, tbl, default_law, C))
 
 
 def _optional_vec(path: str, raw: Mapping[str, Any], key: str, length: int):
@@ -639,6 +778,29 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
                                   tbl.get("interval_max_seconds", 10.0), lo=0.0, lo_open=True,
                                   hi=3600.0),
     )
+
+
+def _certificate(raw: Any, n: int) -> CertificateSettings:
+    tbl = _table("certificate", raw, ("x0_lower", "x0_upper", "steps", "seconds", "max_boxes"))
+    lo = _optional_vec("certificate", tbl, "x0_lower", n)
+    hi = _optional_vec("certificate", tbl, "x0_upper", n)
+    if (lo is None) != (hi is None):
+        raise DesignError("certificate.x0_lower and certificate.x0_upper must be given together, "
+                          f"got only {'x0_lower' if hi is None else 'x0_upper'}")
+    if lo is not None:
+        for j, (x, y) in enumerate(zip(lo, hi, strict=True)):
+            if not x <= y:
+                raise DesignError(f"certificate.x0_lower[{j}] must be <= "
+                                  f"certificate.x0_upper[{j}], got {x:g} > {y:g}")
+    steps = _int("certificate.steps", tbl["steps"], 1) if "steps" in tbl else None
+    if steps is not None and steps > 100000:
+        raise DesignError(f"certificate.steps must be <= 100000, got {steps}")
+    secs = (_num("certificate.seconds", tbl["seconds"], lo=0.0, lo_open=True, hi=86400.0)
+            if "seconds" in tbl else None)
+    boxes = _int("certificate.max_boxes", tbl["max_boxes"], 1) if "max_boxes" in tbl else None
+    if boxes is not None and boxes > 10**6:
+        raise DesignError(f"certificate.max_boxes must be <= 1000000, got {boxes}")
+    return CertificateSettings(lo, hi, steps, secs, boxes)
 
 
 def _codegen(raw: Any) -> CodegenSettings:
@@ -704,15 +866,18 @@ def design_from_dict(raw: Mapping[str, Any], *, name: str | None = None,
     if len(subs_raw) != m:
         raise DesignError(f"subsystems must have {m} entries (one per subsystem of plant "
                           f"{plant.name!r}), got {len(subs_raw)}")
-    subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults)
+    default_law = _str("law", top.get("law", "paper"), LAWS)
+    subsystems = tuple(_subsystem(i + 1, s, plant.r[i], n, fuzzy_defaults, default_law)
                        for i, s in enumerate(subs_raw))
+    gain = _input_gain(top["input_gain"], m, subsystems) if "input_gain" in top else None
     if "tune" in top:  # the search space of `fsmc tune` (fsmc_sym.design.tune_spec)
-        validate_tune_table(top["tune"], m)
+        validate_tune_table(top["tune"], m, n)
     design = Design(
         name=dname, description=desc, plant_spec=spec, plant=plant,
         simulation=SimulationSettings(Ts, steps, x0, xr0, thr), subsystems=subsystems,
         verification=_verification(top.get("verification", {}), n, m),
-        codegen=_codegen(top.get("codegen", {})), source=source,
+        codegen=_codegen(top.get("codegen", {})), source=source, input_gain=gain,
+        certificate=_certificate(top["certificate"], n) if "certificate" in top else None,
     )
     limits.check_design(design)
     if "campaign" in top:
@@ -738,10 +903,16 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
         parsed = tomllib.loads(text, parse_float=decimal.Decimal)
     except (tomllib.TOMLDecodeError, decimal.InvalidOperation) as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from exc
+    except ValueError as exc:  # e.g. an integer beyond Python's int-string conversion limit
+        raise DesignError(f"{path}: a number cannot be read: {exc}") from exc
     except RecursionError as exc:
         raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
                           f"{limits.MAX_NESTING} levels)") from exc
     limits.check_nesting(parsed, str(path))
+    try:
+        check_representable(parsed)
+    except ValueError as exc:
+        raise DesignError(str(exc)) from None
     design = design_from_dict(floats_of_table(parsed), name=path.stem, source=str(path),
                               allow_plant_module=allow_plant_module)
     return replace(design, exact=exact_of_table(parsed))
