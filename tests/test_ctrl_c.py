@@ -124,7 +124,9 @@ def test_ctrl_c_while_starting_is_quiet(delay):
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
-    assert p.returncode == 130, (p.returncode, err[-1500:])
+    # 130, or killed by SIGINT itself (-2; the shell's $? is 130 as well): seen now and then
+    # when the signal lands while the interpreter winds down after the message
+    assert p.returncode in (130, -signal.SIGINT), (p.returncode, err[-1500:])
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("fsmc: error: interrupted (Ctrl-C / SIGINT)")

@@ -101,7 +101,9 @@ def test_tutorial_quotes_what_the_code_gives(tutorial_design):
     sim = fsmc_sym.simulate(d)
     res = verify(d, sim_result=sim)
     assert f"{res.counts_text()} -> NOT VERIFIED" in text
-    assert [c.name for c in res.checks if not c.passed] == ["lemma1_eps_h"]   # as it says
+    fails = [c.name for c in res.checks if c.verdict.value == "FAIL"]
+    undecided = [c.name for c in res.checks if c.verdict.value == "UNDECIDED"]
+    assert (fails, undecided) == (["lemma1_eps_h"], ["closed_loop_certificate"])  # as it says
     # no unit DC gain: r = 1.32 = 1 + sum(a) makes ybar (and y) settle at 1
     assert s.reference.amplitude == pytest.approx(1 + sum(s.a))
     np.testing.assert_allclose(sim.ybar[-1, 0], 1.0, rtol=1e-6)

@@ -14,14 +14,14 @@
 5. the structure of the plant class (1) (f_i depends on u_i only; §1);
 6. Lemma 1 and eps_h (minimax estimate of the approximation error of (11) on
    samples of Omega; FAIL where g_i is unbounded on Omega);
-
-Checks of kind proof decide on exact rationals (equations.md §10,
-:mod:`fsmc_sym.base.exact`).
 7. the closed loop: simulation verdict, chattering, linearization at the target;
 8. the closed-loop certificate (:mod:`verification.certificate`, kind proof): finite
    horizon enclosed in arb balls, then a local contraction theorem
    (docs/certificate.md); the synthesis hints are kept only when it passes the
    hinted design.
+
+Checks of kind proof decide on exact rationals (equations.md §10,
+:mod:`fsmc_sym.base.exact`).
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
