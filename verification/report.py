@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from fsmc_sym.base._escape import mathtext
-from fsmc_sym.base._files import pid_tag, remove_stale
+from fsmc_sym.base._files import make_temp_dir, mark_temp_dir, pid_tag, remove_stale
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, to_json
 from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
 from verification.result import CheckResult, Verdict, VerificationResult
@@ -536,6 +536,7 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
     if out.exists():
         old = out.with_name(f"{out.name}.old-{pid_tag()}{secrets.token_hex(4)}")
         os.rename(out, old)
+        mark_temp_dir(old)          # removed by a later run if this one is killed now
     try:
         os.rename(tmp, out)
     except BaseException:
@@ -693,7 +694,7 @@ def _report_tmp_dir(out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     for kind in ("tmp", "old"):   # left by earlier runs that were killed (SIGKILL)
         remove_stale(out.parent, f"{out.name}.{kind}-")
-    return Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-{pid_tag()}", dir=out.parent))
+    return make_temp_dir(out.parent, f"{out.name}.tmp-")
 
 
 def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim_result,

@@ -19,12 +19,12 @@ message names the path, what was expected and what was found.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
 import stat
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -37,6 +37,13 @@ __all__ = [
     "check_output_file",
     "remove_created",
     "staged_dir",
+    "make_temp_dir",
+    "mark_temp_dir",
+    "OutputDir",
+    "OUT_MARKER",
+    "check_not_protected",
+    "private_dir",
+    "write_at",
     "pid_tag",
     "remove_stale",
     "umask",
@@ -238,64 +245,450 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_stale(folder: str | os.PathLike[str], prefix: str, *,
-                 untagged_age_s: float = 3600.0) -> list[str]:
-    """Remove the entries ``<prefix>p<pid>-*`` of ``folder`` whose process is gone.
+#: The marker file inside every temporary folder fsmc makes: its content is the folder's
+#: own name. Only folders holding it are ever removed as stale (never by name alone).
+TEMP_MARKER = ".fsmc-temp"
 
-    Entries ``<prefix>*`` without a process tag (older versions) are removed when
-    older than ``untagged_age_s``. Returns the names removed.
+
+def make_temp_dir(parent: str | os.PathLike[str], prefix: str, kind: str = "") -> Path:
+    """A new temporary folder ``<prefix>p<pid>-<kind>XXXX`` in ``parent``, marked as fsmc's.
+
+    The marker (:data:`TEMP_MARKER`) is what :func:`remove_stale` checks before it
+    removes the folder of a killed run: a user's folder of a similar name is never
+    touched.
+    """
+    tmp = Path(tempfile.mkdtemp(prefix=f"{prefix}{pid_tag()}{kind}", dir=parent))
+    try:
+        fd = os.open(tmp / TEMP_MARKER, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW,
+                     0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(tmp.name)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return tmp
+
+
+def mark_temp_dir(folder: str | os.PathLike[str]) -> None:
+    """Mark an existing folder of this process (e.g. an old output renamed away before it
+    is deleted) as a temporary of fsmc, so that a later run may remove it if this one is
+    killed first."""
+    f = Path(folder)
+    fd = os.open(f / TEMP_MARKER, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _NOFOLLOW, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(f.name)
+
+
+def _is_own_temp(folder: Path, name: str) -> bool:
+    """True when ``folder/name`` is a real folder holding fsmc's temp marker naming it
+    (or the output marker of an fsmc output folder renamed away by this tool)."""
+    try:
+        st = os.lstat(folder / name)
+        if not stat.S_ISDIR(st.st_mode):
+            return False
+        fd = os.open(folder / name / TEMP_MARKER, os.O_RDONLY | _NOFOLLOW)
+    except OSError:
+        return False
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read(300) == name.encode("utf-8", "surrogateescape")
+
+
+def remove_stale(folder: str | os.PathLike[str], prefix: str) -> list[str]:
+    """Remove the temporary folders ``<prefix>p<pid>-*`` of killed processes.
+
+    A folder is removed only when its process is gone *and* it holds the marker
+    that :func:`make_temp_dir` wrote into it, naming it: entries are never removed
+    by their name alone (a user's ``rep.old-backup/`` stays). Returns the names
+    removed.
     """
     root = Path(folder)
     removed: list[str] = []
     try:
-        entries = list(root.iterdir())
+        names = os.listdir(root)
     except OSError:
         return removed
-    now = time.time()
-    for e in entries:
-        name = e.name
+    for name in names:
         if not name.startswith(prefix):
             continue
         m = _PID_RE.match(name, len(prefix))
-        try:
-            if m is not None:
-                if _alive(int(m.group(1))):
-                    continue
-            elif now - e.lstat().st_mtime < untagged_age_s:
-                continue
-            if e.is_dir() and not e.is_symlink():
-                shutil.rmtree(e, ignore_errors=True)
-            else:
-                e.unlink()
-        except OSError:
+        if m is None or _alive(int(m.group(1))) or not _is_own_temp(root, name):
             continue
+        shutil.rmtree(root / name, ignore_errors=True)
         removed.append(name)
     return removed
 
 
 @contextlib.contextmanager
-def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
+def staged_dir(out: str | os.PathLike[str] | OutputDir) -> Iterator[Path]:
     """A temporary folder inside ``out`` whose files are moved into ``out`` at the end.
 
     The files written into it appear in ``out`` together when the block succeeds
     (each keeps the mode of the file it replaces); when the block fails or is
     interrupted nothing is moved and the temporary folder is removed. Stale
-    temporaries of killed runs are removed first.
+    temporaries of killed runs are removed first. With an :class:`OutputDir`
+    every file is recorded in its marker before it is moved in, and moved by
+    ``dir_fd``-relative renames (a symbolic link in the folder is replaced, never
+    followed).
     """
-    root = Path(out)
+    od = out if isinstance(out, OutputDir) else None
+    root = od.path if od is not None else Path(out)
     remove_stale(root, ".fsmc-tmp-")
-    tmp = Path(tempfile.mkdtemp(prefix=f".fsmc-tmp-{pid_tag()}stage-", dir=root))
+    tmp = make_temp_dir(root, ".fsmc-tmp-", "stage-")
     try:
         yield tmp
-        for p in sorted(tmp.iterdir()):
-            target = root / p.name
-            if target.is_dir() and not target.is_symlink():
-                raise PathError(f"cannot write {str(target)!r}: it is a folder")
-            os.chmod(p, file_mode(target) if target.is_file() and not target.is_symlink()
-                     else file_mode())
-            os.replace(p, target)
+        names = sorted(n for n in os.listdir(tmp) if n != TEMP_MARKER)
+        if od is not None:
+            od.record(*names)
+        for name in names:
+            _install_file(tmp, root, name, od)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _install_file(tmp: Path, root: Path, name: str, od: OutputDir | None) -> None:
+    """Move ``tmp/name`` to ``root/name`` (keeping the mode of the file it replaces)."""
+    if od is None:
+        target = root / name
+        if target.is_dir() and not target.is_symlink():
+            raise PathError(f"cannot write {str(target)!r}: it is a folder")
+        os.chmod(tmp / name, file_mode(target) if target.is_file() and not target.is_symlink()
+                 else file_mode())
+        os.replace(tmp / name, target)
+        return
+    try:
+        st = os.stat(name, dir_fd=od.fd, follow_symlinks=False)
+    except FileNotFoundError:
+        st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise PathError(f"cannot write {str(root / name)!r}: it is a folder")
+    os.chmod(tmp / name, stat.S_IMODE(st.st_mode) if st is not None and
+             stat.S_ISREG(st.st_mode) else file_mode())
+    src_fd = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.replace(name, name, src_dir_fd=src_fd, dst_dir_fd=od.fd)
+    finally:
+        os.close(src_fd)
+
+
+# ---------------------------------------------------------------------------
+# One output-folder rule for every subcommand
+# ---------------------------------------------------------------------------
+
+#: The marker of an fsmc output folder: which command wrote it and every entry it wrote.
+OUT_MARKER = ".fsmc-written.json"
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+#: Folders never used as an output folder, even with --force (and every parent of $HOME).
+SYSTEM_FOLDERS = ("/", "/bin", "/boot", "/dev", "/etc", "/home", "/lib", "/lib32", "/lib64",
+                  "/opt", "/proc", "/root", "/run", "/sbin", "/srv", "/sys", "/tmp", "/usr",
+                  "/usr/bin", "/usr/lib", "/usr/local", "/usr/share", "/var", "/var/tmp",
+                  "/mnt", "/media")
+
+
+def private_dir(path: str | os.PathLike[str], what: str = "the cache") -> Path:
+    """A folder only this user can use: created atomically with mode 0700 if missing
+    (its parents too), else checked: a real folder, not a link, owned by this user, not
+    readable or writable by anyone else. Checked on every call.
+
+    Raises
+    ------
+    PathError
+        Naming the folder, what was expected and what was found (e.g. a folder planted
+        by another user, or mode 0777).
+    """
+    p = Path(path)
+    if not p.is_absolute():
+        p = Path.cwd() / p
+    with contextlib.suppress(FileExistsError):
+        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    try:
+        os.mkdir(p, 0o700)            # atomic: either we made it, or it exists
+        os.chmod(p, 0o700, follow_symlinks=False)
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise PathError(f"{what}: cannot create the private folder {str(p)!r}: "
+                        f"{exc.strerror}") from exc
+    st = os.lstat(p)
+    uid = os.getuid()
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise PathError(f"{what}: {str(p)!r} must be a folder owned by you, got "
+                        f"{'a symbolic link' if stat.S_ISLNK(st.st_mode) else _kind(st.st_mode)}"
+                        f"; remove it")
+    if st.st_uid != uid or stat.S_IMODE(st.st_mode) & 0o077:
+        raise PathError(f"{what}: {str(p)!r} must be owned by you (uid {uid}) with mode 0700, "
+                        f"got owner uid {st.st_uid} and mode {stat.S_IMODE(st.st_mode):04o}; "
+                        f"someone else may have planted it: remove it (or chmod 700 it if it "
+                        f"is yours)")
+    return p
+
+
+def check_not_protected(path: str | os.PathLike[str], what: str = "--out") -> None:
+    """Refuse ``/``, ``$HOME`` (and its parents), the temporary root and system folders.
+
+    Raises
+    ------
+    PathError
+        Even with ``--force``: these folders hold files of others.
+    """
+    real = os.path.realpath(path)
+    protected = {os.path.realpath(p) for p in SYSTEM_FOLDERS}
+    protected.add(os.path.realpath(tempfile.gettempdir()))
+    home = os.path.expanduser("~")
+    if home and home != "~":
+        h = os.path.realpath(home)
+        while True:
+            protected.add(h)
+            if os.path.dirname(h) == h:
+                break
+            h = os.path.dirname(h)
+    if real in protected:
+        raise PathError(f"{what}: refusing {str(path)!r} (resolves to {real!r}): an output "
+                        f"folder must not be /, $HOME, the temporary root or a system folder, "
+                        f"even with --force; give a new folder such as out/run1")
+
+
+class OutputDir:
+    """An output folder claimed by one fsmc command (see :meth:`claim`).
+
+    Attributes
+    ----------
+    path : pathlib.Path
+    fd : int
+        The folder opened once; every operation inside is relative to it and never
+        follows a symbolic link.
+    command : str
+    entries : set of str
+        The entries recorded in :data:`OUT_MARKER` (written by this command).
+    created : list of pathlib.Path
+        The folders created for it (removed again if the command fails).
+    """
+
+    def __init__(self, path: Path, fd: int, command: str, entries: set[str],
+                 created: list[Path]) -> None:
+        self.path, self.fd, self.command = path, fd, command
+        self.entries, self.created = set(entries), created
+        self._root: OutputDir = self
+        self._tmp: Path | None = None
+        self._tmp_fd: int | None = None
+
+    def temp_fd(self) -> int:
+        """A private temporary folder inside the output folder (marked as fsmc's, so that
+        a later run removes it after a SIGKILL); removed by :meth:`close`."""
+        root = self._root
+        if root._tmp_fd is None:
+            remove_stale(root.path, ".fsmc-tmp-")
+            root._tmp = make_temp_dir(root.path, ".fsmc-tmp-", "out-")
+            root._tmp_fd = os.open(root._tmp, os.O_RDONLY | os.O_DIRECTORY | _NOFOLLOW)
+        return root._tmp_fd
+
+    @classmethod
+    def claim(cls, path: str | os.PathLike[str], command: str, *, force: bool = False,
+              what: str = "--out", legacy: set[str] | None = None) -> OutputDir:
+        """Check ``path`` before any work and open it for ``command``.
+
+        Accepted: a missing or empty folder; a folder whose :data:`OUT_MARKER` says
+        ``command`` wrote it and lists every entry present; anything else only with
+        ``force`` (its files may then be overwritten, but only recorded entries are ever
+        deleted). ``legacy``: entry names an older version of the command wrote, accepted
+        without a marker. ``/``, ``$HOME`` and system folders are refused always.
+
+        Raises
+        ------
+        PathError
+            Naming the folder, the entry the tool did not write, or the tampered marker.
+        """
+        check_not_protected(path, what)
+        created = check_output_dir(path, what)
+        folder = Path(path)
+        try:
+            fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | _CLOEXEC)
+        except OSError as exc:
+            remove_created(created)
+            raise PathError(f"{what}: cannot open the folder {str(folder)!r}: "
+                            f"{exc.strerror}") from exc
+        try:
+            entries = _check_owner(folder, fd, command, force, what, legacy)
+        except BaseException:
+            os.close(fd)
+            remove_created(created)
+            raise
+        return cls(folder, fd, command, entries, created)
+
+    def record(self, *names: str) -> None:
+        """Add entries to the marker *before* they are written (a killed run leaves a
+        marker that still covers them)."""
+        for n in names:
+            if not n or "/" in n or n in (".", "..", OUT_MARKER):
+                raise PathError(f"refusing to write {n!r} in {str(self.path)!r}: not a plain "
+                                f"entry name")
+        if set(names) <= self.entries:
+            return
+        self.entries |= set(names)
+        body = json.dumps({"tool": "fsmc", "command": self.command,
+                           "entries": sorted(self.entries)}, indent=1) + "\n"
+        write_at(self.fd, OUT_MARKER, body.encode("utf-8"), str(self.path), self.temp_fd())
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        """Write ``data`` to the entry ``name`` atomically (recorded first)."""
+        self.record(name)
+        write_at(self.fd, name, data, str(self.path), self.temp_fd())
+        return self.path / name
+
+    def write_text(self, name: str, text: str) -> Path:
+        """:meth:`write_bytes` of UTF-8 text."""
+        return self.write_bytes(name, text.encode("utf-8"))
+
+    def subdir(self, name: str) -> OutputDir:
+        """The sub-folder ``name`` (recorded, created if missing; a symbolic link or a
+        file there is refused). Entries inside it are its own (its own marker)."""
+        self.record(name)
+        with contextlib.suppress(FileExistsError):
+            os.mkdir(name, 0o777, dir_fd=self.fd)
+        try:
+            fd = os.open(name, os.O_RDONLY | os.O_DIRECTORY | _NOFOLLOW | _CLOEXEC,
+                         dir_fd=self.fd)
+        except OSError as exc:
+            raise PathError(f"{str(self.path / name)!r} must be a folder written by fsmc "
+                            f"(not a symbolic link or a file): {exc.strerror}") from exc
+        sub = OutputDir(self.path / name, fd, self.command, set(), [])
+        sub._root = self._root
+        sub.entries = _marker_entries(sub.path, fd, self.command)
+        return sub
+
+    def remove(self, name: str) -> bool:
+        """Remove the entry ``name`` if (and only if) it is recorded; never follows a link."""
+        if name not in self.entries:
+            return False
+        try:
+            st = os.stat(name, dir_fd=self.fd, follow_symlinks=False)
+        except FileNotFoundError:
+            return False
+        if stat.S_ISDIR(st.st_mode):
+            sub = self.subdir(name)
+            try:
+                for n in list(sub.entries):
+                    sub.remove(n)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(OUT_MARKER, dir_fd=sub.fd)
+            finally:
+                sub.close()
+            with contextlib.suppress(OSError):
+                os.rmdir(name, dir_fd=self.fd)
+        else:
+            os.unlink(name, dir_fd=self.fd)
+        return True
+
+    def names(self) -> list[str]:
+        """The entries present (the marker excluded)."""
+        return sorted(n for n in os.listdir(self.fd) if n != OUT_MARKER)
+
+    def close(self) -> None:
+        """Close the folder's descriptor (and remove the temporary folder of the root)."""
+        if self._tmp_fd is not None:
+            os.close(self._tmp_fd)
+            self._tmp_fd = None
+            shutil.rmtree(self._tmp, ignore_errors=True)
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def __enter__(self) -> OutputDir:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_at(dir_fd: int, name: str, data: bytes, shown: str = "",
+             tmp_fd: int | None = None) -> None:
+    """Write ``name`` in the folder ``dir_fd`` atomically: a new file (O_EXCL, O_NOFOLLOW)
+    in the temporary folder ``tmp_fd`` (default ``dir_fd``) renamed over it, so a
+    symbolic link there is replaced, never followed."""
+    try:
+        st = os.stat(name, dir_fd=dir_fd, follow_symlinks=False)
+        if stat.S_ISDIR(st.st_mode):
+            raise PathError(f"cannot write {os.path.join(shown, name)!r}: it is a folder")
+        mode = stat.S_IMODE(st.st_mode) if stat.S_ISREG(st.st_mode) else file_mode()
+    except FileNotFoundError:
+        mode = file_mode()
+    src = dir_fd if tmp_fd is None else tmp_fd
+    tmp = f".fsmc-tmp-{pid_tag()}{os.urandom(6).hex()}"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, 0o600,
+                 dir_fd=src)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fchmod(fh.fileno(), mode)
+        os.replace(tmp, name, src_dir_fd=src, dst_dir_fd=dir_fd)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp, dir_fd=src)
+        raise
+
+
+def _read_marker(folder: Path, fd: int) -> dict | None:
+    """The parsed marker of a folder, None if there is none.
+
+    Raises
+    ------
+    PathError
+        A marker that is a link, not a regular file, too large or not fsmc's JSON.
+    """
+    shown = str(folder / OUT_MARKER)
+    try:
+        mfd = os.open(OUT_MARKER, os.O_RDONLY | _NOFOLLOW | _CLOEXEC
+                      | getattr(os, "O_NONBLOCK", 0), dir_fd=fd)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise PathError(f"{shown!r} is not a regular file written by fsmc (a symbolic link?): "
+                        f"{exc.strerror}; remove it or use another folder") from exc
+    with os.fdopen(mfd, "rb") as fh:
+        mode = os.fstat(fh.fileno()).st_mode
+        if not stat.S_ISREG(mode):
+            raise PathError(f"{shown!r} must be a regular file, got {_kind(mode)}")
+        data = fh.read(1 << 20)
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise PathError(f"{shown!r} was changed: expected fsmc's JSON record of the files it "
+                        f"wrote, found text that does not parse ({exc})") from None
+    ok = (isinstance(doc, dict) and doc.get("tool") == "fsmc"
+          and isinstance(doc.get("command"), str) and isinstance(doc.get("entries"), list)
+          and all(isinstance(e, str) and e and "/" not in e and e not in (".", "..")
+                  for e in doc["entries"]))
+    if not ok:
+        raise PathError(f"{shown!r} was changed: expected {{tool: fsmc, command, entries: "
+                        f"[names]}}, found {str(doc)[:120]!r}")
+    return doc
+
+
+def _marker_entries(folder: Path, fd: int, command: str) -> set[str]:
+    doc = _read_marker(folder, fd)
+    return set(doc["entries"]) if doc is not None and doc["command"] == command else set()
+
+
+def _check_owner(folder: Path, fd: int, command: str, force: bool, what: str,
+                 legacy: set[str] | None) -> set[str]:
+    """The recorded entries of ``folder`` for ``command`` (see :meth:`OutputDir.claim`)."""
+    doc = _read_marker(folder, fd)
+    present = sorted(n for n in os.listdir(fd)
+                     if n != OUT_MARKER and not _is_own_temp(folder, n))
+    hint = "; use an empty or new folder, or --force to write into it anyway"
+    if doc is not None and doc["command"] != command:
+        if present and not force:
+            raise PathError(f"{what}: {str(folder)!r} holds the output of 'fsmc "
+                            f"{doc['command']}', not of 'fsmc {command}' ({OUT_MARKER}){hint}")
+        return set()
+    recorded = set(doc["entries"]) if doc is not None else set(legacy or ())
+    foreign = [n for n in present if n not in recorded]
+    if foreign and not force:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        raise PathError(f"{what}: {str(folder)!r} is not empty and holds files fsmc {command} "
+                        f"did not write ({shown}){hint}")
+    return recorded if doc is not None else set(legacy or ()) & set(present)
 
 
 # ---------------------------------------------------------------------------

@@ -20,10 +20,12 @@ compiled libraries are cached by the hash of their sources.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
 import os
 import re
 import shutil
+import stat
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -33,8 +35,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from fsmc_sym.base._files import TEMP_MARKER, make_temp_dir, private_dir, remove_stale
 from fsmc_sym.base._io import atomic_write_text, sha256_text
-from fsmc_sym.base.errors import CodegenError
+from fsmc_sym.base.errors import CodegenError, PathError
 from fsmc_sym.codegen import _ctemplates as T
 from fsmc_sym.codegen.generator import (
     DEFAULT_CFLAGS,
@@ -44,7 +47,9 @@ from fsmc_sym.codegen.generator import (
     _cse,
     _densify,
     _run_parallel,
+    dlopen_verified,
 )
+from fsmc_sym.codegen.generator import cache_root as _generator_cache_root
 from fsmc_sym.design.params import ParamRef
 from fsmc_sym.design.schema import Design
 from fsmc_sym.model.controller import adaptive_layout, graph_type, initial_adaptive_state
@@ -62,12 +67,9 @@ _SRC_HASH = sha256_text(Path(__file__).read_text(encoding="utf-8"))
 
 
 def cache_root() -> Path:
-    """Folder of cached campaign builds: ``$FSMC_CACHE`` or ``<tmp>/fsmc_sym-cache-<uid>``."""
-    env = os.environ.get("FSMC_CACHE")
-    if env:
-        return Path(env)
-    uid = os.getuid() if hasattr(os, "getuid") else 0
-    return Path(tempfile.gettempdir()) / f"fsmc_sym-cache-{uid}"
+    """Folder of cached campaign builds: the private cache of
+    :func:`fsmc_sym.codegen.generator.cache_root` (0700, owner checked on every use)."""
+    return _generator_cache_root()
 
 
 # ---------------------------------------------------------------------------
@@ -368,16 +370,22 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
 # Compile and load (also on Dask workers)
 # ---------------------------------------------------------------------------
 
-def _compile(payload: dict[str, Any], folder: Path, cc: str) -> Path:
+_LIB_SHA = "lib.sha256"
+
+
+def _compile(payload: dict[str, Any], folder: Path, cc: str) -> tuple[Path, str]:
+    """Compile a campaign build into ``folder`` (atomically: a marked temporary folder of
+    the private cache renamed into place); returns the library and its SHA-256, which is
+    also written beside it (``lib.sha256``) for :func:`_verified_path`."""
     cflags = tuple(DEFAULT_CFLAGS)
     _check_flags(cflags)
     root = folder.parent
-    root.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=".tmp-", dir=root))
+    remove_stale(root, ".tmp-")      # left by a compile that was killed (SIGKILL)
+    work = make_temp_dir(root, ".tmp-")
+    lib = f"lib{payload['prefix']}_batch.so"
     try:
         for name, text in payload["files"].items():
             atomic_write_text(work / name, text)
-        lib = f"lib{payload['prefix']}_batch.so"
         cmd = [cc, *cflags, *SHARED_FLAGS, "-o", lib, *payload["sources"], *LIBS]
         env = dict(os.environ, TMPDIR=str(work))
         try:     # the compiler in its own process group, killed with it on Ctrl-C / SIGTERM
@@ -389,26 +397,53 @@ def _compile(payload: dict[str, Any], folder: Path, cc: str) -> Path:
             tail = "\n".join(text.strip().splitlines()[-30:])
             raise CodegenError(f"compiling the campaign build failed (exit {rc}): "
                                f"{' '.join(cmd)}\n{tail}")
+        sha = hashlib.sha256((work / lib).read_bytes()).hexdigest()
+        atomic_write_text(work / _LIB_SHA, sha + "\n")
+        os.unlink(work / TEMP_MARKER)
         try:
             os.replace(work, folder)          # atomic: the folder appears complete
         except OSError:
-            if not (folder / lib).is_file():  # lost a race to another process: keep theirs
+            found = _verified_path(folder, lib)
+            if found is None:                 # lost a race to another process: keep theirs
                 raise
+            return found
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return folder / lib
+    return folder / lib, sha
+
+
+def _verified_path(folder: Path, lib: str) -> tuple[Path, str] | None:
+    """The library of a cached build and its recorded SHA-256, or None when the folder is
+    not a complete build of this user's private cache (a link, another owner, writable
+    by others, no hash record)."""
+    try:
+        st = os.lstat(folder)
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or \
+                stat.S_IMODE(st.st_mode) & 0o022:
+            return None
+        rec = folder / _LIB_SHA
+        rst = os.lstat(rec)
+        if not stat.S_ISREG(rst.st_mode) or rst.st_uid != os.getuid() or \
+                stat.S_IMODE(rst.st_mode) & 0o022:
+            return None
+        sha = rec.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        return None
+    if not re.fullmatch(r"[0-9a-f]{64}", sha):
+        return None
+    return folder / lib, sha
 
 
 class BatchLibrary:
     """A compiled campaign build loaded with :mod:`ctypes` (calls serialized by a lock)."""
 
-    def __init__(self, path: Path, payload: dict[str, Any]) -> None:
+    def __init__(self, path: Path, payload: dict[str, Any], sha: str) -> None:
         self.path = path
         self.key = payload["key"]
         self.n, self.m, self.nw = int(payload["n"]), int(payload["m"]), int(payload["nw"])
         self.names = list(payload["names"])
         self.np = len(self.names)
-        self._lib = ctypes.CDLL(str(path))
+        self._lib = dlopen_verified(path, sha)
         p = payload["prefix"]
         vp = ctypes.c_void_p
         self._batch = getattr(self._lib, f"{p}_run_batch")
@@ -468,10 +503,15 @@ def load_batch_library(payload: dict[str, Any], root: str | os.PathLike[str] | N
         lib = _LIBS.get(key)
         if lib is not None:
             return lib
-        folder = Path(root or cache_root()) / f"batch-{key}"
-        path = folder / f"lib{payload['prefix']}_batch.so"
-        if not path.is_file():
-            path = _compile(payload, folder, cc)
-        lib = BatchLibrary(path, payload)
+        base = private_dir(root, "build_dir") if root is not None else cache_root()
+        folder = base / f"batch-{key}"
+        name = f"lib{payload['prefix']}_batch.so"
+        found = _verified_path(folder, name)
+        if found is None:
+            if folder.exists() or folder.is_symlink():
+                raise PathError(f"the build cache entry {str(folder)!r} is not a complete "
+                                f"build of yours (owner, mode or hash record): remove it")
+            found = _compile(payload, folder, cc)
+        lib = BatchLibrary(found[0], payload, found[1])    # hash checked before dlopen
         _LIBS[key] = lib
         return lib

@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import hashlib
 import json
 import os
 import re
 import shutil
 import signal
+import stat
 import subprocess
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -49,7 +50,7 @@ import casadi as ca
 import numpy as np
 
 from fsmc_sym.base import limits
-from fsmc_sym.base._files import pid_tag, remove_created, remove_stale
+from fsmc_sym.base._files import make_temp_dir, private_dir, remove_created, remove_stale
 from fsmc_sym.base._io import atomic_write_text, sha256_text, to_json
 from fsmc_sym.base.errors import CodegenError, DesignError, PathError, TargetError
 from fsmc_sym.codegen import _cpost, _xbuild
@@ -84,6 +85,8 @@ __all__ = [
     "load_library",
     "simulate_c",
     "default_build_dir",
+    "cache_root",
+    "dlopen_verified",
     "validate_prefix",
     "default_cflags",
     "run_target_demo",
@@ -160,9 +163,91 @@ def _safe_name(name: str) -> str:
     return s or "design"
 
 
+def cache_root() -> Path:
+    """The private build cache: ``$FSMC_CACHE``, else ``$XDG_CACHE_HOME/fsmc_sym``, else
+    ``~/.cache/fsmc_sym``.
+
+    It is created atomically with mode 0700 and checked on every use
+    (:func:`fsmc_sym.base._files.private_dir`): a real folder (not a link) owned by this
+    user that no one else can write. A folder planted by another user is refused
+    (:class:`~fsmc_sym.base.errors.PathError`), never used.
+    """
+    env = os.environ.get("FSMC_CACHE")
+    if env:
+        return private_dir(Path(env), "FSMC_CACHE")
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return private_dir(base / "fsmc_sym", "the build cache")
+
+
 def default_build_dir(design: Design) -> Path:
-    """``fsmc_build/<design name>`` (relative to the working directory)."""
-    return Path("fsmc_build") / _safe_name(design.name)
+    """``<cache>/build/<design name>-<design hash>``: in the private cache
+    (:func:`cache_root`), content-addressed by the design hash."""
+    return private_dir(cache_root() / "build", "the build cache") / \
+        f"{_safe_name(design.name)[:60]}-{design.hash()[:16]}"
+
+
+#: Libraries built by this process: resolved path -> SHA-256.
+_BUILT: dict[str, str] = {}
+
+
+def _trust_dir() -> Path:
+    return private_dir(cache_root() / "trusted", "the build cache")
+
+
+def _trust(sha: str) -> None:
+    """Record that this user built a library of this hash (in the private cache)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(_trust_dir() / sha, os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0),
+                     0o600)
+        os.close(fd)
+
+
+def _trusted(sha: str) -> bool:
+    """True when this user's private cache records building a library of this hash."""
+    if not re.fullmatch(r"[0-9a-f]{64}", sha or ""):
+        return False
+    try:
+        st = os.lstat(_trust_dir() / sha)
+    except OSError:
+        return False
+    return stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+
+
+def dlopen_verified(path: str | os.PathLike[str], sha256: str) -> ctypes.CDLL:
+    """Load a shared library only if its content has the SHA-256 ``sha256``.
+
+    The file is opened once (no symbolic link), hashed from that descriptor and loaded
+    through ``/proc/self/fd`` from the same descriptor, so the bytes checked are the
+    bytes loaded.
+
+    Raises
+    ------
+    CodegenError
+        Not a regular file, or its hash differs (a planted or changed library).
+    """
+    p = str(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise CodegenError(f"cannot open the library {p!r}: {exc.strerror} (a symbolic link "
+                           f"is refused)") from exc
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise CodegenError(f"refusing to load {p!r}: not a regular file")
+        h = hashlib.sha256()
+        while chunk := os.read(fd, 1 << 20):
+            h.update(chunk)
+        if h.hexdigest() != sha256:
+            raise CodegenError(f"refusing to load {p!r}: its SHA-256 {h.hexdigest()[:16]}... "
+                               f"is not the {str(sha256)[:16]}... recorded when it was built "
+                               f"(a changed or planted library); delete it or rebuild with "
+                               f"--force")
+        via = f"/proc/self/fd/{fd}"
+        return ctypes.CDLL(via if os.path.exists(via) else p)
+    finally:
+        os.close(fd)
 
 
 def _prepare_root(out_dir: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
@@ -627,15 +712,16 @@ def _reusable(man: dict[str, Any] | None, root: Path, key: dict[str, Any], need_
         return False
     if need_lib and not man.get("demo"):
         return False
-    binaries = {man.get("library"), man.get("demo")}
     for name, meta in files.items():
         p = root / name
         if p.is_symlink() or not p.is_file() or not isinstance(meta, dict):
             return False
-        if name in binaries:
+        if name == man.get("demo"):
             continue    # present is enough: `make` in the folder may relink the demo
         if p.stat().st_size != meta.get("bytes") or _sha_file(p) != meta.get("sha256"):
             return False
+        if name == man.get("library") and not _trusted(str(meta.get("sha256"))):
+            return False     # a library this user did not build: rebuilt, never loaded
     return True
 
 
@@ -828,7 +914,7 @@ def _build_into(design: Design, req: _Request, key: dict[str, Any], compiler: st
     """
     root, names = req.root, outs.names
     remove_stale(root, ".fsmc-tmp-")    # temporaries of earlier runs that were killed
-    work = Path(tempfile.mkdtemp(prefix=f".fsmc-tmp-{pid_tag()}", dir=root))
+    work = make_temp_dir(root, ".fsmc-tmp-")
     try:
         t0 = time.perf_counter()
         graphs = _graphs(design)
@@ -845,6 +931,9 @@ def _build_into(design: Design, req: _Request, key: dict[str, Any], compiler: st
         installed = list(names.values()) + (outs.binaries if req.compile else [])
         files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
                       for nm in installed}
+        if req.compile and not req.target.cross:
+            _BUILT[str(root / outs.lib_name)] = files_meta[outs.lib_name]["sha256"]
+            _trust(files_meta[outs.lib_name]["sha256"])
         man = _manifest(design, req, key, compiler, outs, ctx, funcs, graph, files_meta,
                         {"generate_time_s": gen_time, "compile_time_s": comp_time,
                          "code_bytes": code_bytes, "compiler_warnings": diags,
@@ -1185,7 +1274,7 @@ class CLibrary:
                                f"..., compile=True)")
         self.build = build
         self.path = build.library
-        self._lib = ctypes.CDLL(str(build.library))
+        self._lib = dlopen_verified(build.library, _library_hash(build))
         self.functions = {r: CFunction(self._lib, build.functions[r].name, build.real)
                           for r in ROLES}
         self.dtype = np.float32 if build.real == "float" else np.float64
@@ -1228,6 +1317,21 @@ class CLibrary:
 
     def __getitem__(self, role: str) -> CFunction:
         return self.functions[role]
+
+
+def _library_hash(build: Build) -> str:
+    """The SHA-256 a build's library must have to be loaded: the one this process built,
+    else the manifest's, if this user's private cache records building it."""
+    lib = str(build.library)
+    if lib in _BUILT:
+        return _BUILT[lib]
+    meta = (build.manifest.get("files") or {}).get(build.manifest.get("library") or "", {})
+    sha = str(meta.get("sha256", "")) if isinstance(meta, dict) else ""
+    if not _trusted(sha):
+        raise CodegenError(f"refusing to load {lib!r}: it was not built by this process and "
+                           f"its hash is not among the libraries this user built (private "
+                           f"cache {str(cache_root())!r}); rebuild it with --force")
+    return sha
 
 
 _LOADED: dict[str, CLibrary] = {}
