@@ -27,8 +27,8 @@ from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["CONVENTION", "ExactNumbers", "exact_numbers", "exact_of_double", "exact_of_table",
-           "floats_of_table", "to_exact", "exact_value"]
+__all__ = ["CONVENTION", "ExactNumbers", "check_numbers", "exact_numbers", "exact_of_double",
+           "exact_of_table", "floats_of_table", "to_exact", "exact_value"]
 
 #: The number convention, stated once in reports.
 CONVENTION = ("numbers of kind proof are exact rationals: a design-file number is the decimal "
@@ -116,6 +116,47 @@ def _walk(obj: Any, path: str, out: dict[str, Fraction]) -> None:
             _walk(v, f"{path}[{j + 1 if one_based else j}]", out)
 
 
+def check_numbers(obj: Any, path: str = "") -> None:
+    """Bound every number of a parsed design table before any exact rational is made.
+
+    A decimal may have at most ``MAX_DECIMAL_DIGITS`` significant digits and a leading
+    exponent within +-``MAX_DECIMAL_EXPONENT`` (``eps_h = 1e-999999999`` would otherwise
+    be the Fraction 1/10^999999999); an integer must fit in 64 bits (TOML's range).
+
+    Raises
+    ------
+    DesignError
+        Naming the field, the limit and the number (shortened).
+    """
+    from fsmc_sym.base import limits
+    from fsmc_sym.base.errors import DesignError
+
+    stack: list[tuple[Any, str]] = [(obj, path)]
+    while stack:
+        cur, where = stack.pop()
+        if isinstance(cur, decimal.Decimal) and cur.is_finite() and cur != 0:
+            t = cur.as_tuple()
+            digits = len(t.digits)
+            lead = cur.adjusted()
+            if abs(lead) > limits.MAX_DECIMAL_EXPONENT or digits > limits.MAX_DECIMAL_DIGITS:
+                shown = str(cur) if digits < 30 else f"{''.join(map(str, t.digits[:20]))}...E{lead}"
+                raise DesignError(
+                    f"{where or 'number'}: a number must have at most "
+                    f"{limits.MAX_DECIMAL_DIGITS} significant digits and a decimal exponent "
+                    f"within +-{limits.MAX_DECIMAL_EXPONENT} (MAX_DECIMAL_DIGITS, "
+                    f"MAX_DECIMAL_EXPONENT), got {shown} ({digits} digits, exponent {lead})")
+        elif isinstance(cur, int) and not isinstance(cur, bool) and \
+                cur.bit_length() > limits.MAX_INT_BITS:
+            raise DesignError(f"{where or 'number'}: an integer must be within the 64-bit range "
+                              f"of TOML (|i| < 2^63, MAX_INT_BITS), got one of "
+                              f"{len(str(abs(cur)))} digits")
+        elif isinstance(cur, Mapping):
+            stack.extend((v, f"{where}.{k}" if where else str(k)) for k, v in cur.items())
+        elif isinstance(cur, list):
+            one = where == "subsystems"
+            stack.extend((v, f"{where}[{j + 1 if one else j}]") for j, v in enumerate(cur))
+
+
 def exact_numbers(text: str) -> ExactNumbers:
     """The exact decimals of every number in a TOML design text.
 
@@ -137,7 +178,9 @@ def exact_numbers(text: str) -> ExactNumbers:
 
 
 def exact_of_table(raw: Mapping[str, Any]) -> ExactNumbers:
-    """The exact decimals of a design table parsed with ``parse_float=decimal.Decimal``."""
+    """The exact decimals of a design table parsed with ``parse_float=decimal.Decimal``
+    (bounded first by :func:`check_numbers`)."""
+    check_numbers(raw)
     out: dict[str, Fraction] = {}
     _walk(raw, "", out)
     return ExactNumbers(out)

@@ -16,6 +16,7 @@ and simulates with less than about 0.5 GB of memory.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -37,8 +38,12 @@ __all__ = [
     "MAX_TRAJECTORY_VALUES",
     "MAX_CODEGEN_STEPS",
     "MAX_SAMPLES",
+    "MAX_DECIMAL_EXPONENT",
+    "MAX_DECIMAL_DIGITS",
+    "MAX_INT_BITS",
     "check_nesting",
     "check_name",
+    "check_strings",
     "check_raw",
     "check_plant",
     "check_steps",
@@ -78,6 +83,14 @@ MAX_TRAJECTORY_VALUES = 50_000_000
 MAX_CODEGEN_STEPS = 20_000
 #: Largest number of random sample points of the verification (verification.samples).
 MAX_SAMPLES = 1_000_000
+#: Largest decimal exponent (in magnitude, of the leading digit) of a number in a design
+#: file: each number becomes an exact rational, 10^400 is still small; doubles end at
+#: about 1e-324 and 1.8e308.
+MAX_DECIMAL_EXPONENT = 400
+#: Most significant digits of a number in a design file (a double needs 17).
+MAX_DECIMAL_DIGITS = 100
+#: Integers of a design file: the 64-bit range of TOML.
+MAX_INT_BITS = 63
 
 
 @dataclass(frozen=True)
@@ -115,6 +128,12 @@ LIMITS: tuple[Limit, ...] = (
           "one C constant per step in the rollout; 20 000 steps: 0.9 s and 160 MB, "
           "100 000: 4.6 s and 1.1 GB"),
     Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples", "sample points in Omega"),
+    Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",
+          "each number is an exact rational: 1e-999999999 would need 10^999999999"),
+    Limit("MAX_DECIMAL_DIGITS", MAX_DECIMAL_DIGITS, "significant digits of a number",
+          "a double needs 17"),
+    Limit("MAX_INT_BITS", MAX_INT_BITS, "bits of an integer (|i| < 2^63)",
+          "the 64-bit integers of TOML"),
 )
 
 
@@ -141,6 +160,44 @@ def check_nesting(obj: Any, where: str = "design") -> None:
                          if isinstance(v, (Mapping, list, tuple)))
         elif isinstance(cur, (list, tuple)):
             stack.extend((v, depth + 1) for v in cur if isinstance(v, (Mapping, list, tuple)))
+
+
+#: Characters refused in every string and key of a design file: C0 controls but tab and
+#: newline, DEL, C1 controls, and the bidirectional controls that reorder text as shown
+#: (Trojan Source: U+061C, U+200E/F, U+202A-U+202E, U+2066-U+2069).
+_BAD_CHARS = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u061c\u200e\u200f"
+                        "\u202a-\u202e\u2066-\u2069]")
+
+
+def check_strings(raw: Any, where: str = "") -> None:
+    """Refuse control and bidi characters in every string and key, naming the field.
+
+    Raises
+    ------
+    DesignError
+        ``<field> must not contain control or bidirectional characters, got U+XXXX``.
+    """
+    stack: list[tuple[Any, str]] = [(raw, where)]
+    while stack:
+        cur, path = stack.pop()
+        if isinstance(cur, str):
+            m = _BAD_CHARS.search(cur)
+            if m is not None:
+                raise DesignError(f"{path or 'string'} must not contain control or "
+                                  f"bidirectional characters, got U+{ord(m.group(0)):04X} "
+                                  f"({m.group(0)!r}) at character {m.start()}")
+        elif isinstance(cur, Mapping):
+            for k, v in cur.items():
+                sub = f"{path}.{k}" if path else str(k)
+                m = _BAD_CHARS.search(str(k))
+                if m is not None:
+                    raise DesignError(f"the key {str(k)!r} (in {path or 'the top table'}) "
+                                      f"must not contain control or bidirectional characters, "
+                                      f"got U+{ord(m.group(0)):04X}")
+                stack.append((v, sub))
+        elif isinstance(cur, (list, tuple)):
+            one = path == "subsystems"
+            stack.extend((v, f"{path}[{j + 1 if one else j}]") for j, v in enumerate(cur))
 
 
 def check_name(value: str) -> str:
@@ -178,6 +235,7 @@ def check_raw(raw: Mapping[str, Any]) -> None:
     """
     if not isinstance(raw, Mapping):
         return
+    check_strings(raw)
     sim = raw.get("simulation")
     if isinstance(sim, Mapping) and _is_int(sim.get("steps")) and sim["steps"] > MAX_STEPS:
         raise _too_big("simulation.steps", sim["steps"], MAX_STEPS)

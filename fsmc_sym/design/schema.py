@@ -32,7 +32,13 @@ from fsmc_sym.base._fields import type_name as _type_name
 from fsmc_sym.base._files import read_design_text
 from fsmc_sym.base._io import sha256_text, to_json
 from fsmc_sym.base.errors import DesignError, PlantError
-from fsmc_sym.base.exact import ExactNumbers, exact_of_table, exact_value, floats_of_table
+from fsmc_sym.base.exact import (
+    ExactNumbers,
+    check_numbers,
+    exact_of_table,
+    exact_value,
+    floats_of_table,
+)
 from fsmc_sym.blocks.fuzzy import MEMBERSHIPS
 from fsmc_sym.blocks.plant import Plant, make_plant, split_user_plant_name
 from fsmc_sym.blocks.reference import SIGNAL_KINDS, ReferenceSignal
@@ -742,6 +748,7 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
         raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
                           f"{limits.MAX_NESTING} levels)") from exc
     limits.check_nesting(parsed, str(path))
+    check_numbers(parsed)            # bounded decimals and integers before any work
     design = design_from_dict(floats_of_table(parsed), name=path.stem, source=str(path),
                               allow_plant_module=allow_plant_module)
     return replace(design, exact=exact_of_table(parsed))
