@@ -13,6 +13,7 @@ fails or is stopped leaves no half-written output folder.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from collections.abc import Callable
@@ -20,7 +21,13 @@ from pathlib import Path
 
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
-from fsmc_sym.base._files import check_output_dir, check_output_file, remove_created
+from fsmc_sym.base._files import (
+    OutputDir,
+    check_not_protected,
+    check_output_dir,
+    check_output_file,
+    remove_created,
+)
 from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
 from fsmc_sym.design.schema import Design, load_design
@@ -50,13 +57,32 @@ def _outputs(args: argparse.Namespace, dirs: dict[str, object] | None = None,
             args._created += check_output_file(path, what)
 
 
+#: What ``fsmc simulate`` wrote before its folders had a marker (accepted as its own).
+_SIMULATE_LEGACY = {"trajectory.csv", "trajectory.npz",
+                    *(f"{f}.{x}" for f in ("outputs", "sliding", "inputs", "adaptive")
+                      for x in ("png", "svg"))}
+
+
+def _claim(args: argparse.Namespace, path: object, command: str, *, what: str = "--out",
+           legacy: set[str] | None = None) -> OutputDir:
+    """The output folder of ``command`` (:meth:`OutputDir.claim`, before any work); the
+    folders created for it are removed again if the command fails."""
+    od = OutputDir.claim(path, command, force=getattr(args, "force", False), what=what,
+                         legacy=legacy)
+    args._created += od.created
+    args._claimed.append(od)
+    return od
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from fsmc_sym.base._files import staged_dir
 
     design = _load(args, codegen=args.backend == "c")
     out = Path(args.out) if args.out else Path("out") / path_component(design.name)
-    _outputs(args, {"--out": out,
-                    "--build-dir": args.build_dir if args.backend == "c" else None})
+    if args.backend == "c" and args.build_dir is not None:
+        check_not_protected(args.build_dir, "--build-dir")
+    _outputs(args, {"--build-dir": args.build_dir if args.backend == "c" else None})
+    od = _claim(args, out, "simulate", legacy=_SIMULATE_LEGACY)
     if args.backend == "c":
         from fsmc_sym.codegen.generator import simulate_c
 
@@ -65,7 +91,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from fsmc_sym.model.loop import simulate
 
         res = simulate(design)
-    with staged_dir(out) as stage:     # the files appear together, or not at all
+    with staged_dir(od) as stage:     # the files appear together, or not at all
         res.to_csv(stage / "trajectory.csv")
         res.to_npz(stage / "trajectory.npz")
         if not args.no_figures:
@@ -80,6 +106,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from fsmc_sym.codegen.generator import generate
 
     design = _load(args, codegen=True)
+    check_not_protected(args.out, "--out")
     _outputs(args, {"--out": args.out})
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
                      blocked_dot=args.blocked_dot, target=args.target, real=args.real,
@@ -109,6 +136,23 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _report_entries(out: Path) -> set[str]:
+    """The entries a report folder without a marker holds as its own: those its
+    ``report.json`` lists (a report of this version or an older one)."""
+    import json
+
+    try:
+        if not out.is_dir() or (out / "report.json").is_symlink():
+            return set()
+        doc = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    files = doc.get("files") if isinstance(doc, dict) else None
+    if not isinstance(files, list):
+        return set()
+    return {"report.json"} | {f.split("/")[0] for f in files if isinstance(f, str) and f}
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from verification.report import write_report
 
@@ -120,9 +164,20 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if build is not None and (build.resolve() == out.resolve()
                               or out.resolve() in build.resolve().parents):
         build = None                   # write_report says what it does with it
+    if build is not None:
+        check_not_protected(build, "--build-dir")
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
+    existed = out.exists()
+    # the report replaces the whole folder: refuse one holding anything it did not write
+    od = _claim(args, out, "report", legacy=_report_entries(out))
+    od.close()
+    if not existed:
+        with contextlib.suppress(OSError):
+            out.rmdir()                # write_report makes it (atomically)
     rep = write_report(design, args.out, build_dir=args.build_dir,
                        campaign_dir=args.campaign)
+    with OutputDir.claim(out, "report", legacy=_report_entries(out)) as new:
+        new.record(*new.names())       # the marker of the new report
     print(rep.summary_text())
     return rep.exit_code
 
@@ -134,7 +189,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     design = load_design(args.design, allow_plant_module=args.allow_plant_module)
     if args.steps is not None:       # no trajectory is stored: only MAX_STEPS applies
         limits.check_steps(args.steps, 1, field="--steps")
-    _outputs(args, {"--out": args.out})
+    from fsmc_sym.campaign.runner import LEGACY_ENTRIES
+
+    _claim(args, args.out, "campaign", legacy=LEGACY_ENTRIES)
     res = run_campaign(design, args.out, samples=args.samples, steps=args.steps,
                        seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, force=args.force, quiet=args.quiet)
@@ -163,10 +220,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         return _EXIT_USAGE
     design = _load(args)
     space = resolve_space(design, args.space)
-    _outputs(args, {"--out": args.out})
+    from tuning.command import TUNE_ENTRIES
+
+    _claim(args, args.out, "tune", legacy=set(TUNE_ENTRIES))
     try:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
-                       workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+                       workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                       force=args.force)
     except (KeyboardInterrupt, Terminated):
         print("fsmc: interrupted; the candidates evaluated so far are kept in "
               f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
@@ -207,6 +267,9 @@ def _add_simulate(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
     s.add_argument("--build-dir", metavar="DIR", default=None,
                    help="where the C backend builds (default fsmc_build/<design name>)")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
+    s.add_argument("--force", action="store_true",
+                   help="write into a folder holding files fsmc simulate did not write "
+                        "(overwriting files of the same names; nothing else is deleted)")
     s.add_argument("--fail-on-divergence", action="store_true",
                    help="exit with 1 when the run diverges")
     s.set_defaults(func=_cmd_simulate)
@@ -323,6 +386,9 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                     help="an existing Dask scheduler, e.g. tcp://host:8786")
     t.add_argument("--resume", action="store_true",
                    help="continue the tune in DIR (reuse its candidates.jsonl)")
+    t.add_argument("--force", action="store_true",
+                   help="write into a folder holding files fsmc tune did not write "
+                        "(overwriting files of the same names; nothing else is deleted)")
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
     t.set_defaults(func=_cmd_tune)
@@ -370,13 +436,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     args._created = []
+    args._claimed = []
     try:
         with handle_signals():
             try:
                 return int(args.func(args))
             except BaseException:
+                for od in args._claimed:
+                    od.close()
                 remove_created(args._created)     # no empty output folder is left behind
                 raise
+            finally:
+                for od in args._claimed:
+                    od.close()
     except DesignError as exc:
         return _fail(f"bad design: {exc}", _EXIT_USAGE)
     except (CampaignError, TargetError) as exc:

@@ -20,13 +20,14 @@ closed loop converged with (16) met; 1 otherwise; 2 for bad input.
 
 from __future__ import annotations
 
-import shutil
 import time
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from fsmc_sym.base._escape import mathtext
+from fsmc_sym.base._files import OutputDir
 from fsmc_sym.base._io import atomic_write_text, to_json
 from fsmc_sym.base.errors import DesignError
 
@@ -133,16 +134,28 @@ def _verdicts(res, names) -> dict[str, bool]:
     return {n: bool(res.by_name(n)) and all(c.passed for c in res.by_name(n)) for n in names}
 
 
-def _write_counterexamples(design, run: TuneRun, out: Path) -> list[dict[str, Any]]:
-    cdir = out / "counterexamples"
-    if cdir.exists():
-        shutil.rmtree(cdir)
+#: Every entry ``fsmc tune`` writes into --out (recorded in its marker before any work).
+TUNE_ENTRIES = (CANDIDATES_FILE, "best.toml", "best.verification.json", "claim_audit.json",
+                "claim_audit.png", "claim_audit.svg", "counterexamples", "tune.json")
+
+
+def _write_counterexamples(design, run: TuneRun, out: Path, od: OutputDir
+                           ) -> list[dict[str, Any]]:
+    od.remove("counterexamples")      # only what an earlier tune recorded is deleted
+    with od.subdir("counterexamples") as sub:     # a real folder, never a link
+        return _counterexample_files(design, run, out, sub)
+
+
+def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir
+                          ) -> list[dict[str, Any]]:
+    cdir = sub.path
     cex = counterexample_candidates(run.candidates)
     cex.sort(key=lambda c: (-(c.hypotheses["margins"].get("gain_16") or 0.0), c.index))
     files = []
     for c in cex[:MAX_COUNTEREXAMPLES]:
         k = len(files) + 1
         path = cdir / f"cex_{k}.toml"
+        sub.record(path.name, path.with_suffix(".verification.json").name)
         d = candidate_design(design, c, name=f"{design.name}_counterexample_{k}")
         write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: it "
                      f"meets every checkable\nhypothesis ({', '.join(THEOREM1_HYPOTHESES)}) "
@@ -187,7 +200,7 @@ def _check_out(out: Path, meta: dict[str, Any], resume: bool) -> None:
 def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | None = None,
              space: TuneSpace | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False,
-             progress: bool | None = None) -> TuneResult:
+             progress: bool | None = None, force: bool = False) -> TuneResult:
     """Tune a design and audit Theorem 1 (module docstring); write everything into ``out``.
 
     Raises
@@ -207,15 +220,26 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     evaluator = EVALUATOR
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,
            "evaluator": evaluator}
-    _check_out(out, to_json_roundtrip(key), resume)
-    out.mkdir(parents=True, exist_ok=True)
+    with OutputDir.claim(out, "tune", force=force, legacy=set(TUNE_ENTRIES)) as od:
+        od.refuse_links(TUNE_ENTRIES)
+        _check_out(out, to_json_roundtrip(key), resume)
+        od.record(*TUNE_ENTRIES)
+        return _run_tune_into(design, od, key, space, budget, seed, workers, scheduler,
+                              resume, progress, t0)
+
+
+def _run_tune_into(design, od: OutputDir, key: dict[str, Any], space: TuneSpace,
+                   budget: int, seed: int, workers: int | None, scheduler: str | None,
+                   resume: bool, progress: bool | None, t0: float) -> TuneResult:
+    """:func:`run_tune` after its output folder is claimed: search, best, audit, files."""
+    out, evaluator = od.path, key["evaluator"]
     run = search(design, space, budget=budget, seed=seed, out_dir=out, resume=resume,
                  workers=workers, scheduler=scheduler, progress=progress)
     t_search = time.perf_counter() - t0
     best = run.best()
     audit = claim_audit(run.candidates)
     status, status_text, exit_code, best_ver = _best_outputs(design, run, best, out)
-    audit["counterexample_files"] = [e for e in _write_counterexamples(design, run, out)
+    audit["counterexample_files"] = [e for e in _write_counterexamples(design, run, out, od)
                                      if e["confirmed"]]
     audit["theorem1_hypotheses"] = list(THEOREM1_HYPOTHESES)
     audit["note"] = ("counts over every candidate the search evaluated (the search favours "
@@ -224,7 +248,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                      "unless the table says all_runs")
     atomic_write_text(out / "claim_audit.json", to_json(audit) + "\n")
     fig = plot_outcome_maps(run.candidates, space, design.m,
-                            title=f"{design.name}: k1 x k2 outcome maps (nominal run); "
+                            title=f"{mathtext(design.name)}: k1 x k2 outcome maps (nominal run); "
                                   f"o: (16) holds, x: (16) fails",
                             bbar={i: (s.bbar, s.C[-1])
                                   for i, s in enumerate(design.subsystems, 1)})

@@ -43,7 +43,13 @@ from typing import Any
 import numpy as np
 
 from fsmc_sym.base._escape import mathtext
-from fsmc_sym.base._files import make_temp_dir, mark_temp_dir, pid_tag, remove_stale
+from fsmc_sym.base._files import (
+    make_temp_dir,
+    mark_temp_dir,
+    pid_tag,
+    remove_stale,
+    unmark_temp_dir,
+)
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, to_json
 from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
 from verification.result import CheckResult, Verdict, VerificationResult
@@ -537,6 +543,7 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
         old = out.with_name(f"{out.name}.old-{pid_tag()}{secrets.token_hex(4)}")
         os.rename(out, old)
         mark_temp_dir(old)          # removed by a later run if this one is killed now
+    unmark_temp_dir(tmp)             # it becomes the report
     try:
         os.rename(tmp, out)
     except BaseException:

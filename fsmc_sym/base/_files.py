@@ -39,6 +39,7 @@ __all__ = [
     "staged_dir",
     "make_temp_dir",
     "mark_temp_dir",
+    "unmark_temp_dir",
     "OutputDir",
     "OUT_MARKER",
     "check_not_protected",
@@ -279,6 +280,12 @@ def mark_temp_dir(folder: str | os.PathLike[str]) -> None:
         fh.write(f.name)
 
 
+def unmark_temp_dir(folder: str | os.PathLike[str]) -> None:
+    """Remove the temp marker of a finished temporary folder about to become an output."""
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(Path(folder) / TEMP_MARKER)
+
+
 def _is_own_temp(folder: Path, name: str) -> bool:
     """True when ``folder/name`` is a real folder holding fsmc's temp marker naming it
     (or the output marker of an fsmc output folder renamed away by this tool)."""
@@ -469,6 +476,7 @@ class OutputDir:
         self.path, self.fd, self.command = path, fd, command
         self.entries, self.created = set(entries), created
         self._root: OutputDir = self
+        self._marked = _has_marker(fd)
         self._tmp: Path | None = None
         self._tmp_fd: int | None = None
 
@@ -522,9 +530,10 @@ class OutputDir:
             if not n or "/" in n or n in (".", "..", OUT_MARKER):
                 raise PathError(f"refusing to write {n!r} in {str(self.path)!r}: not a plain "
                                 f"entry name")
-        if set(names) <= self.entries:
+        if set(names) <= self.entries and self._marked:
             return
         self.entries |= set(names)
+        self._marked = True
         body = json.dumps({"tool": "fsmc", "command": self.command,
                            "entries": sorted(self.entries)}, indent=1) + "\n"
         write_at(self.fd, OUT_MARKER, body.encode("utf-8"), str(self.path), self.temp_fd())
@@ -579,6 +588,17 @@ class OutputDir:
             os.unlink(name, dir_fd=self.fd)
         return True
 
+    def refuse_links(self, names: tuple[str, ...] | list[str]) -> None:
+        """Refuse (PathError naming it) any of ``names`` that is a symbolic link: the
+        command writes them by path."""
+        for n in names:
+            with contextlib.suppress(FileNotFoundError):
+                st = os.stat(n, dir_fd=self.fd, follow_symlinks=False)
+                if stat.S_ISLNK(st.st_mode):
+                    raise PathError(f"{str(self.path / n)!r} is a symbolic link (to "
+                                    f"{os.readlink(n, dir_fd=self.fd)!r}); fsmc never "
+                                    f"writes through a link: remove it")
+
     def names(self) -> list[str]:
         """The entries present (the marker excluded)."""
         return sorted(n for n in os.listdir(self.fd) if n != OUT_MARKER)
@@ -628,6 +648,13 @@ def write_at(dir_fd: int, name: str, data: bytes, shown: str = "",
         raise
 
 
+def _has_marker(fd: int) -> bool:
+    try:
+        return stat.S_ISREG(os.stat(OUT_MARKER, dir_fd=fd, follow_symlinks=False).st_mode)
+    except OSError:
+        return False
+
+
 def _read_marker(folder: Path, fd: int) -> dict | None:
     """The parsed marker of a folder, None if there is none.
 
@@ -649,7 +676,7 @@ def _read_marker(folder: Path, fd: int) -> dict | None:
         mode = os.fstat(fh.fileno()).st_mode
         if not stat.S_ISREG(mode):
             raise PathError(f"{shown!r} must be a regular file, got {_kind(mode)}")
-        data = fh.read(1 << 20)
+        data = fh.read(1 << 25)
     try:
         doc = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:

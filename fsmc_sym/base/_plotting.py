@@ -56,12 +56,17 @@ def plot_result(res, ax=None, kind: str = "outputs") -> Figure:
     return fig
 
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
-    """Save a figure atomically; the format follows the suffix."""
+def figure_bytes(fig: Figure, fmt: str) -> bytes:
+    """The figure rendered as ``fmt`` (png at 110 dpi; svg without a date)."""
     import io
 
-    path = Path(path)
     buf = io.BytesIO()
-    kw = {"metadata": {"Date": None}} if path.suffix == ".svg" else {"dpi": 110}
-    fig.savefig(buf, format=path.suffix.lstrip("."), **kw)
-    return atomic_write_bytes(path, buf.getvalue())
+    kw = {"metadata": {"Date": None}} if fmt == "svg" else {"dpi": 110}
+    fig.savefig(buf, format=fmt, **kw)
+    return buf.getvalue()
+
+
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Save a figure atomically; the format follows the suffix."""
+    path = Path(path)
+    return atomic_write_bytes(path, figure_bytes(fig, path.suffix.lstrip(".")))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from fsmc_sym.base._escape import mathtext
 from fsmc_sym.model.outcome import OUTCOMES
 
 _COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
@@ -31,9 +32,9 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
         if np.any(sel):
             ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
                        edgecolors="none")
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
-    ax.set_title(f"{res.summary.get('design', '')}: {title}")
+    ax.set_xlabel(mathtext(x))
+    ax.set_ylabel(mathtext(y))
+    ax.set_title(f"{mathtext(res.summary.get('design', ''))}: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return fig
@@ -64,5 +65,5 @@ def plot_histograms(res, ax=None) -> Figure:
         a.grid(True, alpha=0.3)
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=8)
-    fig.suptitle(f"{res.summary.get('design', '')}: final |e| and chattering")
+    fig.suptitle(f"{mathtext(res.summary.get('design', ''))}: final |e| and chattering")
     return fig

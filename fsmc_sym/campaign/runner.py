@@ -28,7 +28,6 @@ import contextlib
 import json
 import math
 import os
-import shutil
 import sys
 import time
 import weakref
@@ -39,8 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
-from fsmc_sym.base.errors import CampaignError, DesignError
+from fsmc_sym.base._files import OutputDir
+from fsmc_sym.base._io import sha256_text, to_json
+from fsmc_sym.base.errors import CampaignError, DesignError, PathError
 from fsmc_sym.codegen._cbatch import METRICS, batch_sources, load_batch_library
 from fsmc_sym.design.campaign_spec import MAX_RUNS, CampaignSpec
 from fsmc_sym.design.params import ParamRef, check_values, parse_param
@@ -57,6 +57,9 @@ IN_PROCESS_LIMIT = 20_000
 MAX_CHUNK = 5000
 #: Chunks in flight per Dask worker.
 INFLIGHT_PER_WORKER = 4
+#: Most chunks of one campaign (files in chunks/, entries of its marker): refused before
+#: any run when samples / chunk_size is larger.
+MAX_CHUNKS = 100_000
 #: Seconds to wait for an existing scheduler (the error comes well within 10 s).
 SCHEDULER_TIMEOUT = 5
 _CHUNKS = "chunks"
@@ -559,14 +562,14 @@ def sample_runs(spec: CampaignSpec, design: Design, start: int, stop: int,
 # Campaign folder
 # ---------------------------------------------------------------------------
 
-def _write_parquet(path: Path, table) -> None:
+def _parquet_bytes(table) -> bytes:
     import io
 
     import pyarrow.parquet as pq
 
     buf = io.BytesIO()
     pq.write_table(table, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def _read_chunk(path: Path, a: int, b: int):
@@ -584,17 +587,57 @@ def _read_chunk(path: Path, a: int, b: int):
     return t
 
 
-def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise CampaignError(f"campaign folder {str(out)!r} exists and is not a folder")
-    old = None
-    mp = out / _META
-    if mp.is_file():
-        try:
-            old = json.loads(mp.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            old = {}
-    if old is not None and not force:
+#: What a campaign wrote before its folders had a marker (accepted as its own).
+LEGACY_ENTRIES = {_META, _CHUNKS, _SUMMARY, _TABLE, "figures"}
+
+
+def _read_json_at(od: OutputDir, name: str) -> dict[str, Any] | None:
+    """A JSON file of the campaign folder (no symbolic link followed); None if missing.
+
+    Raises
+    ------
+    CampaignError
+        A link, not a regular file, or not a JSON object: the folder was changed.
+    """
+    try:
+        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0), dir_fd=od.fd)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise CampaignError(f"{str(od.path / name)!r} cannot be read ({exc.strerror}; a "
+                            f"symbolic link is refused); remove it or use --force") from None
+    with os.fdopen(fd, "rb") as fh:
+        data = fh.read(1 << 22)
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        doc = None
+    if not isinstance(doc, dict):
+        raise CampaignError(f"{str(od.path / name)!r} was changed: expected the JSON object "
+                            f"fsmc campaign wrote; use --force to start over")
+    return doc
+
+
+def _check_meta(path: Path, old: dict[str, Any]) -> None:
+    """Refuse a tampered campaign.json (a traceback later otherwise), naming the field."""
+    want = {"samples": int, "steps": int, "seed": int, "chunk_size": int, "design_hash": str,
+            "spec_hash": str}
+    for k, t in want.items():
+        v = old.get(k)
+        if isinstance(v, bool) or not isinstance(v, t) or (t is int and v < (1 if k != "seed"
+                                                                              else 0)):
+            raise CampaignError(f"{str(path)!r} was changed: {k} must be "
+                                f"{'an integer >= 1' if t is int else 'a string'}, found "
+                                f"{v!r}; use --force to start over")
+
+
+def _prepare_dir(od: OutputDir, meta: dict[str, Any], resume: bool, force: bool) -> OutputDir:
+    """Check the campaign folder against ``meta`` (another design, another spec, a
+    tampered campaign.json) and prepare ``chunks/``; returns its OutputDir."""
+    out = od.path
+    old = None if force else _read_json_at(od, _META)
+    if old is not None:
+        _check_meta(out / _META, old)
         if old.get("design_hash") != meta["design_hash"]:
             raise CampaignError(f"{str(out)!r} holds a campaign of another design "
                                 f"({old.get('design', '?')!r}, hash "
@@ -608,18 +651,13 @@ def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> 
                 raise CampaignError(f"cannot resume {str(out)!r}: its campaign has {k} = "
                                     f"{old.get(k)!r}, this one {meta[k]!r}; use --force to "
                                     f"start over")
-    if force and old is not None:
-        shutil.rmtree(out / _CHUNKS, ignore_errors=True)
-        for nm in (_SUMMARY, _TABLE):
-            with contextlib.suppress(FileNotFoundError):
-                (out / nm).unlink()
-    (out / _CHUNKS).mkdir(parents=True, exist_ok=True)
-    for p in (out / _CHUNKS).iterdir():
-        if p.name.startswith("."):            # temp files of an interrupted write
-            with contextlib.suppress(OSError):
-                p.unlink()
-    if old is None or force:
-        atomic_write_text(mp, to_json(meta) + "\n")
+    if force:                      # only what a campaign recorded is ever deleted
+        for nm in (_CHUNKS, _SUMMARY, _TABLE):
+            od.remove(nm)
+    chunks = od.subdir(_CHUNKS)
+    if old is None:
+        od.write_text(_META, to_json(meta) + "\n")
+    return chunks
 
 
 def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
@@ -662,15 +700,22 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
         The folder holds another campaign, the scheduler is unreachable.
     """
     spec, st, refs = _resolve_campaign(design, spec, samples, steps, seed)
-    out = Path(out_dir)
     t0 = time.perf_counter()
-    with executor(workers, scheduler, client) as (cl, nw):
-        plan = _plan_campaign(design, spec, st, out, nw, chunk_size, resume, force)
-        ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
+    try:
+        od = OutputDir.claim(out_dir, "campaign", force=force, legacy=LEGACY_ENTRIES)
+    except PathError as exc:
+        raise CampaignError(str(exc)) from None
+    with od, executor(workers, scheduler, client) as (cl, nw):
+        plan = _plan_campaign(design, spec, st, od, nw, chunk_size, resume, force)
+        try:
+            ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
+        finally:
+            plan.chunks.close()
         execution = ("in-process" if cl is None else "scheduler" if scheduler else
                      "client" if client is not None else "local-cluster")
         workers_used = nw if cl is not None else 0
-    return _write_campaign(plan, design, spec, st, ran, t_run, execution, workers_used, t0)
+        return _write_campaign(plan, design, spec, st, ran, t_run, execution, workers_used,
+                               t0)
 
 
 @dataclass
@@ -684,6 +729,8 @@ class _CampaignPlan:
     paths: list[Path]
     tables: dict[int, Any]
     todo: list[int]
+    od: OutputDir
+    chunks: OutputDir
 
 
 def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | None,
@@ -702,30 +749,39 @@ def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | 
     return spec, st, refs
 
 
-def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], out: Path,
+def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], od: OutputDir,
                    nw: int, chunk_size: int | None, resume: bool, force: bool
                    ) -> _CampaignPlan:
     """Stage 2 of :func:`run_campaign`: the settings (chunk size from ``nw`` workers, or
     the resumed campaign's), the output folder validated and prepared
     (:func:`_prepare_dir`, CampaignError), the chunk bounds and, when resuming, the
-    chunks already finished."""
+    chunks already finished (each checked against the spec and design hashes)."""
     N = spec.samples
     cs = chunk_size or spec.chunk_size
+    out = od.path
     meta = {"generator": "fsmc_sym.campaign.runner", "design": design.name,
             "design_hash": _design_hash(design), "spec": spec.to_dict(),
             "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
             "steps": st["steps"], "seed": spec.seed,
             "chunk_size": _chunk_size(N, nw, cs)}
-    if resume and cs is None and (out / _META).is_file():
-        with contextlib.suppress(OSError, ValueError):
-            meta["chunk_size"] = json.loads((out / _META).read_text())["chunk_size"]
-    _prepare_dir(out, meta, resume, force)
+    if resume and cs is None and not force:
+        old = _read_json_at(od, _META)
+        if old is not None:
+            _check_meta(out / _META, old)
+            meta["chunk_size"] = old["chunk_size"]
+    if -(-N // meta["chunk_size"]) > MAX_CHUNKS:
+        raise CampaignError(f"samples = {N} in chunks of chunk_size = {meta['chunk_size']} "
+                            f"gives {-(-N // meta['chunk_size'])} chunk files, more than "
+                            f"MAX_CHUNKS = {MAX_CHUNKS}; use chunk_size >= "
+                            f"{-(-N // MAX_CHUNKS)}")
+    chunks = _prepare_dir(od, meta, resume, force)
     cs = meta["chunk_size"]
     bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
     paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
-    tables = _finished_chunks(paths, bounds) if resume else {}
+    chunks.record(*(p.name for p in paths))     # one marker write for every chunk
+    tables = _finished_chunks(paths, bounds, meta) if resume else {}
     todo = [i for i in range(len(bounds)) if i not in tables]
-    return _CampaignPlan(out, meta, bounds, paths, tables, todo)
+    return _CampaignPlan(out, meta, bounds, paths, tables, todo, od, chunks)
 
 
 def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
@@ -759,8 +815,8 @@ def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
     def done(i: int, M: np.ndarray) -> None:
         a, b = bounds[i]
         res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
-        t = res.to_table()
-        _write_parquet(paths[i], t)
+        t = _stamp(res.to_table(), plan.meta)
+        plan.chunks.write_bytes(paths[i].name, _parquet_bytes(t))
         tables[i] = t
         if on_chunk is not None:
             on_chunk(len(tables), len(bounds))
@@ -782,7 +838,7 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
 
     out, bounds = plan.out, plan.bounds
     table = pa.concat_tables([plan.tables[i] for i in range(len(bounds))])
-    _write_parquet(out / _TABLE, table)
+    plan.od.write_bytes(_TABLE, _parquet_bytes(table))
     summary = {"design": design.name, "design_hash": plan.meta["design_hash"],
                "runs": spec.samples, "runs_this_session": ran,
                "resumed_chunks": len(bounds) - len(plan.todo),
@@ -795,7 +851,7 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
                "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
-    atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
+    plan.od.write_text(_SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
 
 
@@ -818,14 +874,46 @@ def _override(spec: CampaignSpec, samples: int | None, seed: int | None) -> Camp
     return spec
 
 
-def _finished_chunks(paths: list[Path], bounds: list[tuple[int, int]]) -> dict[int, Any]:
-    """The chunk files of an earlier session that are complete (others are rerun)."""
+def _stamp(table, meta: dict[str, Any]):
+    """The chunk table with the campaign's spec and design hashes in its schema metadata
+    (what :func:`_finished_chunks` checks before a chunk is kept by ``--resume``)."""
+    md = dict(table.schema.metadata or {})
+    md[b"fsmc.spec_hash"] = meta["spec_hash"].encode()
+    md[b"fsmc.design_hash"] = meta["design_hash"].encode()
+    return table.replace_schema_metadata(md)
+
+
+def _finished_chunks(paths: list[Path], bounds: list[tuple[int, int]],
+                     meta: dict[str, Any]) -> dict[int, Any]:
+    """The chunk files of an earlier session that are complete and of this campaign.
+
+    Raises
+    ------
+    CampaignError
+        A chunk of another spec or design (or without the hashes: written by hand or by
+        another campaign), naming the file.
+    """
     out = {}
     for i, (a, b) in enumerate(bounds):
-        if paths[i].is_file():
-            t = _read_chunk(paths[i], a, b)
-            if t is not None:
-                out[i] = t
+        p = paths[i]
+        if p.is_symlink():
+            raise CampaignError(f"{str(p)!r} is a symbolic link; a campaign folder holds only "
+                                f"files fsmc wrote: remove it or use --force")
+        if not p.is_file():
+            continue
+        t = _read_chunk(p, a, b)
+        if t is None:
+            continue                      # incomplete: run again
+        md = t.schema.metadata or {}
+        found = (md.get(b"fsmc.spec_hash", b"").decode(errors="replace"),
+                 md.get(b"fsmc.design_hash", b"").decode(errors="replace"))
+        if found != (meta["spec_hash"], meta["design_hash"]):
+            raise CampaignError(f"--resume: {str(p)!r} is not a chunk of this campaign (its "
+                                f"spec hash {found[0][:16] or 'missing'}, design hash "
+                                f"{found[1][:16] or 'missing'}; expected "
+                                f"{meta['spec_hash'][:16]}, {meta['design_hash'][:16]}); "
+                                f"remove it or use --force to start over")
+        out[i] = t
     return out
 
 
@@ -894,9 +982,8 @@ class CampaignResult:
     def save_figures(self, out_dir: str | os.PathLike[str] | None = None,
                      formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
         """Save ``region``, ``outcome_map`` (when two parameters vary) and ``histograms``."""
-        from fsmc_sym.base._plotting import save_figure
+        from fsmc_sym.base._plotting import figure_bytes, save_figure
 
-        out = Path(out_dir) if out_dir is not None else self.out_dir / "figures"
         figs = {}
         st = [c for c in self.varied() if c.startswith(("x0[", "xr0["))]
         if len(st) >= 2 or (self.spec is not None and self.spec.plot_state):
@@ -907,10 +994,16 @@ class CampaignResult:
             figs["outcome_map"] = self.plot_outcome_map(x=self.varied()[0],
                                                         y=self.varied()[1])
         figs["histograms"] = self.plot_histograms()
-        paths = []
-        for name, fig in figs.items():
-            for fmt in formats:
-                paths.append(save_figure(fig, out / f"{name}.{fmt}"))
+        if out_dir is not None:
+            return [save_figure(fig, Path(out_dir) / f"{name}.{fmt}")
+                    for name, fig in figs.items() for fmt in formats]
+        # the campaign's own figures/: recorded, written without following links
+        with OutputDir.claim(self.out_dir, "campaign", legacy=LEGACY_ENTRIES) as od, \
+                od.subdir("figures") as sub:
+            paths = []
+            for name, fig in figs.items():
+                for fmt in formats:
+                    paths.append(sub.write_bytes(f"{name}.{fmt}", figure_bytes(fig, fmt)))
         return paths
 
 
