@@ -64,11 +64,11 @@ _SIMULATE_LEGACY = {"trajectory.csv", "trajectory.npz",
 
 
 def _claim(args: argparse.Namespace, path: object, command: str, *, what: str = "--out",
-           legacy: set[str] | None = None) -> OutputDir:
+           legacy: set[str] | None = None, can_force: bool = True) -> OutputDir:
     """The output folder of ``command`` (:meth:`OutputDir.claim`, before any work); the
     folders created for it are removed again if the command fails."""
     od = OutputDir.claim(path, command, force=getattr(args, "force", False), what=what,
-                         legacy=legacy)
+                         legacy=legacy, can_force=can_force)
     args._created += od.created
     args._claimed.append(od)
     return od
@@ -169,7 +169,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
     existed = out.exists()
     # the report replaces the whole folder: refuse one holding anything it did not write
-    od = _claim(args, out, "report", legacy=_report_entries(out))
+    od = _claim(args, out, "report", legacy=_report_entries(out), can_force=False)
     od.close()
     if not existed:
         with contextlib.suppress(OSError):

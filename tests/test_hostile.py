@@ -34,7 +34,7 @@ import fsmc_sym
 from fsmc_cli import cli
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import c_comment, c_string_literal, markdown_text, path_component
-from fsmc_sym.base._files import file_mode, umask
+from fsmc_sym.base._files import OUT_MARKER, TEMP_MARKER, file_mode, umask
 from fsmc_sym.base.errors import DesignError, PathError
 
 HOSTILE = Path(__file__).resolve().parent / "hostile"
@@ -325,7 +325,7 @@ def test_mathtext_name_gives_figures(tmp_path, capsys):
     path.write_text(to_toml(raw))
     rc, _, err = _run_cli(["simulate", str(path), "--out", str(tmp_path / "o")], capsys)
     assert rc == 0, err
-    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    names = sorted(p.name for p in (tmp_path / "o").iterdir() if p.name != OUT_MARKER)
     assert names == sorted(["trajectory.csv", "trajectory.npz"]
                            + [f"{k}.{e}" for k in ("outputs", "sliding", "inputs", "adaptive")
                               for e in ("png", "svg")])
@@ -495,17 +495,25 @@ def test_codegen_removes_stale_temporaries(tmp_path):
     out = tmp_path / "b"
     fsmc_sym.generate(design, out, compile=False)
     dead = _dead_pid()
-    stale = out / f".fsmc-tmp-p{dead}-abc"
-    stale.mkdir()
+    stale = _marked_temp(out / f".fsmc-tmp-p{dead}-abc")
     (stale / "x.c").write_text("x")
+    lookalike = out / f".fsmc-tmp-p{dead}-mine"      # the same name pattern, no marker
+    lookalike.mkdir()
     old_untagged = out / ".fsmc-tmp-oldstyle"
     old_untagged.mkdir()
     os.utime(old_untagged, (time.time() - 7200, time.time() - 7200))
-    live = out / f".fsmc-tmp-p{os.getpid()}-live"
-    live.mkdir()
-    fsmc_sym.generate(design.with_steps(6), out, compile=False)
-    assert not stale.exists() and not old_untagged.exists()
+    live = _marked_temp(out / f".fsmc-tmp-p{os.getpid()}-live")
+    fsmc_sym.generate(design.with_steps(6), out, compile=False, force=True)
+    assert not stale.exists()
     assert live.exists()          # a running process's temporary is left alone
+    assert lookalike.exists() and old_untagged.exists()   # never removed by name alone
+
+
+def _marked_temp(folder: Path) -> Path:
+    """A temporary folder as fsmc makes it (make_temp_dir): with the marker naming it."""
+    folder.mkdir()
+    (folder / TEMP_MARKER).write_text(folder.name)
+    return folder
 
 
 def _dead_pid() -> int:
@@ -564,12 +572,19 @@ def test_report_escapes_names_and_removes_stale_temporaries(tmp_path, capsys):
     dead = _dead_pid()
     stale = [tmp_path / f"rep.tmp-p{dead}-abcd", tmp_path / f"rep.old-p{dead}-ef01"]
     for s in stale:
-        s.mkdir()
+        _marked_temp(s)
         (s / "index.html").write_text("stale")
+    (tmp_path / "rep.old-backup").mkdir()             # the user's, of a similar name
+    (tmp_path / "rep.old-backup" / "keep.txt").write_text("mine")
+    (tmp_path / "rep.tmp-notes.txt").write_text("mine")
+    for p in (tmp_path / "rep.old-backup", tmp_path / "rep.tmp-notes.txt"):
+        os.utime(p, (time.time() - 7200, time.time() - 7200))
     rc, _, err = _run_cli(["report", str(path), "--out", str(out)], capsys)
     assert rc in (0, 1), err
     assert not any(s.exists() for s in stale)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.toml", "rep"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.toml", "rep", "rep.old-backup",
+                                                           "rep.tmp-notes.txt"]
+    assert (tmp_path / "rep.old-backup" / "keep.txt").read_text() == "mine"
     md = (out / "report.md").read_text(encoding="utf-8")
     html = (out / "index.html").read_text(encoding="utf-8")
     rendered = _markdown().render(md)

@@ -492,7 +492,8 @@ class OutputDir:
 
     @classmethod
     def claim(cls, path: str | os.PathLike[str], command: str, *, force: bool = False,
-              what: str = "--out", legacy: set[str] | None = None) -> OutputDir:
+              what: str = "--out", legacy: set[str] | None = None,
+              can_force: bool = True) -> OutputDir:
         """Check ``path`` before any work and open it for ``command``.
 
         Accepted: a missing or empty folder; a folder whose :data:`OUT_MARKER` says
@@ -516,7 +517,7 @@ class OutputDir:
             raise PathError(f"{what}: cannot open the folder {str(folder)!r}: "
                             f"{exc.strerror}") from exc
         try:
-            entries = _check_owner(folder, fd, command, force, what, legacy)
+            entries = _check_owner(folder, fd, command, force, what, legacy, can_force)
         except BaseException:
             os.close(fd)
             remove_created(created)
@@ -698,12 +699,13 @@ def _marker_entries(folder: Path, fd: int, command: str) -> set[str]:
 
 
 def _check_owner(folder: Path, fd: int, command: str, force: bool, what: str,
-                 legacy: set[str] | None) -> set[str]:
+                 legacy: set[str] | None, can_force: bool = True) -> set[str]:
     """The recorded entries of ``folder`` for ``command`` (see :meth:`OutputDir.claim`)."""
     doc = _read_marker(folder, fd)
     present = sorted(n for n in os.listdir(fd)
                      if n != OUT_MARKER and not _is_own_temp(folder, n))
-    hint = "; use an empty or new folder, or --force to write into it anyway"
+    hint = ("; use an empty or new folder" + (", or --force to write into it anyway"
+                                              if can_force else ""))
     if doc is not None and doc["command"] != command:
         if present and not force:
             raise PathError(f"{what}: {str(folder)!r} holds the output of 'fsmc "
