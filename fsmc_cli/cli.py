@@ -346,11 +346,12 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
                                    "(seed, i).")
     design_arg(g)
     g.add_argument("--out", metavar="DIR", required=True, help="campaign folder")
-    g.add_argument("--samples", type=int, metavar="N", help="number of runs (overrides the "
-                                                            "table)")
-    g.add_argument("--seed", type=int, metavar="S", help="sampling seed (overrides the table)")
+    g.add_argument("--samples", type=_int_flag(10 ** 12), metavar="N",
+                   help="number of runs (overrides the table)")
+    g.add_argument("--seed", type=_int_flag(_MAX_SEED), metavar="S",
+                   help="sampling seed (overrides the table)")
     ex = g.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, metavar="W",
+    ex.add_argument("--workers", type=_int_flag(_MAX_WORKERS), metavar="W",
                     help="start a local Dask cluster of W worker processes")
     ex.add_argument("--scheduler", metavar="ADDRESS",
                     help="use an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
@@ -376,11 +377,12 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                                    "converging.")
     design_arg(t)
     t.add_argument("--out", metavar="DIR", required=True, help="output folder")
-    t.add_argument("--budget", type=int, metavar="N", default=None,
+    t.add_argument("--budget", type=_int_flag(10 ** 12), metavar="N", default=None,
                    help="candidate evaluations (default [tune].budget or 200)")
-    t.add_argument("--seed", type=int, metavar="S", default=None, help="seed (default 0)")
+    t.add_argument("--seed", type=_int_flag(_MAX_SEED), metavar="S", default=None,
+                   help="seed (default 0)")
     ex = t.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, metavar="W", default=None,
+    ex.add_argument("--workers", type=_int_flag(_MAX_WORKERS), metavar="W", default=None,
                     help="local Dask workers for the campaigns")
     ex.add_argument("--scheduler", metavar="ADDRESS", default=None,
                     help="an existing Dask scheduler, e.g. tcp://host:8786")
@@ -424,6 +426,27 @@ def _steps(text: str) -> int:
     if len(t) > 12:
         raise argparse.ArgumentTypeError(f"must be <= {limits.MAX_STEPS}, got {text!r}")
     return int(t)          # 0: simulation.steps says it must be >= 1
+
+
+def _int_flag(hi: int) -> Callable[[str], int]:
+    """An argparse type: a whole number of magnitude at most ``hi`` (a huge number such as
+    18446744073709551616 is refused by argparse with exit 2, not a traceback; the lower
+    bound is the subcommand's check, which says what it expects)."""
+    def parse(text: str) -> int:
+        t = text.strip().replace("_", "")
+        digits = t[1:] if t[:1] in "+-" else t
+        if not digits.isdigit() or not digits.isascii():
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+        if len(digits) > 30 or abs(int(t)) > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi}, got {text[:40]!r}")
+        return int(t)
+    return parse
+
+
+#: Range of --seed (a 64-bit unsigned seed would overflow a C long downstream).
+_MAX_SEED = 2 ** 63 - 1
+#: Most Dask worker processes of --workers.
+_MAX_WORKERS = 256
 
 
 def _fail(message: str, code: int) -> int:

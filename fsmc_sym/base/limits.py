@@ -44,6 +44,7 @@ __all__ = [
     "check_nesting",
     "check_name",
     "check_strings",
+    "check_prefix",
     "check_raw",
     "check_plant",
     "check_steps",
@@ -200,6 +201,40 @@ def check_strings(raw: Any, where: str = "") -> None:
             stack.extend((v, f"{path}[{j + 1 if one else j}]") for j, v in enumerate(cur))
 
 
+_C_KEYWORDS = frozenset((
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary"))
+
+
+def check_prefix(prefix: Any, field: str = "codegen.prefix") -> str:
+    """The C prefix of the generated functions, checked where the design is loaded.
+
+    Every generated name is ``<prefix>_<role>`` and is also a CasADi Function name, so
+    the prefix must be an ASCII C identifier of at most 40 characters that starts with a
+    letter, is not a C keyword, does not start with ``casadi``, holds no ``__`` and does
+    not end with ``_`` (CasADi refuses consecutive underscores, e.g. ``ctl__step``).
+
+    Raises
+    ------
+    DesignError
+        Naming the field, the rule and the value.
+    """
+    if not isinstance(prefix, str):
+        raise DesignError(f"{field} must be a string, got {type(prefix).__name__}")
+    ok = (re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,39}", prefix) is not None
+          and "__" not in prefix and not prefix.endswith("_") and prefix not in _C_KEYWORDS
+          and not prefix.lower().startswith("casadi"))
+    if not ok:
+        raise DesignError(f"{field} must be a C identifier of letters, digits and single "
+                          f"underscores: starting with a letter, not ending with '_', no "
+                          f"'__', at most 40 characters, not a C keyword, not starting with "
+                          f"'casadi' (it prefixes C and CasADi names such as <prefix>_step); "
+                          f"got {prefix!r}")
+    return prefix
+
+
 def check_name(value: str) -> str:
     """The design name, refused if too long or holding control characters."""
     if len(value) > MAX_NAME_CHARS:
@@ -246,6 +281,10 @@ def check_raw(raw: Mapping[str, Any]) -> None:
     plant = raw.get("plant")
     if isinstance(plant, Mapping) and isinstance(plant.get("options"), Mapping):
         opts = plant["options"]
+        if "Ts" in opts:
+            raise DesignError("plant.options.Ts: the sampling time is simulation.Ts (given to "
+                              "every plant), not a plant option; remove it from "
+                              "plant.options")
         v = opts.get("rk4_substeps")
         if _is_int(v) and v > MAX_RK4_SUBSTEPS:
             raise _too_big("plant.options.rk4_substeps", v, MAX_RK4_SUBSTEPS)

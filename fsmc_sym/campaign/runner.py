@@ -28,6 +28,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import sys
 import time
 import weakref
@@ -60,8 +61,11 @@ INFLIGHT_PER_WORKER = 4
 #: Most chunks of one campaign (files in chunks/, entries of its marker): refused before
 #: any run when samples / chunk_size is larger.
 MAX_CHUNKS = 100_000
-#: Seconds to wait for an existing scheduler (the error comes well within 10 s).
+#: Seconds to wait for an existing scheduler's TCP connection (Dask's own timeout).
 SCHEDULER_TIMEOUT = 5
+#: Seconds for connection, handshake and first reply together (the error comes within
+#: 10 s of the command's start, interpreter start-up included).
+SCHEDULER_DEADLINE = 7
 _CHUNKS = "chunks"
 _META = "campaign.json"
 _SUMMARY = "summary.json"
@@ -324,34 +328,91 @@ def executor(workers: int | None, scheduler: str | None, client: Any
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if not isinstance(scheduler, str) or "://" not in scheduler:
-            raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
-                                f"{scheduler!r}")
-        logging.getLogger("distributed").setLevel(logging.ERROR)
+        c, nw = _connect(scheduler)
         try:
-            c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler} within "
-                                f"{SCHEDULER_TIMEOUT} s: {type(exc).__name__}: "
-                                f"{str(exc)[:200]}") from None
-        try:
-            info = c.scheduler_info().get("workers", {})
-            yield c, max(1, len(info))
+            yield c, nw
         finally:
-            c.close()
+            with contextlib.suppress(Exception):
+                c.close(timeout=SCHEDULER_TIMEOUT)
         return
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    try:
-        c = Client(cluster)
+    with _scratch_dir() as scratch:
+        import dask
+
+        with dask.config.set({"temporary_directory": str(scratch)}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   local_directory=str(scratch))
+            try:
+                c = Client(cluster)
+                try:
+                    yield c, workers
+                finally:
+                    c.close()
+            finally:
+                cluster.close()
+
+
+#: The schemes of --scheduler this toolkit supports (ucx:// needs UCX-Py, tls:// needs
+#: certificates: neither is configured here, so they are refused by name).
+SCHEDULER_SCHEMES = ("tcp",)
+
+
+def _connect(scheduler: Any) -> tuple[Any, int]:
+    """A Dask client of an existing scheduler and its number of workers, or a
+    CampaignError within ``SCHEDULER_DEADLINE`` s: the deadline covers the TCP
+    connection, Dask's handshake and the first reply (a server that accepts the
+    connection and never answers does not hang the command)."""
+    import logging
+    import threading
+
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
+                            f"{scheduler!r}")
+    scheme = scheduler.split("://", 1)[0].lower()
+    if scheme not in SCHEDULER_SCHEMES:
+        raise CampaignError(f"--scheduler: the scheme {scheme + '://'!r} is not supported "
+                            f"(only {', '.join(x + '://' for x in SCHEDULER_SCHEMES)}), got "
+                            f"{scheduler[:80]!r}")
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        from distributed import Client
+
         try:
-            yield c, workers
-        finally:
-            c.close()
+            c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+            box["nw"] = max(1, len(c.scheduler_info().get("workers", {})))
+            box["client"] = c
+        except BaseException as exc:
+            box["error"] = exc
+
+    t = threading.Thread(target=run, name="fsmc-dask-connect", daemon=True)
+    t.start()
+    t.join(SCHEDULER_DEADLINE)
+    if t.is_alive() or "error" in box:
+        exc = box.get("error")
+        why = (f"no answer within {SCHEDULER_DEADLINE} s (connection, handshake and "
+               f"first reply)" if exc is None else f"{type(exc).__name__}: {str(exc)[:200]}")
+        raise CampaignError(f"cannot reach the Dask scheduler at {scheduler[:80]}: {why}")
+    return box["client"], box["nw"]
+
+
+@contextlib.contextmanager
+def _scratch_dir() -> Iterator[Path]:
+    """Dask's scratch space (``local_directory``) in a private temporary folder of the
+    build cache, removed on exit; those of killed runs are removed by the next run."""
+    from fsmc_sym.base._files import make_temp_dir, private_dir, remove_stale
+    from fsmc_sym.codegen.generator import cache_root
+
+    root = private_dir(cache_root() / "tmp", "the build cache")
+    remove_stale(root, "dask-")
+    d = make_temp_dir(root, "dask-")
+    try:
+        yield d
     finally:
-        cluster.close()
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _progress(total: int, quiet: bool):

@@ -52,7 +52,7 @@ import numpy as np
 from fsmc_sym.base import limits
 from fsmc_sym.base._files import make_temp_dir, private_dir, remove_created, remove_stale
 from fsmc_sym.base._io import atomic_write_text, sha256_text, to_json
-from fsmc_sym.base.errors import CodegenError, DesignError, PathError, TargetError
+from fsmc_sym.base.errors import CodegenError, PathError, TargetError
 from fsmc_sym.codegen import _cpost, _xbuild
 from fsmc_sym.codegen import _ctemplates as T
 from fsmc_sym.codegen.targets import TARGETS, Target, get_target, real_type
@@ -126,12 +126,6 @@ ROLES = ("controller", "reference", "plant", "step", "rollout")
 DEMO_NAME = "fsmc_demo"
 MANIFEST = "manifest.json"
 
-_C_KEYWORDS = frozenset((
-    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
-    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
-    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
-    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary"))
-
 
 # ---------------------------------------------------------------------------
 # Names and paths
@@ -143,19 +137,10 @@ def validate_prefix(prefix: Any) -> str:
     Raises
     ------
     DesignError
-        If it is not a C identifier of at most 40 ASCII characters, is a C keyword,
-        is reserved (``_X...``, ``__...``) or starts with ``casadi`` (CasADi's own
-        symbols).
+        See :func:`fsmc_sym.base.limits.check_prefix` (the rule of the design loader:
+        a C identifier that CasADi also accepts in ``<prefix>_<role>``).
     """
-    if not isinstance(prefix, str):
-        raise DesignError(f"codegen.prefix must be a string, got {type(prefix).__name__}")
-    ok = re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,39}", prefix) is not None
-    if not ok or prefix in _C_KEYWORDS or prefix.startswith("__") or \
-            re.match(r"_[A-Z]", prefix) or prefix.lower().startswith("casadi"):
-        raise DesignError(f"codegen.prefix must be a C identifier (letters, digits, _; not "
-                          f"starting with a digit, at most 40 characters; not a C keyword, not "
-                          f"reserved, not starting with 'casadi'), got {prefix!r}")
-    return prefix
+    return limits.check_prefix(prefix)
 
 
 def _safe_name(name: str) -> str:

@@ -649,10 +649,7 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
 
 def _codegen(raw: Any) -> CodegenSettings:
     tbl = _table("codegen", raw, ("prefix", "graph", "real", "mode"))
-    prefix = _str("codegen.prefix", tbl.get("prefix", "fsmc"))
-    if not prefix.isidentifier() or not prefix.isascii() or len(prefix) > 40:
-        raise DesignError(f"codegen.prefix must be a C identifier (letters, digits, _; at most "
-                          f"40 characters), got {prefix!r}")
+    prefix = limits.check_prefix(_str("codegen.prefix", tbl.get("prefix", "fsmc")))
     graph = _str("codegen.graph", tbl.get("graph", "auto"), ("auto", "sx", "mx"))
     real = _str("codegen.real", tbl.get("real", "double"), ("double", "float"))
     mode = _str("codegen.mode", tbl.get("mode", "bitwise"), ("bitwise", "fast"))
