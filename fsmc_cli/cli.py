@@ -228,8 +228,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                        workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                        force=args.force)
     except (KeyboardInterrupt, Terminated):
-        print("fsmc: interrupted; the candidates evaluated so far are kept in "
-              f"{args.out}/candidates.jsonl (continue with --resume)", file=sys.stderr)
+        kept = Path(args.out) / "candidates.jsonl"
+        if kept.is_file() and not kept.is_symlink() and kept.stat().st_size:
+            args._hint = f"; the candidates evaluated so far are kept in {kept} (continue " \
+                         f"with --resume)"
         raise
     print(res.summary_text())
     return res.exit_code
@@ -466,6 +468,7 @@ def main(argv: list[str] | None = None) -> int:
                 return int(args.func(args))
             except BaseException:
                 for od in args._claimed:
+                    od.discard_if_unused()
                     od.close()
                 remove_created(args._created)     # no empty output folder is left behind
                 raise
@@ -482,11 +485,12 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(exc), _EXIT_USAGE)
     except KeyboardInterrupt:
         hint = ("; the finished chunks are kept: continue with --resume"
-                if args.command == "campaign" else "")
+                if args.command == "campaign" else getattr(args, "_hint", ""))
         return _fail(f"interrupted (Ctrl-C / SIGINT); temporary files removed{hint}",
                      EXIT_SIGINT)
     except Terminated:
-        return _fail("terminated (SIGTERM); temporary files removed", EXIT_SIGTERM)
+        return _fail("terminated (SIGTERM); temporary files removed"
+                     + getattr(args, "_hint", ""), EXIT_SIGTERM)
     except MemoryError:
         return _fail("out of memory: the design is too large for this machine (see 'Security "
                      "and limits' in the README)", _EXIT_USAGE)

@@ -600,9 +600,18 @@ class OutputDir:
                                     f"{os.readlink(n, dir_fd=self.fd)!r}); fsmc never "
                                     f"writes through a link: remove it")
 
+    def discard_if_unused(self) -> None:
+        """After a failed command: when this call created the folder and wrote nothing
+        but the marker into it, remove the marker (the empty folder then goes too)."""
+        if self.fd < 0 or not self.created or self.names():
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(OUT_MARKER, dir_fd=self.fd)
+
     def names(self) -> list[str]:
         """The entries present (the marker excluded)."""
-        return sorted(n for n in os.listdir(self.fd) if n != OUT_MARKER)
+        return sorted(n for n in os.listdir(self.fd)
+                      if n != OUT_MARKER and not _is_own_temp(self.path, n))
 
     def close(self) -> None:
         """Close the folder's descriptor (and remove the temporary folder of the root)."""

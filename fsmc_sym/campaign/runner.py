@@ -287,6 +287,31 @@ def _eval_chunk(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.
     return lib.run_batch(X0, XR0, P, **settings)
 
 
+#: Seconds of runs per C call in-process: SIGINT / SIGTERM are seen between calls.
+SIGNAL_SLICE_S = 0.05
+
+
+def _eval_in_process(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.ndarray,
+                     settings: dict[str, Any], build_dir: str | None = None) -> np.ndarray:
+    """:func:`_eval_chunk` in slices of about ``SIGNAL_SLICE_S`` s of runs (the first slice
+    one run): a signal's handler runs between two C calls, so Ctrl-C stops an in-process
+    campaign between runs, not after the whole chunk. Same metrics (each run is
+    independent)."""
+    lib = load_batch_library(payload, build_dir)
+    K = X0.shape[0]
+    out = np.empty((K, len(METRICS)))
+    a, size = 0, 1
+    while a < K:
+        b = min(K, a + size)
+        t = time.perf_counter()
+        out[a:b] = lib.run_batch(X0[a:b], XR0[a:b], P[a:b], **settings)
+        dt = time.perf_counter() - t
+        size = max(1, min(4 * size, int((b - a) * SIGNAL_SLICE_S / dt))) if dt > 0 \
+            else 4 * size
+        a = b
+    return out
+
+
 def _build_here(payload: dict[str, Any]) -> str:
     load_batch_library(payload)
     return payload["key"]
@@ -431,7 +456,7 @@ def _run_chunks(payload: dict[str, Any], chunks: list[tuple[int, Callable[[], tu
         if client is None:
             for idx, make in chunks:
                 X0, XR0, P = make()
-                M = _eval_chunk(payload, X0, XR0, P, settings, build_dir)
+                M = _eval_in_process(payload, X0, XR0, P, settings, build_dir)
                 on_done(idx, M)
                 bar.update(M.shape[0])
             return
