@@ -119,6 +119,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from verification import verify
 
     design = _load(args)
+    limits.check_verification(design)
     _outputs(args, files={"--json": args.json})
     result = verify(design)
     print(result.table())
@@ -157,6 +158,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from verification.report import write_report
 
     design = _load(args, codegen=True)
+    limits.check_verification(design)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise PathError(f"--out must be a folder, got the existing file {str(out)!r}")

@@ -151,10 +151,14 @@ def test_limits_boundaries_accepted(small_design_dict):
     raw["fuzzy"]["substeps"] = limits.MAX_SUBSTEPS + 1
     with pytest.raises(DesignError, match=r"^fuzzy\.substeps must be <= 1000, got 1001"):
         fsmc_sym.design_from_dict(raw)
-    raw = small_design_dict(steps=limits.MAX_STEPS)
-    assert fsmc_sym.design_from_dict(raw).steps == limits.MAX_STEPS
+    d = fsmc_sym.design_from_dict(small_design_dict(steps=5))
+    nw = 2 * d.n + sum(1 + s.fuzzy.n_rules for s in d.subsystems)
+    top = limits.MAX_TRAJECTORY_VALUES // nw     # the stored trajectory binds first
+    assert d.with_steps(top).steps == top
+    with pytest.raises(DesignError, match=f"use at most {top} steps"):
+        d.with_steps(top + 1)
     with pytest.raises(DesignError, match=r"simulation\.steps must be <= 1000000"):
-        fsmc_sym.design_from_dict(raw).with_steps(limits.MAX_STEPS + 1)
+        d.with_steps(limits.MAX_STEPS + 1)
 
 
 def test_limits_listed_in_readme():

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from fsmc_sym.base import limits
 from fsmc_sym.base._escape import mathtext
 from fsmc_sym.base._files import OutputDir
 from fsmc_sym.base._io import atomic_write_text, to_json
@@ -216,6 +217,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
         raise DesignError(f"--budget must be an integer >= 1, got {budget!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
+    limits.check_tune(budget, space.samples)        # bounded before any work
     out = Path(out)
     evaluator = EVALUATOR
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,

@@ -38,6 +38,8 @@ __all__ = [
     "MAX_TRAJECTORY_VALUES",
     "MAX_CODEGEN_STEPS",
     "MAX_SAMPLES",
+    "MAX_SAMPLE_RULES",
+    "MAX_TUNE_RUNS",
     "MAX_DECIMAL_EXPONENT",
     "MAX_DECIMAL_DIGITS",
     "MAX_INT_BITS",
@@ -49,6 +51,8 @@ __all__ = [
     "check_plant",
     "check_steps",
     "check_design",
+    "check_verification",
+    "check_tune",
 ]
 
 #: Largest design file read (bytes). A full 729 x 729 G written with 17 digits is
@@ -75,15 +79,23 @@ MAX_SUBSTEPS = 1000
 MAX_RK4_SUBSTEPS = 1000
 #: Largest number of closed-loop steps of a simulation (simulation.steps, --steps).
 MAX_STEPS = 1_000_000
-#: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 400 MB).
-MAX_TRAJECTORY_VALUES = 50_000_000
+#: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 40 MB; the
+#: CSV, NPZ and figures of ``fsmc simulate`` grow with it: bench/bench_limits.py --maxima).
+MAX_TRAJECTORY_VALUES = 5_000_000
 #: Largest rollout horizon compiled into C (codegen, the C backend): the generated
 #: rollout holds one constant per step, and CasADi's code generation grows faster than
 #: the horizon (bench/bench_limits.py: 20 000 steps 0.9 s and 160 MB, 100 000 steps
 #: 4.6 s and 1.1 GB).
 MAX_CODEGEN_STEPS = 20_000
-#: Largest number of random sample points of the verification (verification.samples).
-MAX_SAMPLES = 1_000_000
+#: Largest number of random sample points of the verification (verification.samples):
+#: about 3.3 kB each (1e5 samples: 460 MB; 1e6 took 3.3 GB).
+MAX_SAMPLES = 200_000
+#: Largest sampled fit of (11) per subsystem: max(samples, 4 M) points x M = 3^n rules
+#: (the dense matrix of the linear program, 8 bytes per entry and the solver's copies).
+MAX_SAMPLE_RULES = 20_000_000
+#: Largest tune: budget x [tune].samples closed-loop runs (about 1 kB each in memory:
+#: 8e4 runs, 210 MB).
+MAX_TUNE_RUNS = 500_000
 #: Largest decimal exponent (in magnitude, of the leading digit) of a number in a design
 #: file: each number becomes an exact rational, 10^400 is still small; doubles end at
 #: about 1e-324 and 1.8e308.
@@ -124,11 +136,17 @@ LIMITS: tuple[Limit, ...] = (
           "unrolled into the plant graph"),
     Limit("MAX_STEPS", MAX_STEPS, "simulation.steps, --steps", "length of a run"),
     Limit("MAX_TRAJECTORY_VALUES", MAX_TRAJECTORY_VALUES,
-          "steps x closed-loop state length", "the stored trajectory: 400 MB"),
+          "steps x closed-loop state length",
+          "the stored trajectory (40 MB) and its CSV, NPZ and figures"),
     Limit("MAX_CODEGEN_STEPS", MAX_CODEGEN_STEPS, "steps of codegen / --backend c",
           "one C constant per step in the rollout; 20 000 steps: 0.9 s and 160 MB, "
           "100 000: 4.6 s and 1.1 GB"),
-    Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples", "sample points in Omega"),
+    Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples",
+          "sample points in Omega, about 3.3 kB each: 1e5 samples 460 MB"),
+    Limit("MAX_SAMPLE_RULES", MAX_SAMPLE_RULES, "max(samples, 4 M) x M (verify, report)",
+          "the dense matrix of the sampled fit of (11), per subsystem"),
+    Limit("MAX_TUNE_RUNS", MAX_TUNE_RUNS, "budget x [tune].samples",
+          "closed-loop runs of a tune, about 1 kB each: 8e4 runs 210 MB"),
     Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",
           "each number is an exact rational: 1e-999999999 would need 10^999999999"),
     Limit("MAX_DECIMAL_DIGITS", MAX_DECIMAL_DIGITS, "significant digits of a number",
@@ -346,3 +364,42 @@ def check_design(design: Any) -> None:
     """Limits of a validated design (its horizon against its state size)."""
     nw = 2 * design.n + sum(1 + s.fuzzy.n_rules for s in design.subsystems)
     check_steps(design.steps, nw)
+
+
+def check_verification(design: Any) -> None:
+    """The size of the sampled fit of (11) of ``fsmc verify`` / ``report``, before it starts:
+    max(samples, 4 M) points x M rules per subsystem at most :data:`MAX_SAMPLE_RULES`.
+
+    Raises
+    ------
+    DesignError
+        With the estimate in bytes of the dense matrix.
+    """
+    samples = int(design.verification.samples)
+    for i, s in enumerate(design.subsystems, 1):
+        M = int(s.fuzzy.n_rules)
+        pts = max(samples, 4 * M)
+        if pts * M > MAX_SAMPLE_RULES:
+            raise DesignError(
+                f"verification: subsystem {i} has M = {M} rules, so the sampled fit of (11) "
+                f"uses max(samples = {samples}, 4 M) = {pts} points x {M} rules = {pts * M} "
+                f"entries (about {pts * M * 8 / 1e9:.1f} GB dense, before the solver's "
+                f"copies), more than MAX_SAMPLE_RULES = {MAX_SAMPLE_RULES}; see 'Security "
+                f"and limits' in the README")
+
+
+def check_tune(budget: int, samples: int) -> None:
+    """The size of a tune before it starts: budget x samples runs at most
+    :data:`MAX_TUNE_RUNS` (about 1 kB each).
+
+    Raises
+    ------
+    DesignError
+        Naming both settings and the memory estimate.
+    """
+    runs = int(budget) * int(samples)
+    if runs > MAX_TUNE_RUNS:
+        raise DesignError(f"tune: --budget (or [tune].budget) = {budget} candidates x "
+                          f"[tune].samples = {samples} runs each = {runs} closed-loop runs "
+                          f"(about {runs * 1e3 / 1e9:.1f} GB held), more than MAX_TUNE_RUNS = "
+                          f"{MAX_TUNE_RUNS}; lower one of them")
