@@ -7,9 +7,15 @@ design, to simulate 20 steps on the CasADi VM, and the peak memory (max RSS). Si
 beyond the limits are built with the limits switched off (``--beyond``), to show why
 they are there. Prints a Markdown table.
 
+``--maxima`` runs the command line at each documented maximum of the work a design
+file or a flag can ask for (the stored trajectory of ``simulate``, the samples of
+``verify``, budget x samples of ``tune``, the campaign work) in a fresh process and
+prints its wall time and peak memory: each must stay within 60 s and 2 GB.
+
 Usage::
 
     python bench/bench_limits.py [--beyond]
+    python bench/bench_limits.py --maxima
 """
 
 from __future__ import annotations
@@ -82,12 +88,77 @@ def bench_one(what: str) -> None:
               f"{rss():.0f} MB{' (beyond the limit)' if what == 'codegen_beyond' else ''}")
 
 
+def _maxima_cases(tmp: str) -> list[tuple[str, list[str]]]:
+    """(what, fsmc arguments) at each documented maximum."""
+    from pathlib import Path
+
+    import fsmc_sym
+    from fsmc_sym.base import limits
+
+    valid = Path("tests/hostile/valid.toml").read_text(encoding="utf-8")
+    d = fsmc_sym.load_design("tests/hostile/valid.toml")
+    nw = 2 * d.n + sum(1 + s.fuzzy.n_rules for s in d.subsystems)
+    top = limits.MAX_TRAJECTORY_VALUES // nw
+    ver = Path(tmp, "samples.toml")
+    ver.write_text(valid.replace("[fuzzy]", f"[verification]\nsamples = {limits.MAX_SAMPLES}"
+                                            f"\n\n[fuzzy]"), encoding="utf-8")
+    budget = 25
+    tune = Path(tmp, "tune.toml")
+    tune.write_text(Path("examples/paper_numerical.toml").read_text(encoding="utf-8")
+                    + f"\n[tune]\nsamples = {limits.MAX_TUNE_RUNS // budget}\n"
+                      f"k1 = [0.1, 2.0]\n", encoding="utf-8")
+    c = fsmc_sym.load_design("examples/campaign_chain_n4.toml")
+    steps = 200
+    runs = limits.MAX_CAMPAIGN_WORK // (steps * (sum(s.fuzzy.n_rules for s in c.subsystems)
+                                                 + c.n))
+    return [
+        (f"simulate --steps {top} (MAX_TRAJECTORY_VALUES / {nw})",
+         ["simulate", "tests/hostile/valid.toml", "--steps", str(top), "--out",
+          f"{tmp}/sim"]),
+        (f"verify, samples = MAX_SAMPLES = {limits.MAX_SAMPLES}",
+         ["verify", str(ver)]),
+        (f"tune --budget {budget}, samples {limits.MAX_TUNE_RUNS // budget} (MAX_TUNE_RUNS)",
+         ["tune", str(tune), "--budget", str(budget), "--out", f"{tmp}/tune"]),
+        (f"campaign chain_n4, {runs} runs x {steps} steps (MAX_CAMPAIGN_WORK)",
+         ["campaign", "examples/campaign_chain_n4.toml", "--samples", str(runs), "--steps",
+          str(steps), "--out", f"{tmp}/camp", "--quiet"]),
+    ]
+
+
+def maxima() -> None:
+    """Wall time and peak memory of the command line at each documented maximum."""
+    import os
+    import tempfile
+    import time
+
+    print("| case | exit | wall [s] | max RSS [MB] |")
+    print("|---|---|---|---|")
+    with tempfile.TemporaryDirectory(prefix="fsmc-maxima-") as tmp:
+        for what, argv in _maxima_cases(tmp):
+            t0 = time.perf_counter()
+            proc = subprocess.Popen([sys.executable, "-m", "fsmc_cli", *argv],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            _pid, status, ru = os.wait4(proc.pid, 0)
+            wall = time.perf_counter() - t0
+            err = proc.stderr.read().decode(errors="replace").strip().splitlines()
+            proc.stderr.close()
+            code = os.waitstatus_to_exitcode(status)
+            note = f" ({err[-1][:80]})" if code not in (0, 1) and err else ""
+            print(f"| {what} | {code}{note} | {wall:.1f} | {ru.ru_maxrss / 1024:.0f} |",
+                  flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--beyond", action="store_true", help="also sizes beyond the limits")
+    ap.add_argument("--maxima", action="store_true",
+                    help="time and memory of the command line at the documented maxima")
     ap.add_argument("--only", choices=("file", "codegen", "codegen_beyond"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.maxima:
+        maxima()
+        return
     if args.only:
         bench_one(args.only)
         return

@@ -269,7 +269,8 @@ def _add_simulate(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
     s.add_argument("--backend", choices=("vm", "c"), default="vm",
                    help="CasADi virtual machine (default) or compiled C rollout")
     s.add_argument("--build-dir", metavar="DIR", default=None,
-                   help="where the C backend builds (default fsmc_build/<design name>)")
+                   help="where the C backend builds (default: the private build cache, "
+                        "~/.cache/fsmc_sym/build/<name>-<design hash>)")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
     s.add_argument("--force", action="store_true",
                    help="write into a folder holding files fsmc simulate did not write "

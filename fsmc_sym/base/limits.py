@@ -40,6 +40,7 @@ __all__ = [
     "MAX_SAMPLES",
     "MAX_SAMPLE_RULES",
     "MAX_TUNE_RUNS",
+    "MAX_CAMPAIGN_WORK",
     "MAX_DECIMAL_EXPONENT",
     "MAX_DECIMAL_DIGITS",
     "MAX_INT_BITS",
@@ -53,6 +54,7 @@ __all__ = [
     "check_design",
     "check_verification",
     "check_tune",
+    "check_campaign",
 ]
 
 #: Largest design file read (bytes). A full 729 x 729 G written with 17 digits is
@@ -96,6 +98,10 @@ MAX_SAMPLE_RULES = 20_000_000
 #: Largest tune: budget x [tune].samples closed-loop runs (about 1 kB each in memory:
 #: 8e4 runs, 210 MB).
 MAX_TUNE_RUNS = 500_000
+#: Largest campaign work per worker process: runs x steps x (rules + n), the rule-steps of
+#: the compiled closed loop (campaign_chain_n4, 162 rules: 2 000 runs/s of 200 steps, i.e.
+#: 6.6e7 rule-steps/s, on a loaded 2-core machine: about 30 s in-process).
+MAX_CAMPAIGN_WORK = 2_000_000_000
 #: Largest decimal exponent (in magnitude, of the leading digit) of a number in a design
 #: file: each number becomes an exact rational, 10^400 is still small; doubles end at
 #: about 1e-324 and 1.8e308.
@@ -147,11 +153,13 @@ LIMITS: tuple[Limit, ...] = (
           "the dense matrix of the sampled fit of (11), per subsystem"),
     Limit("MAX_TUNE_RUNS", MAX_TUNE_RUNS, "budget x [tune].samples",
           "closed-loop runs of a tune, about 1 kB each: 8e4 runs 210 MB"),
+    Limit("MAX_CAMPAIGN_WORK", MAX_CAMPAIGN_WORK, "runs x steps x (rules + n) per worker",
+          "the compiled closed loop: about 6.6e7 rule-steps/s per process"),
     Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",
           "each number is an exact rational: 1e-999999999 would need 10^999999999"),
     Limit("MAX_DECIMAL_DIGITS", MAX_DECIMAL_DIGITS, "significant digits of a number",
           "a double needs 17"),
-    Limit("MAX_INT_BITS", MAX_INT_BITS, "bits of an integer (|i| < 2^63)",
+    Limit("MAX_INT_BITS", MAX_INT_BITS, "bits of an integer (abs < 2^63)",
           "the 64-bit integers of TOML"),
 )
 
@@ -403,3 +411,22 @@ def check_tune(budget: int, samples: int) -> None:
                           f"[tune].samples = {samples} runs each = {runs} closed-loop runs "
                           f"(about {runs * 1e3 / 1e9:.1f} GB held), more than MAX_TUNE_RUNS = "
                           f"{MAX_TUNE_RUNS}; lower one of them")
+
+
+def check_campaign(runs: int, steps: int, rules: int, n: int, workers: int) -> None:
+    """The work of a campaign before it starts: runs x steps x (rules + n) at most
+    :data:`MAX_CAMPAIGN_WORK` per worker process.
+
+    Raises
+    ------
+    DesignError
+        With the work, the limit and the time it would take at the measured rate.
+    """
+    work = int(runs) * int(steps) * (int(rules) + int(n))
+    top = MAX_CAMPAIGN_WORK * max(1, int(workers))
+    if work > top:
+        raise DesignError(f"campaign: {runs} runs x {steps} steps x ({rules} rules + n = {n}) "
+                          f"= {work:.3g} rule-steps, more than MAX_CAMPAIGN_WORK = "
+                          f"{MAX_CAMPAIGN_WORK:.3g} x {max(1, int(workers))} worker(s) (about "
+                          f"{work / 6.6e7 / max(1, int(workers)):.0f} s at the measured rate); "
+                          f"use fewer samples or steps, or more --workers")

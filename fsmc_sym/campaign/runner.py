@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from fsmc_sym.base import limits
 from fsmc_sym.base._files import OutputDir
 from fsmc_sym.base._io import sha256_text, to_json
 from fsmc_sym.base.errors import CampaignError, DesignError, PathError
@@ -855,6 +856,8 @@ def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], od: O
         if old is not None:
             _check_meta(out / _META, old)
             meta["chunk_size"] = old["chunk_size"]
+    limits.check_campaign(N, st["steps"], sum(s.fuzzy.n_rules for s in design.subsystems),
+                          design.n, nw)
     if -(-N // meta["chunk_size"]) > MAX_CHUNKS:
         raise CampaignError(f"samples = {N} in chunks of chunk_size = {meta['chunk_size']} "
                             f"gives {-(-N // meta['chunk_size'])} chunk files, more than "
