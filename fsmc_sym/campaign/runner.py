@@ -184,12 +184,38 @@ def _matrix(name: str, v: Any, n: int) -> np.ndarray | None:
     return a
 
 
+def check_aliases(refs: list[ParamRef], where: str = "campaign.parameters") -> None:
+    """Refuse two names of one table that set the same parameter (``k1``, ``"k1[1]"``,
+    ``"k1[01]"``): the value used would depend on the key order while every column is
+    recorded, so the table would claim a range that was not run.
+
+    Raises
+    ------
+    DesignError
+        Naming both keys and the parameter they share.
+    """
+    seen: dict[tuple[str, int | str], str] = {}
+    for r in refs:
+        targets = [(r.field, r.plant_option)] if r.plant_option is not None else \
+            [(r.field, i) for i in r.subsystems]
+        for t in targets:
+            other = seen.get(t)
+            if other is not None and other != r.name:
+                what = f"plant option {t[1]}" if r.plant_option is not None else \
+                    f"{t[0]} of subsystem {int(t[1]) + 1}"
+                raise DesignError(f"{where}: {other!r} and {r.name!r} both set {what}; give "
+                                  f"each parameter once (one key per subsystem, or one for "
+                                  f"all)")
+            seen[t] = r.name
+
+
 def _prepare(design: Design, x0: Any, xr0: Any, params: Mapping[str, Any] | None
              ) -> tuple[np.ndarray, np.ndarray, list[ParamRef], np.ndarray]:
     n = design.n
     X0, XR0 = _matrix("x0", x0, n), _matrix("xr0", xr0, n)
     params = dict(params or {})
     refs = [parse_param(k, design) for k in params]
+    check_aliases(refs, "params")
     sizes = {("x0", X0.shape[0]) if X0 is not None else None,
              ("xr0", XR0.shape[0]) if XR0 is not None else None} - {None}
     pv = {}
@@ -833,6 +859,7 @@ def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | 
     spec = _override(spec, samples, seed)
     st = _settings(design, steps if steps is not None else spec.steps)
     refs = [parse_param(p[0], design) for p in spec.parameters]
+    check_aliases(refs)
     return spec, st, refs
 
 

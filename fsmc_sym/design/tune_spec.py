@@ -216,6 +216,7 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
     table(path, raw)
     glob: dict[str, tuple[float, float]] = {}
     per: dict[tuple[str, int], tuple[float, float]] = {}
+    keys: dict[tuple[str, int], str] = {}       # aliases such as "k1[1]" and "k1[01]"
     for key, val in raw.items():
         if key in SETTINGS:
             continue
@@ -233,6 +234,10 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
             i = int(mt.group("idx"))
             if not 1 <= i <= m:
                 raise DesignError(f"{path}.{key}: subsystem index must be in 1..{m}, got {i}")
+            if (base, i) in keys:
+                raise DesignError(f"{path}: {keys[(base, i)]!r} and {key!r} both set {base} of "
+                                  f"subsystem {i}; give each parameter once")
+            keys[(base, i)] = str(key)
             per[(base, i)] = rng
     if not glob and not per:
         raise DesignError(f"{path} gives no parameter range; give at least one of "
