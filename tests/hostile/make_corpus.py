@@ -128,9 +128,47 @@ def main() -> None:
         "prefix_injection.toml": ("substeps = 1\n", 'substeps = 1\n\n[codegen]\nprefix = '
                                   '"x; system(\\"id\\"); int y"\n'),
     }
+    # round two (issue 19): unbounded numbers, control and bidi characters, names CasADi
+    # refuses, a plant option that is not one, parameter aliases
+    swaps.update({
+        "eps_h_tiny.toml": ("eps_h = 0.01", "eps_h = 1e-999999999"),
+        "eps_h_huge_exponent.toml": ("eps_h = 0.01", "eps_h = 1e+999999999"),
+        "k1_many_digits.toml": ("k1 = 0.2", "k1 = 0." + "2" * 500),
+        "steps_10pow400.toml": ("steps = 20", "steps = 1" + "0" * 400),
+        "name_bidi.toml": ('name = "hostile"', 'name = "abc\u202Edcba"'),
+        "name_isolate.toml": ('name = "hostile"', 'name = "x\u2066y"'),
+        "description_esc.toml": ('name = "hostile"',
+                                 'name = "hostile"\ndescription = "\\u001b[2Jcleared"'),
+        "description_nul.toml": ('name = "hostile"',
+                                 'name = "hostile"\ndescription = "a\\u0000b"'),
+        "key_control.toml": ('name = "hostile"', 'name = "hostile"\n"a\\u0007b" = 1'),
+        "reference_kind_bidi.toml": ('kind = "constant"', 'kind = "constant\u202E"'),
+        "prefix_trailing_underscore.toml": ("substeps = 1\n",
+                                            'substeps = 1\n\n[codegen]\nprefix = "ctl_"\n'),
+        "prefix_double_underscore.toml": ("substeps = 1\n",
+                                          'substeps = 1\n\n[codegen]\nprefix = "a__b"\n'),
+        "prefix_leading_underscore.toml": ("substeps = 1\n",
+                                           'substeps = 1\n\n[codegen]\nprefix = "_ctl"\n'),
+        "plant_option_ts.toml": ("coupling = 0.2 }", "coupling = 0.2, Ts = 0.1 }"),
+        "tune_alias.toml": ("substeps = 1\n", 'substeps = 1\n\n[tune]\n"k1[1]" = [0.1, 1.0]\n'
+                                              '"k1[01]" = [5.0, 6.0]\n'),
+        "tune_budget_samples.toml": ("substeps = 1\n", "substeps = 1\n\n[tune]\nk1 = [0.1, 1.0]"
+                                                       "\nsamples = 100000000\n"),
+    })
     for fname, (a, b) in swaps.items():
         assert a in ok, fname
         files[fname] = ok.replace(a, b, 1).encode()
+    files["samples_too_many_points.toml"] = design(
+        m=2, r=3, extra="\n[verification]\nsamples = 100000\n").encode()
+    campaign = ("\n[campaign]\nsamples = 20\nsampling = \"lhs\"\n"
+                "x0_lower = [-0.5, -0.5]\nx0_upper = [0.5, 0.5]\n\n[campaign.parameters]\n")
+    files["campaign_valid.toml"] = (ok + campaign + "k2 = [0.1, 0.3]\n").encode()
+    files["campaign_alias.toml"] = (ok + campaign + 'k1 = [0.1, 0.3]\n"k1[1]" = [5.0, 6.0]\n'
+                                    ).encode()
+    files["campaign_alias_zero.toml"] = (ok + campaign + '"k1[1]" = [0.1, 0.3]\n'
+                                         '"k1[01]" = [5.0, 6.0]\n').encode()
+    files["campaign_work.toml"] = (ok.replace("steps = 20", "steps = 200000") + campaign.replace(
+        "samples = 20", "samples = 5000000") + "k2 = [0.1, 0.3]\n").encode()
     # plant modules: never imported without --allow-plant-module
     for spec in ("this:s", "time:sleep", "sys:exit", "builtins:input", "os:system",
                  "math:sqrt", "evil_fsmc_plant:make"):
