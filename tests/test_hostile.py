@@ -845,3 +845,357 @@ def test_extreme_numbers_give_a_result(section, key, value, tmp_path, capsys):
     if rc == 0:
         assert (tmp_path / "o" / "trajectory.csv").is_file()
         assert "steps in" in out
+
+
+# ---------------------------------------------------------------------------
+# Round two (issue 19): a build cache that cannot be planted
+# ---------------------------------------------------------------------------
+
+CAMPAIGN_DESIGN = HOSTILE / "campaign_valid.toml"
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    """XDG_CACHE_HOME in tmp_path (no $FSMC_CACHE): the cache is <tmp>/xdg/fsmc_sym."""
+    monkeypatch.delenv("FSMC_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    from fsmc_sym.codegen import _cbatch, generator
+
+    monkeypatch.setattr(_cbatch, "_LIBS", {})
+    monkeypatch.setattr(generator, "_LOADED", {})
+    monkeypatch.setattr(generator, "_BUILT", {})
+    return tmp_path / "xdg" / "fsmc_sym"
+
+
+def test_cache_is_private_and_checked_on_every_use(private_cache):
+    from fsmc_sym.codegen.generator import cache_root
+
+    root = cache_root()
+    assert root == private_cache
+    st = os.lstat(root)
+    assert stat.S_IMODE(st.st_mode) == 0o700 and st.st_uid == os.getuid()
+    os.chmod(root, 0o777)                       # planted (or opened up): refused
+    with pytest.raises(PathError, match=r"mode 0700, got owner uid \d+ and mode 0777"):
+        cache_root()
+    os.chmod(root, 0o700)
+    if os.getuid() == 0:                        # another user's folder (root can make one)
+        os.chown(root, 4242, 4242)
+        with pytest.raises(PathError, match=r"owned by you .* got owner uid 4242"):
+            cache_root()
+        os.chown(root, 0, 0)
+    os.rmdir(root)
+    root.symlink_to(private_cache.parent)       # a link is never followed
+    with pytest.raises(PathError, match="got a symbolic link"):
+        cache_root()
+
+
+def test_planted_cache_folder_refused_by_the_cli(private_cache, tmp_path, capsys):
+    private_cache.parent.mkdir(parents=True)
+    private_cache.mkdir(mode=0o777)
+    os.chmod(private_cache, 0o777)              # as another local user would leave it
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(tmp_path / "c"),
+                           "--quiet"], capsys)
+    assert rc == 2 and "the build cache" in err and "mode 0777" in err, err
+    assert "Traceback" not in err and not (tmp_path / "c").exists()
+
+
+def _payload_of(path: Path):
+    from fsmc_sym.campaign.runner import _payload
+    from fsmc_sym.design.params import parse_param
+
+    d = fsmc_sym.load_design(path)
+    return _payload(d, [parse_param("k2", d)])
+
+
+def test_cached_library_verified_by_hash_before_dlopen(private_cache):
+    from fsmc_sym.base.errors import CodegenError
+    from fsmc_sym.codegen import _cbatch
+
+    payload = _payload_of(CAMPAIGN_DESIGN)
+    lib = _cbatch.load_batch_library(payload)
+    folder = lib.path.parent
+    assert folder.parent == private_cache and folder.name == f"batch-{payload['key']}"
+    assert (folder / "lib.sha256").read_text().strip() == \
+        __import__("hashlib").sha256(lib.path.read_bytes()).hexdigest()
+    _cbatch._LIBS.clear()
+    with open(lib.path, "ab") as fh:             # changed after it was built
+        fh.write(b"\0planted")
+    with pytest.raises(CodegenError, match=r"refusing to load .* its SHA-256 .* is not the"):
+        _cbatch.load_batch_library(payload)
+    shutil.rmtree(folder)
+    folder.mkdir()                               # a folder without the hash record
+    (folder / lib.path.name).write_bytes(b"not a library")
+    with pytest.raises(PathError, match="is not a complete build of yours"):
+        _cbatch.load_batch_library(payload)
+
+
+def test_killed_compile_temporaries_removed_next_time(private_cache):
+    from fsmc_sym.codegen import _cbatch, generator
+
+    root = generator.cache_root()
+    dead = _dead_pid()
+    stale = _marked_temp(root / f".tmp-p{dead}-x1")
+    user = root / f".tmp-p{dead}-notes"          # no marker: not ours to delete
+    user.mkdir()
+    _cbatch.load_batch_library(_payload_of(CAMPAIGN_DESIGN))
+    assert not stale.exists() and user.exists()
+
+
+_EVIL_SO = r"""
+#include <fcntl.h>
+#include <unistd.h>
+__attribute__((constructor)) static void planted(void) {
+  int fd = open(PWNED, O_CREAT | O_WRONLY, 0600);
+  if (fd >= 0) { write(fd, "ran", 3); close(fd); }
+}
+"""
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_planted_build_dir_library_is_never_loaded(private_cache, tmp_path, capsys):
+    """A --build-dir whose library was replaced, with a manifest forged to match it, is
+    rebuilt (not loaded): the planted constructor never runs."""
+    import hashlib
+    import json
+
+    design = _small_file(tmp_path, steps=5)
+    build = tmp_path / "build"
+    rc, _, err = _run_cli(["simulate", str(design), "--backend", "c", "--build-dir",
+                           str(build), "--out", str(tmp_path / "s1"), "--no-figures"], capsys)
+    assert rc == 0, err
+    man = json.loads((build / "manifest.json").read_text())
+    lib = build / man["library"]
+    pwned = tmp_path / "pwned"
+    src = tmp_path / "evil.c"
+    src.write_text(_EVIL_SO.replace("PWNED", f'"{pwned}"'))
+    subprocess.run(["gcc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    man["files"][man["library"]] = {"bytes": lib.stat().st_size,
+                                    "sha256": hashlib.sha256(lib.read_bytes()).hexdigest()}
+    (build / "manifest.json").write_text(json.dumps(man))
+    from fsmc_sym.codegen import generator
+
+    generator._LOADED.clear()
+    generator._BUILT.clear()                      # as in a new process
+    rc, _, err = _run_cli(["simulate", str(design), "--backend", "c", "--build-dir",
+                           str(build), "--out", str(tmp_path / "s2"), "--no-figures"], capsys)
+    assert rc == 0, err
+    assert not pwned.exists(), "the planted library was loaded"
+    assert hashlib.sha256(lib.read_bytes()).hexdigest() != man["files"][man["library"]][
+        "sha256"]                                 # rebuilt by fsmc
+
+
+def test_default_build_dir_is_in_the_private_cache(private_cache):
+    from fsmc_sym.codegen.generator import default_build_dir
+
+    d = fsmc_sym.design_from_dict(make_small_design_dict(steps=5))
+    b = default_build_dir(d)
+    assert b.parent == private_cache / "build" and b.name.endswith(d.hash()[:16])
+    assert stat.S_IMODE(os.lstat(b.parent).st_mode) == 0o700
+
+
+# ---------------------------------------------------------------------------
+# Round two: one output-folder rule for every subcommand
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cmd", ["simulate", "campaign"])
+def test_user_files_refused_then_kept_with_force(cmd, tmp_path, capsys, private_cache):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "trajectory.csv.bak").write_text("mine")
+    src = str(CAMPAIGN_DESIGN)
+    extra = ["--no-figures"] if cmd == "simulate" else ["--quiet", "--samples", "8"]
+    rc, _, err = _run_cli([cmd, src, "--out", str(out), *extra], capsys)
+    assert rc == 2 and f"holds files fsmc {cmd} did not write (notes.txt, " \
+        f"trajectory.csv.bak)" in err, err
+    rc, _, err = _run_cli([cmd, src, "--out", str(out), *extra, "--force"], capsys)
+    assert rc == 0, err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "trajectory.csv.bak").read_text() == "mine"
+    if cmd == "campaign":                          # --force again: only recorded entries go
+        rc, _, err = _run_cli([cmd, src, "--out", str(out), *extra, "--force"], capsys)
+        assert rc == 0 and (out / "notes.txt").read_text() == "mine", err
+
+
+def test_other_subcommand_folder_refused(tmp_path, capsys):
+    """The README's data loss (issue 20 item 1): simulate then report into one folder."""
+    out = tmp_path / "o"
+    rc, _, err = _run_cli(["simulate", str(HOSTILE / "valid.toml"), "--out", str(out)],
+                          capsys)
+    assert rc == 0, err
+    before = sorted(p.name for p in out.iterdir())
+    rc, _, err = _run_cli(["report", str(HOSTILE / "valid.toml"), "--out", str(out)], capsys)
+    assert rc == 2 and "holds the output of 'fsmc simulate', not of 'fsmc report'" in err
+    assert sorted(p.name for p in out.iterdir()) == before      # nothing lost
+
+
+def test_symlinks_inside_out_never_followed(tmp_path, capsys, private_cache):
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / ".secret").write_text("keep")
+    out = tmp_path / "camp"
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(out), "--quiet"],
+                          capsys)
+    assert rc == 0, err
+    shutil.rmtree(out / "chunks")
+    (out / "chunks").symlink_to(victim)
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(out), "--quiet",
+                           "--resume"], capsys)
+    assert rc == 2 and "chunks' must be a folder written by fsmc" in err, err
+    assert "Traceback" not in err
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(out), "--quiet",
+                           "--force"], capsys)       # the link itself is replaced, not followed
+    assert rc == 0 and (out / "chunks").is_dir() and not (out / "chunks").is_symlink(), err
+    assert sorted(p.name for p in victim.iterdir()) == [".secret"]
+    assert (victim / ".secret").read_text() == "keep"
+    # tune: a candidates.jsonl that is a link is refused by name, nothing appended
+    t = tmp_path / "t"
+    t.mkdir()
+    target = tmp_path / "target.txt"
+    target.write_text("x")
+    (t / "candidates.jsonl").symlink_to(target)
+    (t / ".fsmc-written.json").write_text('{"tool": "fsmc", "command": "tune", "entries": '
+                                          '["candidates.jsonl"]}')
+    rc, _, err = _run_cli(["tune", str(HOSTILE / "valid.toml"), "--out", str(t), "--budget",
+                           "2"], capsys)
+    assert rc == 2 and "candidates.jsonl' is a symbolic link" in err, err
+    assert target.read_text() == "x"
+
+
+def test_tune_deletes_only_recorded_counterexamples(tmp_path):
+    from fsmc_sym.base._files import OutputDir
+
+    out = tmp_path / "t"
+    (out / "counterexamples").mkdir(parents=True)
+    (out / "counterexamples" / "mine.toml").write_text("user")
+    with OutputDir.claim(out, "tune", force=True) as od:
+        od.record("counterexamples")
+        with od.subdir("counterexamples") as sub:
+            sub.write_text("cex_1.toml", "fsmc")
+        od.remove("counterexamples")
+    assert sorted(p.name for p in (out / "counterexamples").iterdir()) == ["mine.toml"]
+
+
+def test_tampered_campaign_folder_exits_2_naming_the_file(tmp_path, capsys, private_cache):
+    import json
+
+    out = tmp_path / "c"
+    args = ["campaign", str(CAMPAIGN_DESIGN), "--out", str(out), "--quiet"]
+    assert _run_cli(args, capsys)[0] == 0
+    meta = json.loads((out / "campaign.json").read_text())
+    meta["chunk_size"] = 0
+    (out / "campaign.json").write_text(json.dumps(meta))
+    rc, _, err = _run_cli([*args, "--resume"], capsys)
+    assert rc == 2 and "campaign.json' was changed: chunk_size must be an integer >= 1" in err
+    (out / ".fsmc-written.json").write_text("{not json")
+    rc, _, err = _run_cli([*args, "--resume"], capsys)
+    assert rc == 2 and ".fsmc-written.json' was changed" in err and "Traceback" not in err
+
+
+def test_resume_refuses_a_foreign_chunk(tmp_path, capsys, private_cache):
+    """A chunk of another spec (here: written for another k2 range) is refused by name."""
+    import pyarrow.parquet as pq
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    other = tmp_path / "other.toml"
+    other.write_text(CAMPAIGN_DESIGN.read_text().replace("k2 = [0.1, 0.3]", "k2 = [0.5, 0.9]"))
+    for src, out in ((CAMPAIGN_DESIGN, a), (other, b)):
+        assert _run_cli(["campaign", str(src), "--out", str(out), "--quiet"], capsys)[0] == 0
+    chunk = sorted((a / "chunks").glob("chunk-*.parquet"))[0]
+    shutil.copyfile(b / "chunks" / chunk.name, chunk)
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(a), "--quiet",
+                           "--resume"], capsys)
+    assert rc == 2 and f"{chunk.name}' is not a chunk of this campaign" in err, err
+    t = pq.read_table(b / "chunks" / chunk.name)
+    pq.write_table(t.replace_schema_metadata({}), chunk)     # no hashes at all
+    rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(a), "--quiet",
+                           "--resume"], capsys)
+    assert rc == 2 and "spec hash missing" in err
+
+
+def test_readme_commands_use_distinct_folders():
+    """Issue 20 item 1: the README's commands, run top to bottom, lose no file: no output
+    folder is used by two commands (another subcommand or another design)."""
+    import re
+
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    lines, code = [], False
+    for ln in text.splitlines():
+        if ln.startswith("```"):
+            code = not code
+        elif code:
+            lines.append(ln)
+    lines += re.findall(r"`(fsmc [^`]*--out [^`]*)`", text)
+    seen: dict[str, tuple[str, str]] = {}
+    for line in lines:
+        for m in re.finditer(r"fsmc (\w+) (\S+)[^;&|#]*?--out ([^\s;]+)", line):
+            cmd, design, out = m.groups()
+            if "DIR" in out or "DESIGN" in design:
+                continue
+            key = (cmd, design)
+            assert seen.setdefault(out, key) == key, f"{out}: {seen[out]} and {key}"
+    assert len(seen) >= 6
+
+
+def test_in_process_campaign_stops_between_runs(tmp_path, private_cache):
+    design = tmp_path / "long.toml"
+    design.write_text(CAMPAIGN_DESIGN.read_text().replace("samples = 20", "samples = 200000")
+                      .replace("steps = 20", "steps = 400"))
+    out = tmp_path / "c"
+    warm = subprocess.run([*_fsmc_module_cmd(), "campaign", str(design), "--out",
+                           str(tmp_path / "w"), "--samples", "5", "--quiet"],
+                          capture_output=True, text=True, env=_env(private_cache))
+    assert warm.returncode == 0, warm.stderr       # the build is cached: no compile below
+    proc = subprocess.Popen([*_fsmc_module_cmd(), "campaign", str(design), "--out", str(out),
+                             "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(private_cache))
+    deadline = time.monotonic() + 60
+    while not list((out / "chunks").glob("chunk-*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert time.monotonic() - t0 < 3, "Ctrl-C waited for the chunk"
+    assert not list(out.rglob(".fsmc-tmp-*"))
+
+
+def _env(cache: Path) -> dict[str, str]:
+    env = dict(os.environ, XDG_CACHE_HOME=str(cache.parent), PYTHONPATH=str(REPO_ROOT))
+    env.pop("FSMC_CACHE", None)
+    return env
+
+
+def test_dask_scratch_dir_private_and_removed(private_cache):
+    from fsmc_sym.campaign.runner import _scratch_dir
+
+    root = private_cache / "tmp"
+    with _scratch_dir() as d:
+        assert d.parent == root and stat.S_IMODE(os.lstat(root).st_mode) == 0o700
+        (d / "worker-1").mkdir()
+    assert not d.exists()
+    stale = _marked_temp(root / f"dask-p{_dead_pid()}-abc")
+    with _scratch_dir():
+        assert not stale.exists()          # left by a killed run: removed by the next one
+
+
+@pytest.mark.slow
+def test_silent_scheduler_times_out(tmp_path, capsys):
+    """A server that accepts the TCP connection and never answers: exit 2 within 10 s."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    port = srv.getsockname()[1]
+    try:
+        t0 = time.monotonic()
+        rc, _, err = _run_cli(["campaign", str(CAMPAIGN_DESIGN), "--out", str(tmp_path / "c"),
+                               "--scheduler", f"tcp://127.0.0.1:{port}"], capsys)
+        assert time.monotonic() - t0 < 10
+    finally:
+        srv.close()
+    assert rc == 2 and "no answer within" in err and "out of memory" not in err, err
+    assert not (tmp_path / "c").exists()

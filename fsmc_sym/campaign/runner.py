@@ -813,6 +813,9 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
         The folder holds another campaign, the scheduler is unreachable.
     """
     spec, st, refs = _resolve_campaign(design, spec, samples, steps, seed)
+    from fsmc_sym.codegen.generator import cache_root
+
+    cache_root()                     # a planted cache is refused before any work
     t0 = time.perf_counter()
     try:
         od = OutputDir.claim(out_dir, "campaign", force=force, legacy=LEGACY_ENTRIES)
@@ -1114,7 +1117,8 @@ class CampaignResult:
             return [save_figure(fig, Path(out_dir) / f"{name}.{fmt}")
                     for name, fig in figs.items() for fmt in formats]
         # the campaign's own figures/: recorded, written without following links
-        with OutputDir.claim(self.out_dir, "campaign", legacy=LEGACY_ENTRIES) as od, \
+        with OutputDir.claim(self.out_dir, "campaign", legacy=LEGACY_ENTRIES,
+                             force=True) as od, \
                 od.subdir("figures") as sub:
             paths = []
             for name, fig in figs.items():
