@@ -637,7 +637,7 @@ def _wait_for_work(proc: subprocess.Popen, probe, timeout: float = 60.0) -> None
 @pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGINT, 130, "interrupted"),
                                                    (signal.SIGTERM, 143, "terminated")])
 def test_simulate_stops_promptly_on_signal(sig, code, word, tmp_path):
-    design = _long_design(tmp_path, steps=limits.MAX_STEPS)
+    design = _long_design(tmp_path, steps=200_000)      # within MAX_TRAJECTORY_VALUES
     out = tmp_path / "o"
     proc = _start(["simulate", str(design), "--out", str(out)], tmp_path)
     _wait_for_work(proc, out.exists)        # the output folder is checked before the work
@@ -656,7 +656,7 @@ def test_simulate_stops_promptly_on_signal(sig, code, word, tmp_path):
 @pytest.mark.slow
 def test_verify_in_background_job_stops_on_sigint(tmp_path):
     """A background job starts with SIGINT ignored; `kill -INT` must still stop fsmc."""
-    design = _long_design(tmp_path, steps=limits.MAX_STEPS)
+    design = _long_design(tmp_path, steps=200_000)      # within MAX_TRAJECTORY_VALUES
     js = tmp_path / "j" / "v.json"
     proc = _start(["verify", str(design), "--json", str(js)], tmp_path, sigint_ignored=True)
     _wait_for_work(proc, js.parent.exists)
