@@ -429,6 +429,5 @@ def check_campaign(runs: int, steps: int, rules: int, n: int, workers: int) -> N
         raise DesignError(f"campaign: {runs} runs x {steps} steps x ({rules} rules + n = {n}) "
                           f"= {work:.3g} rule-steps, more than MAX_CAMPAIGN_WORK = "
                           f"{MAX_CAMPAIGN_WORK:.3g} x {max(1, int(workers))} worker(s) (about "
-                          f"{work / _RULE_STEPS_PER_S / max(1, int(workers)):.0f} s at the measured "
-                          f"rate); "
-                          f"use fewer samples or steps, or more --workers")
+                          f"{work / _RULE_STEPS_PER_S / max(1, int(workers)):.0f} s at the "
+                          f"measured rate); use fewer samples or steps, or more --workers")
