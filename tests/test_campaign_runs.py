@@ -161,7 +161,8 @@ def test_client_killed_then_resume(design, tmp_path):
     assert np.array_equal(runs, np.arange(samples))
     full = run_campaign(design, tmp_path / "full", samples=samples, steps=steps, quiet=True)
     assert tables_equal(res.table, full.table)
-    assert not [q for q in chunks.iterdir() if q.name.startswith(".")]
+    assert not [q for q in chunks.iterdir()
+                if q.name.startswith(".") and q.name != ".fsmc-written.json"]   # its marker
 
 
 def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
@@ -300,5 +301,6 @@ def test_ctrl_c_keeps_finished_chunks(tmp_path):
     assert p.returncode == 130, err
     assert "interrupted" in err and "--resume" in err and "Traceback" not in err
     assert list(chunks.glob("chunk-*.parquet"))
-    assert not [q for q in chunks.iterdir() if q.name.startswith(".")]
+    assert not [q for q in chunks.iterdir()
+                if q.name.startswith(".") and q.name != ".fsmc-written.json"]   # its marker
     assert not (out / "runs.parquet").exists()

@@ -99,10 +99,10 @@ MAX_SAMPLE_RULES = 20_000_000
 #: 8e4 runs, 210 MB).
 MAX_TUNE_RUNS = 500_000
 #: Largest campaign work per worker process: runs x steps x (rules + n), the rule-steps of
-#: the compiled closed loop (bench/bench_limits.py --maxima: campaign_chain_n4, 2e9
-#: rule-steps in 117 s in-process on a loaded 2-core machine, 1.7e7 rule-steps/s).
-MAX_CAMPAIGN_WORK = 800_000_000
-_RULE_STEPS_PER_S = 1.7e7
+#: the compiled closed loop (bench/bench_limits.py --maxima, campaign_chain_n4 in-process on
+#: a 2-core machine at load 8: 2e9 rule-steps took 117 s, 8e8 took 65 s: 1.2e7 per s).
+MAX_CAMPAIGN_WORK = 600_000_000
+_RULE_STEPS_PER_S = 1.2e7
 #: Largest decimal exponent (in magnitude, of the leading digit) of a number in a design
 #: file: each number becomes an exact rational, 10^400 is still small; doubles end at
 #: about 1e-324 and 1.8e308.
@@ -155,7 +155,7 @@ LIMITS: tuple[Limit, ...] = (
     Limit("MAX_TUNE_RUNS", MAX_TUNE_RUNS, "budget x [tune].samples",
           "closed-loop runs of a tune, about 1 kB each: 8e4 runs 210 MB"),
     Limit("MAX_CAMPAIGN_WORK", MAX_CAMPAIGN_WORK, "runs x steps x (rules + n) per worker",
-          "the compiled closed loop: 2e9 rule-steps took 117 s in-process (bench)"),
+          "compiled closed loop, in-process at load 8: 2e9 rule-steps 117 s, 8e8 65 s"),
     Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",
           "each number is an exact rational: 1e-999999999 would need 10^999999999"),
     Limit("MAX_DECIMAL_DIGITS", MAX_DECIMAL_DIGITS, "significant digits of a number",
