@@ -134,7 +134,7 @@ def test_external_scheduler_and_worker(design, reference, tmp_path):
 def test_client_killed_then_resume(design, tmp_path):
     """SIGKILL the `fsmc campaign` process after some chunks; --resume completes it with
     every run exactly once, equal to an uninterrupted campaign."""
-    samples, steps = 3000, 1500
+    samples, steps = 2000, 1500       # within MAX_CAMPAIGN_WORK (fsmc_sym.base.limits)
     out = tmp_path / "c"
     p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", str(samples),
               "--steps", str(steps), "--quiet")
@@ -287,8 +287,8 @@ def test_ctrl_c_keeps_finished_chunks(tmp_path):
     """SIGINT mid-campaign: exit 130 with a message (no traceback), finished chunks kept,
     no temporary files left."""
     out = tmp_path / "c"
-    p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", "3000", "--steps",
-              "1500", "--quiet")
+    p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", "2000", "--steps",
+              "1500", "--quiet")                 # within MAX_CAMPAIGN_WORK
     chunks = out / "chunks"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and p.poll() is None:
