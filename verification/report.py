@@ -44,6 +44,7 @@ import numpy as np
 
 from fsmc_sym.base._escape import mathtext
 from fsmc_sym.base._files import (
+    TEMP_MARKER,
     make_temp_dir,
     mark_temp_dir,
     pid_tag,
@@ -818,6 +819,7 @@ def _render_report(tmp: Path, ctx: dict[str, Any]) -> list[str]:
 
     atomic_write_text(tmp / "report.md", render_markdown(ctx))
     atomic_write_text(tmp / "index.html", render_html(ctx))
-    files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
+    files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*")
+                   if p.is_file() and p.relative_to(tmp).as_posix() != TEMP_MARKER)
     files.append("report.json")
     return sorted(files)

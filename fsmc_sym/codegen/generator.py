@@ -202,9 +202,10 @@ def _trusted(sha: str) -> bool:
 def dlopen_verified(path: str | os.PathLike[str], sha256: str) -> ctypes.CDLL:
     """Load a shared library only if its content has the SHA-256 ``sha256``.
 
-    The file is opened once (no symbolic link), hashed from that descriptor and loaded
-    through ``/proc/self/fd`` from the same descriptor, so the bytes checked are the
-    bytes loaded.
+    The file is read once (no symbolic link followed) and hashed; the bytes checked are
+    then loaded from a content-addressed copy in the private cache
+    (``<cache>/lib/<sha256>.so``, re-hashed before each load), so a file changed after the
+    check is never the one loaded, and two libraries never share a name in the loader.
 
     Raises
     ------
@@ -217,22 +218,41 @@ def dlopen_verified(path: str | os.PathLike[str], sha256: str) -> ctypes.CDLL:
     except OSError as exc:
         raise CodegenError(f"cannot open the library {p!r}: {exc.strerror} (a symbolic link "
                            f"is refused)") from exc
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
             raise CodegenError(f"refusing to load {p!r}: not a regular file")
-        h = hashlib.sha256()
-        while chunk := os.read(fd, 1 << 20):
-            h.update(chunk)
-        if h.hexdigest() != sha256:
-            raise CodegenError(f"refusing to load {p!r}: its SHA-256 {h.hexdigest()[:16]}... "
-                               f"is not the {str(sha256)[:16]}... recorded when it was built "
-                               f"(a changed or planted library); delete it or rebuild with "
-                               f"--force")
-        via = f"/proc/self/fd/{fd}"
-        return ctypes.CDLL(via if os.path.exists(via) else p)
-    finally:
-        os.close(fd)
+        data = fh.read()
+    found = hashlib.sha256(data).hexdigest()
+    if found != sha256:
+        raise CodegenError(f"refusing to load {p!r}: its SHA-256 {found[:16]}... is not the "
+                           f"{str(sha256)[:16]}... recorded when it was built (a changed or "
+                           f"planted library); delete it or rebuild with --force")
+    return ctypes.CDLL(str(_private_copy(data, found)))
+
+
+def _private_copy(data: bytes, sha: str) -> Path:
+    """``<cache>/lib/<sha>.so`` holding ``data`` (written atomically if missing or wrong)."""
+    root = private_dir(cache_root() / "lib", "the build cache")
+    target = root / f"{sha}.so"
+    try:
+        st = os.lstat(target)
+        ok = stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and \
+            hashlib.sha256(target.read_bytes()).hexdigest() == sha
+    except OSError:
+        ok = False
+    if not ok:
+        tmp = root / f".tmp-{os.getpid()}-{os.urandom(4).hex()}.so"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0),
+                     0o700)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.replace(tmp, target)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+    return target
 
 
 def _prepare_root(out_dir: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
