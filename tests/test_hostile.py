@@ -1083,6 +1083,14 @@ def test_tampered_campaign_folder_exits_2_naming_the_file(tmp_path, capsys, priv
     args = ["campaign", str(CAMPAIGN_DESIGN), "--out", str(out), "--quiet"]
     assert _run_cli(args, capsys)[0] == 0
     meta = json.loads((out / "campaign.json").read_text())
+    good = dict(meta)
+    meta["spec"] = dict(meta["spec"], chunk_size=0, bogus=1)     # report --campaign reads it
+    (out / "campaign.json").write_text(json.dumps(meta))
+    rc, _, err = _run_cli(["report", str(CAMPAIGN_DESIGN), "--out", str(tmp_path / "r"),
+                           "--campaign", str(out)], capsys)
+    assert rc == 2 and "campaign.json' was changed: its spec does not match" in err, err
+    assert "Traceback" not in err and not (tmp_path / "r").exists()
+    meta = good
     meta["chunk_size"] = 0
     (out / "campaign.json").write_text(json.dumps(meta))
     rc, _, err = _run_cli([*args, "--resume"], capsys)

@@ -1139,8 +1139,22 @@ def load_campaign(out_dir: str | os.PathLike[str]) -> CampaignResult:
     except (OSError, ValueError) as exc:
         raise CampaignError(f"{str(out)!r} is not a finished campaign folder (needs "
                             f"{_META}, {_SUMMARY} and {_TABLE}): {exc}") from None
-    sd = meta.get("spec", {})
-    spec = CampaignSpec(**{k: (tuple(tuple(p) for p in v) if k == "parameters" else
-                               tuple(v) if isinstance(v, list) else v)
-                           for k, v in sd.items()})
+    where = str(out / _META)
+    if not isinstance(summary, dict) or not isinstance(meta, dict):
+        raise CampaignError(f"{str(out)!r} was changed: {_SUMMARY} and {_META} must hold JSON "
+                            f"objects")
+    sd = meta.get("spec")
+    if not isinstance(sd, dict) or sha256_text(to_json(sd)) != meta.get("spec_hash"):
+        raise CampaignError(f"{where!r} was changed: its spec does not match its spec_hash "
+                            f"(rerun the campaign, or use --force to replace it)")
+    missing = [c for c in ("run", *_METRIC_COLS) if c not in table.column_names]
+    if missing:
+        raise CampaignError(f"{str(out / _TABLE)!r} was changed: it lacks the columns "
+                            f"{', '.join(missing[:5])}")
+    try:
+        spec = CampaignSpec(**{k: (tuple(tuple(p) for p in v) if k == "parameters" else
+                                   tuple(v) if isinstance(v, list) else v)
+                               for k, v in sd.items()})
+    except (TypeError, ValueError) as exc:
+        raise CampaignError(f"{where!r} was changed: its spec cannot be read ({exc})") from None
     return CampaignResult(out, table, summary, spec)

@@ -26,7 +26,6 @@ import os
 import re
 import shutil
 import stat
-import tempfile
 import threading
 from collections.abc import Sequence
 from pathlib import Path
@@ -338,12 +337,17 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
     fn = _cse(_densify(parametric_step(design, refs, graph_type(design))))
     nw = fn.size1_in(0)
     gen_name = f"{prefix}_batch_gen"
-    with tempfile.TemporaryDirectory(prefix="fsmc-batch-") as tmp:
+    troot = private_dir(cache_root() / "tmp", "the build cache")
+    remove_stale(troot, "batch-")          # left by a run that was killed (SIGKILL)
+    tmp = make_temp_dir(troot, "batch-")
+    try:
         cg = ca.CodeGenerator(gen_name, {"with_header": False, "casadi_real": "double",
                                          "casadi_int": "long long int"})
         cg.add(fn)
-        cg.generate(tmp + os.sep)
-        raw = (Path(tmp) / f"{gen_name}.c").read_text(encoding="utf-8")
+        cg.generate(str(tmp) + os.sep)
+        raw = (tmp / f"{gen_name}.c").read_text(encoding="utf-8")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
         raise CodegenError("CasADi generated heap allocation in the campaign build")
     gen = T.fix_generated(raw, f"{prefix}_batch.h")
