@@ -103,10 +103,13 @@ def _maxima_cases(tmp: str) -> list[tuple[str, list[str]]]:
     ver.write_text(valid.replace("[fuzzy]", f"[verification]\nsamples = {limits.MAX_SAMPLES}"
                                             f"\n\n[fuzzy]"), encoding="utf-8")
     budget = 25
+    p = fsmc_sym.load_design("examples/paper_numerical.toml")
+    per_run = p.steps * (sum(s.fuzzy.n_rules for s in p.subsystems) + p.n)
+    tsamples = min(limits.MAX_TUNE_RUNS, limits.MAX_CAMPAIGN_WORK // per_run) // budget
     tune = Path(tmp, "tune.toml")
     tune.write_text(Path("examples/paper_numerical.toml").read_text(encoding="utf-8")
-                    + f"\n[tune]\nsamples = {limits.MAX_TUNE_RUNS // budget}\n"
-                      f"k1 = [0.1, 2.0]\n", encoding="utf-8")
+                    + f"\n[tune]\nsamples = {tsamples}\nk1 = [0.1, 2.0]\n",
+                    encoding="utf-8")
     c = fsmc_sym.load_design("examples/campaign_chain_n4.toml")
     steps = 200
     runs = limits.MAX_CAMPAIGN_WORK // (steps * (sum(s.fuzzy.n_rules for s in c.subsystems)
@@ -117,7 +120,7 @@ def _maxima_cases(tmp: str) -> list[tuple[str, list[str]]]:
           f"{tmp}/sim"]),
         (f"verify, samples = MAX_SAMPLES = {limits.MAX_SAMPLES}",
          ["verify", str(ver)]),
-        (f"tune --budget {budget}, samples {limits.MAX_TUNE_RUNS // budget} (MAX_TUNE_RUNS)",
+        (f"tune --budget {budget}, samples {tsamples} (MAX_TUNE_RUNS, MAX_CAMPAIGN_WORK)",
          ["tune", str(tune), "--budget", str(budget), "--out", f"{tmp}/tune"]),
         (f"campaign chain_n4, {runs} runs x {steps} steps (MAX_CAMPAIGN_WORK)",
          ["campaign", "examples/campaign_chain_n4.toml", "--samples", str(runs), "--steps",

@@ -217,7 +217,9 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
         raise DesignError(f"--budget must be an integer >= 1, got {budget!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DesignError(f"--seed must be an integer >= 0, got {seed!r}")
-    limits.check_tune(budget, space.samples)        # bounded before any work
+    limits.check_tune(budget, space.samples, design.steps,      # bounded before any work
+                      sum(s.fuzzy.n_rules for s in design.subsystems), design.n,
+                      workers or 1)
     out = Path(out)
     evaluator = EVALUATOR
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,

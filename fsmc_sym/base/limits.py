@@ -397,14 +397,16 @@ def check_verification(design: Any) -> None:
                 f"and limits' in the README")
 
 
-def check_tune(budget: int, samples: int) -> None:
+def check_tune(budget: int, samples: int, steps: int = 1, rules: int = 0, n: int = 0,
+               workers: int = 1) -> None:
     """The size of a tune before it starts: budget x samples runs at most
-    :data:`MAX_TUNE_RUNS` (about 1 kB each).
+    :data:`MAX_TUNE_RUNS` (about 1 kB each held), and their work, runs x steps x
+    (rules + n), at most :data:`MAX_CAMPAIGN_WORK` per worker (as a campaign's).
 
     Raises
     ------
     DesignError
-        Naming both settings and the memory estimate.
+        Naming both settings and the memory or time estimate.
     """
     runs = int(budget) * int(samples)
     if runs > MAX_TUNE_RUNS:
@@ -412,6 +414,15 @@ def check_tune(budget: int, samples: int) -> None:
                           f"[tune].samples = {samples} runs each = {runs} closed-loop runs "
                           f"(about {runs * 1e3 / 1e9:.1f} GB held), more than MAX_TUNE_RUNS = "
                           f"{MAX_TUNE_RUNS}; lower one of them")
+    work = runs * int(steps) * (int(rules) + int(n))
+    top = MAX_CAMPAIGN_WORK * max(1, int(workers))
+    if work > top:
+        raise DesignError(f"tune: {budget} candidates x {samples} runs x {steps} steps x "
+                          f"({rules} rules + n = {n}) = {work:.3g} rule-steps, more than "
+                          f"MAX_CAMPAIGN_WORK = {MAX_CAMPAIGN_WORK:.3g} x "
+                          f"{max(1, int(workers))} worker(s) (about "
+                          f"{work / _RULE_STEPS_PER_S / max(1, int(workers)):.0f} s); lower "
+                          f"--budget or [tune].samples, or use more --workers")
 
 
 def check_campaign(runs: int, steps: int, rules: int, n: int, workers: int) -> None:

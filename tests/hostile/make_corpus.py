@@ -158,6 +158,8 @@ def main() -> None:
     for fname, (a, b) in swaps.items():
         assert a in ok, fname
         files[fname] = ok.replace(a, b, 1).encode()
+    files["tune_work.toml"] = design(steps=100_000, extra="\n[tune]\nk1 = [0.1, 1.0]\n"
+                                                         "samples = 10\n").encode()
     files["samples_too_many_points.toml"] = design(
         m=2, r=3, extra="\n[verification]\nsamples = 100000\n").encode()
     campaign = ("\n[campaign]\nsamples = 20\nsampling = \"lhs\"\n"
