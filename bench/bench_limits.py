@@ -106,6 +106,9 @@ def _maxima_cases(tmp: str) -> list[tuple[str, list[str]]]:
     p = fsmc_sym.load_design("examples/paper_numerical.toml")
     per_run = p.steps * (sum(s.fuzzy.n_rules for s in p.subsystems) + p.n)
     tsamples = min(limits.MAX_TUNE_RUNS, limits.MAX_CAMPAIGN_WORK // per_run) // budget
+    budget = min(limits.MAX_TUNE_RUNS, limits.MAX_CAMPAIGN_WORK // per_run) // \
+        limits.MAX_TUNE_SAMPLES if tsamples > limits.MAX_TUNE_SAMPLES else budget
+    tsamples = min(tsamples, limits.MAX_TUNE_SAMPLES)
     tune = Path(tmp, "tune.toml")
     tune.write_text(Path("examples/paper_numerical.toml").read_text(encoding="utf-8")
                     + f"\n[tune]\nsamples = {tsamples}\nk1 = [0.1, 2.0]\n",

@@ -1207,3 +1207,11 @@ def test_silent_scheduler_times_out(tmp_path, capsys):
         srv.close()
     assert rc == 2 and "no answer within" in err and "out of memory" not in err, err
     assert not (tmp_path / "c").exists()
+
+
+def test_tune_samples_limit_is_what_the_objective_scores():
+    """[tune].samples is refused at load above what tuning.objective can score (no
+    traceback after the search started)."""
+    from tuning import objective
+
+    assert limits.MAX_TUNE_SAMPLES == objective.MAX_RUNS

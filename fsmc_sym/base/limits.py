@@ -40,6 +40,7 @@ __all__ = [
     "MAX_SAMPLES",
     "MAX_SAMPLE_RULES",
     "MAX_TUNE_RUNS",
+    "MAX_TUNE_SAMPLES",
     "MAX_CAMPAIGN_WORK",
     "MAX_DECIMAL_EXPONENT",
     "MAX_DECIMAL_DIGITS",
@@ -98,6 +99,9 @@ MAX_SAMPLE_RULES = 20_000_000
 #: Largest tune: budget x [tune].samples closed-loop runs (about 1 kB each in memory:
 #: 8e4 runs, 210 MB).
 MAX_TUNE_RUNS = 500_000
+#: Most initial states per tune candidate ([tune].samples): what the objective scores
+#: (tuning.objective.MAX_RUNS).
+MAX_TUNE_SAMPLES = 1000
 #: Largest campaign work per worker process: runs x steps x (rules + n), the rule-steps of
 #: the compiled closed loop (bench/bench_limits.py --maxima, campaign_chain_n4 in-process on
 #: a 2-core machine at load 8: 2e9 rule-steps took 117 s, 8e8 took 65 s: 1.2e7 per s).
@@ -154,6 +158,8 @@ LIMITS: tuple[Limit, ...] = (
           "the dense matrix of the sampled fit of (11), per subsystem"),
     Limit("MAX_TUNE_RUNS", MAX_TUNE_RUNS, "budget x [tune].samples",
           "closed-loop runs of a tune, about 1 kB each: 8e4 runs 210 MB"),
+    Limit("MAX_TUNE_SAMPLES", MAX_TUNE_SAMPLES, "[tune].samples",
+          "runs per candidate scored by the tune objective"),
     Limit("MAX_CAMPAIGN_WORK", MAX_CAMPAIGN_WORK, "runs x steps x (rules + n) per worker",
           "compiled closed loop, in-process at load 8: 2e9 rule-steps 117 s, 8e8 65 s"),
     Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fsmc_sym.base import limits
 from fsmc_sym.base._fields import table
 from fsmc_sym.base.errors import DesignError
 
@@ -251,6 +252,9 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
     sw = _switching(f"{path}.switching", raw["switching"]) if "switching" in raw else \
         tuple((defaults or {}).get("switching", ("sign",)))
     samples = _int_setting(f"{path}.samples", raw.get("samples", 8), 1)
+    if samples > limits.MAX_TUNE_SAMPLES:
+        raise DesignError(f"{path}.samples must be <= {limits.MAX_TUNE_SAMPLES} (runs per "
+                          f"candidate, MAX_TUNE_SAMPLES), got {samples}")
     spread = raw.get("x0_spread", 0.1)
     if isinstance(spread, bool) or not isinstance(spread, (int, float)) or \
             not math.isfinite(spread) or spread < 0:

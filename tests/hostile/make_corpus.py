@@ -158,6 +158,8 @@ def main() -> None:
     for fname, (a, b) in swaps.items():
         assert a in ok, fname
         files[fname] = ok.replace(a, b, 1).encode()
+    files["tune_samples.toml"] = design(extra="\n[tune]\nk1 = [0.1, 1.0]\nsamples = 1001\n"
+                                        ).encode()
     files["tune_work.toml"] = design(steps=100_000, extra="\n[tune]\nk1 = [0.1, 1.0]\n"
                                                          "samples = 10\n").encode()
     files["samples_too_many_points.toml"] = design(
