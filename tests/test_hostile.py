@@ -1147,7 +1147,7 @@ def test_readme_commands_use_distinct_folders():
 
 def test_in_process_campaign_stops_between_runs(tmp_path, private_cache):
     design = tmp_path / "long.toml"
-    design.write_text(CAMPAIGN_DESIGN.read_text().replace("samples = 20", "samples = 200000")
+    design.write_text(CAMPAIGN_DESIGN.read_text().replace("samples = 20", "samples = 60000")
                       .replace("steps = 20", "steps = 400"))
     out = tmp_path / "c"
     warm = subprocess.run([*_fsmc_module_cmd(), "campaign", str(design), "--out",
