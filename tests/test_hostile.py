@@ -1215,3 +1215,26 @@ def test_tune_samples_limit_is_what_the_objective_scores():
     from tuning import objective
 
     assert limits.MAX_TUNE_SAMPLES == objective.MAX_RUNS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after", [1.5, 3.0, 4.5])
+def test_tune_sigterm_sweep_exits_143_without_traceback(after, tmp_path):
+    """SIGTERM at several moments of a tune (start-up, search, writing): exit 143 and one
+    line, never a traceback; the message names candidates.jsonl only if it exists."""
+    out = tmp_path / "t"
+    proc = subprocess.Popen([*_fsmc_module_cmd(), "tune", str(REPO_ROOT / "examples" /
+                                                               "paper_numerical.toml"),
+                             "--out", str(out), "--budget", "400"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(REPO_ROOT)))
+    time.sleep(after)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0 or proc.returncode == 1:
+        pytest.skip("the tune finished before the signal")
+    assert proc.returncode == 143, err
+    ours = [ln for ln in err.splitlines() if ln.startswith("fsmc")]
+    assert "Traceback" not in err and len(ours) == 1, err     # (CasADi may warn as well)
+    assert ours[0].startswith("fsmc: error: terminated (SIGTERM)"), err
+    assert ("candidates.jsonl" in err) == (out / "candidates.jsonl").is_file()

@@ -25,7 +25,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
-__all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled", "EXIT_SIGINT",
+__all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled",
+           "raise_if_cancelled", "EXIT_SIGINT",
            "EXIT_SIGTERM"]
 
 EXIT_SIGINT = 128 + signal.SIGINT
@@ -51,6 +52,17 @@ def cancelled() -> bool:
     """Whether a stop was requested (checked by long computations between chunks)."""
     ev = getattr(_state, "cancel", None)
     return _cancel.is_set() or (ev is not None and ev.is_set())
+
+
+def raise_if_cancelled() -> None:
+    """Raise KeyboardInterrupt (or :class:`Terminated`) when a stop was requested: for a
+    computation that returned early because of :func:`cancelled`, so that its partial
+    result is never taken for a finished one."""
+    if not cancelled():
+        return
+    if _received and _received[0] != signal.SIGINT:
+        raise Terminated(_received[0])
+    raise KeyboardInterrupt
 
 
 def _handler(signum: int, frame: Any) -> None:
@@ -82,6 +94,7 @@ def handle_signals() -> Iterator[None]:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+        _cancel.clear()           # a later call in this process starts afresh
 
 
 def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text
-from fsmc_sym.base._signals import call_interruptibly, cancelled
+from fsmc_sym.base._signals import call_interruptibly, cancelled, raise_if_cancelled
 from fsmc_sym.design.schema import Design
 from fsmc_sym.model.controller import (
     adaptive_layout,
@@ -373,6 +373,7 @@ def simulate(design: Design, steps: int | None = None, *,
 
     t0 = time.perf_counter()
     W, R = call_interruptibly(run)     # Ctrl-C / SIGTERM are seen at once (_signals)
+    raise_if_cancelled()               # a rollout cut short by a signal is no result
     elapsed = time.perf_counter() - t0
     return result_from_arrays(design, w0, np.asarray(W), np.asarray(R), 0, backend, elapsed,
                               steps_requested=N)
