@@ -6,8 +6,11 @@ the run diverged, or code generation failed); 2 a bad design file, bad
 arguments or an output path that cannot be used (always with a message, never
 a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM.
 
-Outputs are checked before any work (:mod:`fsmc_sym.base._files`); a command that
-fails or is stopped leaves no half-written output folder.
+Outputs are checked before any work (:mod:`fsmc_sym.base._files`): simulate, campaign,
+tune and report write only into a folder that is new, empty or holds only what the same
+subcommand recorded there (``--force`` to write into another one; only recorded entries
+are ever deleted; ``/``, ``$HOME`` and system folders never); a command that fails or is
+stopped leaves no half-written output folder.
 """
 
 from __future__ import annotations

@@ -7,8 +7,16 @@
 * :func:`check_output_dir` / :func:`check_output_file` check, before any work,
   that an output can be written there (creating the missing folders, which
   :func:`remove_created` removes again when the command fails);
-* :func:`pid_tag`, :func:`remove_stale` name temporaries after the process that
-  made them and remove those of processes that no longer run (killed runs);
+* :func:`make_temp_dir` makes temporaries named after the process (:func:`pid_tag`)
+  and marked as fsmc's (:data:`TEMP_MARKER`); :func:`remove_stale` removes those of
+  processes that no longer run (killed runs) -- only marked ones, never by name alone;
+* :class:`OutputDir` is the one output-folder rule of every subcommand: a folder is
+  used only if new, empty, or holding only what the same subcommand recorded in its
+  marker (:data:`OUT_MARKER`), unless ``--force``; ``/``, ``$HOME`` and system folders
+  never (:func:`check_not_protected`); inside it every write and delete is relative to
+  the folder's descriptor and never follows a symbolic link (:func:`write_at`), and only
+  recorded entries are deleted;
+* :func:`private_dir` makes or checks an owner-only folder (the build cache);
 * :func:`file_mode` is the mode a new file gets under the process umask.
 
 Every problem is a :class:`~fsmc_sym.base.errors.DesignError` (the design file) or
