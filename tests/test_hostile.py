@@ -1238,3 +1238,31 @@ def test_tune_sigterm_sweep_exits_143_without_traceback(after, tmp_path):
     assert "Traceback" not in err and len(ours) == 1, err     # (CasADi may warn as well)
     assert ours[0].startswith("fsmc: error: terminated (SIGTERM)"), err
     assert ("candidates.jsonl" in err) == (out / "candidates.jsonl").is_file()
+
+
+def test_output_dir_replaces_links_never_follows_them(tmp_path):
+    from fsmc_sym.base._files import OutputDir
+
+    target = tmp_path / "target.txt"
+    target.write_text("keep")
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "a.csv").symlink_to(target)
+    (out / OUT_MARKER).write_text('{"tool": "fsmc", "command": "simulate", "entries": '
+                                  '["a.csv"]}')
+    with OutputDir.claim(out, "simulate") as od:
+        od.write_text("a.csv", "new")
+        assert od.remove("a.csv") and not od.remove("target.txt")   # unrecorded: kept
+    assert target.read_text() == "keep" and not (out / "a.csv").exists()
+    assert not list(out.glob(".fsmc-tmp-*"))          # its temporary folder is gone
+
+
+def test_home_and_its_parents_refused_even_with_force(tmp_path, monkeypatch, capsys):
+    home = tmp_path / "home" / "user"
+    home.mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(home))
+    for out in (home, home.parent):
+        rc, _, err = _run_cli(["simulate", str(HOSTILE / "valid.toml"), "--out", str(out),
+                               "--force", "--no-figures"], capsys)
+        assert rc == 2 and "must not be /, $HOME" in err, err
+    assert sorted(p.name for p in home.iterdir()) == []
