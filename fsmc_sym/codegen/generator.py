@@ -936,9 +936,10 @@ def _build_into(design: Design, req: _Request, key: dict[str, Any], compiler: st
         installed = list(names.values()) + (outs.binaries if req.compile else [])
         files_meta = {nm: {"bytes": (work / nm).stat().st_size, "sha256": _sha_file(work / nm)}
                       for nm in installed}
-        if req.compile and not req.target.cross:
-            _BUILT[str(root / outs.lib_name)] = files_meta[outs.lib_name]["sha256"]
-            _trust(files_meta[outs.lib_name]["sha256"])
+        if req.compile:       # the library (host) or the demo ELF (cross) this user built
+            own = outs.binaries[0] if req.target.cross else outs.lib_name
+            _BUILT[str(root / own)] = files_meta[own]["sha256"]
+            _trust(files_meta[own]["sha256"])
         man = _manifest(design, req, key, compiler, outs, ctx, funcs, graph, files_meta,
                         {"generate_time_s": gen_time, "compile_time_s": comp_time,
                          "code_bytes": code_bytes, "compiler_warnings": diags,
@@ -1399,3 +1400,4 @@ def run_target_demo(build: Build, timeout: float = 600.0) -> subprocess.Complete
         raise TargetError(f"build {build.out_dir} has no demo ELF for an emulated target "
                           f"(target {build.target!r}, compiled: {build.compiled})")
     return _xbuild.run_demo(tgt, build.demo, timeout=timeout)
+
