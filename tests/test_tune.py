@@ -169,7 +169,9 @@ def test_writer_floats_roundtrip_bit_exactly(x):
 def test_writer_escapes_a_hostile_name_and_description():
     name = 'a"b\\c\n[plant]\nname = "x'
     d = make_small_design(top_overrides={"name": name,
-                                         "description": "tab\there\x7f\x01 é \"q\""})
+                                         # control characters other than tab and newline
+                                         # are refused at load (fsmc_sym.base.limits)
+                                         "description": "tab\there\nnew é \"q\" \\ z"})
     d2, text = _roundtrip(d)
     assert d2.name == name and d2.description == d.description
     assert "\n[plant]\nname = \"x" not in text.split("[plant]")[0]

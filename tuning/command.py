@@ -29,7 +29,7 @@ from typing import Any
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import mathtext
 from fsmc_sym.base._files import OutputDir
-from fsmc_sym.base._io import atomic_write_text, to_json
+from fsmc_sym.base._io import to_json
 from fsmc_sym.base.errors import DesignError
 
 from .audit import claim_audit, counterexample_candidates, plot_outcome_maps
@@ -250,16 +250,16 @@ def _run_tune_into(design, od: OutputDir, key: dict[str, Any], space: TuneSpace,
                      "candidates meeting the hypotheses, so the rows are not a uniform "
                      "sample of the space); outcome of the nominal run from the design's x0 "
                      "unless the table says all_runs")
-    atomic_write_text(out / "claim_audit.json", to_json(audit) + "\n")
+    od.write_text("claim_audit.json", to_json(audit) + "\n")      # dir_fd-relative
     fig = plot_outcome_maps(run.candidates, space, design.m,
                             title=f"{mathtext(design.name)}: k1 x k2 outcome maps (nominal run); "
                                   f"o: (16) holds, x: (16) fails",
                             bbar={i: (s.bbar, s.C[-1])
                                   for i, s in enumerate(design.subsystems, 1)})
-    from fsmc_sym.base._plotting import save_figure
+    from fsmc_sym.base._plotting import figure_bytes
 
     for fmt in ("png", "svg"):
-        save_figure(fig, out / f"claim_audit.{fmt}")
+        od.write_bytes(f"claim_audit.{fmt}", figure_bytes(fig, fmt))
     summary = {"design": design.name, "source": design.source, "out": str(out),
                "key": key, "budget": budget, "seed": seed, "searched": space.to_dict(),
                "candidates": len(run.candidates),
@@ -273,7 +273,7 @@ def _run_tune_into(design, od: OutputDir, key: dict[str, Any], space: TuneSpace,
                "best": None if best is None else best.to_dict(),
                "best_verification": best_ver,
                "elapsed_search_s": t_search, "elapsed_s": time.perf_counter() - t0}
-    atomic_write_text(out / "tune.json", to_json(summary) + "\n")
+    od.write_text("tune.json", to_json(summary) + "\n")
     return TuneResult(status, best, audit, summary, exit_code)
 
 
