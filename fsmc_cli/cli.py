@@ -9,13 +9,17 @@ arguments or an output path that cannot be used (always with a message, never
 a traceback); 130 after Ctrl-C (SIGINT) and 143 after SIGTERM; 141 (quietly)
 when stdout is a pipe closed early (``fsmc verify | head -1``).
 
-Outputs are checked before any work (:mod:`fsmc_sym.base._files`); a command that
-fails or is stopped leaves no half-written output folder.
+Outputs are checked before any work (:mod:`fsmc_sym.base._files`): simulate, campaign,
+tune and report write only into a folder that is new, empty or holds only what the same
+subcommand recorded there (``--force`` to write into another one; only recorded entries
+are ever deleted; ``/``, ``$HOME`` and system folders never); a command that fails or is
+stopped leaves no half-written output folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
@@ -25,7 +29,13 @@ from typing import TYPE_CHECKING
 
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
-from fsmc_sym.base._files import check_output_dir, check_output_file, remove_created
+from fsmc_sym.base._files import (
+    OutputDir,
+    check_not_protected,
+    check_output_dir,
+    check_output_file,
+    remove_created,
+)
 from fsmc_sym.base._signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, handle_signals
 from fsmc_sym.base.errors import CampaignError, CodegenError, DesignError, PathError, TargetError
 
@@ -68,13 +78,32 @@ def _outputs(args: argparse.Namespace, dirs: dict[str, object] | None = None,
             args._created += check_output_file(path, what)
 
 
+#: What ``fsmc simulate`` wrote before its folders had a marker (accepted as its own).
+_SIMULATE_LEGACY = {"trajectory.csv", "trajectory.npz",
+                    *(f"{f}.{x}" for f in ("outputs", "sliding", "inputs", "adaptive")
+                      for x in ("png", "svg"))}
+
+
+def _claim(args: argparse.Namespace, path: object, command: str, *, what: str = "--out",
+           legacy: set[str] | None = None, can_force: bool = True) -> OutputDir:
+    """The output folder of ``command`` (:meth:`OutputDir.claim`, before any work); the
+    folders created for it are removed again if the command fails."""
+    od = OutputDir.claim(path, command, force=getattr(args, "force", False), what=what,
+                         legacy=legacy, can_force=can_force)
+    args._created += od.created
+    args._claimed.append(od)
+    return od
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from fsmc_sym.base._files import staged_dir
 
     design = _load(args, codegen=args.backend == "c")
     out = Path(args.out) if args.out else Path("out") / path_component(design.name)
-    _outputs(args, {"--out": out,
-                    "--build-dir": args.build_dir if args.backend == "c" else None})
+    if args.backend == "c" and args.build_dir is not None:
+        check_not_protected(args.build_dir, "--build-dir")
+    _outputs(args, {"--build-dir": args.build_dir if args.backend == "c" else None})
+    od = _claim(args, out, "simulate", legacy=_SIMULATE_LEGACY)
     if args.backend == "c":
         from fsmc_sym.codegen.generator import simulate_c
 
@@ -83,7 +112,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from fsmc_sym.model.loop import simulate
 
         res = simulate(design)
-    with staged_dir(out) as stage:     # the files appear together, or not at all
+    with staged_dir(od) as stage:     # the files appear together, or not at all
         res.to_csv(stage / "trajectory.csv")
         res.to_npz(stage / "trajectory.npz")
         if not args.no_figures:
@@ -98,6 +127,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from fsmc_sym.codegen.generator import generate
 
     design = _load(args, codegen=True)
+    check_not_protected(args.out, "--out")
     _outputs(args, {"--out": args.out})
     build = generate(design, args.out, compile=not args.no_compile, force=args.force,
                      blocked_dot=args.blocked_dot, target=args.target, real=args.real,
@@ -110,6 +140,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from verification import verify
 
     design = _load(args)
+    limits.check_verification(design)
     _outputs(args, files={"--json": args.json})
     result = verify(design)
     print(result.table(paper=args.paper))
@@ -148,10 +179,28 @@ def _require_proof(result: VerificationResult) -> int:
     return 0
 
 
+def _report_entries(out: Path) -> set[str]:
+    """The entries a report folder without a marker holds as its own: those its
+    ``report.json`` lists (a report of this version or an older one)."""
+    import json
+
+    try:
+        if not out.is_dir() or (out / "report.json").is_symlink():
+            return set()
+        doc = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    files = doc.get("files") if isinstance(doc, dict) else None
+    if not isinstance(files, list):
+        return set()
+    return {"report.json"} | {f.split("/")[0] for f in files if isinstance(f, str) and f}
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from verification.report import write_report
 
     design = _load(args, codegen=True)
+    limits.check_verification(design)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise PathError(f"--out must be a folder, got the existing file {str(out)!r}")
@@ -159,9 +208,20 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if build is not None and (build.resolve() == out.resolve()
                               or out.resolve() in build.resolve().parents):
         build = None                   # write_report says what it does with it
+    if build is not None:
+        check_not_protected(build, "--build-dir")
     _outputs(args, {"--out (its parent folder)": out.parent, "--build-dir": build})
+    existed = out.exists()
+    # the report replaces the whole folder: refuse one holding anything it did not write
+    od = _claim(args, out, "report", legacy=_report_entries(out), can_force=False)
+    od.close()
+    if not existed:
+        with contextlib.suppress(OSError):
+            out.rmdir()                # write_report makes it (atomically)
     rep = write_report(design, args.out, build_dir=args.build_dir,
                        campaign_dir=args.campaign, paper=args.paper)
+    with OutputDir.claim(out, "report", legacy=_report_entries(out)) as new:
+        new.record(*new.names())       # the marker of the new report
     print(rep.summary_text())
     return rep.exit_code
 
@@ -173,7 +233,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     design = load_design(args.design, allow_plant_module=args.allow_plant_module)
     if args.steps is not None:       # no trajectory is stored: only MAX_STEPS applies
         limits.check_steps(args.steps, 1, field="--steps")
-    _outputs(args, {"--out": args.out})
+    from fsmc_sym.campaign.runner import LEGACY_ENTRIES
+
+    _claim(args, args.out, "campaign", legacy=LEGACY_ENTRIES)
     res = run_campaign(design, args.out, samples=args.samples, steps=args.steps,
                        seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, force=args.force, quiet=args.quiet)
@@ -203,11 +265,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         return _EXIT_USAGE
     design = _load(args)
     space = resolve_space(design, args.space)
-    _outputs(args, {"--out": args.out})
+    from tuning.command import TUNE_ENTRIES
+
+    _claim(args, args.out, "tune", legacy=set(TUNE_ENTRIES))
     try:
         res = run_tune(design, out=args.out, budget=args.budget, seed=args.seed, space=space,
                        workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                       require_certificate=args.require_certificate)
+                       require_certificate=args.require_certificate, force=args.force)
     except (KeyboardInterrupt, Terminated):
         kept = Path(args.out) / "candidates.jsonl"
         if kept.is_file() and not kept.is_symlink() and kept.stat().st_size:
@@ -249,8 +313,12 @@ def _add_simulate(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
     s.add_argument("--backend", choices=("vm", "c"), default="vm",
                    help="CasADi virtual machine (default) or compiled C rollout")
     s.add_argument("--build-dir", metavar="DIR", default=None,
-                   help="where the C backend builds (default fsmc_build/<design name>)")
+                   help="where the C backend builds (default: the private build cache, "
+                        "~/.cache/fsmc_sym/build/<name>-<design hash>)")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
+    s.add_argument("--force", action="store_true",
+                   help="write into a folder holding files fsmc simulate did not write "
+                        "(overwriting files of the same names; nothing else is deleted)")
     s.add_argument("--fail-on-divergence", action="store_true",
                    help="exit with 1 when the run diverges")
     s.set_defaults(func=_cmd_simulate)
@@ -338,11 +406,12 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
                                    "(seed, i).")
     design_arg(g)
     g.add_argument("--out", metavar="DIR", required=True, help="campaign folder")
-    g.add_argument("--samples", type=int, metavar="N", help="number of runs (overrides the "
-                                                            "table)")
-    g.add_argument("--seed", type=int, metavar="S", help="sampling seed (overrides the table)")
+    g.add_argument("--samples", type=_int_flag(10 ** 12), metavar="N",
+                   help="number of runs (overrides the table)")
+    g.add_argument("--seed", type=_int_flag(_MAX_SEED), metavar="S",
+                   help="sampling seed (overrides the table)")
     ex = g.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, metavar="W",
+    ex.add_argument("--workers", type=_int_flag(_MAX_WORKERS), metavar="W",
                     help="start a local Dask cluster of W worker processes")
     ex.add_argument("--scheduler", metavar="ADDRESS",
                     help="use an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
@@ -370,16 +439,20 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                                    "its campaign runs.")
     design_arg(t)
     t.add_argument("--out", metavar="DIR", required=True, help="output folder")
-    t.add_argument("--budget", type=int, metavar="N", default=None,
+    t.add_argument("--budget", type=_int_flag(10 ** 12), metavar="N", default=None,
                    help="candidate evaluations (default [tune].budget or 200)")
-    t.add_argument("--seed", type=int, metavar="S", default=None, help="seed (default 0)")
+    t.add_argument("--seed", type=_int_flag(_MAX_SEED), metavar="S", default=None,
+                   help="seed (default 0)")
     ex = t.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, metavar="W", default=None,
+    ex.add_argument("--workers", type=_int_flag(_MAX_WORKERS), metavar="W", default=None,
                     help="local Dask workers for the campaigns")
     ex.add_argument("--scheduler", metavar="ADDRESS", default=None,
                     help="an existing Dask scheduler, e.g. tcp://host:8786")
     t.add_argument("--resume", action="store_true",
                    help="continue the tune in DIR (reuse its candidates.jsonl)")
+    t.add_argument("--force", action="store_true",
+                   help="write into a folder holding files fsmc tune did not write "
+                        "(overwriting files of the same names; nothing else is deleted)")
     t.add_argument("--space", metavar="FILE.toml", default=None,
                    help="search space file (a [tune] table) instead of the design's")
     t.add_argument("--require-certificate", action="store_true",
@@ -422,6 +495,27 @@ def _steps(text: str) -> int:
     return int(t)
 
 
+def _int_flag(hi: int) -> Callable[[str], int]:
+    """An argparse type: a whole number of magnitude at most ``hi`` (a huge number such as
+    18446744073709551616 is refused by argparse with exit 2, not a traceback; the lower
+    bound is the subcommand's check, which says what it expects)."""
+    def parse(text: str) -> int:
+        t = text.strip().replace("_", "")
+        digits = t[1:] if t[:1] in "+-" else t
+        if not digits.isdigit() or not digits.isascii():
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+        if len(digits) > 30 or abs(int(t)) > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi}, got {text[:40]!r}")
+        return int(t)
+    return parse
+
+
+#: Range of --seed (a 64-bit unsigned seed would overflow a C long downstream).
+_MAX_SEED = 2 ** 63 - 1
+#: Most Dask worker processes of --workers.
+_MAX_WORKERS = 256
+
+
 def _fail(message: str, code: int) -> int:
     if message.startswith("bad design: --"):     # a flag's limit (--steps ...), not the design's
         message = "bad argument: " + message[len("bad design: "):]
@@ -434,13 +528,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     args._created = []
+    args._claimed = []
     try:
         with handle_signals():
             try:
                 return int(args.func(args))
             except BaseException:
+                for od in args._claimed:
+                    od.discard_if_unused()
+                    od.close()
                 remove_created(args._created)     # no empty output folder is left behind
                 raise
+            finally:
+                for od in args._claimed:
+                    od.close()
     except DesignError as exc:
         return _fail(f"bad design: {exc}", _EXIT_USAGE)
     except (CampaignError, TargetError) as exc:

@@ -134,7 +134,7 @@ def test_external_scheduler_and_worker(design, reference, tmp_path):
 def test_client_killed_then_resume(design, tmp_path):
     """SIGKILL the `fsmc campaign` process after some chunks; --resume completes it with
     every run exactly once, equal to an uninterrupted campaign."""
-    samples, steps = 3000, 1500
+    samples, steps = 2000, 1500       # within MAX_CAMPAIGN_WORK (fsmc_sym.base.limits)
     out = tmp_path / "c"
     p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", str(samples),
               "--steps", str(steps), "--quiet")
@@ -161,7 +161,8 @@ def test_client_killed_then_resume(design, tmp_path):
     assert np.array_equal(runs, np.arange(samples))
     full = run_campaign(design, tmp_path / "full", samples=samples, steps=steps, quiet=True)
     assert tables_equal(res.table, full.table)
-    assert not [q for q in chunks.iterdir() if q.name.startswith(".")]
+    assert not [q for q in chunks.iterdir()
+                if q.name.startswith(".") and q.name != ".fsmc-written.json"]   # its marker
 
 
 def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
@@ -287,8 +288,8 @@ def test_ctrl_c_keeps_finished_chunks(tmp_path):
     """SIGINT mid-campaign: exit 130 with a message (no traceback), finished chunks kept,
     no temporary files left."""
     out = tmp_path / "c"
-    p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", "3000", "--steps",
-              "1500", "--quiet")
+    p = _fsmc("campaign", str(DESIGN), "--out", str(out), "--samples", "2000", "--steps",
+              "1500", "--quiet")                 # within MAX_CAMPAIGN_WORK
     chunks = out / "chunks"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and p.poll() is None:
@@ -301,5 +302,6 @@ def test_ctrl_c_keeps_finished_chunks(tmp_path):
     assert p.returncode == 130, err
     assert "interrupted" in err and "--resume" in err and "Traceback" not in err
     assert list(chunks.glob("chunk-*.parquet"))
-    assert not [q for q in chunks.iterdir() if q.name.startswith(".")]
+    assert not [q for q in chunks.iterdir()
+                if q.name.startswith(".") and q.name != ".fsmc-written.json"]   # its marker
     assert not (out / "runs.parquet").exists()

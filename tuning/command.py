@@ -28,14 +28,16 @@ runs (status ``"tuned"``) and, with ``require_certificate``
 
 from __future__ import annotations
 
-import shutil
 import time
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from fsmc_sym.base._io import atomic_write_text, to_json
+from fsmc_sym.base import limits
+from fsmc_sym.base._escape import mathtext
+from fsmc_sym.base._files import OutputDir
+from fsmc_sym.base._io import to_json
 from fsmc_sym.base.errors import DesignError
 
 from .audit import claim_audit, counterexample_suspects, plot_outcome_maps
@@ -164,11 +166,21 @@ def tune_design(design, space: TuneSpace):
     return d
 
 
-def _write_counterexamples(design, run: TuneRun, out: Path, cache: VerifyCache
-                           ) -> list[dict[str, Any]]:
-    cdir = out / "counterexamples"
-    if cdir.exists():
-        shutil.rmtree(cdir)
+#: Every entry ``fsmc tune`` writes into --out (recorded in its marker before any work).
+TUNE_ENTRIES = (CANDIDATES_FILE, "best.toml", "best.verification.json", "claim_audit.json",
+                "claim_audit.png", "claim_audit.svg", "counterexamples", "tune.json")
+
+
+def _write_counterexamples(design, run: TuneRun, out: Path, od: OutputDir,
+                           cache: VerifyCache) -> list[dict[str, Any]]:
+    od.remove("counterexamples")      # only what an earlier tune recorded is deleted
+    with od.subdir("counterexamples") as sub:     # a real folder, never a link
+        return _counterexample_files(design, run, out, sub, cache)
+
+
+def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir,
+                          cache: VerifyCache) -> list[dict[str, Any]]:
+    cdir = sub.path
     sus = counterexample_suspects(run.candidates)
     sus.sort(key=lambda c: (-(c.hypotheses["margins"].get("gain_16") or 0.0), c.index))
     files = []
@@ -182,6 +194,7 @@ def _write_counterexamples(design, run: TuneRun, out: Path, cache: VerifyCache
         if confirmed:
             k = sum(1 for f in files if f["confirmed"]) + 1
             path = cdir / f"cex_{k}.toml"
+            sub.record(path.name, path.with_suffix(".verification.json").name)
             d = candidate_design(design, c, name=f"{design.name}_counterexample_{k}")
             write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: "
                          f"it meets every checkable\nhypothesis "
@@ -226,7 +239,8 @@ def _settings(space: TuneSpace, budget: int | None, seed: int | None) -> tuple[i
 def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | None = None,
              space: TuneSpace | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False,
-             progress: bool | None = None, require_certificate: bool = False) -> TuneResult:
+             progress: bool | None = None, require_certificate: bool = False,
+             force: bool = False) -> TuneResult:
     """Tune a design and audit Theorem 1 (module docstring); write everything into ``out``.
 
     Raises
@@ -237,18 +251,33 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
     t0 = time.perf_counter()
     space = space or resolve_space(design, None)
     budget, seed = _settings(space, budget, seed)
+    limits.check_tune(budget, space.samples, space.horizon(design.steps),   # bounded first
+                      sum(s.fuzzy.n_rules for s in design.subsystems), design.n,
+                      workers or 1)
     tdesign = tune_design(design, space)
     out = Path(out)
     key = {"design_hash": design.hash(), "space": space.to_dict(), "seed": seed,
            "evaluator": EVALUATOR}
-    _check_out(out, to_json_roundtrip(key), resume)
-    out.mkdir(parents=True, exist_ok=True)
+    with OutputDir.claim(out, "tune", force=force, legacy=set(TUNE_ENTRIES)) as od:
+        od.refuse_links(TUNE_ENTRIES)
+        _check_out(out, to_json_roundtrip(key), resume)
+        od.record(*TUNE_ENTRIES)
+        return _run_tune_into(design, tdesign, od, key, space, budget, seed, workers,
+                              scheduler, resume, progress, require_certificate, t0)
+
+
+def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: TuneSpace,
+                   budget: int, seed: int, workers: int | None, scheduler: str | None,
+                   resume: bool, progress: bool | None, require_certificate: bool,
+                   t0: float) -> TuneResult:
+    """:func:`run_tune` after its output folder is claimed: search, best, audit, files."""
+    out = od.path
     run = search(tdesign, space, budget=budget, seed=seed, out_dir=out, resume=resume,
                  workers=workers, scheduler=scheduler, progress=progress)
     t_search = time.perf_counter() - t0
     cache = VerifyCache()
     finals = judge_finalists(tdesign, run, cache, count=space.finalists)
-    cex = _write_counterexamples(tdesign, run, out, cache)
+    cex = _write_counterexamples(tdesign, run, out, od, cache)
     best = run.best()
     status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache,
                                                              require_certificate)
@@ -265,8 +294,8 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                      "the polynomials and the structure are checked for every candidate, "
                      "Assumptions 1-2 and Lemma 2 only for the finalists and the "
                      "counterexample suspects (fsmc verify)")
-    atomic_write_text(out / "claim_audit.json", to_json(audit) + "\n")
-    _save_maps(run, space, tdesign, out)
+    od.write_text("claim_audit.json", to_json(audit) + "\n")      # dir_fd-relative
+    _save_maps(run, space, tdesign, od)
     elapsed = time.perf_counter() - t0
     summary = {"design": design.name, "source": design.source, "out": str(out),
                "key": key, "budget": budget, "seed": seed, "searched": space.to_dict(),
@@ -289,20 +318,20 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
                "elapsed_search_s": t_search, "elapsed_verify_s": t_verify,
                "candidates_per_s": len(run.candidates) / t_search if t_search > 0 else 0.0,
                "elapsed_s": elapsed}
-    atomic_write_text(out / "tune.json", to_json(summary) + "\n")
+    od.write_text("tune.json", to_json(summary) + "\n")
     return TuneResult(status, best, audit, summary, exit_code)
 
 
-def _save_maps(run: TuneRun, space: TuneSpace, design, out: Path) -> None:
-    from fsmc_sym.base._plotting import save_figure
+def _save_maps(run: TuneRun, space: TuneSpace, design, od: OutputDir) -> None:
+    from fsmc_sym.base._plotting import figure_bytes
 
     fig = plot_outcome_maps(run.candidates, space, design.m,
-                            title=f"{design.name}: k1 x k2 outcome maps (nominal run, "
+                            title=f"{mathtext(design.name)}: k1 x k2 outcome maps (nominal run, "
                                   f"{design.steps} steps); o: (16) holds, x: (16) fails",
                             bbar={i: (s.bbar, s.C[-1])
                                   for i, s in enumerate(design.subsystems, 1)})
     for fmt in ("png", "svg"):
-        save_figure(fig, out / f"claim_audit.{fmt}")
+        od.write_bytes(f"claim_audit.{fmt}", figure_bytes(fig, fmt))
 
 
 def to_json_roundtrip(obj: Any) -> Any:

@@ -16,6 +16,7 @@ and simulates with less than about 0.5 GB of memory.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -37,12 +38,24 @@ __all__ = [
     "MAX_TRAJECTORY_VALUES",
     "MAX_CODEGEN_STEPS",
     "MAX_SAMPLES",
+    "MAX_SAMPLE_RULES",
+    "MAX_TUNE_RUNS",
+    "MAX_TUNE_SAMPLES",
+    "MAX_CAMPAIGN_WORK",
+    "MAX_DECIMAL_EXPONENT",
+    "MAX_DECIMAL_DIGITS",
+    "MAX_INT_BITS",
     "check_nesting",
     "check_name",
+    "check_strings",
+    "check_prefix",
     "check_raw",
     "check_plant",
     "check_steps",
     "check_design",
+    "check_verification",
+    "check_tune",
+    "check_campaign",
 ]
 
 #: Largest design file read (bytes). A full 729 x 729 G written with 17 digits is
@@ -75,15 +88,39 @@ MAX_SUBSTEPS = 1000
 MAX_RK4_SUBSTEPS = 1000
 #: Largest number of closed-loop steps of a simulation (simulation.steps, --steps).
 MAX_STEPS = 1_000_000
-#: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 400 MB).
-MAX_TRAJECTORY_VALUES = 50_000_000
+#: Largest stored trajectory, steps x closed-loop state length (8 bytes each: 40 MB; the
+#: CSV, NPZ and figures of ``fsmc simulate`` grow with it: bench/bench_limits.py --maxima).
+MAX_TRAJECTORY_VALUES = 5_000_000
 #: Largest rollout horizon compiled into C (codegen, the C backend): the generated
 #: rollout holds one constant per step, and CasADi's code generation grows faster than
 #: the horizon (bench/bench_limits.py: 20 000 steps 0.9 s and 160 MB, 100 000 steps
 #: 4.6 s and 1.1 GB).
 MAX_CODEGEN_STEPS = 20_000
-#: Largest number of random sample points of the verification (verification.samples).
-MAX_SAMPLES = 1_000_000
+#: Largest number of random sample points of the verification (verification.samples):
+#: about 3.3 kB each (1e5 samples: 460 MB; 1e6 took 3.3 GB).
+MAX_SAMPLES = 200_000
+#: Largest sampled fit of (11) per subsystem: max(samples, 4 M) points x M = 3^n rules
+#: (the dense matrix of the linear program, 8 bytes per entry and the solver's copies).
+MAX_SAMPLE_RULES = 20_000_000
+#: Largest tune: budget x [tune].samples closed-loop runs (about 1 kB each in memory:
+#: 8e4 runs, 210 MB).
+MAX_TUNE_RUNS = 500_000
+#: Most initial states per tune candidate ([tune].samples): what the objective scores
+#: (tuning.objective.MAX_RUNS).
+MAX_TUNE_SAMPLES = 1000
+#: Largest campaign work per worker process: runs x steps x (rules + n), the rule-steps of
+#: the compiled closed loop (bench/bench_limits.py --maxima, campaign_chain_n4 in-process on
+#: a 2-core machine at load 8: 2e9 rule-steps took 117 s, 8e8 took 65 s: 1.2e7 per s).
+MAX_CAMPAIGN_WORK = 600_000_000
+_RULE_STEPS_PER_S = 1.2e7
+#: Largest decimal exponent (in magnitude, of the leading digit) of a number in a design
+#: file: each number becomes an exact rational, 10^400 is still small; doubles end at
+#: about 1e-324 and 1.8e308.
+MAX_DECIMAL_EXPONENT = 400
+#: Most significant digits of a number in a design file (a double needs 17).
+MAX_DECIMAL_DIGITS = 100
+#: Integers of a design file: the 64-bit range of TOML.
+MAX_INT_BITS = 63
 
 
 @dataclass(frozen=True)
@@ -116,11 +153,27 @@ LIMITS: tuple[Limit, ...] = (
           "unrolled into the plant graph"),
     Limit("MAX_STEPS", MAX_STEPS, "simulation.steps, --steps", "length of a run"),
     Limit("MAX_TRAJECTORY_VALUES", MAX_TRAJECTORY_VALUES,
-          "steps x closed-loop state length", "the stored trajectory: 400 MB"),
+          "steps x closed-loop state length",
+          "the stored trajectory (40 MB) and its CSV, NPZ and figures"),
     Limit("MAX_CODEGEN_STEPS", MAX_CODEGEN_STEPS, "steps of codegen / --backend c",
           "one C constant per step in the rollout; 20 000 steps: 0.9 s and 160 MB, "
           "100 000: 4.6 s and 1.1 GB"),
-    Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples", "sample points in Omega"),
+    Limit("MAX_SAMPLES", MAX_SAMPLES, "verification.samples",
+          "sample points in Omega, about 3.3 kB each: 1e5 samples 460 MB"),
+    Limit("MAX_SAMPLE_RULES", MAX_SAMPLE_RULES, "max(samples, 4 M) x M (verify, report)",
+          "the dense matrix of the sampled fit of (11), per subsystem"),
+    Limit("MAX_TUNE_RUNS", MAX_TUNE_RUNS, "budget x [tune].samples",
+          "closed-loop runs of a tune, about 1 kB each: 8e4 runs 210 MB"),
+    Limit("MAX_TUNE_SAMPLES", MAX_TUNE_SAMPLES, "[tune].samples",
+          "runs per candidate scored by the tune objective"),
+    Limit("MAX_CAMPAIGN_WORK", MAX_CAMPAIGN_WORK, "runs x steps x (rules + n) per worker",
+          "compiled closed loop, in-process at load 8: 2e9 rule-steps 117 s, 8e8 65 s"),
+    Limit("MAX_DECIMAL_EXPONENT", MAX_DECIMAL_EXPONENT, "decimal exponent of a number",
+          "each number is an exact rational: 1e-999999999 would need 10^999999999"),
+    Limit("MAX_DECIMAL_DIGITS", MAX_DECIMAL_DIGITS, "significant digits of a number",
+          "a double needs 17"),
+    Limit("MAX_INT_BITS", MAX_INT_BITS, "bits of an integer (abs < 2^63)",
+          "the 64-bit integers of TOML"),
 )
 
 
@@ -147,6 +200,78 @@ def check_nesting(obj: Any, where: str = "design") -> None:
                          if isinstance(v, (Mapping, list, tuple)))
         elif isinstance(cur, (list, tuple)):
             stack.extend((v, depth + 1) for v in cur if isinstance(v, (Mapping, list, tuple)))
+
+
+#: Characters refused in every string and key of a design file: C0 controls but tab and
+#: newline, DEL, C1 controls, and the bidirectional controls that reorder text as shown
+#: (Trojan Source: U+061C, U+200E/F, U+202A-U+202E, U+2066-U+2069).
+_BAD_CHARS = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u061c\u200e\u200f"
+                        "\u202a-\u202e\u2066-\u2069]")
+
+
+def check_strings(raw: Any, where: str = "") -> None:
+    """Refuse control and bidi characters in every string and key, naming the field.
+
+    Raises
+    ------
+    DesignError
+        ``<field> must not contain control or bidirectional characters, got U+XXXX``.
+    """
+    stack: list[tuple[Any, str]] = [(raw, where)]
+    while stack:
+        cur, path = stack.pop()
+        if isinstance(cur, str):
+            m = _BAD_CHARS.search(cur)
+            if m is not None:
+                raise DesignError(f"{path or 'string'} must not contain control or "
+                                  f"bidirectional characters, got U+{ord(m.group(0)):04X} "
+                                  f"({m.group(0)!r}) at character {m.start()}")
+        elif isinstance(cur, Mapping):
+            for k, v in cur.items():
+                sub = f"{path}.{k}" if path else str(k)
+                m = _BAD_CHARS.search(str(k))
+                if m is not None:
+                    raise DesignError(f"the key {str(k)!r} (in {path or 'the top table'}) "
+                                      f"must not contain control or bidirectional characters, "
+                                      f"got U+{ord(m.group(0)):04X}")
+                stack.append((v, sub))
+        elif isinstance(cur, (list, tuple)):
+            one = path == "subsystems"
+            stack.extend((v, f"{path}[{j + 1 if one else j}]") for j, v in enumerate(cur))
+
+
+_C_KEYWORDS = frozenset((
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary"))
+
+
+def check_prefix(prefix: Any, field: str = "codegen.prefix") -> str:
+    """The C prefix of the generated functions, checked where the design is loaded.
+
+    Every generated name is ``<prefix>_<role>`` and is also a CasADi Function name, so
+    the prefix must be an ASCII C identifier of at most 40 characters that starts with a
+    letter, is not a C keyword, does not start with ``casadi``, holds no ``__`` and does
+    not end with ``_`` (CasADi refuses consecutive underscores, e.g. ``ctl__step``).
+
+    Raises
+    ------
+    DesignError
+        Naming the field, the rule and the value.
+    """
+    if not isinstance(prefix, str):
+        raise DesignError(f"{field} must be a string, got {type(prefix).__name__}")
+    ok = (re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,39}", prefix) is not None
+          and "__" not in prefix and not prefix.endswith("_") and prefix not in _C_KEYWORDS
+          and not prefix.lower().startswith("casadi"))
+    if not ok:
+        raise DesignError(f"{field} must be a C identifier of letters, digits and single "
+                          f"underscores: starting with a letter, not ending with '_', no "
+                          f"'__', at most 40 characters, not a C keyword, not starting with "
+                          f"'casadi' (it prefixes C and CasADi names such as <prefix>_step); "
+                          f"got {prefix!r}")
+    return prefix
 
 
 def check_name(value: str) -> str:
@@ -184,6 +309,7 @@ def check_raw(raw: Mapping[str, Any]) -> None:
     """
     if not isinstance(raw, Mapping):
         return
+    check_strings(raw)
     sim = raw.get("simulation")
     if isinstance(sim, Mapping) and _is_int(sim.get("steps")) and sim["steps"] > MAX_STEPS:
         raise _too_big("simulation.steps", sim["steps"], MAX_STEPS)
@@ -194,6 +320,10 @@ def check_raw(raw: Mapping[str, Any]) -> None:
     plant = raw.get("plant")
     if isinstance(plant, Mapping) and isinstance(plant.get("options"), Mapping):
         opts = plant["options"]
+        if "Ts" in opts:
+            raise DesignError("plant.options.Ts: the sampling time is simulation.Ts (given to "
+                              "every plant), not a plant option; remove it from "
+                              "plant.options")
         v = opts.get("rk4_substeps")
         if _is_int(v) and v > MAX_RK4_SUBSTEPS:
             raise _too_big("plant.options.rk4_substeps", v, MAX_RK4_SUBSTEPS)
@@ -255,3 +385,72 @@ def check_design(design: Any) -> None:
     """Limits of a validated design (its horizon against its state size)."""
     nw = 2 * design.n + sum(1 + s.fuzzy.n_rules for s in design.subsystems)
     check_steps(design.steps, nw)
+
+
+def check_verification(design: Any) -> None:
+    """The size of the sampled fit of (11) of ``fsmc verify`` / ``report``, before it starts:
+    max(samples, 4 M) points x M rules per subsystem at most :data:`MAX_SAMPLE_RULES`.
+
+    Raises
+    ------
+    DesignError
+        With the estimate in bytes of the dense matrix.
+    """
+    samples = int(design.verification.samples)
+    for i, s in enumerate(design.subsystems, 1):
+        M = int(s.fuzzy.n_rules)
+        pts = max(samples, 4 * M)
+        if pts * M > MAX_SAMPLE_RULES:
+            raise DesignError(
+                f"verification: subsystem {i} has M = {M} rules, so the sampled fit of (11) "
+                f"uses max(samples = {samples}, 4 M) = {pts} points x {M} rules = {pts * M} "
+                f"entries (about {pts * M * 8 / 1e9:.1f} GB dense, before the solver's "
+                f"copies), more than MAX_SAMPLE_RULES = {MAX_SAMPLE_RULES}; see 'Security "
+                f"and limits' in the README")
+
+
+def check_tune(budget: int, samples: int, steps: int = 1, rules: int = 0, n: int = 0,
+               workers: int = 1) -> None:
+    """The size of a tune before it starts: budget x samples runs at most
+    :data:`MAX_TUNE_RUNS` (about 1 kB each held), and their work, runs x steps x
+    (rules + n), at most :data:`MAX_CAMPAIGN_WORK` per worker (as a campaign's).
+
+    Raises
+    ------
+    DesignError
+        Naming both settings and the memory or time estimate.
+    """
+    runs = int(budget) * int(samples)
+    if runs > MAX_TUNE_RUNS:
+        raise DesignError(f"tune: --budget (or [tune].budget) = {budget} candidates x "
+                          f"[tune].samples = {samples} runs each = {runs} closed-loop runs "
+                          f"(about {runs * 1e3 / 1e9:.1f} GB held), more than MAX_TUNE_RUNS = "
+                          f"{MAX_TUNE_RUNS}; lower one of them")
+    work = runs * int(steps) * (int(rules) + int(n))
+    top = MAX_CAMPAIGN_WORK * max(1, int(workers))
+    if work > top:
+        raise DesignError(f"tune: {budget} candidates x {samples} runs x {steps} steps x "
+                          f"({rules} rules + n = {n}) = {work:.3g} rule-steps, more than "
+                          f"MAX_CAMPAIGN_WORK = {MAX_CAMPAIGN_WORK:.3g} x "
+                          f"{max(1, int(workers))} worker(s) (about "
+                          f"{work / _RULE_STEPS_PER_S / max(1, int(workers)):.0f} s); lower "
+                          f"--budget or [tune].samples, or use more --workers")
+
+
+def check_campaign(runs: int, steps: int, rules: int, n: int, workers: int) -> None:
+    """The work of a campaign before it starts: runs x steps x (rules + n) at most
+    :data:`MAX_CAMPAIGN_WORK` per worker process.
+
+    Raises
+    ------
+    DesignError
+        With the work, the limit and the time it would take at the measured rate.
+    """
+    work = int(runs) * int(steps) * (int(rules) + int(n))
+    top = MAX_CAMPAIGN_WORK * max(1, int(workers))
+    if work > top:
+        raise DesignError(f"campaign: {runs} runs x {steps} steps x ({rules} rules + n = {n}) "
+                          f"= {work:.3g} rule-steps, more than MAX_CAMPAIGN_WORK = "
+                          f"{MAX_CAMPAIGN_WORK:.3g} x {max(1, int(workers))} worker(s) (about "
+                          f"{work / _RULE_STEPS_PER_S / max(1, int(workers)):.0f} s at the "
+                          f"measured rate); use fewer samples or steps, or more --workers")

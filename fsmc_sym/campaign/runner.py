@@ -39,8 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, sha256_text, to_json
-from fsmc_sym.base.errors import CampaignError, DesignError
+from fsmc_sym.base import limits
+from fsmc_sym.base._files import OutputDir
+from fsmc_sym.base._io import sha256_text, to_json
+from fsmc_sym.base.errors import CampaignError, DesignError, PathError
 from fsmc_sym.codegen._cbatch import METRICS, batch_sources, load_batch_library
 from fsmc_sym.design.campaign_spec import MAX_RUNS, CampaignSpec
 from fsmc_sym.design.params import ParamRef, check_values, parse_param
@@ -57,8 +59,14 @@ IN_PROCESS_LIMIT = 20_000
 MAX_CHUNK = 5000
 #: Chunks in flight per Dask worker.
 INFLIGHT_PER_WORKER = 4
-#: Seconds to wait for an existing scheduler (the error comes well within 10 s).
+#: Most chunks of one campaign (files in chunks/, entries of its marker): refused before
+#: any run when samples / chunk_size is larger.
+MAX_CHUNKS = 100_000
+#: Seconds to wait for an existing scheduler's TCP connection (Dask's own timeout).
 SCHEDULER_TIMEOUT = 5
+#: Seconds for connection, handshake and first reply together (the error comes within
+#: 10 s of the command's start, interpreter start-up included).
+SCHEDULER_DEADLINE = 7
 _CHUNKS = "chunks"
 _META = "campaign.json"
 _SUMMARY = "summary.json"
@@ -176,12 +184,38 @@ def _matrix(name: str, v: Any, n: int) -> np.ndarray | None:
     return a
 
 
+def check_aliases(refs: list[ParamRef], where: str = "campaign.parameters") -> None:
+    """Refuse two names of one table that set the same parameter (``k1``, ``"k1[1]"``,
+    ``"k1[01]"``): the value used would depend on the key order while every column is
+    recorded, so the table would claim a range that was not run.
+
+    Raises
+    ------
+    DesignError
+        Naming both keys and the parameter they share.
+    """
+    seen: dict[tuple[str, int | str], str] = {}
+    for r in refs:
+        targets = [(r.field, r.plant_option)] if r.plant_option is not None else \
+            [(r.field, i) for i in r.subsystems]
+        for t in targets:
+            other = seen.get(t)
+            if other is not None and other != r.name:
+                what = f"plant option {t[1]}" if r.plant_option is not None else \
+                    f"{t[0]} of subsystem {int(t[1]) + 1}"
+                raise DesignError(f"{where}: {other!r} and {r.name!r} both set {what}; give "
+                                  f"each parameter once (one key per subsystem, or one for "
+                                  f"all)")
+            seen[t] = r.name
+
+
 def _prepare(design: Design, x0: Any, xr0: Any, params: Mapping[str, Any] | None
              ) -> tuple[np.ndarray, np.ndarray, list[ParamRef], np.ndarray]:
     n = design.n
     X0, XR0 = _matrix("x0", x0, n), _matrix("xr0", xr0, n)
     params = dict(params or {})
     refs = [parse_param(k, design) for k in params]
+    check_aliases(refs, "params")
     sizes = {("x0", X0.shape[0]) if X0 is not None else None,
              ("xr0", XR0.shape[0]) if XR0 is not None else None} - {None}
     pv = {}
@@ -280,6 +314,31 @@ def _eval_chunk(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.
     return lib.run_batch(X0, XR0, P, **settings)
 
 
+#: Seconds of runs per C call in-process: SIGINT / SIGTERM are seen between calls.
+SIGNAL_SLICE_S = 0.05
+
+
+def _eval_in_process(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.ndarray,
+                     settings: dict[str, Any], build_dir: str | None = None) -> np.ndarray:
+    """:func:`_eval_chunk` in slices of about ``SIGNAL_SLICE_S`` s of runs (the first slice
+    one run): a signal's handler runs between two C calls, so Ctrl-C stops an in-process
+    campaign between runs, not after the whole chunk. Same metrics (each run is
+    independent)."""
+    lib = load_batch_library(payload, build_dir)
+    K = X0.shape[0]
+    out = np.empty((K, len(METRICS)))
+    a, size = 0, 1
+    while a < K:
+        b = min(K, a + size)
+        t = time.perf_counter()
+        out[a:b] = lib.run_batch(X0[a:b], XR0[a:b], P[a:b], **settings)
+        dt = time.perf_counter() - t
+        size = max(1, min(4 * size, int((b - a) * SIGNAL_SLICE_S / dt))) if dt > 0 \
+            else 4 * size
+        a = b
+    return out
+
+
 def _build_here(payload: dict[str, Any]) -> str:
     load_batch_library(payload)
     return payload["key"]
@@ -321,34 +380,91 @@ def executor(workers: int | None, scheduler: str | None, client: Any
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if not isinstance(scheduler, str) or "://" not in scheduler:
-            raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
-                                f"{scheduler!r}")
-        logging.getLogger("distributed").setLevel(logging.ERROR)
+        c, nw = _connect(scheduler)
         try:
-            c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler} within "
-                                f"{SCHEDULER_TIMEOUT} s: {type(exc).__name__}: "
-                                f"{str(exc)[:200]}") from None
-        try:
-            info = c.scheduler_info().get("workers", {})
-            yield c, max(1, len(info))
+            yield c, nw
         finally:
-            c.close()
+            with contextlib.suppress(Exception):
+                c.close(timeout=SCHEDULER_TIMEOUT)
         return
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    try:
-        c = Client(cluster)
+    with _scratch_dir() as scratch:
+        import dask
+
+        with dask.config.set({"temporary_directory": str(scratch)}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   local_directory=str(scratch))
+            try:
+                c = Client(cluster)
+                try:
+                    yield c, workers
+                finally:
+                    c.close()
+            finally:
+                cluster.close()
+
+
+#: The schemes of --scheduler this toolkit supports (ucx:// needs UCX-Py, tls:// needs
+#: certificates: neither is configured here, so they are refused by name).
+SCHEDULER_SCHEMES = ("tcp",)
+
+
+def _connect(scheduler: Any) -> tuple[Any, int]:
+    """A Dask client of an existing scheduler and its number of workers, or a
+    CampaignError within ``SCHEDULER_DEADLINE`` s: the deadline covers the TCP
+    connection, Dask's handshake and the first reply (a server that accepts the
+    connection and never answers does not hang the command)."""
+    import logging
+    import threading
+
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        raise CampaignError(f"--scheduler must be an address like tcp://host:port, got "
+                            f"{scheduler!r}")
+    scheme = scheduler.split("://", 1)[0].lower()
+    if scheme not in SCHEDULER_SCHEMES:
+        raise CampaignError(f"--scheduler: the scheme {scheme + '://'!r} is not supported "
+                            f"(only {', '.join(x + '://' for x in SCHEDULER_SCHEMES)}), got "
+                            f"{scheduler[:80]!r}")
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        from distributed import Client
+
         try:
-            yield c, workers
-        finally:
-            c.close()
+            c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+            box["nw"] = max(1, len(c.scheduler_info().get("workers", {})))
+            box["client"] = c
+        except BaseException as exc:
+            box["error"] = exc
+
+    t = threading.Thread(target=run, name="fsmc-dask-connect", daemon=True)
+    t.start()
+    t.join(SCHEDULER_DEADLINE)
+    if t.is_alive() or "error" in box:
+        exc = box.get("error")
+        why = (f"no answer within {SCHEDULER_DEADLINE} s (connection, handshake and "
+               f"first reply)" if exc is None else f"{type(exc).__name__}: {str(exc)[:200]}")
+        raise CampaignError(f"cannot reach the Dask scheduler at {scheduler[:80]}: {why}")
+    return box["client"], box["nw"]
+
+
+@contextlib.contextmanager
+def _scratch_dir() -> Iterator[Path]:
+    """Dask's scratch space (``local_directory``) in a private temporary folder of the
+    build cache, removed on exit; those of killed runs are removed by the next run."""
+    from fsmc_sym.base._files import make_temp_dir, private_dir, remove_stale
+    from fsmc_sym.codegen.generator import cache_root
+
+    root = private_dir(cache_root() / "tmp", "the build cache")
+    remove_stale(root, "dask-")
+    d = make_temp_dir(root, "dask-")
+    try:
+        yield d
     finally:
-        cluster.close()
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _progress(total: int, quiet: bool):
@@ -367,7 +483,7 @@ def _run_chunks(payload: dict[str, Any], chunks: list[tuple[int, Callable[[], tu
         if client is None:
             for idx, make in chunks:
                 X0, XR0, P = make()
-                M = _eval_chunk(payload, X0, XR0, P, settings, build_dir)
+                M = _eval_in_process(payload, X0, XR0, P, settings, build_dir)
                 on_done(idx, M)
                 bar.update(M.shape[0])
             return
@@ -559,14 +675,14 @@ def sample_runs(spec: CampaignSpec, design: Design, start: int, stop: int,
 # Campaign folder
 # ---------------------------------------------------------------------------
 
-def _write_parquet(path: Path, table) -> None:
+def _parquet_bytes(table) -> bytes:
     import io
 
     import pyarrow.parquet as pq
 
     buf = io.BytesIO()
     pq.write_table(table, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def _read_chunk(path: Path, a: int, b: int):
@@ -584,17 +700,57 @@ def _read_chunk(path: Path, a: int, b: int):
     return t
 
 
-def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise CampaignError(f"campaign folder {str(out)!r} exists and is not a folder")
-    old = None
-    mp = out / _META
-    if mp.is_file():
-        try:
-            old = json.loads(mp.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            old = {}
-    if old is not None and not force:
+#: What a campaign wrote before its folders had a marker (accepted as its own).
+LEGACY_ENTRIES = {_META, _CHUNKS, _SUMMARY, _TABLE, "figures"}
+
+
+def _read_json_at(od: OutputDir, name: str) -> dict[str, Any] | None:
+    """A JSON file of the campaign folder (no symbolic link followed); None if missing.
+
+    Raises
+    ------
+    CampaignError
+        A link, not a regular file, or not a JSON object: the folder was changed.
+    """
+    try:
+        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0), dir_fd=od.fd)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise CampaignError(f"{str(od.path / name)!r} cannot be read ({exc.strerror}; a "
+                            f"symbolic link is refused); remove it or use --force") from None
+    with os.fdopen(fd, "rb") as fh:
+        data = fh.read(1 << 22)
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        doc = None
+    if not isinstance(doc, dict):
+        raise CampaignError(f"{str(od.path / name)!r} was changed: expected the JSON object "
+                            f"fsmc campaign wrote; use --force to start over")
+    return doc
+
+
+def _check_meta(path: Path, old: dict[str, Any]) -> None:
+    """Refuse a tampered campaign.json (a traceback later otherwise), naming the field."""
+    want = {"samples": int, "steps": int, "seed": int, "chunk_size": int, "design_hash": str,
+            "spec_hash": str}
+    for k, t in want.items():
+        v = old.get(k)
+        if isinstance(v, bool) or not isinstance(v, t) or (t is int and v < (1 if k != "seed"
+                                                                              else 0)):
+            raise CampaignError(f"{str(path)!r} was changed: {k} must be "
+                                f"{'an integer >= 1' if t is int else 'a string'}, found "
+                                f"{v!r}; use --force to start over")
+
+
+def _prepare_dir(od: OutputDir, meta: dict[str, Any], resume: bool, force: bool) -> OutputDir:
+    """Check the campaign folder against ``meta`` (another design, another spec, a
+    tampered campaign.json) and prepare ``chunks/``; returns its OutputDir."""
+    out = od.path
+    old = None if force else _read_json_at(od, _META)
+    if old is not None:
+        _check_meta(out / _META, old)
         if old.get("design_hash") != meta["design_hash"]:
             raise CampaignError(f"{str(out)!r} holds a campaign of another design "
                                 f"({old.get('design', '?')!r}, hash "
@@ -608,18 +764,13 @@ def _prepare_dir(out: Path, meta: dict[str, Any], resume: bool, force: bool) -> 
                 raise CampaignError(f"cannot resume {str(out)!r}: its campaign has {k} = "
                                     f"{old.get(k)!r}, this one {meta[k]!r}; use --force to "
                                     f"start over")
-    if force and old is not None:
-        shutil.rmtree(out / _CHUNKS, ignore_errors=True)
-        for nm in (_SUMMARY, _TABLE):
-            with contextlib.suppress(FileNotFoundError):
-                (out / nm).unlink()
-    (out / _CHUNKS).mkdir(parents=True, exist_ok=True)
-    for p in (out / _CHUNKS).iterdir():
-        if p.name.startswith("."):            # temp files of an interrupted write
-            with contextlib.suppress(OSError):
-                p.unlink()
-    if old is None or force:
-        atomic_write_text(mp, to_json(meta) + "\n")
+    if force:                      # only what a campaign recorded is ever deleted
+        for nm in (_CHUNKS, _SUMMARY, _TABLE):
+            od.remove(nm)
+    chunks = od.subdir(_CHUNKS)
+    if old is None:
+        od.write_text(_META, to_json(meta) + "\n")
+    return chunks
 
 
 def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
@@ -662,15 +813,25 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
         The folder holds another campaign, the scheduler is unreachable.
     """
     spec, st, refs = _resolve_campaign(design, spec, samples, steps, seed)
-    out = Path(out_dir)
+    from fsmc_sym.codegen.generator import cache_root
+
+    cache_root()                     # a planted cache is refused before any work
     t0 = time.perf_counter()
-    with executor(workers, scheduler, client) as (cl, nw):
-        plan = _plan_campaign(design, spec, st, out, nw, chunk_size, resume, force)
-        ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
+    try:
+        od = OutputDir.claim(out_dir, "campaign", force=force, legacy=LEGACY_ENTRIES)
+    except PathError as exc:
+        raise CampaignError(str(exc)) from None
+    with od, executor(workers, scheduler, client) as (cl, nw):
+        plan = _plan_campaign(design, spec, st, od, nw, chunk_size, resume, force)
+        try:
+            ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
+        finally:
+            plan.chunks.close()
         execution = ("in-process" if cl is None else "scheduler" if scheduler else
                      "client" if client is not None else "local-cluster")
         workers_used = nw if cl is not None else 0
-    return _write_campaign(plan, design, spec, st, ran, t_run, execution, workers_used, t0)
+        return _write_campaign(plan, design, spec, st, ran, t_run, execution, workers_used,
+                               t0)
 
 
 @dataclass
@@ -684,6 +845,8 @@ class _CampaignPlan:
     paths: list[Path]
     tables: dict[int, Any]
     todo: list[int]
+    od: OutputDir
+    chunks: OutputDir
 
 
 def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | None,
@@ -699,33 +862,45 @@ def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | 
     spec = _override(spec, samples, seed)
     st = _settings(design, steps if steps is not None else spec.steps)
     refs = [parse_param(p[0], design) for p in spec.parameters]
+    check_aliases(refs)
     return spec, st, refs
 
 
-def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], out: Path,
+def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], od: OutputDir,
                    nw: int, chunk_size: int | None, resume: bool, force: bool
                    ) -> _CampaignPlan:
     """Stage 2 of :func:`run_campaign`: the settings (chunk size from ``nw`` workers, or
     the resumed campaign's), the output folder validated and prepared
     (:func:`_prepare_dir`, CampaignError), the chunk bounds and, when resuming, the
-    chunks already finished."""
+    chunks already finished (each checked against the spec and design hashes)."""
     N = spec.samples
     cs = chunk_size or spec.chunk_size
+    out = od.path
     meta = {"generator": "fsmc_sym.campaign.runner", "design": design.name,
             "design_hash": _design_hash(design), "spec": spec.to_dict(),
             "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
             "steps": st["steps"], "seed": spec.seed,
             "chunk_size": _chunk_size(N, nw, cs)}
-    if resume and cs is None and (out / _META).is_file():
-        with contextlib.suppress(OSError, ValueError):
-            meta["chunk_size"] = json.loads((out / _META).read_text())["chunk_size"]
-    _prepare_dir(out, meta, resume, force)
+    if resume and cs is None and not force:
+        old = _read_json_at(od, _META)
+        if old is not None:
+            _check_meta(out / _META, old)
+            meta["chunk_size"] = old["chunk_size"]
+    limits.check_campaign(N, st["steps"], sum(s.fuzzy.n_rules for s in design.subsystems),
+                          design.n, nw)
+    if -(-N // meta["chunk_size"]) > MAX_CHUNKS:
+        raise CampaignError(f"samples = {N} in chunks of chunk_size = {meta['chunk_size']} "
+                            f"gives {-(-N // meta['chunk_size'])} chunk files, more than "
+                            f"MAX_CHUNKS = {MAX_CHUNKS}; use chunk_size >= "
+                            f"{-(-N // MAX_CHUNKS)}")
+    chunks = _prepare_dir(od, meta, resume, force)
     cs = meta["chunk_size"]
     bounds = [(a, min(a + cs, N)) for a in range(0, N, cs)]
     paths = [out / _CHUNKS / f"chunk-{i:06d}.parquet" for i in range(len(bounds))]
-    tables = _finished_chunks(paths, bounds) if resume else {}
+    chunks.record(*(p.name for p in paths))     # one marker write for every chunk
+    tables = _finished_chunks(paths, bounds, meta) if resume else {}
     todo = [i for i in range(len(bounds)) if i not in tables]
-    return _CampaignPlan(out, meta, bounds, paths, tables, todo)
+    return _CampaignPlan(out, meta, bounds, paths, tables, todo, od, chunks)
 
 
 def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
@@ -759,8 +934,8 @@ def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
     def done(i: int, M: np.ndarray) -> None:
         a, b = bounds[i]
         res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
-        t = res.to_table()
-        _write_parquet(paths[i], t)
+        t = _stamp(res.to_table(), plan.meta)
+        plan.chunks.write_bytes(paths[i].name, _parquet_bytes(t))
         tables[i] = t
         if on_chunk is not None:
             on_chunk(len(tables), len(bounds))
@@ -784,7 +959,7 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
 
     out, bounds = plan.out, plan.bounds
     table = pa.concat_tables([plan.tables[i] for i in range(len(bounds))])
-    _write_parquet(out / _TABLE, table)
+    plan.od.write_bytes(_TABLE, _parquet_bytes(table))
     summary = {"design": design.name, "design_hash": plan.meta["design_hash"],
                "runs": spec.samples, "runs_this_session": ran,
                "resumed_chunks": len(bounds) - len(plan.todo),
@@ -798,7 +973,7 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
                "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
-    atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
+    plan.od.write_text(_SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
 
 
@@ -821,14 +996,46 @@ def _override(spec: CampaignSpec, samples: int | None, seed: int | None) -> Camp
     return spec
 
 
-def _finished_chunks(paths: list[Path], bounds: list[tuple[int, int]]) -> dict[int, Any]:
-    """The chunk files of an earlier session that are complete (others are rerun)."""
+def _stamp(table, meta: dict[str, Any]):
+    """The chunk table with the campaign's spec and design hashes in its schema metadata
+    (what :func:`_finished_chunks` checks before a chunk is kept by ``--resume``)."""
+    md = dict(table.schema.metadata or {})
+    md[b"fsmc.spec_hash"] = meta["spec_hash"].encode()
+    md[b"fsmc.design_hash"] = meta["design_hash"].encode()
+    return table.replace_schema_metadata(md)
+
+
+def _finished_chunks(paths: list[Path], bounds: list[tuple[int, int]],
+                     meta: dict[str, Any]) -> dict[int, Any]:
+    """The chunk files of an earlier session that are complete and of this campaign.
+
+    Raises
+    ------
+    CampaignError
+        A chunk of another spec or design (or without the hashes: written by hand or by
+        another campaign), naming the file.
+    """
     out = {}
     for i, (a, b) in enumerate(bounds):
-        if paths[i].is_file():
-            t = _read_chunk(paths[i], a, b)
-            if t is not None:
-                out[i] = t
+        p = paths[i]
+        if p.is_symlink():
+            raise CampaignError(f"{str(p)!r} is a symbolic link; a campaign folder holds only "
+                                f"files fsmc wrote: remove it or use --force")
+        if not p.is_file():
+            continue
+        t = _read_chunk(p, a, b)
+        if t is None:
+            continue                      # incomplete: run again
+        md = t.schema.metadata or {}
+        found = (md.get(b"fsmc.spec_hash", b"").decode(errors="replace"),
+                 md.get(b"fsmc.design_hash", b"").decode(errors="replace"))
+        if found != (meta["spec_hash"], meta["design_hash"]):
+            raise CampaignError(f"--resume: {str(p)!r} is not a chunk of this campaign (its "
+                                f"spec hash {found[0][:16] or 'missing'}, design hash "
+                                f"{found[1][:16] or 'missing'}; expected "
+                                f"{meta['spec_hash'][:16]}, {meta['design_hash'][:16]}); "
+                                f"remove it or use --force to start over")
+        out[i] = t
     return out
 
 
@@ -897,9 +1104,8 @@ class CampaignResult:
     def save_figures(self, out_dir: str | os.PathLike[str] | None = None,
                      formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
         """Save ``region``, ``outcome_map`` (when two parameters vary) and ``histograms``."""
-        from fsmc_sym.base._plotting import save_figure
+        from fsmc_sym.base._plotting import figure_bytes, save_figure
 
-        out = Path(out_dir) if out_dir is not None else self.out_dir / "figures"
         figs = {}
         st = [c for c in self.varied() if c.startswith(("x0[", "xr0["))]
         if len(st) >= 2 or (self.spec is not None and self.spec.plot_state):
@@ -910,10 +1116,17 @@ class CampaignResult:
             figs["outcome_map"] = self.plot_outcome_map(x=self.varied()[0],
                                                         y=self.varied()[1])
         figs["histograms"] = self.plot_histograms()
-        paths = []
-        for name, fig in figs.items():
-            for fmt in formats:
-                paths.append(save_figure(fig, out / f"{name}.{fmt}"))
+        if out_dir is not None:
+            return [save_figure(fig, Path(out_dir) / f"{name}.{fmt}")
+                    for name, fig in figs.items() for fmt in formats]
+        # the campaign's own figures/: recorded, written without following links
+        with OutputDir.claim(self.out_dir, "campaign", legacy=LEGACY_ENTRIES,
+                             force=True) as od, \
+                od.subdir("figures") as sub:
+            paths = []
+            for name, fig in figs.items():
+                for fmt in formats:
+                    paths.append(sub.write_bytes(f"{name}.{fmt}", figure_bytes(fig, fmt)))
         return paths
 
 
@@ -929,8 +1142,22 @@ def load_campaign(out_dir: str | os.PathLike[str]) -> CampaignResult:
     except (OSError, ValueError) as exc:
         raise CampaignError(f"{str(out)!r} is not a finished campaign folder (needs "
                             f"{_META}, {_SUMMARY} and {_TABLE}): {exc}") from None
-    sd = meta.get("spec", {})
-    spec = CampaignSpec(**{k: (tuple(tuple(p) for p in v) if k == "parameters" else
-                               tuple(v) if isinstance(v, list) else v)
-                           for k, v in sd.items()})
+    where = str(out / _META)
+    if not isinstance(summary, dict) or not isinstance(meta, dict):
+        raise CampaignError(f"{str(out)!r} was changed: {_SUMMARY} and {_META} must hold JSON "
+                            f"objects")
+    sd = meta.get("spec")
+    if not isinstance(sd, dict) or sha256_text(to_json(sd)) != meta.get("spec_hash"):
+        raise CampaignError(f"{where!r} was changed: its spec does not match its spec_hash "
+                            f"(rerun the campaign, or use --force to replace it)")
+    missing = [c for c in ("run", *_METRIC_COLS) if c not in table.column_names]
+    if missing:
+        raise CampaignError(f"{str(out / _TABLE)!r} was changed: it lacks the columns "
+                            f"{', '.join(missing[:5])}")
+    try:
+        spec = CampaignSpec(**{k: (tuple(tuple(p) for p in v) if k == "parameters" else
+                                   tuple(v) if isinstance(v, list) else v)
+                               for k, v in sd.items()})
+    except (TypeError, ValueError) as exc:
+        raise CampaignError(f"{where!r} was changed: its spec cannot be read ({exc})") from None
     return CampaignResult(out, table, summary, spec)

@@ -34,6 +34,7 @@ from fsmc_sym.base._io import sha256_text, to_json
 from fsmc_sym.base.errors import DesignError, PlantError
 from fsmc_sym.base.exact import (
     ExactNumbers,
+    check_numbers,
     check_representable,
     exact_of_table,
     exact_singular,
@@ -805,10 +806,7 @@ def _certificate(raw: Any, n: int) -> CertificateSettings:
 
 def _codegen(raw: Any) -> CodegenSettings:
     tbl = _table("codegen", raw, ("prefix", "graph", "real", "mode"))
-    prefix = _str("codegen.prefix", tbl.get("prefix", "fsmc"))
-    if not prefix.isidentifier() or not prefix.isascii() or len(prefix) > 40:
-        raise DesignError(f"codegen.prefix must be a C identifier (letters, digits, _; at most "
-                          f"40 characters), got {prefix!r}")
+    prefix = limits.check_prefix(_str("codegen.prefix", tbl.get("prefix", "fsmc")))
     graph = _str("codegen.graph", tbl.get("graph", "auto"), ("auto", "sx", "mx"))
     real = _str("codegen.real", tbl.get("real", "double"), ("double", "float"))
     mode = _str("codegen.mode", tbl.get("mode", "bitwise"), ("bitwise", "fast"))
@@ -909,6 +907,7 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
         raise DesignError(f"{path}: tables and arrays are nested too deeply (the limit is "
                           f"{limits.MAX_NESTING} levels)") from exc
     limits.check_nesting(parsed, str(path))
+    check_numbers(parsed)            # bounded decimals and integers before any work
     try:
         check_representable(parsed)
     except ValueError as exc:

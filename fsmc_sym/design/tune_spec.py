@@ -307,6 +307,7 @@ def _parse_ranges(path: str, raw: Mapping[str, Any], m: int
                              dict[tuple[str, int], tuple[float, float]]]:
     glob: dict[str, tuple[float, float]] = {}
     per: dict[tuple[str, int], tuple[float, float]] = {}
+    keys: dict[tuple[str, int], str] = {}       # aliases such as "k1[1]" and "k1[01]"
     for key, val in raw.items():
         if key in SETTINGS:
             continue
@@ -324,6 +325,10 @@ def _parse_ranges(path: str, raw: Mapping[str, Any], m: int
             i = int(mt.group("idx"))
             if not 1 <= i <= m:
                 raise DesignError(f"{path}.{key}: subsystem index must be in 1..{m}, got {i}")
+            if (base, i) in keys:
+                raise DesignError(f"{path}: {keys[(base, i)]!r} and {key!r} both set {base} of "
+                                  f"subsystem {i}; give each parameter once")
+            keys[(base, i)] = str(key)
             per[(base, i)] = rng
     return glob, per
 
@@ -388,6 +393,9 @@ def space_from_table(raw: Any, m: int, *, defaults: Mapping[str, Any] | None = N
     sw = _switching(f"{path}.switching", raw["switching"]) if "switching" in raw else \
         tuple(defaults.get("switching", ("sign",)))
     samples = _int_setting(f"{path}.samples", raw.get("samples", 8), 1)
+    if samples > limits.MAX_TUNE_SAMPLES:
+        raise DesignError(f"{path}.samples must be <= {limits.MAX_TUNE_SAMPLES} (runs per "
+                          f"candidate, MAX_TUNE_SAMPLES), got {samples}")
     spread = _number(f"{path}.x0_spread", raw.get("x0_spread", 0.1))
     lo, hi = _box(path, raw, n)
     steps = _int_setting(f"{path}.steps", raw["steps"], 1, limits.MAX_STEPS) \
