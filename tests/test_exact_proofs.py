@@ -168,11 +168,13 @@ def _gain_from_file(tmp_path, text):
 
 def test_design_file_G_decided_on_the_decimals_written(tmp_path):
     G = _full_G({(0, 1): "1e-400", (1, 0): "1e-400"})
-    # lambda_min = 1 - 1e-400: the bound is 1.55 + 5e-402 (to first order)
-    k2 = "1.55" + "0" * 399 + "1"  # 1.55 + 1e-402
-    res = _gain_from_file(tmp_path, _paper_text(G=G, k2=k2))
+    # lambda_min = 1 - 1e-400: the bound is 1.55 + 5e-402 (to first order), so k2 = 1.55 as
+    # written fails it (a float path that drops 1e-400 says "PASS, margin 0"); a design file
+    # holds at most limits.MAX_DECIMAL_DIGITS digits, so the PASS side is 1.55 + 1e-98
+    res = _gain_from_file(tmp_path, _paper_text(G=G, k2="1.55"))
     assert res.verdict is Verdict.FAIL and res.evidence["G_form"] == "full"
-    res = _gain_from_file(tmp_path, _paper_text(G=G, k2="1.55" + "0" * 398 + "1"))
+    assert res.kind == "proof"
+    res = _gain_from_file(tmp_path, _paper_text(G=G, k2="1.55" + "0" * 95 + "1"))
     assert res.verdict is Verdict.PASS and res.kind == "proof"
     G = _full_G({(0, 1): "0.3", (1, 0): "0.30000000000000000001"})
     res = _gain_from_file(tmp_path, _paper_text(G=G))
