@@ -248,6 +248,9 @@ def test_cortex_m4f_qemu_prints_the_host_csv(tmp_path, real, rtol):
     # the ELF is ARM code, the controller object too
     for f in (b.demo, tmp_path / "m4" / "fsmc_controller.o"):
         assert f.read_bytes()[:4] == b"\x7fELF" and f.read_bytes()[18] == 40   # EM_ARM
+    # the API runs the ELF this process built
+    r = cg.run_target_demo(b)
+    assert r.returncode == 0
     # make -C DIR qemu: the CSV of the host build of the same precision
     mk = subprocess.run(["make", "-s", "-C", str(tmp_path / "m4"), "qemu"], capture_output=True,
                         text=True, timeout=300)
@@ -256,9 +259,7 @@ def test_cortex_m4f_qemu_prints_the_host_csv(tmp_path, real, rtol):
     q, h = _csv(mk.stdout), _csv(hp.stdout)
     assert q.shape == h.shape == (60, 2 + 6 * design.m)
     assert _row_rel(q, h) <= rtol
-    # the API does the same
-    r = cg.run_target_demo(b)
-    assert r.returncode == 0 and np.array_equal(_csv(r.stdout), q)
+    assert np.array_equal(_csv(r.stdout), q)
     assert cg.generate(design, tmp_path / "m4", real=real, target="cortex-m4f").reused
     # make -C DIR qemu-csv, from a clean folder: qemu.csv is the CSV alone (the build and
     # make's own lines stay out of it), the same as make -s qemu's stdout
@@ -269,6 +270,10 @@ def test_cortex_m4f_qemu_prints_the_host_csv(tmp_path, real, rtol):
     assert mk2.returncode == 0, mk2.stderr[-2000:]
     assert (m4 / "qemu.csv").read_text() == mk.stdout
     assert "Entering directory" not in (m4 / "qemu.csv").read_text()
+    # a planted ELF in the build folder is never run (the emulator gives it the host's files)
+    b.demo.write_bytes(b"\x7fELF planted" + bytes(64))
+    with pytest.raises(TargetError, match="refusing to run"):
+        cg.run_target_demo(b)
 
 
 @needs_arm

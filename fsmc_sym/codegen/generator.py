@@ -1437,5 +1437,22 @@ def run_target_demo(build: Build, timeout: float = 600.0) -> subprocess.Complete
     if not tgt.cross or build.demo is None or not build.demo.is_file():
         raise TargetError(f"build {build.out_dir} has no demo ELF for an emulated target "
                           f"(target {build.target!r}, compiled: {build.compiled})")
+    _check_demo_built_here(build.demo)
     return _xbuild.run_demo(tgt, build.demo, timeout=timeout)
+
+
+def _check_demo_built_here(elf: Path) -> None:
+    """Run only an ELF this process built, or one whose hash this user's private cache
+    records building: the emulator gives the program access to the host's files
+    (semihosting), so a planted ELF in a reused build folder must never run."""
+    try:
+        sha = _sha_file(elf)
+    except OSError as exc:
+        raise TargetError(f"cannot read the demo ELF {str(elf)!r}: {exc}") from None
+    if _BUILT.get(str(elf)) == sha or _trusted(sha):
+        return
+    raise TargetError(f"refusing to run {str(elf)!r}: it was not built by this process and "
+                      f"its hash is not among the programs this user built (private cache "
+                      f"{str(cache_root())!r}; a `make` in the folder relinks it); rebuild it "
+                      f"with --force")
 
