@@ -74,7 +74,12 @@ def test_symlog_threshold_rule():
     assert _plotting.symlog_threshold([np.array([1.0, 2.0, 3.0])]) is None
     assert _plotting.symlog_threshold([np.array([0.0, 0.0])]) is None
     assert _plotting.symlog_threshold([np.array([0.5, 0.7, 0.9, 1e6, np.nan])]) == 1.0
-    assert _plotting.symlog_threshold([np.array([3.0, 4.0, 5.0, 6.0, 1e9])]) == 10.0
+    # the log part spans at most six decades: linear within 1e-6 of the largest
+    assert _plotting.symlog_threshold([np.array([3.0, 4.0, 5.0, 6.0, 1e9])]) == 1000.0
+    # a reference at 0 does not pull the linear range down to 1e-9 (unreadable ticks)
+    assert _plotting.symlog_threshold([np.zeros(8), np.array([0.2, 0.5, 0.9, 1e3])]) == 1.0
+    assert _plotting._symlog_base([np.array([1.0, 1e3])], 1.0) == 10.0
+    assert _plotting._symlog_base([np.array([1.0, 1e6])], 1e-6) == 1000.0
 
 
 def test_plant_names_and_units_on_the_axes(arm, chain):

@@ -78,17 +78,26 @@ def symlog_threshold(values: list[np.ndarray]) -> float | None:
     """The linear range of a symlog view, or None when a linear scale reads well.
 
     The view is symlog when the largest finite |v| exceeds :data:`SYMLOG_RANGE`
-    times the median |v|; it is linear within +- that median (at least 1e-12
-    of the largest), rounded up to a power of ten (clean ticks).
+    times the median of the nonzero |v| (a reference at 0 does not count); it is linear
+    within +- that median (at least 1e-6 of the largest, so that the log part spans at
+    most six decades), rounded up to a power of ten (clean ticks).
     """
     v = np.abs(np.concatenate([np.ravel(x) for x in values])) if values else np.zeros(0)
-    v = v[np.isfinite(v)]
+    v = v[np.isfinite(v) & (v > 0)]
     if v.size < 2:
         return None
     big, med = float(v.max()), float(np.median(v))
-    if big == 0.0 or big <= SYMLOG_RANGE * med:
+    if big <= SYMLOG_RANGE * med:
         return None
-    return float(10.0 ** np.ceil(np.log10(max(med, 1e-12 * big))))
+    return float(10.0 ** np.ceil(np.log10(max(med, 1e-6 * big))))
+
+
+def _symlog_base(values: list[np.ndarray], linthresh: float) -> float:
+    """A tick base for the log part: at most about four labelled decades per side."""
+    v = np.abs(np.concatenate([np.ravel(x) for x in values]))
+    big = float(np.max(v[np.isfinite(v)], initial=linthresh))
+    decades = max(np.log10(max(big, linthresh) / linthresh), 1.0)
+    return float(10.0 ** max(1, int(np.ceil(decades / 4))))
 
 
 def _mark_divergence(a, res) -> None:
@@ -107,7 +116,7 @@ def _finish_panel(a, res, drawn: list[np.ndarray], ylabel: str) -> None:
     """Scale (symlog on a diverged run with a wide range), marker, label, grid, legend."""
     lt = symlog_threshold(drawn) if res.diverged else None
     if lt is not None:
-        a.set_yscale("symlog", linthresh=lt)
+        a.set_yscale("symlog", linthresh=lt, base=_symlog_base(drawn, lt))
         a.text(0.01, 0.03, f"symlog scale: linear within +-{lt:g}", transform=a.transAxes,
                fontsize=7, color="0.3", va="bottom")
     if res.diverged and res.diverged_at is not None:
