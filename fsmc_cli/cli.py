@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import sys
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -112,17 +114,33 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     design = _load(args)
     _outputs(args, files={"--json": args.json})
     result = verify(design)
-    print(result.table(paper=args.paper))
-    hints = result.suggestions_text()
-    if hints:
-        print()
-        print(hints)
+    # --format json: stdout is the JSON alone; every other line goes to stderr
+    info = sys.stderr if args.format == "json" else sys.stdout
+    if args.format == "json":
+        print(result.to_json())
+    else:
+        width = None if args.format == "wide" else shutil.get_terminal_size((100, 24)).columns
+        print(result.table(paper=args.paper, width=width))
+        hints = result.suggestions_text()
+        if hints:
+            print()
+            print(hints if width is None else _wrap_lines(hints, width))
     if args.json:
         result.to_json(args.json)
-        print(f"wrote {args.json}")
+        print(f"wrote {args.json}", file=info)
     if args.require_proof:
-        return _require_proof(result)
+        return _require_proof(result, info)
     return result.overall(paper=args.paper).exit_code
+
+
+def _wrap_lines(text: str, width: int) -> str:
+    """Each line of ``text`` wrapped to ``width`` (continuations indented under it)."""
+    out = []
+    for line in text.splitlines():
+        lead = " " * (len(line) - len(line.lstrip()))
+        out += textwrap.wrap(line, max(width, 60), subsequent_indent=lead + "  ",
+                             break_on_hyphens=False) or [""]
+    return "\n".join(out)
 
 
 #: Hypothesis checks that are estimates by nature (no proof exists): the minimum
@@ -130,21 +148,24 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 _ESTIMATES_BY_NATURE = {"lemma1_eps_h": "Lemma 1: eps_h > |eps| (eps is unknown)"}
 
 
-def _require_proof(result: VerificationResult) -> int:
+def _require_proof(result: VerificationResult, info=None) -> int:
     """``--require-proof``: 0 when every hypothesis that can be proven is PASS of kind proof
-    (closed-loop checks excluded); the estimates by nature are listed, never required."""
+    (closed-loop checks excluded); the estimates by nature are listed, never required.
+    The lines go to ``info`` (stdout by default; stderr under ``--format json``)."""
+    info = info or sys.stdout
     open_ = [c for c in result.unproved_hypotheses() if c.name not in _ESTIMATES_BY_NATURE]
     est = [c for c in result.checks if c.name in _ESTIMATES_BY_NATURE]
     if est:
         print("--require-proof: estimates by nature, not required: " + "; ".join(
             f"{_ESTIMATES_BY_NATURE[c.name]}"
             + (f" subsystem {c.subsystem}" if c.subsystem else "")
-            + f" {c.verdict.value} ({c.kind})" for c in est))
+            + f" {c.verdict.value} ({c.kind})" for c in est), file=info)
     if open_:
         names = sorted({c.name for c in open_})
-        print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})")
+        print(f"--require-proof: not every hypothesis check is proved ({', '.join(names)})",
+              file=info)
         return _EXIT_FAIL
-    print("--require-proof: every hypothesis that can be proven is proved")
+    print("--require-proof: every hypothesis that can be proven is proved", file=info)
     return 0
 
 
@@ -307,6 +328,10 @@ def _add_verify(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
                         "excluded; Lemma 1's eps_h > |eps| is an estimate by nature: listed, "
                         "not required)")
     v.add_argument("--paper", action="store_true", help=_PAPER_HELP)
+    v.add_argument("--format", choices=("brief", "wide", "json"), default="brief",
+                   help="brief (default): the table wrapped to the terminal width (100 when "
+                        "not a terminal); wide: one line per check, however long; json: the "
+                        "JSON of --json on stdout (other lines on stderr)")
     v.set_defaults(func=_cmd_verify)
 
 

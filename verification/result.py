@@ -194,6 +194,18 @@ class OverallVerdict:
         """``"NOT VERIFIED: closed-loop certificate UNDECIDED, not run: ..."``."""
         return f"{self.label}: {self.reason}"
 
+    def short_text(self) -> str:
+        """The verdict without the certificate's message, which its table row already says.
+
+        ``"NOT VERIFIED: closed-loop certificate UNDECIDED (see its row above)"``; the
+        paper rule's reason is short and kept whole; a missing relied-on check is kept.
+        """
+        if self.rule != "certificate" or not self.certificate_run:
+            return self.text()
+        short = f"closed-loop certificate {self.certificate.value} (see its row above)"
+        _, sep, relies = self.reason.partition("; but it relies on ")
+        return f"{self.label}: {short}" + (f"; but it relies on {relies}" if sep else "")
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (for JSON)."""
         return {"rule": self.rule, "verdict": self.label, "verified": self.verified,
@@ -477,13 +489,20 @@ class VerificationResult:
                          if reach.get("compatible") else f"  {label}: {reach['message']}")
         return "Synthesis hints (suggestions, not verdicts):\n" + "\n".join(lines) if lines else ""
 
-    def table(self, *, paper: bool = False) -> str:
-        """A fixed-width text table of the verdicts, for the terminal, by section.
+    def table(self, *, paper: bool = False, width: int | None = None) -> str:
+        """A text table of the verdicts, for the terminal, by section.
 
         Parameters
         ----------
         paper : bool, optional
             Decide the last line by the paper's rule (``fsmc verify --paper``).
+        width : int, optional
+            None (default, ``fsmc verify --format wide``): one line per check, however
+            long its message, and the last line with the certificate's message. An int
+            (``--format brief``, the terminal's width): every line at most ``width``
+            characters (at least :data:`MIN_WIDTH`); the message column is wrapped, and
+            the last line gives the verdict and points at the certificate's row instead
+            of repeating its message.
         """
         head = ("verdict", "check", "sub", "margin", "kind", "message")
         groups: list[tuple[Section, list[tuple[str, ...]]]] = []
@@ -495,20 +514,73 @@ class VerificationResult:
             if rows:
                 groups.append((sec, rows))
         every = [head] + [r for _, rows in groups for r in rows]
-        widths = [max(len(r[i]) for r in every) for i in range(5)]
-
-        def fmt(r: tuple[str, ...]) -> str:
-            return "  ".join([r[i].ljust(widths[i]) for i in range(5)] + [r[5]]).rstrip()
-
-        lines = [fmt(head), "  ".join("-" * w for w in widths) + "  -------"]
+        widths = _fit_widths([max(len(r[i]) for r in every) for i in range(5)], width)
+        fmt = _row_formatter(widths, width)
+        note_w = 100 if width is None else min(100, max(width, MIN_WIDTH))
+        rule = "  ".join("-" * w for w in widths) + "  -------"
+        lines = [*fmt(head), rule if width is None else rule[:max(width, MIN_WIDTH)].rstrip()]
         for sec, rows in groups:
             lines += ["", f"{sec.title}:"]
-            lines += textwrap.wrap(sec.note, 100, initial_indent="  ", subsequent_indent="  ")
-            lines += [fmt(r) for r in rows]
+            lines += _wrap(sec.note, note_w, initial_indent="  ",
+                                   subsequent_indent="  ")
+            for r in rows:
+                lines += fmt(r)
+        ov = self.overall(paper=paper)
+        last = [f"{self.counts_text()} -> {ov.text() if width is None else ov.short_text()}",
+                f"Numbers: {CONVENTION}."]
         lines.append("")
-        lines.append(f"{self.counts_text()} -> {self.overall(paper=paper).text()}")
-        lines.append(f"Numbers: {CONVENTION}.")
+        for line in last:
+            lines += [line] if width is None else _wrap(
+                line, max(width, MIN_WIDTH), subsequent_indent="  ")
         return "\n".join(lines)
+
+
+#: Narrowest table :meth:`VerificationResult.table` wraps to.
+MIN_WIDTH = 60
+#: Narrowest message column beside the other columns; below it the message goes under the row.
+_MIN_MESSAGE = 30
+
+
+def _wrap(text: str, width: int, **kwargs: Any) -> list[str]:
+    """:func:`textwrap.wrap` without breaking at hyphens ("closed-loop" stays whole)."""
+    return textwrap.wrap(text, width, break_on_hyphens=False, **kwargs)
+
+
+def _fit_widths(widths: list[int], width: int | None) -> list[int]:
+    """Column widths of the verdict table: as measured, or with the check column narrowed
+    so that the five columns fit in ``width`` (titles then wrap inside their column)."""
+    if width is None:
+        return list(widths)
+    over = sum(widths) + 2 * len(widths) - max(width, MIN_WIDTH)
+    return [widths[0], max(12, widths[1] - max(over, 0)), *widths[2:]]
+
+
+def _row_formatter(widths: list[int], width: int | None):
+    """The lines of one row of the verdict table: one line (``width`` None) or, within
+    ``width``, the check title wrapped in its column and the message wrapped beside the
+    columns or, when the space left is under ``_MIN_MESSAGE``, under the row."""
+    indent = sum(widths) + 2 * len(widths)
+
+    def cols(r: tuple[str, ...]) -> list[str]:
+        title = _wrap(r[1], widths[1]) or [""] if width is not None else [r[1]]
+        first = "  ".join(c.ljust(widths[i]) for i, c in enumerate((r[0], title[0], *r[2:5])))
+        pad = " " * (widths[0] + 2)
+        return [first] + [pad + t for t in title[1:]]
+
+    def fmt(r: tuple[str, ...]) -> list[str]:
+        head = cols(r)
+        if width is None:
+            return [(head[0] + "  " + r[5]).rstrip()]
+        w = max(width, MIN_WIDTH)
+        if w - indent >= _MIN_MESSAGE:
+            msg = _wrap(r[5], w - indent)
+            out = [h.ljust(indent) for h in head]
+            out += [" " * indent] * (len(msg) - len(out))
+            return [(o + m).rstrip() for o, m in zip(out, msg + [""] * len(out), strict=False)]
+        return [h.rstrip() for h in head] + _wrap(
+            r[5], w, initial_indent="    ", subsequent_indent="    ")
+
+    return fmt
 
 
 def _table_row(c: CheckResult) -> tuple[str, ...]:
