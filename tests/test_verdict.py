@@ -195,7 +195,7 @@ def test_cli_verify_exit_codes(cert, hyp, args, code, monkeypatch, capsys, tmp_p
                         lambda d, **kw: _result(cert, hypotheses=hyp))
     js = tmp_path / "v.json"
     assert main(["verify", DESIGN, "--json", str(js), *args]) == code
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())     # brief wraps the last line
     label = "VERIFIED" if code == 0 else "NOT VERIFIED"
     assert f"-> {label}: " in out
     d = json.loads(js.read_text())
