@@ -21,6 +21,7 @@ from conftest import PAPER_EXAMPLES, REPO_ROOT, make_small_design
 
 import verification
 import verification._html as report_html
+from fsmc_sym.design.schema import load_design
 from fsmc_sym.model.loop import simulate
 from verification import report as report_mod
 from verification.report import (
@@ -180,9 +181,68 @@ def test_html_and_markdown_show_checks_claims_versions(small_report):
     assert html.count("Generated on") == 1
 
 
+def _report_texts(folder: Path) -> tuple[str, str, dict]:
+    return ((folder / "index.html").read_text(encoding="utf-8"),
+            (folder / "report.md").read_text(encoding="utf-8"),
+            json.loads((folder / "report.json").read_text()))
+
+
+def test_report_on_a_users_design_does_not_speak_of_the_paper(small_report):
+    """Issue 20 item 8: no paper-claims table, no "reproduced", on a design of one's own."""
+    rep = small_report["report"]
+    assert not rep.paper_example and rep.claims == []
+    html, md, body = _report_texts(small_report["dir"])
+    assert body["paper_example"] is False and body["claims"] == []
+    shown = re.sub(r"<style>.*?</style>", "", html, flags=re.S)    # CSS class names aside
+    for text in (shown, md, rep.summary_text()):
+        assert "reproduc" not in text.lower()
+        assert "paper claims" not in text.lower()
+    assert 'href="#claims"' not in html and 'id="claims"' not in html
+    for text in (html, md):
+        assert "not one of the paper" in text
+    # the checks are all still there
+    for ch in rep.verification.checks:
+        assert report_html._md(ch.title) in md
+
+
+def test_report_on_a_paper_example_keeps_the_claims(small_report, tmp_path, monkeypatch):
+    """The same renderers with the paper-example branch: the claims table and its words."""
+    monkeypatch.setattr(report_mod, "is_paper_example", lambda design: True)
+    design = small_report["design"]
+    rep = write_report(design, tmp_path / "rep", build_dir=small_report["build"])
+    assert rep.paper_example and rep.claims
+    html, md, body = _report_texts(tmp_path / "rep")
+    assert body["paper_example"] is True and len(body["claims"]) == len(rep.claims)
+    assert 'href="#claims"' in html and "Paper claims against this run" in md
+    assert "paper claims:" in rep.summary_text()
+    assert "not one of the paper" not in html + md
+    for cl in rep.claims:
+        assert cl.verdict in html and report_html._md(cl.claim) in md
+
+
+def test_paper_example_is_the_committed_file_not_the_name(tmp_path):
+    examples = REPO_ROOT / "examples"
+    for name in PAPER_EXAMPLES:
+        assert report_mod.is_paper_example(load_design(examples / f"{name}.toml")), name
+    text = (examples / "paper_numerical.toml").read_text()
+    edited = tmp_path / "paper_numerical.toml"      # same name, one gain changed
+    edited.write_text(text.replace("k2 = 1.6", "k2 = 1.7", 1))
+    assert "k2 = 1.7" in edited.read_text()
+    assert not report_mod.is_paper_example(load_design(edited))
+    same = tmp_path / "copy.toml"                   # the same numbers: the paper's example
+    same.write_text(text)
+    assert report_mod.is_paper_example(load_design(same))
+    renamed = tmp_path / "mine.toml"
+    renamed.write_text(text.replace('\nname = "paper_numerical"', '\nname = "mine"', 1))
+    assert 'name = "mine"' in renamed.read_text()
+    assert not report_mod.is_paper_example(load_design(renamed))
+    assert not report_mod.is_paper_example(make_small_design(steps=40))
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason=_NO_CHROMIUM)
 def test_html_renders_in_headless_chromium(small_report, tmp_path):
-    _assert_renders(small_report["dir"] / "index.html", tmp_path, n_images=len(FIGURES))
+    _assert_renders(small_report["dir"] / "index.html", tmp_path, n_images=len(FIGURES),
+                    claims=False)        # the small design is not one of the paper's
 
 
 def _chromium(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
@@ -194,13 +254,13 @@ def _chromium(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
 
 
-def _assert_renders(index: Path, tmp_path: Path, n_images: int) -> None:
+def _assert_renders(index: Path, tmp_path: Path, n_images: int, claims: bool = True) -> None:
     """--dump-dom holds the figures; a screenshot shows plotted lines (non-blank)."""
     url = index.resolve().as_uri()
     dom = _chromium(["--dump-dom", url], tmp_path)
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert dom.stdout.count('src="data:image/svg+xml;base64,') == n_images
-    assert "Paper claims against this run" in dom.stdout
+    assert ("Paper claims against this run" in dom.stdout) is claims
     shot = tmp_path / "shot.png"
     res = _chromium(["--window-size=1280,9000", f"--screenshot={shot}", url], tmp_path)
     assert res.returncode == 0 and shot.is_file(), res.stderr[-2000:]

@@ -4,11 +4,13 @@ Private helpers of :mod:`verification.report`. Both renderers take the same
 context dict and lay out the same content, one named stage per section: the
 bottom line (VERIFIED only with the closed-loop certificate PASS, or by the
 paper's rule with ``ctx["paper"]``), the design (parameters of (1), (2),
-(3)-(7), (9)-(10), (15)-(17)), the paper-claims table, the checks by section
+(3)-(7), (9)-(10), (15)-(17)), the paper-claims table (for the paper's own examples
+only, ``ctx["paper_example"]``: a report on the user's design neither has it nor
+speaks of reproducing the paper), the checks by section
 (closed-loop certificate, Theorem 1 hypotheses (paper), diagnostics;
 :data:`verification.result.SECTIONS`), the figures, the C-versus-VM
 comparison, the evidence of every check, the generated C, the tool versions
-and how to reproduce.
+and the command that regenerates the report.
 
 The HTML embeds every figure as a base64 ``data:image/svg+xml`` URI and its
 style sheet inline (with a print style sheet); it references nothing outside
@@ -367,8 +369,9 @@ def _bottom_line(ctx: Mapping[str, Any]) -> dict[str, Any]:
                                f"{_num(ch.evidence.get('factor'), 4) or 'undefined'}"
                                for ch in reach) + ").")
     bad_checks = [ch for ch in res.checks if not ch.passed]
-    return {"head": head, "ok": ov.verified and bool(eq.get("passed")), "designed": designed,
-            "holds": holds, "fails": fails, "other": other, "why": why,
+    note = "" if _paper_example(ctx) else _USER_DESIGN_NOTE
+    return {"head": head, "note": note, "ok": ov.verified and bool(eq.get("passed")),
+            "designed": designed, "holds": holds, "fails": fails, "other": other, "why": why,
             "bad_checks": bad_checks}
 
 
@@ -379,6 +382,17 @@ def _check_label(ch) -> str:
 
 def _anchor(i: int) -> str:
     return f"check-{i + 1}"
+
+
+#: The summary's sentence on a report of a design that is not one of the paper's examples.
+_USER_DESIGN_NOTE = ("This design is not one of the paper's examples (examples/paper_*.toml "
+                     "as committed), so the report does not set it against the paper's "
+                     "claims; the checks below judge it on its own.")
+
+
+def _paper_example(ctx: Mapping[str, Any]) -> bool:
+    """Whether the report is on one of the paper's examples (it then has the claims table)."""
+    return bool(ctx.get("paper_example", True))
 
 
 #: Claims that are hypotheses of Theorem 1 (design conditions), not closed-loop outcomes.
@@ -457,8 +471,9 @@ def _html_head(ctx: Mapping[str, Any]) -> list[str]:
         f"<h1>FSMC verification report: {_esc(d.name)}</h1>",
         f'<p class="muted">{_esc(d.description)}</p>' if d.description else "",
         '<nav><ol><li><a href="#summary">Summary</a></li><li><a href="#design">Design</a></li>'
-        '<li><a href="#claims">Paper claims against this run</a></li>'
-        '<li><a href="#checks">Verification checks</a></li>'
+        + ('<li><a href="#claims">Paper claims against this run</a></li>'
+           if _paper_example(ctx) else "")
+        + '<li><a href="#checks">Verification checks</a></li>'
         '<li><a href="#figures">Figures</a></li><li><a href="#equivalence">C versus VM</a></li>'
         '<li><a href="#evidence">Evidence of each check</a></li>'
         '<li><a href="#code">Generated C</a></li><li><a href="#versions">Versions and run</a>'
@@ -480,6 +495,8 @@ def _html_summary(ctx: Mapping[str, Any]) -> list[str]:
            f'<div class="banner {"ok" if bl["ok"] else "bad"}"><strong>{_esc(bl["head"])}'
            "</strong></div>",
            f"<p><strong>What was designed.</strong> {_esc(bl['designed'])}</p>"]
+    if bl["note"]:
+        out.append(f"<p>{_esc(bl['note'])}</p>")
     for title, key in (("What holds", "holds"), ("What does not hold", "fails"),
                        ("Not decided", "other")):
         if bl[key]:
@@ -506,7 +523,9 @@ def _html_design(ctx: Mapping[str, Any]) -> list[str]:
 
 
 def _html_claims(ctx: Mapping[str, Any]) -> list[str]:
-    """The paper-claims table."""
+    """The paper-claims table (none for a design that is not one of the paper's examples)."""
+    if not _paper_example(ctx):
+        return []
     return [
         '<h2 id="claims">Paper claims against this run</h2>',
         "<p>Each claim the paper makes in Sec. 4-5 about its method and examples, against "
@@ -636,7 +655,7 @@ def _version_keys(vers: Mapping[str, Any]) -> list[str]:
 
 
 def _html_versions(ctx: Mapping[str, Any]) -> list[str]:
-    """Tool versions, stage timings and how to reproduce."""
+    """Tool versions, stage timings and the command that regenerates the report."""
     vers = ctx["versions"]
     t = ctx["timings"]
     return [
@@ -721,6 +740,8 @@ def _md_summary(ctx: Mapping[str, Any]) -> list[str]:
         L += [f"_{_md(d.description)}_", ""]
     L += ["## Summary", "", f"**{_md(bl['head'])}**", "",
           f"**What was designed.** {_md(bl['designed'])}", ""]
+    if bl["note"]:
+        L += [_md(bl["note"]), ""]
     for title, key in (("What holds", "holds"), ("What does not hold", "fails"),
                        ("Not decided", "other")):
         if bl[key]:
@@ -746,7 +767,9 @@ def _md_design(ctx: Mapping[str, Any]) -> list[str]:
 
 
 def _md_claims(ctx: Mapping[str, Any]) -> list[str]:
-    """The paper-claims table."""
+    """The paper-claims table (none for a design that is not one of the paper's examples)."""
+    if not _paper_example(ctx):
+        return []
     return ["## Paper claims against this run", "",
             "Each claim the paper makes in Sec. 4-5 about its method and examples, against what "
             "was measured here.", "",
@@ -830,7 +853,7 @@ def _md_c_files(ctx: Mapping[str, Any]) -> list[str]:
 
 
 def _md_versions(ctx: Mapping[str, Any]) -> list[str]:
-    """Tool versions, stage timings and how to reproduce."""
+    """Tool versions, stage timings and the command that regenerates the report."""
     vers = ctx["versions"]
     L = ["## Versions and run", "",
          *_table_md(["tool", "version"], [[k, vers[k]] for k in _version_keys(vers)])]

@@ -12,9 +12,12 @@
    hypotheses (paper) -- the sliding polynomial (7), Lemma 2, the gain
    conditions (16), Assumptions 1-2, the structure of class (1), Lemma 1 /
    eps_h -- and the diagnostics (reaching condition, closed-loop simulation);
-4. confronts the claims of the paper's Sec. 4-5 (conditions (16) and Lemma 2
+4. for the paper's own examples only (:func:`is_paper_example`: the name of one of
+   :data:`PAPER_EXAMPLES` and the design hash of the committed ``examples/<name>.toml``),
+   confronts the claims of the paper's Sec. 4-5 (conditions (16) and Lemma 2
    satisfied, outputs and sliding variables converge, no chattering) with what
-   was measured, claim by claim;
+   was measured, claim by claim; a report on any other design (the user's own)
+   has no paper-claims table and does not speak of reproducing the paper;
 5. writes ``index.html`` (self-contained: figures as data URIs, a print
    style sheet, no network), ``report.md``, ``verification.json``,
    ``report.json``, the figures (PNG and SVG) and the generated C sources
@@ -51,7 +54,13 @@ from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
 from verification.result import CERTIFICATE_CHECK, CheckResult, Verdict, VerificationResult
 
 __all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
-           "EQUIVALENCE_RTOL"]
+           "EQUIVALENCE_RTOL", "PAPER_EXAMPLES", "is_paper_example"]
+
+#: The paper's examples, committed as ``examples/<name>.toml``: only their reports carry
+#: the paper-claims table.
+PAPER_EXAMPLES = ("paper_numerical", "paper_arm_step", "paper_arm_sine")
+#: Where the committed examples are (the repository's ``examples/``).
+EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "examples"
 
 #: Marker written into ``report.json``: a folder holding it may be replaced.
 REPORT_FORMAT = "fsmc-report/1"
@@ -150,6 +159,7 @@ class Report:
     timings: dict[str, float] = field(default_factory=dict)
     files: list[str] = field(default_factory=list)
     paper: bool = False
+    paper_example: bool = True
 
     def summary_text(self) -> str:
         """A few lines for the terminal."""
@@ -160,11 +170,12 @@ class Report:
             f"  checks: {self.verification.counts_text()}"
             f" -> {self.verification.overall(paper=self.paper).text()}",
             f"  C vs VM: {eq.get('statement', eq.get('status', '?'))}",
-            "  paper claims:",
         ]
-        width = max((len(cl.claim) for cl in self.claims), default=0)
-        for cl in self.claims:
-            lines.append(f"    {cl.claim.ljust(width)}  {cl.verdict}")
+        if self.paper_example:
+            lines.append("  paper claims:")
+            width = max((len(cl.claim) for cl in self.claims), default=0)
+            for cl in self.claims:
+                lines.append(f"    {cl.claim.ljust(width)}  {cl.verdict}")
         lines.append(f"  open {self.out_dir / 'index.html'}; exit code {self.exit_code}")
         return "\n".join(lines)
 
@@ -182,6 +193,7 @@ class Report:
             "counts": self.verification.counts(),
             "pass_by_kind": self.verification.pass_by_kind(),
             "equivalence": {k: v for k, v in self.equivalence.items() if k != "per_step"},
+            "paper_example": self.paper_example,
             "claims": [c.to_dict() for c in self.claims],
             "files": self.files,
         }
@@ -235,6 +247,27 @@ def _per_check_summary(checks: Sequence[CheckResult]) -> str:
 def _divergence_text(sim) -> str:
     return (f"the closed loop DIVERGED at step {sim.diverged_at} of {sim.steps_requested} "
             f"(t = {sim.diverged_at * sim.Ts:.3g} s; {sim.reason})")
+
+
+def is_paper_example(design) -> bool:
+    """True when ``design`` is one of the paper's examples as committed.
+
+    Its name is one of :data:`PAPER_EXAMPLES` and its :meth:`~fsmc_sym.Design.hash`
+    equals that of ``examples/<name>.toml`` (so a renamed copy, an edited gain or another
+    horizon is the user's own design). False when the committed file is not there.
+    """
+    name = getattr(design, "name", None)
+    path = EXAMPLES_DIR / f"{name}.toml"
+    if name not in PAPER_EXAMPLES or not path.is_file():
+        return False
+    from fsmc_sym.base.errors import DesignError
+    from fsmc_sym.design.schema import load_design
+
+    try:
+        committed = load_design(path)
+    except (DesignError, OSError):
+        return False
+    return committed.hash() == design.hash()
 
 
 def paper_claims(design, sim, verification: VerificationResult) -> list[Claim]:
@@ -743,7 +776,8 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     timings["verification"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    claims = paper_claims(design, vm, result)
+    example = is_paper_example(design)
+    claims = paper_claims(design, vm, result) if example else []
     fig_dir, campaign_ctx = _report_figures(design, vm, eq, camp, tmp)
     timings["figures"] = time.perf_counter() - t0
 
@@ -761,6 +795,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
         "verification": result,
         "equivalence": eq,
         "claims": claims,
+        "paper_example": example,
         "versions": versions,
         "c_files": c_files,
         "manifest": manifest,
@@ -779,7 +814,7 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     report = Report(out_dir=out, design_name=design.name, verification=result,
                     equivalence=eq, claims=claims, exit_code=exit_code,
                     elapsed_s=time.perf_counter() - t_start, timings=timings,
-                    files=files, paper=paper)
+                    files=files, paper=paper, paper_example=example)
     body = report.to_dict()
     body["equivalence_per_step"] = eq.get("per_step")
     atomic_write_text(tmp / "report.json", to_json(body) + "\n")
