@@ -200,7 +200,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                        resume=args.resume, force=args.force, quiet=args.quiet)
     s = res.summary
     figs = res.save_figures()
-    counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items())
+    # the classes of fsmc_sym.model.outcome; "bounded" (= small + large) is for old readers
+    counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items() if k != "bounded")
     print(f"campaign {s['design']}: {s['runs']} runs of {s['steps']} steps ({counts}); "
           f"{s['runs_this_session']} run by this call in {s['runs_elapsed_s']:.2f} s "
           f"({s['runs_per_s'] or 0:.0f} runs/s; {s['elapsed_s']:.1f} s in all, {s['execution']}"

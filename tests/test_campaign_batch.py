@@ -62,11 +62,14 @@ def ref_metrics(design, w0: np.ndarray, W: np.ndarray, R: np.ndarray) -> dict:
            "ise": _seqsum((e.T * e.T).ravel()) * design.Ts,
            "max_theta": max(th) if keep else np.nan}
     if bad is not None:
-        out.update(outcome="diverged", chattering=np.nan, chatters=False)
+        out.update(outcome="diverged", chattering=np.nan, chatters=False, tail_max=np.nan)
         return out
     tail = tail_steps(n_steps)
     worst = max(np.max(np.abs(e[:, -tail:])), np.max(np.abs(S[:, -tail:])))
-    out["outcome"] = "converged" if tol - worst > 0 else "bounded"
+    small = design.verification.small_tol
+    out["tail_max"] = worst
+    out["outcome"] = ("converged" if tol - worst > 0 else "small" if small - worst > 0
+                      else "large")
     half = chattering_window(n_steps)
     rates, chat = [], False
     for i in range(m):
@@ -123,7 +126,7 @@ def test_batch_bitwise_equal_to_separate_rollouts(chain4):
     x0, params = _runs(chain4, K)
     batch = run_batch(chain4, x0=x0, params=params, steps=N)
     assert len(batch) == K and batch.outcome[0] == "diverged"
-    assert {"bounded", "diverged"} <= set(batch.outcome)
+    assert "diverged" in set(batch.outcome) and {"small", "large"} & set(batch.outcome)
     names = list(params)
     refs = [_params.parse_param(nm, chain4) for nm in names]
     from fsmc_sym.campaign.runner import _payload
@@ -171,7 +174,7 @@ def test_batch_defaults_match_simulation_and_verify_outcome():
     assert b.final_e[0] == np.max(np.abs(res.e[-1])) and b.max_u[0] == np.max(np.abs(res.u))
     verdict = check_closed_loop_simulation(d, res).verdict.value
     assert b.outcome[0] == "converged" and verdict == "PASS"
-    assert b.counts() == {"converged": 1, "bounded": 0, "diverged": 0}
+    assert b.counts() == {"converged": 1, "small": 0, "large": 0, "diverged": 0}
     t = b.to_table()
     assert t.num_rows == 1 and t.column("outcome").to_pylist() == ["converged"]
     assert "x0[3]" in t.column_names

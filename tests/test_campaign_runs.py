@@ -173,14 +173,19 @@ def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
     assert cap.err == ""            # no progress bar when stderr is not a terminal
     res = load_campaign(out)
     s = res.summary
-    assert s["runs"] == 120 and sum(s["counts"].values()) == 120 and s["seed"] == 3
+    classes = {k: v for k, v in s["counts"].items() if k != "bounded"}
+    assert list(classes) == ["converged", "small", "large", "diverged"]
+    assert s["runs"] == 120 and sum(classes.values()) == 120 and s["seed"] == 3
+    assert s["counts"]["bounded"] == classes["small"] + classes["large"]   # for old readers
+    assert s["small_tol"] == 1.0 and s["convergence_tol"] == 0.01
+    assert ", ".join(f"{k} {v}" for k, v in classes.items()) in text
     assert s["design_hash"] == fs.load_design(DESIGN).hash() and s["runs_per_s"] > 0
     assert f"{s['runs']} runs of 60 steps" in text
     assert "3 figures (PNG and SVG) in" in text     # region, outcome_map, histograms
     for name in ("region", "outcome_map", "histograms"):
         for fmt in ("png", "svg"):
             assert (out / "figures" / f"{name}.{fmt}").stat().st_size > 1000
-    assert res.counts() == s["counts"]
+    assert res.counts() == classes
     # the same again: refused without --resume / --force, replaced with --force
     assert main(["campaign", str(DESIGN), "--out", str(out), "--samples", "120", "--steps",
                  "60", "--seed", "3", "--quiet"]) == 2
@@ -267,7 +272,7 @@ def test_report_with_campaign(tmp_path, capsys):
     assert "--campaign " in md.split("Generated on")[-1]
     plain = md.replace("\\", "")                  # Markdown escapes of [ ] _ ...
     for k, v in counts.items():
-        assert f"| runs {k} | {v} |" in plain
+        assert (f"| runs {k} | {v} |" in plain) is (k != "bounded")
     assert "| varied plant.coupling | [0, 0.4] |" in plain
     for name in ("campaign_region", "campaign_outcome_map", "campaign_histograms"):
         assert (rep / "figures" / f"{name}.svg").is_file()

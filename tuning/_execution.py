@@ -54,7 +54,11 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, client: Any = None,
     from fsmc_sym.campaign.runner import evaluate_runs as _campaign_runs
 
     res = _campaign_runs(design, dict(runs), client=client, quiet=quiet, steps=steps)
-    return {k: np.asarray(getattr(res, k)) for k in METRICS}
+    out = {k: np.asarray(getattr(res, k)) for k in METRICS}
+    # a tune ranks converged / not converged / diverged: small and large are its "bounded"
+    out["outcome"] = np.where(np.isin(out["outcome"], ("small", "large")), "bounded",
+                              out["outcome"])
+    return out
 
 
 #: Rungs of the horizon ladder of :func:`ladder`.

@@ -287,6 +287,7 @@ def _design_tables(design, source: str | None) -> tuple[list[tuple[str, str]],
         ("xr0 (reference state)", _vec(sim.xr0)),
         ("divergence threshold", _num(sim.divergence_threshold)),
         ("convergence tolerance (|e|, |S| at the end)", _num(ver.convergence_tol)),
+        ("bound of a small run (tail |e|, |S|; else large)", _num(ver.small_tol)),
         ("Lemma 2: required lambda_min(D)", _num(ver.lemma2_eps)),
         ("Omega box (Assumptions 1-2)",
          "from the trajectory, widened by " + _num(ver.omega_margin)
@@ -673,7 +674,10 @@ def _html_versions(ctx: Mapping[str, Any]) -> list[str]:
 def _campaign_rows(c: Mapping[str, Any]) -> list[list[str]]:
     s = c["summary"]
     rows = [["runs", str(s["runs"])]]
-    rows += [[f"runs {k}", str(v)] for k, v in s["counts"].items()]
+    rows += [[f"runs {k}", str(v)] for k, v in s["counts"].items() if k != "bounded"]
+    if "small_tol" in s:
+        rows.append(["classes", f"converged: tail max(|e|, |S|) < {_num(s['convergence_tol'])}; "
+                                f"small: < {_num(s['small_tol'])}; large: finite, not small"])
     rows += [["steps per run", str(s["steps"])], ["sampling", f"{s['sampling']} (seed "
                                                              f"{s['seed']})"]]
     rows += [[f"varied {name}", f"[{_num(lo)}, {_num(hi)}]"] for name, lo, hi in s["varied"]]

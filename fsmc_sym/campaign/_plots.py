@@ -13,7 +13,11 @@ from matplotlib.figure import Figure
 from fsmc_sym.base._escape import mathtext
 from fsmc_sym.model.outcome import OUTCOMES
 
-_COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
+#: Colours of the outcome classes ("bounded": tables written before issue 20).
+_COLORS = {"converged": "#2ca02c", "small": "#1f77b4", "large": "#ff7f0e",
+           "bounded": "#ff7f0e", "diverged": "#d62728"}
+#: Classes drawn, in order: today's and the old label of older tables.
+_DRAWN = (*OUTCOMES, "bounded")
 
 
 def axis_labels(design) -> dict[str, str]:
@@ -53,7 +57,7 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
     xv = res.table.column(x).to_numpy()
     yv = res.table.column(y).to_numpy()
     size = max(2.0, min(30.0, 6000.0 / max(len(out), 1)))
-    for o in OUTCOMES:
+    for o in _DRAWN:
         sel = out == o
         if np.any(sel):
             ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
@@ -80,7 +84,7 @@ def plot_histograms(res, ax=None) -> Figure:
     fe = res.table.column("final_e").to_numpy()
     out = res.table.column("outcome").to_numpy(zero_copy_only=False)
     ch = res.table.column("chattering").to_numpy()
-    for o in OUTCOMES:
+    for o in _DRAWN:
         sel = (out == o) & np.isfinite(fe) & (fe > 0)
         if np.any(sel):
             axes[0].hist(np.log10(fe[sel]), bins=40, alpha=0.6, color=_COLORS[o], label=o)

@@ -45,7 +45,13 @@ from fsmc_sym.codegen._cbatch import METRICS, batch_sources, load_batch_library
 from fsmc_sym.design.campaign_spec import MAX_RUNS, CampaignSpec
 from fsmc_sym.design.params import ParamRef, check_values, parse_param
 from fsmc_sym.design.schema import Design
-from fsmc_sym.model.outcome import OUTCOMES, chattering_window, tail_steps
+from fsmc_sym.model.outcome import (
+    OUTCOMES,
+    chattering_window,
+    classes_of_codes,
+    tail_steps,
+    with_bounded,
+)
 
 __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evaluate_runs",
            "run_campaign", "load_campaign", "sample_runs", "executor"]
@@ -64,7 +70,7 @@ _META = "campaign.json"
 _SUMMARY = "summary.json"
 _TABLE = "runs.parquet"
 _METRIC_COLS = ("outcome", "diverged_step", "steps_kept", "final_e", "final_S", "max_u",
-                "ise", "chattering", "chatters", "max_theta")
+                "ise", "chattering", "chatters", "max_theta", "tail_max")
 
 
 # ---------------------------------------------------------------------------
@@ -78,7 +84,9 @@ class BatchResult:
     Attributes
     ----------
     outcome : numpy.ndarray of str
-        ``"converged"``, ``"bounded"`` or ``"diverged"``.
+        ``"converged"``, ``"small"``, ``"large"`` or ``"diverged"``
+        (:data:`fsmc_sym.model.outcome.OUTCOMES`; a table written before issue 20 holds
+        ``"bounded"`` = small or large).
     diverged_step : numpy.ndarray of int
         First bad step (-1 if none; N when only the state after the last step is bad).
     steps_kept : numpy.ndarray of int
@@ -90,6 +98,9 @@ class BatchResult:
         max over steps and subsystems of |Theta_i|.
     chatters : numpy.ndarray of bool
         The chattering criterion of ``fsmc verify`` (rate > 0.5 and mean |du| > tol).
+    tail_max : numpy.ndarray
+        max(|e|, |S|) over the last 10 % of the steps, which decides the class (NaN for
+        a diverged run, and in a table written before issue 20).
     run : numpy.ndarray of int
         Run indices.
     inputs : dict of numpy.ndarray
@@ -108,14 +119,17 @@ class BatchResult:
     max_theta: np.ndarray
     run: np.ndarray
     inputs: dict[str, np.ndarray] = field(default_factory=dict)
+    tail_max: np.ndarray | None = None
 
     @classmethod
-    def from_metrics(cls, M: np.ndarray, run: np.ndarray, inputs: Mapping[str, np.ndarray]
-                     ) -> BatchResult:
-        """From the (K, len(METRICS)) matrix of ``<prefix>_run_batch``."""
+    def from_metrics(cls, M: np.ndarray, run: np.ndarray, inputs: Mapping[str, np.ndarray],
+                     small_tol: float) -> BatchResult:
+        """From the (K, len(METRICS)) matrix of ``<prefix>_run_batch``; code 1 (not
+        converged) is "small" when tail_max < ``small_tol``, else "large"."""
         col = {name: M[:, j] for j, name in enumerate(METRICS)}
-        return cls(outcome=np.asarray(OUTCOMES, dtype=object)[col["outcome"].astype(int)]
-                   .astype(str),
+        return cls(outcome=classes_of_codes(col["outcome"].astype(int), col["tail_max"],
+                                            small_tol),
+                   tail_max=col["tail_max"],
                    diverged_step=col["diverged_step"].astype(np.int64),
                    steps_kept=col["steps_kept"].astype(np.int64),
                    final_e=col["final_e"], final_S=col["final_S"], max_u=col["max_u"],
@@ -128,7 +142,7 @@ class BatchResult:
         return int(self.outcome.shape[0])
 
     def counts(self) -> dict[str, int]:
-        """Number of runs per outcome (every outcome listed)."""
+        """Number of runs per outcome class (every class of OUTCOMES listed)."""
         return {o: int(np.count_nonzero(self.outcome == o)) for o in OUTCOMES}
 
     def to_table(self):
@@ -156,6 +170,8 @@ class BatchResult:
         """Inverse of :meth:`to_table`."""
         d = {k: table.column(k).to_numpy(zero_copy_only=False) for k in table.column_names}
         inputs = {k: d[k] for k in table.column_names if k not in (*_METRIC_COLS, "run")}
+        if "tail_max" not in d:                  # a table written before issue 20
+            d["tail_max"] = np.full(len(d["run"]), np.nan)
         return cls(**{k: d[k] for k in _METRIC_COLS}, run=d["run"], inputs=inputs)
 
 
@@ -269,8 +285,9 @@ def run_batch(design: Design, *, x0: Any = None, xr0: Any = None,
     st = _settings(design, steps)
     lib = load_batch_library(_payload(design, refs), build_dir)
     M = lib.run_batch(X0, XR0, P, **st)
-    return BatchResult.from_metrics(M, np.arange(X0.shape[0]), _inputs(design, X0, XR0,
-                                                                       refs, P))
+    return BatchResult.from_metrics(M, np.arange(X0.shape[0]),
+                                    _inputs(design, X0, XR0, refs, P),
+                                    design.verification.small_tol)
 
 
 def _eval_chunk(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.ndarray,
@@ -481,7 +498,8 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
             M[idx * cs: idx * cs + Mi.shape[0]] = Mi
 
         _run_chunks(payload, chunks, st, cl, done, quiet, K, bdir)
-    return BatchResult.from_metrics(M, np.arange(K), _inputs(design, X0, XR0, refs, P))
+    return BatchResult.from_metrics(M, np.arange(K), _inputs(design, X0, XR0, refs, P),
+                                    design.verification.small_tol)
 
 
 # ---------------------------------------------------------------------------
@@ -576,7 +594,7 @@ def _read_chunk(path: Path, a: int, b: int):
         t = pq.read_table(path)
     except (OSError, ValueError):
         return None
-    if t.num_rows != b - a or "run" not in t.column_names:
+    if t.num_rows != b - a or "run" not in t.column_names or "tail_max" not in t.column_names:
         return None
     r = t.column("run").to_numpy()
     if r[0] != a or r[-1] != b - 1:
@@ -758,7 +776,8 @@ def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
 
     def done(i: int, M: np.ndarray) -> None:
         a, b = bounds[i]
-        res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i))
+        res = BatchResult.from_metrics(M, np.arange(a, b), samples_of.pop(i),
+                                       design.verification.small_tol)
         t = res.to_table()
         _write_parquet(paths[i], t)
         tables[i] = t
@@ -788,7 +807,8 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
     summary = {"design": design.name, "design_hash": plan.meta["design_hash"],
                "runs": spec.samples, "runs_this_session": ran,
                "resumed_chunks": len(bounds) - len(plan.todo),
-               "counts": BatchResult.from_table(table).counts(), "steps": st["steps"],
+               "counts": with_bounded(BatchResult.from_table(table).counts()),
+               "steps": st["steps"],
                "seed": spec.seed, "sampling": spec.sampling,
                "parameters": [list(p) for p in spec.parameters],
                "varied": [list(d) for d in spec.dimensions(design)],
@@ -797,7 +817,8 @@ def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
                "workers": workers_used,
                "execution": execution, "elapsed_s": time.perf_counter() - t0,
                "runs_elapsed_s": t_run, "runs_per_s": ran / t_run if t_run > 0 else None,
-               "convergence_tol": st["tol"], "divergence_threshold": st["thr"]}
+               "convergence_tol": st["tol"], "small_tol": design.verification.small_tol,
+               "divergence_threshold": st["thr"]}
     atomic_write_text(out / _SUMMARY, to_json(summary) + "\n")
     return CampaignResult(out, table, summary, spec)
 

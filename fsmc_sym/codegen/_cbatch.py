@@ -55,9 +55,9 @@ __all__ = ["METRICS", "BATCH_VERSION", "batch_sources", "BatchLibrary", "load_ba
 
 #: Rows of the metrics matrix returned by ``<prefix>_run_batch``, in order.
 METRICS = ("outcome", "diverged_step", "steps_kept", "final_e", "final_S", "max_u", "ise",
-           "chattering", "chatters", "max_theta")
+           "chattering", "chatters", "max_theta", "tail_max")
 #: Bumped whenever the generated batch C changes for the same design.
-BATCH_VERSION = 2
+BATCH_VERSION = 3
 _SRC_HASH = sha256_text(Path(__file__).read_text(encoding="utf-8"))
 
 
@@ -100,8 +100,10 @@ def _header(design: Design, prefix: str, names: Sequence[str], fn: ca.Function,
             "  entry that is non-finite or above thr in magnitude (fsmc_sym.model.loop); steps",
             "  before are kept. OUT [NMET x K], per run:"]
     doc += [f"    OUT[{j}] {nm}" for j, nm in enumerate(METRICS)]
-    doc += ["  outcome 0 converged / 1 bounded / 2 diverged (fsmc_sym.model.outcome: converged",
-            "  iff max |e|, |S| over the last `tail` steps < tol); diverged_step -1 if none;",
+    doc += ["  outcome 0 converged / 1 not converged / 2 diverged (fsmc_sym.model.outcome:",
+            "  converged iff tail_max = max |e|, |S| over the last `tail` steps < tol; Python",
+            "  splits 1 into small / large at verification.small_tol from tail_max, NaN for a",
+            "  diverged run); diverged_step -1 if none;",
             "  final_e, final_S = max_i |e_i|, |S_i| at the last kept step; max_u over kept",
             "  steps; ise = Ts sum_k sum_i e_i^2 (kept steps, summed in order); chattering =",
             "  max_i of the sign-change rate of du_i over the last `half` steps, chatters = 1",
@@ -299,6 +301,7 @@ int @p@_run_batch(long K, long n_steps, const casadi_real* X0, const casadi_real
     out[5] = keep > 0 ? maxu : nan;
     out[6] = acc * Ts;
     out[9] = keep > 0 ? maxth : nan;
+    out[10] = dstep >= 0 ? nan : tailmax;
     if (dstep >= 0) {
       out[7] = nan;
       out[8] = 0;

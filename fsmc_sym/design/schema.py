@@ -256,6 +256,10 @@ class VerificationSettings:
         Seed of the random sampling.
     convergence_tol : float
         |e| and |S| must end below this for the closed-loop verdict.
+    small_tol : float
+        Outcome class "small" (not converged, tail max(|e|, |S|) < small_tol) versus
+        "large" (:mod:`fsmc_sym.model.outcome`); default 1.0, or convergence_tol when
+        that is larger; must be >= convergence_tol.
     lemma2_eps : float
         Required smallest eigenvalue of D_i (Lemma 2).
     interval_max_boxes : int
@@ -273,6 +277,7 @@ class VerificationSettings:
     samples: int = 2000
     seed: int = 0
     convergence_tol: float = 1e-2
+    small_tol: float = 1.0
     lemma2_eps: float = 1e-6
     interval_max_boxes: int = 20000
     interval_max_seconds: float = 10.0
@@ -448,6 +453,9 @@ class Design:
         payload.pop("description", None)
         if self.certificate is not None:  # only when present: existing hashes do not change
             payload["certificate"] = asdict(self.certificate)
+        ver = payload["verification"]        # small_tol only when not the default (issue 20):
+        if ver["small_tol"] == max(1.0, ver["convergence_tol"]):   # existing hashes stay
+            del ver["small_tol"]
         payload["plant_f"] = sha256_text(self.plant.f.serialize())
         payload["plant_d"] = sha256_text(self.plant.d.serialize())
         k = ca.SX.sym("k")
@@ -746,9 +754,11 @@ def _optional_vec(path: str, raw: Mapping[str, Any], key: str, length: int):
 
 def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
     keys = ("omega_lower", "omega_upper", "u_lower", "u_upper", "omega_margin", "samples",
-            "seed", "convergence_tol", "lemma2_eps", "interval_max_boxes",
+            "seed", "convergence_tol", "small_tol", "lemma2_eps", "interval_max_boxes",
             "interval_max_seconds")
     tbl = _table("verification", raw, keys)
+    tol = _num("verification.convergence_tol", tbl.get("convergence_tol", 1e-2), lo=0.0,
+               lo_open=True)
     lo = _optional_vec("verification", tbl, "omega_lower", n)
     hi = _optional_vec("verification", tbl, "omega_upper", n)
     ulo = _optional_vec("verification", tbl, "u_lower", m)
@@ -768,8 +778,8 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
         omega_margin=_num("verification.omega_margin", tbl.get("omega_margin", 0.1), lo=0.0),
         samples=_int("verification.samples", tbl.get("samples", 2000), 0),
         seed=_int("verification.seed", tbl.get("seed", 0), 0),
-        convergence_tol=_num("verification.convergence_tol", tbl.get("convergence_tol", 1e-2),
-                             lo=0.0, lo_open=True),
+        convergence_tol=tol,
+        small_tol=_small_tol(tbl, tol),
         lemma2_eps=_num("verification.lemma2_eps", tbl.get("lemma2_eps", 1e-6),
                         lo=0.0, lo_open=True),
         interval_max_boxes=_int("verification.interval_max_boxes",
@@ -778,6 +788,17 @@ def _verification(raw: Any, n: int, m: int) -> VerificationSettings:
                                   tbl.get("interval_max_seconds", 10.0), lo=0.0, lo_open=True,
                                   hi=3600.0),
     )
+
+
+def _small_tol(tbl: Mapping[str, Any], tol: float) -> float:
+    """``verification.small_tol``: >= convergence_tol; default max(1.0, convergence_tol)."""
+    if "small_tol" not in tbl:
+        return max(1.0, tol)
+    v = _num("verification.small_tol", tbl["small_tol"], lo=0.0, lo_open=True)
+    if v < tol:
+        raise DesignError(f"verification.small_tol must be >= verification.convergence_tol "
+                          f"= {_g(tol)} (a converged run is small), got {_g(v)}")
+    return v
 
 
 def _certificate(raw: Any, n: int) -> CertificateSettings:
