@@ -41,6 +41,15 @@ def axis_labels(design) -> dict[str, str]:
     return out
 
 
+def _class_label(o: str, n: int, summary: dict) -> str:
+    """Legend entry of an outcome class with its threshold (tail max(|e|, |S|), last 10 %)."""
+    tol, small = summary.get("convergence_tol"), summary.get("small_tol")
+    what = {"converged": f"tail max |e|,|S| < {tol:g}" if tol is not None else "",
+            "small": f"tail max |e|,|S| < {small:g}" if small is not None else "",
+            "large": f"finite, tail max >= {small:g}" if small is not None else ""}.get(o, "")
+    return f"{o} ({n})" + (f": {what}" if what else "")
+
+
 def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
     """Runs over two columns of the table, coloured by outcome."""
     cols = res.table.column_names
@@ -60,8 +69,8 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
     for o in _DRAWN:
         sel = out == o
         if np.any(sel):
-            ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
-                       edgecolors="none")
+            ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o],
+                       label=_class_label(o, int(sel.sum()), res.summary), edgecolors="none")
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     ax.set_title(f"{res.summary.get('design', '')}: {title}")

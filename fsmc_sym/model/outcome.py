@@ -132,7 +132,7 @@ def classes_of_codes(codes: np.ndarray, tail_max: np.ndarray, small_tol: float =
     c = np.asarray(codes)
     bad = ~np.isin(c, (0, 1, 2))
     if bad.any():
-        raise ValueError(f"outcome codes must be 0, 1 or 2, got {c[bad][0]!r}")
+        raise ValueError(f"outcome codes must be 0, 1 or 2, got {c[bad].tolist()[0]!r}")
     tm = np.asarray(tail_max, dtype=float)
     out = np.where(c == 0, "converged", np.where(c == 2, "diverged", "large")).astype(object)
     out[(c == 1) & (small_tol - tm > 0)] = "small"
