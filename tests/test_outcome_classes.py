@@ -161,3 +161,16 @@ def test_table_of_an_older_campaign_still_reads():
     labels = {x.get_text() for ax in fig.axes if ax.get_legend()
               for x in ax.get_legend().get_texts()}
     assert "bounded" in labels and labels <= {"converged", "bounded", "diverged"}
+
+
+@pytest.mark.parametrize("small_tol", ["", "small_tol = 0.02", "small_tol = 1e7"])
+def test_verify_names_the_same_class_as_the_campaign(small_tol):
+    from verification.closed_loop import check_closed_loop_simulation
+
+    d = _design_with(small_tol) if small_tol else load_design(CHAIN)
+    c = check_closed_loop_simulation(d, fs.simulate(d))
+    want = run_batch(d).outcome[0]                 # the design's x0 and horizon
+    assert c.evidence["outcome"] == want
+    assert want == {"": "small", "small_tol = 0.02": "large", "small_tol = 1e7": "small"}[
+        small_tol]                                 # tail max 0.151 (measured)
+    assert f"outcome {want}" in c.message and "bounded" not in c.message

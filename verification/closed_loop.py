@@ -149,13 +149,17 @@ def check_closed_loop_simulation(design, sim_result=None) -> CheckResult:
     ev["tail_max_abs_S"] = S_tail.max(axis=0).tolist()
     worst = float(max(e_tail.max(), S_tail.max()))
     margin = tol - worst
-    if classify(False, worst, tol) == "converged":
+    small = design.verification.small_tol
+    ev["outcome"] = outcome = classify(False, worst, tol, small)    # issue 20: the class
+    if outcome == "converged":
         return CheckResult("closed_loop_simulation", title, Verdict.PASS, None, margin, tol,
-                           "simulation", f"bounded over {N} steps; max |e|, |S| over the last "
+                           "simulation", f"converged over {N} steps; max |e|, |S| over the last "
                            f"{tail} steps = {worst:.3g} < {tol:g}", ev)
+    side = "<" if outcome == "small" else ">="
     return CheckResult("closed_loop_simulation", title, Verdict.FAIL, None, margin, tol,
-                       "simulation", f"bounded over {N} steps but not converged: max |e|, |S| "
-                       f"over the last {tail} steps = {worst:.3g} >= {tol:g}", ev)
+                       "simulation", f"not converged over {N} steps, outcome {outcome}: max "
+                       f"|e|, |S| over the last {tail} steps = {worst:.3g} >= {tol:g} (and "
+                       f"{side} small_tol = {small:g})", ev)
 
 
 def check_chattering(design, sim_result=None) -> list[CheckResult]:
