@@ -521,8 +521,8 @@ class VerificationResult:
         lines = [*fmt(head), rule if width is None else rule[:max(width, MIN_WIDTH)].rstrip()]
         for sec, rows in groups:
             lines += ["", f"{sec.title}:"]
-            lines += _wrap(sec.note, note_w, initial_indent="  ",
-                                   subsequent_indent="  ")
+            wrap = textwrap.wrap if width is None else _wrap       # wide: as before
+            lines += wrap(sec.note, note_w, initial_indent="  ", subsequent_indent="  ")
             for r in rows:
                 lines += fmt(r)
         ov = self.overall(paper=paper)
@@ -562,7 +562,7 @@ def _row_formatter(widths: list[int], width: int | None):
     indent = sum(widths) + 2 * len(widths)
 
     def cols(r: tuple[str, ...]) -> list[str]:
-        title = _wrap(r[1], widths[1]) or [""] if width is not None else [r[1]]
+        title = [r[1]] if width is None else (_wrap(r[1], widths[1]) or [""])
         first = "  ".join(c.ljust(widths[i]) for i, c in enumerate((r[0], title[0], *r[2:5])))
         pad = " " * (widths[0] + 2)
         return [first] + [pad + t for t in title[1:]]
