@@ -4,9 +4,10 @@ Each run is the closed loop of :mod:`fsmc_sym.model.loop` -- plant (1), referenc
 model (2), law (15), adaptive law (17) -- evaluated in compiled C by
 ``<prefix>_run_batch`` of a *campaign build* (:mod:`fsmc_sym.codegen._cbatch`), where
 the varied parameters are arguments instead of constants. Per run it returns
-the outcome (converged / bounded / diverged, criteria of
-:mod:`fsmc_sym.model.outcome`, as ``fsmc verify``), the diverged step, final |e|,
-final |S|, max |u|, ISE, the chattering index and max |Theta|.
+the outcome class (converged / small / large / diverged, criteria of
+:mod:`fsmc_sym.model.outcome` with ``verification.small_tol``, as ``fsmc verify``), the
+diverged step, final |e|, final |S|, max |u|, ISE, the chattering index, max |Theta| and
+the tail max(|e|, |S|) that decides the class.
 
 * :func:`run_batch` -- K runs in-process, one C call;
 * :func:`evaluate_runs` -- the same in chunks, in-process or on Dask
