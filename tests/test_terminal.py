@@ -82,28 +82,56 @@ def test_wide_is_one_line_per_check():
     assert sum("Gain condition (16)" in line for line in t.splitlines()) == 1
 
 
-def _fsmc(*args: str, columns: str | None = None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    env.pop("COLUMNS", None)
+def _committed() -> VerificationResult:
+    """The committed verification of the paper's numerical example (long messages)."""
+    return VerificationResult.from_dict(json.loads(
+        (ROOT / "reports" / "paper_numerical" / "verification.json").read_text()))
+
+
+@pytest.mark.parametrize("fmt,columns,limit", [
+    ([], None, 100),                               # not a terminal: width 100
+    (["--format", "brief"], "72", 72),             # $COLUMNS, as shutil reads it
+    (["--format", "wide"], "72", None),
+])
+def test_cli_table_formats(fmt, columns, limit, monkeypatch, capsys):
+    import verification
+    from fsmc_cli.cli import main
+
+    res = _committed()
+    monkeypatch.setattr(verification, "verify", lambda d, **kw: res)
+    monkeypatch.delenv("COLUMNS", raising=False)
     if columns is not None:
-        env["COLUMNS"] = columns
+        monkeypatch.setenv("COLUMNS", columns)
+    assert main(["verify", str(DESIGN), *fmt]) == 1
+    out = capsys.readouterr().out
+    longest = max(len(line) for line in out.splitlines())
+    if limit is None:
+        assert longest > 400 and out.startswith(res.table())
+    else:
+        assert longest <= limit
+        assert " ".join(out.split()).startswith(" ".join(res.table(width=limit).split()))
+
+
+def _fsmc(*args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run([sys.executable, "-m", "fsmc_cli", "verify", str(DESIGN), *args],
                           capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
 
 
-def test_cli_formats(tmp_path):
-    brief = _fsmc()                       # not a terminal: width 100
-    assert brief.returncode == 1, brief.stderr
-    assert max(len(line) for line in brief.stdout.splitlines()) <= 100
-    narrow = _fsmc("--format", "brief", columns="72")
-    assert max(len(line) for line in narrow.stdout.splitlines()) <= 72
-    wide = _fsmc("--format", "wide")
-    assert max(len(line) for line in wide.stdout.splitlines()) > 100
+def test_cli_json_is_stdout_alone(tmp_path):
     js = _fsmc("--format", "json", "--json", str(tmp_path / "v.json"))
     assert js.returncode == 1
     data = json.loads(js.stdout)          # stdout is the JSON alone
     assert data["verdict"] == "NOT VERIFIED" and data["checks"]
     assert f"wrote {tmp_path / 'v.json'}" in js.stderr
     assert json.loads((tmp_path / "v.json").read_text())["checks"] == data["checks"]
-    bad = _fsmc("--format", "tall")
-    assert bad.returncode == 2 and "--format" in bad.stderr and "brief" in bad.stderr
+
+
+def test_cli_bad_format_exits_2(capsys):
+    from fsmc_cli.cli import main
+
+    with pytest.raises(SystemExit) as exc:       # argparse: exit 2 with usage and reason
+        main(["verify", str(DESIGN), "--format", "tall"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--format" in err and "'brief'" in err and "'tall'" in err
