@@ -174,3 +174,21 @@ def test_verify_names_the_same_class_as_the_campaign(small_tol):
     assert want == {"": "small", "small_tol = 0.02": "large", "small_tol = 1e7": "small"}[
         small_tol]                                 # tail max 0.151 (measured)
     assert f"outcome {want}" in c.message and "bounded" not in c.message
+
+
+def test_resume_reruns_chunks_written_before_the_classes(tmp_path):
+    """A chunk without tail_max (written before issue 20) is run again on --resume."""
+    import pyarrow.parquet as pq
+
+    from fsmc_sym.campaign.runner import run_campaign
+
+    d = load_design(CHAIN)
+    first = run_campaign(d, tmp_path / "c", samples=60, steps=40, quiet=True, chunk_size=20)
+    chunks = sorted((tmp_path / "c" / "chunks").glob("chunk-*.parquet"))
+    assert len(chunks) == 3
+    pq.write_table(pq.read_table(chunks[1]).drop(["tail_max"]), chunks[1])
+    again = run_campaign(d, tmp_path / "c", samples=60, steps=40, quiet=True, resume=True)
+    s = again.summary
+    assert s["resumed_chunks"] == 2 and s["runs_this_session"] == 20
+    assert s["counts"] == first.summary["counts"]
+    assert s["counts"]["bounded"] == s["counts"]["small"] + s["counts"]["large"]
