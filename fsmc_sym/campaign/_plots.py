@@ -13,7 +13,11 @@ from matplotlib.figure import Figure
 from fsmc_sym.base._escape import mathtext
 from fsmc_sym.model.outcome import OUTCOMES
 
-_COLORS = {"converged": "#2ca02c", "bounded": "#ff7f0e", "diverged": "#d62728"}
+#: Colours of the outcome classes ("bounded": tables written before issue 20).
+_COLORS = {"converged": "#2ca02c", "small": "#1f77b4", "large": "#ff7f0e",
+           "bounded": "#ff7f0e", "diverged": "#d62728"}
+#: Classes drawn, in order: today's and the old label of older tables.
+_DRAWN = (*OUTCOMES, "bounded")
 
 
 def axis_labels(design) -> dict[str, str]:
@@ -37,6 +41,15 @@ def axis_labels(design) -> dict[str, str]:
     return out
 
 
+def _class_label(o: str, n: int, summary: dict) -> str:
+    """Legend entry of an outcome class with its threshold (tail max(|e|, |S|), last 10 %)."""
+    tol, small = summary.get("convergence_tol"), summary.get("small_tol")
+    what = {"converged": f"tail max |e|,|S| < {tol:g}" if tol is not None else "",
+            "small": f"tail max |e|,|S| < {small:g}" if small is not None else "",
+            "large": f"finite, tail max >= {small:g}" if small is not None else ""}.get(o, "")
+    return f"{o} ({n})" + (f": {what}" if what else "")
+
+
 def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
     """Runs over two columns of the table, coloured by outcome."""
     cols = res.table.column_names
@@ -53,11 +66,11 @@ def plot_scatter(res, ax, x: str | None, y: str | None, title: str) -> Figure:
     xv = res.table.column(x).to_numpy()
     yv = res.table.column(y).to_numpy()
     size = max(2.0, min(30.0, 6000.0 / max(len(out), 1)))
-    for o in OUTCOMES:
+    for o in _DRAWN:
         sel = out == o
         if np.any(sel):
-            ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o], label=f"{o} ({int(sel.sum())})",
-                       edgecolors="none")
+            ax.scatter(xv[sel], yv[sel], s=size, c=_COLORS[o],
+                       label=_class_label(o, int(sel.sum()), res.summary), edgecolors="none")
     ax.set_xlabel(mathtext(x))
     ax.set_ylabel(mathtext(y))
     ax.set_title(f"{mathtext(res.summary.get('design', ''))}: {title}")
@@ -80,7 +93,7 @@ def plot_histograms(res, ax=None) -> Figure:
     fe = res.table.column("final_e").to_numpy()
     out = res.table.column("outcome").to_numpy(zero_copy_only=False)
     ch = res.table.column("chattering").to_numpy()
-    for o in OUTCOMES:
+    for o in _DRAWN:
         sel = (out == o) & np.isfinite(fe) & (fe > 0)
         if np.any(sel):
             axes[0].hist(np.log10(fe[sel]), bins=40, alpha=0.6, color=_COLORS[o], label=o)
