@@ -7,6 +7,12 @@ design with the same :meth:`fsmc_sym.Design.hash`. Numbers are written with
 basic strings with every quote, backslash and control character escaped, and
 keys bare only when they are ``[A-Za-z0-9_-]+``.
 
+The law keys of docs/law_variants.md are written too: every non-default key of
+each subsystem (``law``, ``contraction``, ``nominal``, ``max_increment``,
+``leakage``; :func:`fsmc_sym.design.schema.law_keys`), the top-level
+``input_gain`` B0 and the ``[certificate]`` table when the design has one, so
+that a ``law = "gao"`` design stays one when written.
+
 A user plant given as a Python object and a reference of kind
 ``"expression"`` (a Python callable) have no file form; writing them raises
 :class:`fsmc_sym.DesignError`.
@@ -24,6 +30,7 @@ import numpy as np
 
 from fsmc_sym.base._io import atomic_write_text
 from fsmc_sym.base.errors import DesignError
+from fsmc_sym.design.schema import law_keys
 
 __all__ = ["toml_value", "toml_key", "design_to_toml", "write_design"]
 
@@ -109,6 +116,7 @@ def _subsystem(s) -> dict[str, Any]:
            "fuzzy": {"membership": fz.membership, "phi": list(fz.phi), "sigma": list(fz.sigma),
                      "substeps": fz.substeps, "theta0": _compact(fz.theta0),
                      "ghat0": fz.ghat0}}
+    out.update(law_keys(s))  # the non-default law keys (docs/law_variants.md)
     if s.G_kind == "diagonal" and len(out["G"]) == 1:
         raise DesignError("a 1-entry diagonal G cannot be told apart from a scalar G in a "
                           "design file")
@@ -155,6 +163,8 @@ def design_to_toml(design, *, comment: str | None = None,
     lines.append(f"name = {toml_value(design.name)}")
     if design.description:
         lines.append(f"description = {toml_value(design.description)}")
+    if design.input_gain is not None:  # B0 of law "gao", a top-level key before any table
+        lines.append(f"input_gain = {toml_value([list(r) for r in design.input_gain])}")
     plant: dict[str, Any] = {"name": spec.name} if spec.name is not None else \
         {"module": spec.module}
     plant["options"] = dict(spec.options)
@@ -169,6 +179,9 @@ def design_to_toml(design, *, comment: str | None = None,
     _section(lines, "[verification]", {k: (list(v) if isinstance(v, tuple) else v)
                                        for k, v in vars(ver).items()})
     _section(lines, "[codegen]", vars(design.codegen))
+    if design.certificate is not None:  # part of the design's hash when present
+        _section(lines, "[certificate]", {k: (list(v) if isinstance(v, tuple) else v)
+                                          for k, v in vars(design.certificate).items()})
     for name, table in (extra or {}).items():
         _section(lines, f"[{toml_key(name)}]", table)
     return "\n".join(lines) + "\n"
