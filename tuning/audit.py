@@ -20,7 +20,8 @@ S converge. Over every evaluated candidate this module counts:
 
 The outcome maps draw k_{i,1} against k_{i,2} per subsystem, coloured by the
 nominal outcome, in slices of (alpha_i, beta_i, G_scale_i): each searched one
-of the three is split at the midpoint of its range (up to 8 panels).
+of the three is split at the midpoint of its range (up to 8 panels), drawn as a
+grid of at most 4 columns (2 rows of 4 for 8 slices), one block per subsystem.
 """
 
 from __future__ import annotations
@@ -121,48 +122,68 @@ def _slices(space: TuneSpace, i: int) -> list[tuple[str, Callable[[Candidate], b
     return slices
 
 
+#: At most this many panels per row of the outcome-map grid (then the slices of a
+#: subsystem wrap onto further rows): 8 slices make 2 rows of 4, not a 1 x 8 strip.
+_GRID_COLS = 4
+
+
 def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
                       title: str = "", bbar: dict[int, tuple[float, float]] | None = None
                       ) -> Figure:
     """k1 x k2 outcome maps per subsystem and (alpha, beta, G) slice; returns the Figure.
 
-    ``bbar`` (subsystem -> (bbar_i, c_{i,r})) adds the line ``c_r bbar (k1 + k2 bbar)
-    = 1`` of the one-step reaching argument (sign switching).
+    The panels form a grid of at most ``_GRID_COLS`` columns: each subsystem takes
+    ``ceil(slices / _GRID_COLS)`` rows, the panels of a subsystem share their k1 and k2
+    axes, and the figure has one legend. ``bbar`` (subsystem -> (bbar_i, c_{i,r})) adds
+    the line ``c_r bbar (k1 + k2 bbar) = 1`` of the one-step reaching argument (sign
+    switching).
     """
     bbar = bbar or {}
     keys = {r.key for r in space.ranges}
     subs = [i for i in range(1, m + 1) if f"k1[{i}]" in keys and f"k2[{i}]" in keys]
     n_sl = max((len(_slices(space, i)) for i in subs), default=1)
-    nrow = max(1, len(subs))
-    fig = Figure(figsize=(2.6 * n_sl + 0.8, 2.9 * nrow + 0.8), layout="constrained")
+    ncol = min(_GRID_COLS, n_sl)
+    per_sub = -(-n_sl // ncol)
+    nrow = max(1, len(subs)) * per_sub
+    fig = Figure(figsize=(2.8 * ncol + 0.6, 2.6 * nrow + 1.2), layout="constrained")
     fig.suptitle(title or "k1 x k2 outcome maps (nominal run); o: (16) holds, x: fails")
     if not subs:
         ax = fig.add_subplot(1, 1, 1)
         ax.text(0.5, 0.5, "k1 and k2 were not both searched", ha="center",
                 transform=ax.transAxes)
         return fig
-    for row, i in enumerate(subs):
+    handles: dict[str, Any] = {}
+    for s_row, i in enumerate(subs):
+        first = None
         for col, (label, pred) in enumerate(_slices(space, i)):
-            ax = fig.add_subplot(nrow, n_sl, row * n_sl + col + 1)
-            for o in OUTCOMES:
-                for holds, marker in ((True, "o"), (False, "x")):
-                    pts = [c for c in cands if pred(c) and c.nominal["outcome"] == o
-                           and _g16(c) == holds]
-                    if pts:
-                        ax.scatter([c.params[f"k1[{i}]"] for c in pts],
-                                   [c.params[f"k2[{i}]"] for c in pts], s=14,
-                                   marker=marker, color=_COLORS[o],
-                                   label=f"{o}, (16) {'holds' if holds else 'fails'}")
-            ax.set_title(f"subsystem {i}: " + label.replace(", ", "\n"), fontsize=6)
-            b, c_r = bbar.get(i, (None, None))
-            if b and c_r and c_r > 0:
-                k1s = np.linspace(0.0, 1.0 / (c_r * b), 20)
-                ax.plot(k1s, (1.0 / (c_r * b) - k1s) / b, "k--", lw=0.7,
-                        label="c_r bbar (k1 + k2 bbar) = 1")
-            ax.set_xlabel(f"k1[{i}]", fontsize=7)
-            ax.set_ylabel(f"k2[{i}]", fontsize=7)
-            ax.tick_params(labelsize=6)
-            ax.grid(True, alpha=0.3)
-            if row == 0 and col == 0:
-                ax.legend(fontsize=5, loc="best")
+            pos = (s_row * per_sub + col // ncol) * ncol + col % ncol + 1
+            ax = fig.add_subplot(nrow, ncol, pos, sharex=first, sharey=first)
+            first = first or ax
+            _draw_panel(ax, cands, pred, i, bbar.get(i, (None, None)), handles)
+            ax.set_title(f"subsystem {i}: {label}", fontsize=7, wrap=True)
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center",
+               ncol=min(4, max(1, len(handles))), fontsize=7)
     return fig
+
+
+def _draw_panel(ax, cands: Sequence[Candidate], pred: Callable[[Candidate], bool], i: int,
+                line: tuple[float | None, float | None], handles: dict[str, Any]) -> None:
+    """One k1 x k2 panel of subsystem ``i``: the candidates ``pred`` keeps, by outcome."""
+    for o in OUTCOMES:
+        for holds, marker in ((True, "o"), (False, "x")):
+            pts = [c for c in cands if pred(c) and c.nominal["outcome"] == o
+                   and _g16(c) == holds]
+            if pts:
+                h = ax.scatter([c.params[f"k1[{i}]"] for c in pts],
+                               [c.params[f"k2[{i}]"] for c in pts], s=14,
+                               marker=marker, color=_COLORS[o])
+                handles.setdefault(f"{o}, (16) {'holds' if holds else 'fails'}", h)
+    b, c_r = line
+    if b and c_r and c_r > 0:
+        k1s = np.linspace(0.0, 1.0 / (c_r * b), 20)
+        (h,) = ax.plot(k1s, (1.0 / (c_r * b) - k1s) / b, "k--", lw=0.7)
+        handles.setdefault("c_r bbar (k1 + k2 bbar) = 1", h)
+    ax.set_xlabel(f"k1[{i}]", fontsize=7)
+    ax.set_ylabel(f"k2[{i}]", fontsize=7)
+    ax.tick_params(labelsize=6)
+    ax.grid(True, alpha=0.3)
