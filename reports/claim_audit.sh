@@ -13,13 +13,19 @@
 #          --budget $BUDGET --seed $SEED
 #
 # (default search space, see tuning/space.py: default_space), into a temporary
-# folder swapped into place when complete. Then:
-#   * examples/tuned_X.toml               <- best.toml, only when the tune's status is
-#                                            "tuned" (meets every checkable condition and
-#                                            fsmc verify finds it converged with (16) met)
-#   * examples/counterexample_theorem1_X.toml <- counterexamples/cex_1.toml, when one
-#                                            was found and confirmed by fsmc verify
-# and stale files of earlier runs are removed. `python reports/claim_audit_table.py`
+# folder swapped into place when complete. Then, under reports/claim_audit/ only:
+#   * reports/claim_audit/tuned/tuned_X.toml  <- best.toml, only when the tune's status is
+#                                            "tuned" (the best candidate converges in every
+#                                            one of its campaign runs; tuning/command.py --
+#                                            the paper's hypotheses, (16) included, are
+#                                            reported, not required)
+#   * reports/claim_audit/counterexamples/counterexample_theorem1_X.toml
+#                                         <- counterexamples/cex_1.toml, when one was found
+#                                            and confirmed by fsmc verify
+# The script never deletes or overwrites anything under examples/: the committed,
+# hand-checked examples/tuned_*.toml and examples/counterexample_theorem1_*.toml are
+# promoted from these outputs by hand (after reading them), never by this script.
+# Stale outputs of earlier runs under reports/claim_audit/ are removed. `python reports/claim_audit_table.py`
 # prints the README tables from reports/claim_audit/*/claim_audit.json.
 # Budgets: BUDGET_NUM (default 1000) for the numerical example, BUDGET_ARM (default
 # 300) for the arm; SEED (default 0).
@@ -32,7 +38,7 @@ BUDGET_NUM=${BUDGET_NUM:-1000}
 BUDGET_ARM=${BUDGET_ARM:-300}
 SEED=${SEED:-0}
 root=reports/claim_audit
-mkdir -p "$root/designs"
+mkdir -p "$root/designs" "$root/tuned" "$root/counterexamples"
 
 # variant SRC NAME OLD NEW: copy examples/SRC.toml with the plant options OLD -> NEW
 variant() {
@@ -80,12 +86,14 @@ for design in "$root"/designs/*.toml; do
     gzip -n "$tmp/candidates.jsonl"
     rm -rf "$root/$name"
     mv "$tmp" "$root/$name"
-    rm -f "examples/tuned_$name.toml" "examples/counterexample_theorem1_$name.toml"
+    # only this script's own outputs (never examples/, see the header)
+    rm -f "$root/tuned/tuned_$name.toml" "$root/counterexamples/counterexample_theorem1_$name.toml"
     if grep -q '"status": "tuned"' "$root/$name/tune.json"; then
-        cp "$root/$name/best.toml" "examples/tuned_$name.toml"
+        cp "$root/$name/best.toml" "$root/tuned/tuned_$name.toml"
     fi
     if [ -f "$root/$name/counterexamples/cex_1.toml" ]; then
-        cp "$root/$name/counterexamples/cex_1.toml" "examples/counterexample_theorem1_$name.toml"
+        cp "$root/$name/counterexamples/cex_1.toml" \
+            "$root/counterexamples/counterexample_theorem1_$name.toml"
     fi
     echo "claim_audit.sh: $root/$name written in ${secs} s (fsmc tune exit $rc, budget $budget)"
 done

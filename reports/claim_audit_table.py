@@ -39,7 +39,8 @@ def main() -> None:
               f"({len(a['counterexample_files'])}) | {t['status']} | "
               f"{t['elapsed_search_s']:.0f} s |")
     print()
-    print("The mechanism: the same candidates split by the discrete-time reaching condition "
+    print("The same candidates split by the discrete-time reaching condition (a diagnostic, "
+          "neither necessary nor sufficient; issue 16) "
           "(converged / bounded / diverged):")
     print()
     keys = list(rows[0][1]["gain16_reaching_x_outcome"])
