@@ -4,9 +4,11 @@
 #     reports/regenerate.sh            # from anywhere; runs from the repository root
 #     reports/regenerate.sh --c-only   # only the generated C of each report (reports/X/c/)
 #
-# For each X in paper_numerical, paper_arm_step, paper_arm_sine (and each
-# examples/tuned_*.toml and examples/counterexample_theorem1*.toml that
-# reports/claim_audit.sh committed) it runs
+# For each X in paper_numerical, paper_arm_step, paper_arm_sine, the tuned designs
+# (issue 17: tuned_paper_numerical_cube, tuned_paper_numerical_cube_gao,
+# tuned_paper_arm_step, tuned_paper_arm_sine, and any further examples/tuned_*.toml)
+# and each committed examples/counterexample_theorem1*.toml (examples/ is edited by
+# hand; reports/claim_audit.sh writes only under reports/claim_audit/) it runs
 #
 #     fsmc report examples/X.toml --out reports/X
 #
@@ -35,9 +37,21 @@ status=0
 stamp=$(mktemp)
 trap 'rm -f "$stamp"' EXIT
 names="paper_numerical paper_arm_step paper_arm_sine"
-# the designs committed by reports/claim_audit.sh (fsmc tune): tuned ones and counterexamples
+# the tuned designs (one report each into reports/<name>/); a missing one is an error
+tuned="tuned_paper_numerical_cube tuned_paper_numerical_cube_gao tuned_paper_arm_step"
+tuned="$tuned tuned_paper_arm_sine"
+for name in $tuned; do
+    if [ ! -e "examples/$name.toml" ]; then
+        echo "regenerate.sh: examples/$name.toml is missing" >&2
+        status=1
+    fi
+    names="$names $name"
+done
+# further tuned designs and the committed counterexamples
 for f in examples/tuned_*.toml examples/counterexample_theorem1*.toml; do
-    if [ -e "$f" ]; then names="$names $(basename "$f" .toml)"; fi
+    name=$(basename "$f" .toml)
+    case " $names " in *" $name "*) continue ;; esac
+    if [ -e "$f" ]; then names="$names $name"; fi
 done
 if [ "$c_only" = 1 ]; then
     for name in $names; do
