@@ -30,7 +30,10 @@ P(PASS | converged), and the soundness count: certified designs that do not conv
 A certified design that is not converged after ``--steps`` steps is run again over
 ``max(5 N*, 5 --steps)`` steps (the certificate proves convergence after N*, possibly
 later than ``--steps``); one that diverges, or is still not converged then, is a
-soundness violation and is reported loudly (exit code 1).
+soundness violation and is reported loudly (exit code 1). Likewise a design whose
+certificate FAILs (a rigorous witness that the run exceeds the divergence threshold,
+possibly after ``--steps``) but that has not diverged is run again over
+``max(5 --steps, certificate horizon + 1)`` steps; not diverged then is a violation.
 """
 
 from __future__ import annotations
@@ -157,9 +160,12 @@ def evaluate(job: tuple[int, dict[str, Any], int]) -> Row:
     row = Row(index, params, outcome, tail, verdicts,
               certificate={"status": ev.get("status"), "N_star": ev.get("N_star"),
                            "q_prime": ev.get("q_prime"), "reason": cert.message[:300]})
+    long_steps = None
     if verdicts["closed_loop_certificate"] == "PASS" and outcome != "converged":
-        n_star = int(ev.get("N_star") or 0)
-        long_steps = max(5 * n_star, 5 * steps)
+        long_steps = max(5 * int(ev.get("N_star") or 0), 5 * steps)
+    elif verdicts["closed_loop_certificate"] == "FAIL" and outcome != "diverged":
+        long_steps = max(5 * steps, int(ev.get("budgets", {}).get("steps") or 0) + 1)
+    if long_steps is not None:
         lo, lt = _outcome(design, long_steps)
         row.long_run = {"steps": long_steps, "outcome": lo, "tail_max": lt}
     row.seconds = time.perf_counter() - t0
@@ -193,6 +199,12 @@ def summarize(rows: list[Row]) -> dict[str, Any]:
     cert_late = [r.index for r in rows if r.verdicts["closed_loop_certificate"] == "PASS"
                  and r.outcome != "converged" and r.long_run is not None
                  and r.long_run["outcome"] == "converged"]
+    fail_bad = [r.index for r in rows if r.verdicts["closed_loop_certificate"] == "FAIL"
+                and r.outcome != "diverged"
+                and (r.long_run is None or r.long_run["outcome"] != "diverged")]
+    fail_late = [r.index for r in rows if r.verdicts["closed_loop_certificate"] == "FAIL"
+                 and r.outcome != "diverged" and r.long_run is not None
+                 and r.long_run["outcome"] == "diverged"]
     smooth = [r for r in rows if r.params["switching"] == "sat"]
     sm_conv = [r for r in smooth if r.outcome == "converged"]
     return {
@@ -202,6 +214,8 @@ def summarize(rows: list[Row]) -> dict[str, Any]:
         "by_switching": _by_switching(rows),
         "certified_not_converged": cert_bad,
         "certified_converged_only_after_steps": cert_late,
+        "refuted_not_diverged": fail_bad,
+        "refuted_diverged_only_after_steps": fail_late,
         "sat_converged": len(sm_conv),
         "sat_converged_certified": sum(r.verdicts["closed_loop_certificate"] == "PASS"
                                        for r in sm_conv),
@@ -253,6 +267,12 @@ def markdown(summary: dict[str, Any], command: str, elapsed: float) -> str:
               + (f" -- SOUNDNESS BUG, designs {bad}" if bad else "") + ".",
               f"Certified designs converged only after the horizon (N* later; converged over "
               f"the longer run): {len(late)}" + (f" ({late})" if late else "") + ".",
+              f"Certificate FAIL (a rigorous divergence witness) but not diverged: "
+              f"**{len(summary['refuted_not_diverged'])}**"
+              + (f" -- SOUNDNESS BUG, designs {summary['refuted_not_diverged']}"
+                 if summary["refuted_not_diverged"] else "") + "; FAIL designs that "
+              f"diverge only after the horizon (witness later; diverged over the longer run): "
+              f"{len(summary['refuted_diverged_only_after_steps'])}.",
               f"Converging sat designs (differentiable at the target) with a point "
               f"certificate: {summary['sat_converged_certified']} of "
               f"{summary['sat_converged']}."]
@@ -302,11 +322,12 @@ def main(argv: list[str] | None = None) -> int:
         {"command": cmd, "elapsed_s": elapsed, "ranges": RANGES,
          "switchings": SWITCHINGS, "summary": summary, "rows": [asdict(r) for r in rows]}))
     print(md, end="")
-    if summary["certified_not_converged"]:
-        print(f"contingency.py: SOUNDNESS BUG: certified designs that do not converge: "
-              f"{summary['certified_not_converged']}", file=sys.stderr)
-        return 1
-    return 0
+    bad = {"certified designs that do not converge": summary["certified_not_converged"],
+           "refuted designs that do not diverge": summary["refuted_not_diverged"]}
+    for what, idx in bad.items():
+        if idx:
+            print(f"contingency.py: SOUNDNESS BUG: {what}: {idx}", file=sys.stderr)
+    return 1 if any(bad.values()) else 0
 
 
 if __name__ == "__main__":

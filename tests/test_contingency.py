@@ -144,6 +144,14 @@ def test_summary_precision_recall_and_soundness_flag():
     s = c.summarize(rows)
     assert len(s["certified_not_converged"]) == 1
     assert "SOUNDNESS BUG" in c.markdown(s, "cmd", 1.0)
+    late = _row(c, "bounded", "PASS", "PASS", "FAIL",
+                long_run={"steps": 1000, "outcome": "diverged", "tail_max": None})
+    never = _row(c, "bounded", "PASS", "PASS", "FAIL",
+                 long_run={"steps": 1000, "outcome": "bounded", "tail_max": 0.5})
+    s = c.summarize([*rows[:-1], late, never])
+    assert len(s["refuted_diverged_only_after_steps"]) == 1
+    assert len(s["refuted_not_diverged"]) == 1 and s["certified_not_converged"] == []
+    assert "SOUNDNESS BUG" in c.markdown(s, "cmd", 1.0)
 
 
 def test_evaluate_known_designs():
