@@ -11,7 +11,7 @@ S converge. Over every evaluated candidate this module counts:
 * the table {every Theorem-1 hypothesis holds, some fails, not every one
   checked} x outcomes (Assumptions 1-2 and Lemma 2 are checked only for the
   finalists and the counterexample suspects, :mod:`tuning.finalists`);
-* the mechanism table {(16) holds / fails} x {reaching condition holds / fails}
+* the table {(16) holds / fails} x {reaching condition (a diagnostic) holds / fails}
   x outcomes;
 * counterexamples: candidates meeting every checkable hypothesis of Theorem
   1 whose nominal run diverges; suspects: those meeting (16) with no
