@@ -13,7 +13,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from conftest import make_small_design, make_small_design_dict, to_toml
+from conftest import EXAMPLES_DIR, make_small_design, make_small_design_dict, to_toml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -713,3 +713,12 @@ def test_committed_counterexample_meets_the_hypotheses_and_diverges(path):
         assert res.by_name(name) and all(c.passed for c in res.by_name(name)), name
     (cl,) = res.by_name("closed_loop_simulation")
     assert cl.evidence["diverged"] is True
+
+
+def test_no_theorem1_counterexample_is_written_for_a_variant_law():
+    """Theorem 1 is about law (15): a tune of a gao-law design labels no counterexample."""
+    from tuning.command import _paper_law
+
+    assert _paper_law(fsmc_sym.load_design(EXAMPLES_DIR / "paper_numerical.toml"))
+    gao = fsmc_sym.load_design(EXAMPLES_DIR / "tuned_paper_numerical_cube_gao.toml")
+    assert not _paper_law(gao)

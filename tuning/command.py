@@ -174,8 +174,15 @@ TUNE_ENTRIES = (CANDIDATES_FILE, "best.toml", "best.verification.json", "claim_a
 def _write_counterexamples(design, run: TuneRun, out: Path, od: OutputDir,
                            cache: VerifyCache) -> list[dict[str, Any]]:
     od.remove("counterexamples")      # only what an earlier tune recorded is deleted
+    if not _paper_law(design):        # Theorem 1 is about law (15): no counterexample to it
+        return []
     with od.subdir("counterexamples") as sub:     # a real folder, never a link
         return _counterexample_files(design, run, out, sub, cache)
+
+
+def _paper_law(design) -> bool:
+    """Every subsystem runs the paper's law (15), (17) (``law = "paper"``, the default)."""
+    return all(getattr(s, "law", "paper") == "paper" for s in design.subsystems)
 
 
 def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir,
