@@ -261,7 +261,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                        seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, force=args.force, quiet=args.quiet)
     s = res.summary
-    figs = res.save_figures()
+    figs = res.save_figures() if args.figures else []
     # the classes of fsmc_sym.model.outcome; "bounded" (= small + large) is for old readers
     counts = ", ".join(f"{k} {v}" for k, v in s["counts"].items() if k != "bounded")
     print(f"campaign {s['design']}: {s['runs']} runs of {s['steps']} steps ({counts}); "
@@ -270,8 +270,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
           + (f", {s['workers']} workers" if s["workers"] else "") + ")"
           + (f"; {s['resumed_chunks']} chunks kept from before" if s["resumed_chunks"] else ""))
     n_figs = len({f.stem for f in figs})       # each figure as PNG and SVG
-    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json, {n_figs} figures "
-          f"(PNG and SVG) in {Path(args.out) / 'figures'}")
+    print(f"  wrote {Path(args.out) / 'runs.parquet'}, summary.json"
+          + (f", {n_figs} figures (PNG and SVG) in {Path(args.out) / 'figures'}"
+             if args.figures else " (no figures: --no-figures)"))
     return _EXIT_OK
 
 
@@ -446,6 +447,9 @@ def _add_campaign(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> No
     g.add_argument("--force", action="store_true",
                    help="replace a campaign (of any design) in DIR")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True,
+                   help="write the campaign figures (default: yes; --no-figures skips them, "
+                        "which saves most of the wall time of a short campaign)")
     g.set_defaults(func=_cmd_campaign)
 
 

@@ -165,6 +165,16 @@ def test_client_killed_then_resume(design, tmp_path):
                 if q.name.startswith(".") and q.name != ".fsmc-written.json"]   # its marker
 
 
+def test_cli_campaign_no_figures(tmp_path, capsys):
+    """--no-figures: the table and the summary, no figures folder (issue 21, item 6)."""
+    out = tmp_path / "c"
+    assert main(["campaign", str(DESIGN), "--out", str(out), "--samples", "40",
+                 "--steps", "30", "--no-figures", "--quiet"]) == 0
+    assert "(no figures: --no-figures)" in capsys.readouterr().out
+    assert (out / "runs.parquet").is_file() and (out / "summary.json").is_file()
+    assert not (out / "figures").exists()
+
+
 def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["campaign", str(DESIGN), "--out", str(out), "--samples", "120",
