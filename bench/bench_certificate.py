@@ -119,7 +119,14 @@ def main() -> None:
     ap.add_argument("--box-radius", type=float, default=1e-3)
     ap.add_argument("--max-boxes", type=int, default=64)
     ap.add_argument("--box-seconds", type=float, default=120.0)
+    ap.add_argument("--box-only", action="store_true",
+                    help="only the box case, printed (the results file is not written)")
     args = ap.parse_args()
+    if args.box_only:
+        st, t, msg = _timed_box(ROOT / "examples" / "certified_paper_numerical_cube.toml",
+                                args.box_radius, args.max_boxes, args.box_seconds)
+        print(f"box +-{args.box_radius:g} (max_boxes {args.max_boxes}): {st} {t:.2f} s {msg}")
+        return
     lines = ["# Closed-loop certificate benchmark", "",
              f"`python bench/bench_certificate.py --coverage {args.coverage} --box-radius "
              f"{args.box_radius:g} --max-boxes {args.max_boxes}` on {platform.node()} "

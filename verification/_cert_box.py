@@ -4,6 +4,7 @@ over sub-boxes of X0, bisected on failure up to ``max_boxes`` (docs/certificate.
 
 from __future__ import annotations
 
+import os
 import time
 
 import casadi as ca
@@ -40,55 +41,69 @@ from ._cert_point import (
     _Track,
     certificate_budgets,
 )
+from ._cert_zono import deviation_init, deviation_step, jacobian_midrad, tube_balls
 
 __all__ = ["box_certificate"]
 
 
 def _box_step(design, progs, ball, state, k: int):
-    """One step of the centred form: centres (both readings), tangents A, enclosure W.
+    """One step: the centre (both readings, arb) and the Lohner deviation set.
 
-    ``state`` = (centres: dict reading -> list of arb, W: list of arb, A: list of tangent
-    lists, delta: list of arb). Returns the next state and the record enclosure.
+    ``state`` = (centres: dict reading -> list of arb, dev: :class:`Deviation`). The
+    tangents of the step over the tube ``T_k`` (identity seeds) give the interval
+    Jacobian; returns (next state, record enclosure over the tube, centre records, tube).
     """
     fl = flint_module()
-    centres, W, A, delta = state
+    centres, dev = state
     kk = fl.arb(k)
-    nw = len(W)
+    nw = dev.A.shape[0]
     nxt = {}
     for r, prog in progs.items():
         vals, _ = prog.run([*centres[r], kk])
         nxt[r] = vals
-    vals, tans = ball.run([*W, kk], [*A, None])
-    enc = []
-    for i, naive in enumerate(vals):
-        t = tans[i]
-        spread = (sum((a * d for a, d in zip(t, delta, strict=True)), fl.arb(0))
-                  if t is not None else fl.arb(0))
-        mv = None
-        for r in progs:
-            c = nxt[r][i] + spread
-            mv = c if mv is None else mv.union(c)
-        both = mv.intersection(naive) if mv.overlaps(naive) else mv
-        enc.append(both)
-    new_state = ({r: v[:nw] for r, v in nxt.items()}, enc[:nw], list(tans[:nw]), delta)
-    return new_state, enc[nw:], {r: v[nw:] for r, v in nxt.items()}
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    tube = tube_balls(hull, dev)
+    prec = fl.ctx.prec
+    fl.ctx.prec = _PREC
+    try:
+        vals, tans = ball.run([*tube, kk], [*_identity(nw), None])
+    finally:
+        fl.ctx.prec = prec
+    Jm, Jr = jacobian_midrad(tans, nw)
+    if not (np.isfinite(Jm).all() and np.isfinite(Jr).all()):
+        raise EnclosureLost("the interval Jacobian over the tube is not finite")
+    dev1 = deviation_step(dev, Jm, Jr)
+    new_state = ({r: v[:nw] for r, v in nxt.items()}, dev1)
+    return new_state, vals[nw:], {r: v[nw:] for r, v in nxt.items()}, tube
+
+
+_ID_CACHE: dict = {}
+
+
+def _identity(nw: int) -> list:
+    key = (nw, flint_module().ctx.prec)
+    if key not in _ID_CACHE:
+        fl = flint_module()
+        _ID_CACHE[key] = [[fl.arb(1 if i == j else 0) for j in range(nw)] for i in range(nw)]
+    return _ID_CACHE[key]
 
 
 def _box_init(design, lo, hi, w0):
-    """Initial centred form of the box [lo, hi] of x0 (its ends taken with both readings)."""
-    fl = flint_module()
+    """Centre trajectories (both readings) and the deviation set of the box [lo, hi].
+
+    The box ends are taken with both readings (the hull); ``c`` is the float midpoint, read
+    exactly in both readings, and the half-widths ``h >= |x0 - c|`` for every x0 in the box.
+    """
     n = design.n
     lo_b = [const_ball(float(a)).lower() for a in lo]
     hi_b = [const_ball(float(a)).upper() for a in hi]
-    c = [(a + b) / 2 for a, b in zip(lo_b, hi_b, strict=True)]
-    delta = [fl.arb(0, float(((b - a) / 2).upper())) if b > a else fl.arb(0)
-             for a, b in zip(lo_b, hi_b, strict=True)]
-    centres = {r: [*c, *[const_reading(float(a), r) for a in w0[n:]]] for r in _READINGS}
-    W = [ci + di for ci, di in zip(c, delta, strict=True)]
-    W += [const_ball(float(a)) for a in w0[n:]]
-    A = [[fl.arb(1 if i == j else 0) for j in range(n)] for i in range(n)]
-    A += [None] * (len(w0) - n)
-    return (centres, W, A, delta)
+    c = [float(a) for a in w0[:n]]
+    h = np.array([max(0.0, *(float((cb - const_reading(ci, r)).upper()) for r in _READINGS),
+                      *(float((const_reading(ci, r) - lb).upper()) for r in _READINGS))
+                  for ci, lb, cb in zip(c, lo_b, hi_b, strict=True)])
+    h = np.nextafter(h, np.inf) * (h > 0)
+    centres = {r: [const_reading(float(a), r) for a in w0] for r in _READINGS}
+    return (centres, deviation_init(len(w0), h))
 
 
 def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
@@ -98,7 +113,7 @@ def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
         if time.perf_counter() > deadline:
             return state, {"kind": "timeout", "step": k}
         try:
-            nxt, rec, crec = _box_step(design, progs, ball, state, k)
+            nxt, rec, crec, tube = _box_step(design, progs, ball, state, k)
         except NonSmoothError as exc:
             return state, {"kind": "split", "step": k, "detail": str(exc)}
         except (EnclosureLost, ZeroDivisionError) as exc:
@@ -108,11 +123,22 @@ def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
             if j is not None:
                 return state, {"kind": "violated", "step": k,
                                "detail": f"record entry {j} of step {k} (box centre)"}
-        if any(not a.is_finite() or a.rad() > 1e6 for a in nxt[1]):
+        if not np.all(nxt[1].bound() < 1e6):
             return state, {"kind": "split", "step": k, "detail": "enclosure too wide"}
-        track.add(design, state[1], rec)
+        track.add(design, tube, rec)
+        if os.environ.get("FSMC_CERT_DEBUG"):
+            dv = nxt[1]
+            print(f"box step {k}: |A| {np.abs(dv.A).max():.3g} G {np.abs(dv.G).sum(1).max():.3g} "
+                  f"|e| {dv.bound().max():.3g} rec {[float(a.mid()) for a in crec['double'][:4]]}")
         state = nxt
     return state, None
+
+
+def _box_wN(state) -> list:
+    """The enclosure of w_N for every x0 of the sub-box (hull of readings + deviation)."""
+    centres, dev = state
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    return tube_balls(hull, dev)
 
 
 def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOutcome:
@@ -131,11 +157,12 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
                                   f"contraction in |.|_W ({norm.q_float:.6g})", "")
     basis_ok = _basis_check(design, co)
     track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
-    fl.ctx.prec = _horizon_prec(steps)
+    hprec = _horizon_prec(steps, pilot["N0"])
+    fl.ctx.prec = hprec
     state = _box_init(design, lo, hi, w0)
     k, last = 0, "no candidate step"
     for N in _candidates(pilot["N0"], steps):
-        fl.ctx.prec = _horizon_prec(steps)
+        fl.ctx.prec = hprec
         state, ev = _box_horizon(design, step_progs, ball, state, k, N, track, deadline)
         if ev is not None:
             if ev["kind"] == "split":
@@ -143,9 +170,11 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
             return _event_outcome(ev, design)
         k = N
         fl.ctx.prec = _PREC
-        loc = local_certificate(ball, co, norm, state[1], _k_ball(N), basis_ok)
+        loc = local_certificate(ball, co, norm, _box_wN(state), _k_ball(N), basis_ok)
         if loc.ok:
-            return _proved(design, co, norm, N, loc.numbers, track)
+            out = _proved(design, co, norm, N, loc.numbers, track)
+            out.evidence["deviation_bound_N"] = float(np.max(state[1].bound()))
+            return out
         last = loc.reason
     return CertificateOutcome("split", f"local theorem not established: {last}")
 
