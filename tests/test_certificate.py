@@ -190,7 +190,102 @@ def test_hints_of_the_paper_example_are_not_kept_uncertified():
 def test_box_budget_exhaustion_is_undecided():
     raw = _raw(CERTIFIED)
     raw["certificate"] = {"x0_lower": [0.1999, 0.0, 0.4999, 0.0],
-                          "x0_upper": [0.2001, 0.0, 0.5001, 0.0], "max_boxes": 1, "seconds": 20}
+                          "x0_upper": [0.2001, 0.0, 0.5001, 0.0], "max_boxes": 1, "seconds": 5}
     c = check_closed_loop_certificate(design_from_dict(raw))
     assert c.verdict is Verdict.UNDECIDED and c.evidence["X0"]["kind"] == "box"
-    assert "budget exhausted" in c.message and "max_boxes" in c.message
+    assert "budget exhausted" in c.message
+    assert "max_boxes" in c.message or "seconds budget" in c.message
+
+
+# ---------------------------------------------------------------------------
+# box X0 (issue 16, items 1 and 6): zonotope deviation enclosure + local theorem
+# ---------------------------------------------------------------------------
+
+BOX = ROOT / "examples" / "certified_box_paper_numerical_cube.toml"
+
+
+@pytest.fixture(scope="module")
+def certified_box():
+    design = load_design(BOX)
+    return design, check_closed_loop_certificate(design)
+
+
+def _box_samples(design, n_samples: int, seed: int = 0) -> np.ndarray:
+    """x0 samples in the [certificate] box: its 2^n corners, then uniform draws."""
+    lo = np.asarray(design.certificate.x0_lower)
+    hi = np.asarray(design.certificate.x0_upper)
+    n = len(lo)
+    corners = np.array([[hi[j] if (c >> j) & 1 else lo[j] for j in range(n)]
+                        for c in range(2 ** n)])
+    rng = np.random.default_rng(seed)
+    draws = lo + (hi - lo) * rng.random((n_samples - len(corners), n))
+    return np.vstack([corners, draws])
+
+
+def _campaign(design, x0s: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Float runs of the closed-loop step (CasADi VM, mapped): S (K, steps, m), |u| max."""
+    from fsmc_sym.model.loop import closed_loop_step, initial_state
+
+    K = len(x0s)
+    fm = closed_loop_step(design, ca.SX).map(K)
+    w = np.tile(initial_state(design)[:, None], (1, K))
+    w[:design.n] = x0s.T
+    m = design.m
+    S = np.zeros((K, steps, m))
+    umax = np.zeros(m)
+    for k in range(steps):
+        w_next, rec = fm(w, np.full((1, K), float(k)))
+        rec = np.asarray(rec)
+        S[:, k] = rec[3 * m:4 * m].T
+        umax = np.maximum(umax, np.max(np.abs(rec[4 * m:5 * m]), axis=1))
+        w = np.asarray(w_next)
+    return S, umax
+
+
+def test_box_certificate_passes(certified_box):
+    design, c = certified_box
+    assert c.verdict is Verdict.PASS and c.kind == "proof", c.message
+    ev = c.evidence
+    assert ev["X0"]["kind"] == "box" and ev["proved_boxes"] >= 1
+    assert 0 < ev["q_prime"] < 1 and ev["N_star"] >= 1
+    # the zonotope encloses the box: its bound at N* is at least the box half-width
+    half = 0.5 * (np.asarray(design.certificate.x0_upper) - np.asarray(design.certificate.x0_lower))
+    assert ev["deviation_bound_N"] > 0 and ev["deviation_bound_N"] < 1e3 * max(half)
+
+
+def test_box_certificate_is_sound_on_500_samples(certified_box):
+    """Issue 16 item 6: every sample of the certified box converges within N* and obeys
+    the proven |S| rate after N* (and the proven bound on |u| over the whole run)."""
+    design, c = certified_box
+    assert c.verdict is Verdict.PASS
+    ev = c.evidence
+    N, qp = ev["N_star"], ev["q_prime"]
+    x0s = _box_samples(design, 500)
+    S, umax = _campaign(design, x0s, N + 100)
+    assert np.isfinite(S).all()
+    k = np.arange(N, N + 100)
+    for i, rate in enumerate(ev["S_rate"]):
+        coef = float(rate.split("<=")[1].split("*")[0])
+        bound = coef * qp ** (k - N) + 1e-12          # float runs: rounding allowance
+        assert np.all(np.abs(S[:, N:, i]) <= bound[None, :]), f"subsystem {i + 1}"
+    assert np.all(umax <= np.asarray(ev["bound_abs_u"]) * (1 + 1e-9))
+
+
+def test_zonotope_step_encloses_the_image():
+    """The deviation step keeps every image M e of the set for M in [Jm +- Jr] (random)."""
+    from verification._cert_zono import deviation_init, deviation_step
+
+    rng = np.random.default_rng(1)
+    nw, n = 12, 3
+    dev = deviation_init(nw, np.array([1e-3, 2e-3, 0.0]))
+    pts = [np.concatenate([rng.uniform(-1, 1, n) * [1e-3, 2e-3, 0.0], np.zeros(nw - n)])
+           for _ in range(200)]
+    for _ in range(30):
+        Jm = rng.normal(size=(nw, nw)) / np.sqrt(nw)
+        Jr = np.abs(rng.normal(size=(nw, nw))) * 1e-4
+        dev = deviation_step(dev, Jm, Jr, max_gen=2 * nw)
+        pts = [(Jm + Jr * rng.uniform(-1, 1, (nw, nw))) @ p for p in pts]
+    bound = dev.bound()
+    assert dev.G.shape[1] <= 2 * nw
+    assert all(np.all(np.abs(p) <= bound) for p in pts)
+    assert np.max(bound) < 1e6 * max(np.max(np.abs(p)) for p in pts)

@@ -252,11 +252,24 @@ def _combine(done: list[CertificateOutcome], boxes: int) -> CertificateOutcome:
         ev[key] = max(d.evidence[key] for d in done)
     for key in ("bound_abs_u", "bound_theta_norm", "bound_abs_ghat"):
         ev[key] = [max(v) for v in zip(*(d.evidence[key] for d in done), strict=True)]
-    ev["S_rate"] = [r for d in done for r in d.evidence["S_rate"]][:8]
-    ev["e_rate"] = [r for d in done for r in d.evidence["e_rate"]][:8]
+    N, qp = ev["N_star"], ev["q_prime"]
+    for key, sym in (("S_rate", "S"), ("e_rate", "e")):
+        # box b: |S_i,k| <= c_b q_b^(k - N_b) <= c_b q'^(k - N*) for k >= N* >= N_b, q_b <= q'
+        coefs = [max(_rate_coef(d.evidence[key][i]) for d in done)
+                 for i in range(len(done[0].evidence[key]))]
+        ev[key] = [f"|{sym}_{i + 1},k| <= {c!r} * {qp!r}^(k - {N})"
+                   for i, c in enumerate(coefs)]
     ev["boxes"] = boxes
     ev["proved_boxes"] = len(done)
     msg = (f"proved on {len(done)} sub-boxes of X0: every trajectory stays finite and |e|, "
            f"|S| -> 0 geometrically (rate <= {ev['q_prime']:.4g}) from step N* = "
            f"{ev['N_star']}")
     return CertificateOutcome("proved", msg, evidence=ev)
+
+
+def _rate_coef(rate: str) -> float:
+    """The coefficient c of a rate string ``|S_i,k| <= c * q^(k - N)``, rounded up.
+
+    The strings print 6 significant digits (rounded to nearest): 1e-5 relative covers it.
+    """
+    return float(rate.split("<=")[1].split("*")[0]) * (1.0 + 1e-5)

@@ -89,17 +89,16 @@ def deviation_bound(dev: Deviation) -> np.ndarray:
 
 
 def arb_midrad(vals) -> tuple[np.ndarray, np.ndarray]:
-    """Float mid-rad enclosure of arb balls (None = 0): every real in a ball is in m +- r."""
-    n = len(vals)
-    lo, hi = np.zeros(n), np.zeros(n)
-    for i, a in enumerate(vals):
-        if a is None:
-            continue
-        lo[i] = np.nextafter(float(a.lower()), -np.inf)
-        hi[i] = np.nextafter(float(a.upper()), np.inf)
-    m = 0.5 * (lo + hi)
-    r = _up(np.maximum(hi - m, m - lo), 1)
-    return m, r
+    """Float mid-rad enclosure of arb balls (None = 0): every real in a ball is in m +- r.
+
+    ``float(a.mid())`` is within u |mid| of the exact midpoint (round to nearest) and
+    ``float(a.rad())`` within u rad of the radius, so ``r = rad (1 + 4u) + 2u |m| + eta``.
+    """
+    m = np.array([0.0 if a is None else float(a.mid()) for a in vals])
+    rad = np.array([0.0 if a is None else float(a.rad()) for a in vals])
+    if not (np.isfinite(m).all() and np.isfinite(rad).all()):
+        return m, np.full(len(vals), np.inf)
+    return m, rad * (1.0 + 4 * _U) + 2 * _U * np.abs(m) + _ETA
 
 
 def tube_balls(centre, dev: Deviation) -> list:
