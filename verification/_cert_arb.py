@@ -177,7 +177,8 @@ class ArbProgram:
         """Total number of output entries (all outputs concatenated)."""
         return self.out_offsets[-1]
 
-    def run(self, inputs: Sequence, tangents: Sequence | None = None):
+    def run(self, inputs: Sequence, tangents: Sequence | None = None,
+            ties: Sequence[int] | None = None):
         """Evaluate on balls.
 
         Parameters
@@ -186,6 +187,13 @@ class ArbProgram:
             One ball per input entry (inputs concatenated).
         tangents : sequence of (list of arb or None), optional
             Seeds per input entry (all lists of the same length d; None = 0).
+        ties : sequence of {0, 1}, optional
+            Selection at the undecided ``fmax``/``fmin`` ties, in the order they occur:
+            the tangent of the first (0) or second (1) argument instead of the hull of
+            both. One choice per tie gives the Jacobian of one smooth selection of the
+            piecewise-smooth step; the hull over all 2^t choices encloses the Clarke
+            Jacobian (Scholtes 2012, Prop. 4.1.1; docs/certificate.md section 5). The
+            number of ties met is left in ``self.last_ties``.
 
         Returns
         -------
@@ -203,6 +211,7 @@ class ArbProgram:
         fwd = tangents is not None
         out = [zero] * self.n_out
         dout = [None] * self.n_out if fwd else None
+        n_ties = 0
         for op, ins, outs, const in self.code:
             if op == ca.OP_CONST:
                 w[outs[0]] = const
@@ -225,8 +234,15 @@ class ArbProgram:
             b = w[ins[1]] if len(ins) >= 2 else None
             w[outs[0]] = _value(op, a, b)
             if fwd:
-                dw[outs[0]] = _tangent(op, a, b, w[outs[0]], dw[ins[0]],
-                                       dw[ins[1]] if len(ins) >= 2 else None)
+                db_ = dw[ins[1]] if len(ins) >= 2 else None
+                if op in (ca.OP_FMAX, ca.OP_FMIN) and not (a > b or b > a):
+                    if ties is not None and n_ties < len(ties):
+                        dw[outs[0]] = db_ if ties[n_ties] else dw[ins[0]]
+                        n_ties += 1
+                        continue
+                    n_ties += 1
+                dw[outs[0]] = _tangent(op, a, b, w[outs[0]], dw[ins[0]], db_)
+        self.last_ties = n_ties
         for v in out:
             if not v.is_finite():
                 raise EnclosureLost("an output enclosure is not finite")

@@ -41,7 +41,13 @@ from ._cert_point import (
     _Track,
     certificate_budgets,
 )
-from ._cert_zono import deviation_init, deviation_step, jacobian_midrad, tube_balls
+from ._cert_zono import (
+    deviation_init,
+    deviation_step,
+    jacobian_midrad,
+    piece_balls,
+    tube_balls,
+)
 
 __all__ = ["box_certificate"]
 
@@ -67,6 +73,8 @@ def _box_step(design, progs, ball, state, k: int):
     fl.ctx.prec = _PREC
     try:
         vals, tans = ball.run([*tube, kk], [*_identity(nw), None])
+        if 0 < ball.last_ties <= _MAX_TIES:
+            tans = _selection_hull(ball, [*tube, kk], nw, ball.last_ties)
     finally:
         fl.ctx.prec = prec
     Jm, Jr = jacobian_midrad(tans, nw)
@@ -75,6 +83,33 @@ def _box_step(design, progs, ball, state, k: int):
     dev1 = deviation_step(dev, Jm, Jr)
     new_state = ({r: v[:nw] for r, v in nxt.items()}, dev1)
     return new_state, vals[nw:], {r: v[nw:] for r, v in nxt.items()}, tube
+
+
+_MAX_TIES = 4        # undecided fmax/fmin ties resolved by their 2^t smooth selections
+
+
+def _selection_hull(ball, inputs, nw: int, t: int) -> list:
+    """Tangents: the hull over the 2^t selections of the t undecided fmax/fmin ties.
+
+    A tie of fmax(a, b) on the tube makes the step piecewise smooth with the selections
+    a or b; the Clarke Jacobian is in the convex hull of the selection Jacobians
+    (docs/certificate.md, sections 2 and 5), which is thinner than the node-wise hull of
+    the tangents when the selections agree downstream (the shifted Gaussian memberships).
+    """
+    out = None
+    for c in range(2 ** t):
+        _, tans = ball.run(inputs, [*_identity(nw), None], ties=[(c >> i) & 1 for i in range(t)])
+        if out is None:
+            out = [None if tr is None else list(tr) for tr in tans]
+            continue
+        for i, tr in enumerate(tans):
+            if tr is None and out[i] is None:
+                continue
+            zero = flint_module().arb(0)
+            a = out[i] or [zero] * len(tr)
+            b = tr or [zero] * len(a)
+            out[i] = [x.union(y) for x, y in zip(a, b, strict=True)]
+    return out
 
 
 _ID_CACHE: dict = {}
@@ -170,13 +205,53 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
             return _event_outcome(ev, design)
         k = N
         fl.ctx.prec = _PREC
-        loc = local_certificate(ball, co, norm, _box_wN(state), _k_ball(N), basis_ok)
-        if loc.ok:
-            out = _proved(design, co, norm, N, loc.numbers, track)
+        out, last = _local_pieces(design, ball, co, norm, state, N, basis_ok, track, deadline)
+        if out is not None:
             out.evidence["deviation_bound_N"] = float(np.max(state[1].bound()))
             return out
-        last = loc.reason
     return CertificateOutcome("split", f"local theorem not established: {last}")
+
+
+_MAX_PIECES = 64     # pieces of the zonotope at step N tried by the local theorem
+
+
+def _local_pieces(design, ball, co, norm, state, N, basis_ok, track, deadline):
+    """The local theorem at step N on pieces of the deviation zonotope.
+
+    The parameter box delta in [-1, 1]^n of the zonotope ``A delta + G gamma`` is bisected
+    (along the direction j of the largest ``||A_j|| width_j``) until the local theorem
+    holds on the enclosure of every piece (every x0 of the sub-box has its delta in a
+    piece, so its w_N is in that piece's enclosure), at most ``_MAX_PIECES`` pieces.
+    Returns (outcome or None, last reason).
+    """
+    fl = flint_module()
+    centres, dev = state
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    n = dev.A.shape[1]
+    weight = np.linalg.norm(dev.A, axis=0)
+    queue, done, tried, last = [(-np.ones(n), np.ones(n))], [], 0, ""
+    while queue:
+        if tried >= _MAX_PIECES or time.perf_counter() > deadline:
+            return None, f"{last} ({len(done)} of {tried} pieces of the step-{N} set proved)"
+        plo, phi = queue.pop(0)
+        tried += 1
+        fl.ctx.prec = _PREC
+        loc = local_certificate(ball, co, norm, piece_balls(hull, dev, plo, phi), _k_ball(N),
+                                basis_ok)
+        if loc.ok:
+            done.append(_proved(design, co, norm, N, loc.numbers, track))
+            continue
+        last = loc.reason
+        j = int(np.argmax(weight * (phi - plo)))
+        if weight[j] == 0:
+            return None, last
+        mid = 0.5 * (plo[j] + phi[j])
+        a_hi, b_lo = phi.copy(), plo.copy()
+        a_hi[j], b_lo[j] = mid, mid
+        queue += [(plo, a_hi), (b_lo, phi)]
+    out = _combine(done, 1)
+    out.evidence["local_pieces"] = len(done)
+    return out, ""
 
 
 def _bisect(lo, hi, widths):

@@ -33,7 +33,8 @@ import numpy as np
 
 from ._cert_arb import flint_module
 
-__all__ = ["Deviation", "deviation_init", "deviation_step", "deviation_bound", "arb_midrad"]
+__all__ = ["Deviation", "deviation_init", "deviation_step", "deviation_bound", "arb_midrad",
+           "tube_balls", "piece_balls", "jacobian_midrad"]
 
 _U = 2.0 ** -53          # unit roundoff of binary64
 _ETA = 2.0 ** -1022      # underflow allowance per product (generous)
@@ -106,6 +107,20 @@ def tube_balls(centre, dev: Deviation) -> list:
     fl = flint_module()
     b = dev.bound()
     return [c + fl.arb(0, float(bi)) if bi > 0 else c for c, bi in zip(centre, b, strict=True)]
+
+
+def piece_balls(centre, dev: Deviation, plo: np.ndarray, phi: np.ndarray) -> list:
+    """arb balls containing ``U + A delta + G gamma`` for delta in the box [plo, phi].
+
+    ``A delta = A dc + A diag(hw) delta'`` (dc, hw the float midpoint and half-width of the
+    piece, |delta'| <= 1; dc and hw are exact dyadic halves of the bisection).
+    """
+    fl = flint_module()
+    dc = 0.5 * (plo + phi)
+    hw = 0.5 * (phi - plo)
+    v = dev.A @ dc
+    rad = _up(_mm_up(np.abs(dev.A), hw) + _rowsum_up(dev.G) + _mm_err(dev.A, dc), 2)
+    return [c + fl.arb(float(vi), float(ri)) for c, vi, ri in zip(centre, v, rad, strict=True)]
 
 
 def jacobian_midrad(tans: list, nw: int) -> tuple[np.ndarray, np.ndarray]:
