@@ -1,5 +1,11 @@
-"""The box certificate of :mod:`verification.certificate`: the centred (mean-value) form
-over sub-boxes of X0, bisected on failure up to ``max_boxes`` (docs/certificate.md, section 2).
+"""The box certificate of :mod:`verification.certificate` (docs/certificate.md, section 2).
+
+For a sub-box of X0 the centre trajectory is enclosed by arb balls (both readings) and the
+deviation of every trajectory from it by a zonotope (:mod:`verification._cert_zono`),
+stepped with the interval Jacobian of the closed-loop step over the tube (Clarke mean-value
+theorem; undecided fmax/fmin ties by their smooth selections). At candidate steps N the
+local theorem (:mod:`verification._cert_local`) is checked on the step-N set (or pieces of
+it); a sub-box that fails is bisected up to ``max_boxes``.
 """
 
 from __future__ import annotations
