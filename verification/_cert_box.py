@@ -59,7 +59,7 @@ __all__ = ["box_certificate"]
 
 
 def _box_step(design, progs, ball, state, k: int):
-    """One step: the centre (both readings, arb) and the Lohner deviation set.
+    """One step: the centre (both readings, arb) and the deviation zonotope.
 
     ``state`` = (centres: dict reading -> list of arb, dev: :class:`Deviation`). The
     tangents of the step over the tube ``T_k`` (identity seeds) give the interval
@@ -132,8 +132,9 @@ def _identity(nw: int) -> list:
 def _box_init(design, lo, hi, w0):
     """Centre trajectories (both readings) and the deviation set of the box [lo, hi].
 
-    The box ends are taken with both readings (the hull); ``c`` is the float midpoint, read
-    exactly in both readings, and the half-widths ``h >= |x0 - c|`` for every x0 in the box.
+    The box ends are taken with both readings (the hull); ``c`` is the float midpoint, in
+    each reading, and the half-widths ``h >= |x0 - c|`` for every x0 in the box and both
+    readings of c (rounded up).
     """
     n = design.n
     lo_b = [const_ball(float(a)).lower() for a in lo]
