@@ -219,7 +219,7 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
     return CertificateOutcome("split", f"local theorem not established: {last}")
 
 
-_MAX_PIECES = 8      # pieces of the zonotope at step N tried by the local theorem
+_MAX_PIECES = 64     # pieces of the zonotope at step N tried by the local theorem
 
 
 def _local_pieces(design, ball, co, norm, state, N, basis_ok, track, deadline):
