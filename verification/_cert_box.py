@@ -1,9 +1,16 @@
-"""The box certificate of :mod:`verification.certificate`: the centred (mean-value) form
-over sub-boxes of X0, bisected on failure up to ``max_boxes`` (docs/certificate.md, section 2).
+"""The box certificate of :mod:`verification.certificate` (docs/certificate.md, section 2).
+
+For a sub-box of X0 the centre trajectory is enclosed by arb balls (both readings) and the
+deviation of every trajectory from it by a zonotope (:mod:`verification._cert_zono`),
+stepped with the interval Jacobian of the closed-loop step over the tube (Clarke mean-value
+theorem; undecided fmax/fmin ties by their smooth selections). At candidate steps N the
+local theorem (:mod:`verification._cert_local`) is checked on the step-N set (or pieces of
+it); a sub-box that fails is bisected up to ``max_boxes``.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import casadi as ca
@@ -40,55 +47,105 @@ from ._cert_point import (
     _Track,
     certificate_budgets,
 )
+from ._cert_zono import (
+    deviation_init,
+    deviation_step,
+    jacobian_midrad,
+    piece_balls,
+    tube_balls,
+)
 
 __all__ = ["box_certificate"]
 
 
 def _box_step(design, progs, ball, state, k: int):
-    """One step of the centred form: centres (both readings), tangents A, enclosure W.
+    """One step: the centre (both readings, arb) and the deviation zonotope.
 
-    ``state`` = (centres: dict reading -> list of arb, W: list of arb, A: list of tangent
-    lists, delta: list of arb). Returns the next state and the record enclosure.
+    ``state`` = (centres: dict reading -> list of arb, dev: :class:`Deviation`). The
+    tangents of the step over the tube ``T_k`` (identity seeds) give the interval
+    Jacobian; returns (next state, record enclosure over the tube, centre records, tube).
     """
     fl = flint_module()
-    centres, W, A, delta = state
+    centres, dev = state
     kk = fl.arb(k)
-    nw = len(W)
+    nw = dev.A.shape[0]
     nxt = {}
     for r, prog in progs.items():
         vals, _ = prog.run([*centres[r], kk])
         nxt[r] = vals
-    vals, tans = ball.run([*W, kk], [*A, None])
-    enc = []
-    for i, naive in enumerate(vals):
-        t = tans[i]
-        spread = (sum((a * d for a, d in zip(t, delta, strict=True)), fl.arb(0))
-                  if t is not None else fl.arb(0))
-        mv = None
-        for r in progs:
-            c = nxt[r][i] + spread
-            mv = c if mv is None else mv.union(c)
-        both = mv.intersection(naive) if mv.overlaps(naive) else mv
-        enc.append(both)
-    new_state = ({r: v[:nw] for r, v in nxt.items()}, enc[:nw], list(tans[:nw]), delta)
-    return new_state, enc[nw:], {r: v[nw:] for r, v in nxt.items()}
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    tube = tube_balls(hull, dev)
+    prec = fl.ctx.prec
+    fl.ctx.prec = _PREC
+    try:
+        vals, tans = ball.run([*tube, kk], [*_identity(nw), None])
+        if 0 < ball.last_ties <= _MAX_TIES:
+            tans = _selection_hull(ball, [*tube, kk], nw, ball.last_ties)
+    finally:
+        fl.ctx.prec = prec
+    Jm, Jr = jacobian_midrad(tans, nw)
+    if not (np.isfinite(Jm).all() and np.isfinite(Jr).all()):
+        raise EnclosureLost("the interval Jacobian over the tube is not finite")
+    dev1 = deviation_step(dev, Jm, Jr)
+    new_state = ({r: v[:nw] for r, v in nxt.items()}, dev1)
+    return new_state, vals[nw:], {r: v[nw:] for r, v in nxt.items()}, tube
+
+
+_MAX_TIES = 4        # undecided fmax/fmin ties resolved by their 2^t smooth selections
+
+
+def _selection_hull(ball, inputs, nw: int, t: int) -> list:
+    """Tangents: the hull over the 2^t selections of the t undecided fmax/fmin ties.
+
+    A tie of fmax(a, b) on the tube makes the step piecewise smooth with the selections
+    a or b; the Clarke Jacobian is in the convex hull of the selection Jacobians
+    (docs/certificate.md, sections 2 and 5), which is thinner than the node-wise hull of
+    the tangents when the selections agree downstream (the shifted Gaussian memberships).
+    """
+    out = None
+    for c in range(2 ** t):
+        _, tans = ball.run(inputs, [*_identity(nw), None], ties=[(c >> i) & 1 for i in range(t)])
+        if out is None:
+            out = [None if tr is None else list(tr) for tr in tans]
+            continue
+        for i, tr in enumerate(tans):
+            if tr is None and out[i] is None:
+                continue
+            zero = flint_module().arb(0)
+            a = out[i] or [zero] * len(tr)
+            b = tr or [zero] * len(a)
+            out[i] = [x.union(y) for x, y in zip(a, b, strict=True)]
+    return out
+
+
+_ID_CACHE: dict = {}
+
+
+def _identity(nw: int) -> list:
+    key = (nw, flint_module().ctx.prec)
+    if key not in _ID_CACHE:
+        fl = flint_module()
+        _ID_CACHE[key] = [[fl.arb(1 if i == j else 0) for j in range(nw)] for i in range(nw)]
+    return _ID_CACHE[key]
 
 
 def _box_init(design, lo, hi, w0):
-    """Initial centred form of the box [lo, hi] of x0 (its ends taken with both readings)."""
-    fl = flint_module()
+    """Centre trajectories (both readings) and the deviation set of the box [lo, hi].
+
+    The box ends are taken with both readings (the hull); ``c`` is the float midpoint, in
+    each reading, and the half-widths ``h >= |x0 - c|`` for every x0 in the box and both
+    readings of c (rounded up).
+    """
     n = design.n
     lo_b = [const_ball(float(a)).lower() for a in lo]
     hi_b = [const_ball(float(a)).upper() for a in hi]
-    c = [(a + b) / 2 for a, b in zip(lo_b, hi_b, strict=True)]
-    delta = [fl.arb(0, float(((b - a) / 2).upper())) if b > a else fl.arb(0)
-             for a, b in zip(lo_b, hi_b, strict=True)]
-    centres = {r: [*c, *[const_reading(float(a), r) for a in w0[n:]]] for r in _READINGS}
-    W = [ci + di for ci, di in zip(c, delta, strict=True)]
-    W += [const_ball(float(a)) for a in w0[n:]]
-    A = [[fl.arb(1 if i == j else 0) for j in range(n)] for i in range(n)]
-    A += [None] * (len(w0) - n)
-    return (centres, W, A, delta)
+    c = [float(a) for a in w0[:n]]
+    h = np.array([max(0.0, *(float((cb - const_reading(ci, r)).upper()) for r in _READINGS),
+                      *(float((const_reading(ci, r) - lb).upper()) for r in _READINGS))
+                  for ci, lb, cb in zip(c, lo_b, hi_b, strict=True)])
+    h = np.nextafter(h, np.inf) * (h > 0)
+    centres = {r: [const_reading(float(a), r) for a in w0] for r in _READINGS}
+    return (centres, deviation_init(len(w0), h))
 
 
 def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
@@ -98,7 +155,7 @@ def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
         if time.perf_counter() > deadline:
             return state, {"kind": "timeout", "step": k}
         try:
-            nxt, rec, crec = _box_step(design, progs, ball, state, k)
+            nxt, rec, crec, tube = _box_step(design, progs, ball, state, k)
         except NonSmoothError as exc:
             return state, {"kind": "split", "step": k, "detail": str(exc)}
         except (EnclosureLost, ZeroDivisionError) as exc:
@@ -108,11 +165,22 @@ def _box_horizon(design, progs, ball, state, k0, k1, track, deadline):
             if j is not None:
                 return state, {"kind": "violated", "step": k,
                                "detail": f"record entry {j} of step {k} (box centre)"}
-        if any(not a.is_finite() or a.rad() > 1e6 for a in nxt[1]):
+        if not np.all(nxt[1].bound() < 1e6):
             return state, {"kind": "split", "step": k, "detail": "enclosure too wide"}
-        track.add(design, state[1], rec)
+        track.add(design, tube, rec)
+        if os.environ.get("FSMC_CERT_DEBUG"):
+            dv = nxt[1]
+            print(f"box step {k}: |A| {np.abs(dv.A).max():.3g} G {np.abs(dv.G).sum(1).max():.3g} "
+                  f"|e| {dv.bound().max():.3g} rec {[float(a.mid()) for a in crec['double'][:4]]}")
         state = nxt
     return state, None
+
+
+def _box_wN(state) -> list:
+    """The enclosure of w_N for every x0 of the sub-box (hull of readings + deviation)."""
+    centres, dev = state
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    return tube_balls(hull, dev)
 
 
 def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOutcome:
@@ -131,11 +199,12 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
                                   f"contraction in |.|_W ({norm.q_float:.6g})", "")
     basis_ok = _basis_check(design, co)
     track = _Track([0.0] * design.m, [0.0] * design.m, [0.0] * design.m)
-    fl.ctx.prec = _horizon_prec(steps)
+    hprec = _horizon_prec(steps, pilot["N0"])
+    fl.ctx.prec = hprec
     state = _box_init(design, lo, hi, w0)
     k, last = 0, "no candidate step"
     for N in _candidates(pilot["N0"], steps):
-        fl.ctx.prec = _horizon_prec(steps)
+        fl.ctx.prec = hprec
         state, ev = _box_horizon(design, step_progs, ball, state, k, N, track, deadline)
         if ev is not None:
             if ev["kind"] == "split":
@@ -143,11 +212,53 @@ def _one_box(design, step_progs, ball, lo, hi, steps, deadline) -> CertificateOu
             return _event_outcome(ev, design)
         k = N
         fl.ctx.prec = _PREC
-        loc = local_certificate(ball, co, norm, state[1], _k_ball(N), basis_ok)
-        if loc.ok:
-            return _proved(design, co, norm, N, loc.numbers, track)
-        last = loc.reason
+        out, last = _local_pieces(design, ball, co, norm, state, N, basis_ok, track, deadline)
+        if out is not None:
+            out.evidence["deviation_bound_N"] = float(np.max(state[1].bound()))
+            return out
     return CertificateOutcome("split", f"local theorem not established: {last}")
+
+
+_MAX_PIECES = 64     # pieces of the zonotope at step N tried by the local theorem
+
+
+def _local_pieces(design, ball, co, norm, state, N, basis_ok, track, deadline):
+    """The local theorem at step N on pieces of the deviation zonotope.
+
+    The parameter box delta in [-1, 1]^n of the zonotope ``A delta + G gamma`` is bisected
+    (along the direction j of the largest ``||A_j|| width_j``) until the local theorem
+    holds on the enclosure of every piece (every x0 of the sub-box has its delta in a
+    piece, so its w_N is in that piece's enclosure), at most ``_MAX_PIECES`` pieces.
+    Returns (outcome or None, last reason).
+    """
+    fl = flint_module()
+    centres, dev = state
+    hull = [a.union(b) for a, b in zip(centres["double"], centres["decimal"], strict=True)]
+    n = dev.A.shape[1]
+    weight = np.linalg.norm(dev.A, axis=0)
+    queue, done, tried, last = [(-np.ones(n), np.ones(n))], [], 0, ""
+    while queue:
+        if tried >= _MAX_PIECES or time.perf_counter() > deadline:
+            return None, f"{last} ({len(done)} of {tried} pieces of the step-{N} set proved)"
+        plo, phi = queue.pop(0)
+        tried += 1
+        fl.ctx.prec = _PREC
+        loc = local_certificate(ball, co, norm, piece_balls(hull, dev, plo, phi), _k_ball(N),
+                                basis_ok)
+        if loc.ok:
+            done.append(_proved(design, co, norm, N, loc.numbers, track))
+            continue
+        last = loc.reason
+        j = int(np.argmax(weight * (phi - plo)))
+        if weight[j] == 0:
+            return None, last
+        mid = 0.5 * (plo[j] + phi[j])
+        a_hi, b_lo = phi.copy(), plo.copy()
+        a_hi[j], b_lo[j] = mid, mid
+        queue += [(plo, a_hi), (b_lo, phi)]
+    out = _combine(done, 1)
+    out.evidence["local_pieces"] = len(done)
+    return out, ""
 
 
 def _bisect(lo, hi, widths):
@@ -223,11 +334,24 @@ def _combine(done: list[CertificateOutcome], boxes: int) -> CertificateOutcome:
         ev[key] = max(d.evidence[key] for d in done)
     for key in ("bound_abs_u", "bound_theta_norm", "bound_abs_ghat"):
         ev[key] = [max(v) for v in zip(*(d.evidence[key] for d in done), strict=True)]
-    ev["S_rate"] = [r for d in done for r in d.evidence["S_rate"]][:8]
-    ev["e_rate"] = [r for d in done for r in d.evidence["e_rate"]][:8]
+    N, qp = ev["N_star"], ev["q_prime"]
+    for key, sym in (("S_rate", "S"), ("e_rate", "e")):
+        # box b: |S_i,k| <= c_b q_b^(k - N_b) <= c_b q'^(k - N*) for k >= N* >= N_b, q_b <= q'
+        coefs = [max(_rate_coef(d.evidence[key][i]) for d in done)
+                 for i in range(len(done[0].evidence[key]))]
+        ev[key] = [f"|{sym}_{i + 1},k| <= {c!r} * {qp!r}^(k - {N})"
+                   for i, c in enumerate(coefs)]
     ev["boxes"] = boxes
     ev["proved_boxes"] = len(done)
     msg = (f"proved on {len(done)} sub-boxes of X0: every trajectory stays finite and |e|, "
            f"|S| -> 0 geometrically (rate <= {ev['q_prime']:.4g}) from step N* = "
            f"{ev['N_star']}")
     return CertificateOutcome("proved", msg, evidence=ev)
+
+
+def _rate_coef(rate: str) -> float:
+    """The coefficient c of a rate string ``|S_i,k| <= c * q^(k - N)``, rounded up.
+
+    The strings print 6 significant digits (rounded to nearest): 1e-5 relative covers it.
+    """
+    return float(rate.split("<=")[1].split("*")[0]) * (1.0 + 1e-5)
