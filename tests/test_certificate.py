@@ -242,6 +242,7 @@ def _campaign(design, x0s: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarr
     return S, umax
 
 
+@pytest.mark.slow   # the box certificate takes about 25 s on a quiet 2-core machine
 def test_box_certificate_passes(certified_box):
     design, c = certified_box
     assert c.verdict is Verdict.PASS and c.kind == "proof", c.message
@@ -253,6 +254,7 @@ def test_box_certificate_passes(certified_box):
     assert ev["deviation_bound_N"] > 0 and ev["deviation_bound_N"] < 1e3 * max(half)
 
 
+@pytest.mark.slow   # the box certificate takes about 25 s on a quiet 2-core machine
 def test_box_certificate_is_sound_on_500_samples(certified_box):
     """Issue 16 item 6: every sample of the certified box converges within N* and obeys
     the proven |S| rate after N* (and the proven bound on |u| over the whole run)."""

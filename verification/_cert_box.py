@@ -45,6 +45,7 @@ from ._cert_point import (
     _proved,
     _setup,
     _Track,
+    _up,
     certificate_budgets,
 )
 from ._cert_zono import (
@@ -344,7 +345,7 @@ def _combine(done: list[CertificateOutcome], boxes: int) -> CertificateOutcome:
     ev["boxes"] = boxes
     ev["proved_boxes"] = len(done)
     msg = (f"proved on {len(done)} sub-boxes of X0: every trajectory stays finite and |e|, "
-           f"|S| -> 0 geometrically (rate <= {ev['q_prime']:.4g}) from step N* = "
+           f"|S| -> 0 geometrically (rate <= {_up(ev['q_prime'], 4)}) from step N* = "
            f"{ev['N_star']}")
     return CertificateOutcome("proved", msg, evidence=ev)
 

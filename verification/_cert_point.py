@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -75,6 +76,20 @@ def certificate_budgets(design: Design) -> dict[str, Any]:
 def _f(a) -> float:
     """A float that is >= the arb's upper end (rounded up by one ulp)."""
     return float(np.nextafter(float(a.upper()), np.inf))
+
+
+def _up(x: float, digits: int = 6) -> str:
+    """``x`` (>= 0) printed with ``digits`` significant digits, rounded UP: a bound stays a
+    bound in the text (``.6g`` rounds to nearest and may print less than what is proven)."""
+    import decimal
+
+    if not math.isfinite(x) or x == 0:
+        return repr(x)
+    d = decimal.Decimal(x)
+    q = decimal.Decimal(1).scaleb(d.adjusted() - digits + 1)
+    return format(d.quantize(q, rounding=decimal.ROUND_CEILING).normalize(), "f") \
+        if -5 < d.adjusted() < 15 else \
+        format(d.quantize(q, rounding=decimal.ROUND_CEILING).normalize(), "e")
 
 
 # ---------------------------------------------------------------------------
@@ -468,13 +483,13 @@ def _proved(design, co, norm, N, num, track) -> CertificateOutcome:
                                                               strict=True)],
         "bound_abs_ghat": [max(a, _f(b)) for a, b in zip(track.ghat, num["ghat_abs"],
                                                           strict=True)],
-        "S_rate": [f"|S_{i + 1},k| <= {_f(s * DN):.6g} * {_f(qp):.6g}^(k - {N})"
+        "S_rate": [f"|S_{i + 1},k| <= {_up(_f(s * DN))} * {_up(_f(qp))}^(k - {N})"
                    for i, s in enumerate(sig)],
-        "e_rate": [f"|e_{i + 1},k| <= {_f(e * DN):.6g} * {_f(qp):.6g}^(k - {N})"
+        "e_rate": [f"|e_{i + 1},k| <= {_up(_f(e * DN))} * {_up(_f(qp))}^(k - {N})"
                    for i, e in enumerate(eps)],
         "norm_blocks": [len(b) for b in norm.blocks], "q_float_target": norm.q_float,
         "c_build": NOT_COVERED,
     }
     msg = (f"proved: every trajectory from X0 stays finite and |e|, |S| -> 0 geometrically "
-           f"(rate {_f(qp):.4g}) from step N* = {N}")
+           f"(rate {_up(_f(qp), 4)}) from step N* = {N}")
     return CertificateOutcome("proved", msg, evidence=ev)

@@ -10,7 +10,8 @@ proof are in docs/certificate.md.
 
 1. Finite horizon: arb-ball enclosure of the trajectory for N steps
    (:mod:`verification._cert_arb`, :mod:`verification._cert_point`; a box X0 is
-   split and enclosed by the mean-value form, :mod:`verification._cert_box`).
+   split, and the deviation from its centre's trajectory enclosed by a zonotope,
+   :mod:`verification._cert_box`, :mod:`verification._cert_zono`).
 2. Local theorem at step N (:mod:`verification._cert_local`): a contraction of
    zeta = (x, xr, ghat, mu) in a weighted block norm on a set Z x T, with the
    drift of the neutral directions Thetat of Theta bounded and summable.
