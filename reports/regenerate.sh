@@ -4,7 +4,8 @@
 #     reports/regenerate.sh            # from anywhere; runs from the repository root
 #     reports/regenerate.sh --c-only   # only the generated C of each report (reports/X/c/)
 #
-# For each X in paper_numerical, paper_arm_step, paper_arm_sine, the tuned designs
+# For each X in paper_numerical, paper_arm_step, paper_arm_sine, the certified design of the
+# README's quick start (certified_paper_numerical_cube), the tuned designs
 # (issue 17: tuned_paper_numerical_cube, tuned_paper_numerical_cube_gao,
 # tuned_paper_arm_step, tuned_paper_arm_sine, and any further examples/tuned_*.toml)
 # and each committed examples/counterexample_theorem1*.toml (examples/ is edited by
@@ -36,7 +37,7 @@ fi
 status=0
 stamp=$(mktemp)
 trap 'rm -f "$stamp"' EXIT
-names="paper_numerical paper_arm_step paper_arm_sine"
+names="paper_numerical paper_arm_step paper_arm_sine certified_paper_numerical_cube"
 # the tuned designs (one report each into reports/<name>/); a missing one is an error
 tuned="tuned_paper_numerical_cube tuned_paper_numerical_cube_gao tuned_paper_arm_step"
 tuned="$tuned tuned_paper_arm_sine"
