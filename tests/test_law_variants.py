@@ -394,3 +394,12 @@ def test_law_keys_round_trip(name):
         sub.update(law_keys(s))
     assert design_from_dict(raw, name=name).hash() == d.hash()
     assert (law_keys(d.subsystems[0]) == {}) == (name == "paper_numerical")
+
+
+def test_linearization_check_says_it_does_not_cover_the_variant_law():
+    """The linearization's target is law (15)'s: for a gao design it is UNDECIDED, named."""
+    from verification.closed_loop import check_linearization
+
+    d = load_design(EXAMPLES / "tuned_paper_arm_step.toml")
+    r = check_linearization(d)
+    assert r.verdict.value == "UNDECIDED" and "not covered for law gao" in r.message

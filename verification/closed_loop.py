@@ -384,8 +384,16 @@ def check_linearization(design, sim_result=None, *, theta: Any = "auto") -> Chec
     PASS when ``rho(J_q) < 1 - 1e-9``, FAIL when ``> 1 + 1e-9`` (with the
     eigenvalue), else UNDECIDED. Non-finite Jacobian entries (the plant is
     not differentiable at the target, e.g. the cube root at y_2 = 0):
-    UNDECIDED naming the entry. Time-varying references: UNDECIDED.
+    UNDECIDED naming the entry. Time-varying references: UNDECIDED. A subsystem on a law
+    other than the paper's (15) (``law = "gao"``): UNDECIDED, because the target's ghat*
+    and u* are those of law (15) (the closed-loop certificate covers every law).
     """
+    other = sorted({s.law for s in design.subsystems if getattr(s, "law", "paper") != "paper"})
+    if other:
+        return _linearization_result(
+            Verdict.UNDECIDED, None, None,
+            f"not covered for law {', '.join(other)}: the target equilibrium of this check is "
+            f"that of law (15); see the closed-loop certificate", {"laws": other})
     tgt = closed_loop_target(design, sim_result, theta)
     if not tgt["ok"]:
         ev = {k: v for k, v in tgt.items() if k != "ok"}
