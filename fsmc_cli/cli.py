@@ -240,7 +240,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         with contextlib.suppress(OSError):
             out.rmdir()                # write_report makes it (atomically)
     rep = write_report(design, args.out, build_dir=args.build_dir,
-                       campaign_dir=args.campaign, paper=args.paper)
+                       campaign_dir=args.campaign, paper=args.paper,
+                       timings=not args.no_timings)
     with OutputDir.claim(out, "report", legacy=_report_entries(out)) as new:
         new.record(*new.names())       # the marker of the new report
     print(rep.summary_text())
@@ -419,6 +420,9 @@ def _add_report(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None
     r.add_argument("--campaign", metavar="DIR", default=None,
                    help="add the figures, counts and settings of a finished campaign folder")
     r.add_argument("--paper", action="store_true", help=_PAPER_HELP)
+    r.add_argument("--no-timings", action="store_true",
+                   help="leave out every wall time and the date (a reproducible report: "
+                        "what reports/regenerate.sh writes)")
     r.set_defaults(func=_cmd_report)
 
 

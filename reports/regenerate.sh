@@ -70,7 +70,7 @@ for name in $names; do
     start=$(date +%s.%N)
     touch "$stamp"
     set +e
-    fsmc report "examples/$name.toml" --out "reports/$name"
+    fsmc report "examples/$name.toml" --out "reports/$name" --no-timings
     rc=$?
     set -e
     secs=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')

@@ -574,3 +574,18 @@ def test_committed_paper_report_is_self_contained(name):
 def test_committed_paper_numerical_report_renders(tmp_path):
     _assert_renders(REPO_ROOT / "reports" / "paper_numerical" / "index.html", tmp_path,
                     n_images=len(FIGURES))
+
+
+def test_untimed_report_json_has_no_wall_time():
+    """``--no-timings`` (reports/regenerate.sh): every wall-time entry is None, the rest kept
+    (a committed report is then a function of the design and the tool versions)."""
+    from verification.report import _untimed
+
+    body = {"elapsed_s": 1.5, "timings": {"figures": 3.2}, "checks": [
+        {"evidence": {"interval_proof": {"seconds": 0.01, "boxes": 3}, "solve_time_s": 0.2}}],
+        "runs_per_s": 10.0}
+    out = _untimed(body)
+    assert out["elapsed_s"] is None and out["timings"] is None
+    ev = out["checks"][0]["evidence"]
+    assert ev["interval_proof"] == {"seconds": None, "boxes": 3} and ev["solve_time_s"] is None
+    assert out["runs_per_s"] == 10.0

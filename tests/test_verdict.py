@@ -222,14 +222,16 @@ def test_cli_report_paper_flag_reaches_write_report(monkeypatch, tmp_path):
         def summary_text(self) -> str:
             return "fake report"
 
-    def fake(design, out, *, build_dir=None, campaign_dir=None, paper=False):
-        seen["paper"] = paper
+    def fake(design, out, *, build_dir=None, campaign_dir=None, paper=False, timings=True):
+        seen["paper"], seen["timings"] = paper, timings
         return _Rep()
 
     monkeypatch.setattr(report_mod, "write_report", fake)
     for args, want in (([], False), (["--paper"], True)):
         assert main(["report", DESIGN, "--out", str(tmp_path / "r"), *args]) == 7
-        assert seen["paper"] is want
+        assert seen["paper"] is want and seen["timings"] is True
+    assert main(["report", DESIGN, "--out", str(tmp_path / "r"), "--no-timings"]) == 7
+    assert seen["timings"] is False
 
 
 # ---------------------------------------------------------------------------

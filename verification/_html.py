@@ -163,7 +163,8 @@ def _verdict_md(verdict: str) -> str:
 def _is_timing(key: str) -> bool:
     """Wall-time entries (they change on every run; verification.json keeps them)."""
     k = key.lower()
-    return k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time")
+    return k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time",
+                                                                     "seconds")
 
 
 def _shorten(obj: Any, depth: int = 0) -> Any:
@@ -433,6 +434,7 @@ def _reproduce_cmd(ctx: Mapping[str, Any]) -> str:
     camp = ctx.get("campaign")
     extra = f" --campaign {camp['dir']}" if camp and camp.get("dir") else ""
     extra += " --paper" if ctx.get("paper") else ""
+    extra += " --no-timings" if ctx.get("timings") is None else ""
     return f"fsmc report {src} --out {ctx['out_name']}{extra}"
 
 
@@ -659,16 +661,26 @@ def _html_versions(ctx: Mapping[str, Any]) -> list[str]:
     """Tool versions, stage timings and the command that regenerates the report."""
     vers = ctx["versions"]
     t = ctx["timings"]
+    times = ([_table_html(["stage", "seconds"],
+                          [[_esc(_TIMING_LABELS.get(k, k)), _esc(f"{v:.2f}")]
+                           for k, v in t.items()]
+                          + [["total", _esc(f"{ctx['elapsed_s']:.1f}")]], num_cols=(1,))]
+             if t is not None else [f"<p>{_esc(_NO_TIMINGS)}</p>"])
+    when = f" on {_esc(ctx['generated'])}" if ctx.get("generated") else ""
     return [
         '<h2 id="versions">Versions and run</h2>',
         _table_html(["tool", "version"], [[_esc(k), _esc(vers[k])] for k in _version_keys(vers)]),
-        _table_html(["stage", "seconds"],
-                    [[_esc(_TIMING_LABELS.get(k, k)), _esc(f"{v:.2f}")] for k, v in t.items()]
-                    + [["total", _esc(f"{ctx['elapsed_s']:.1f}")]], num_cols=(1,)),
-        f"<p>Generated on {_esc(ctx['generated'])} by <code>{_esc(_reproduce_cmd(ctx))}</code>"
+        *times,
+        f"<p>Generated{when} by <code>{_esc(_reproduce_cmd(ctx))}</code>"
         f" (exit code {ctx['exit_code']}). Files: index.html (this page), report.md, "
         "verification.json, report.json, figures/, c/.</p>",
     ]
+
+
+#: Said instead of the stage timings of a report written with ``--no-timings``.
+_NO_TIMINGS = ("Stage timings and the date are left out (fsmc report --no-timings, as "
+               "reports/regenerate.sh writes the committed reports): the report is then a "
+               "function of the design and the tool versions, byte for byte.")
 
 
 def _campaign_rows(c: Mapping[str, Any]) -> list[list[str]]:
@@ -861,9 +873,13 @@ def _md_versions(ctx: Mapping[str, Any]) -> list[str]:
     vers = ctx["versions"]
     L = ["## Versions and run", "",
          *_table_md(["tool", "version"], [[k, vers[k]] for k in _version_keys(vers)])]
-    L += _table_md(["stage", "seconds"],
-                   [[_TIMING_LABELS.get(k, k), f"{v:.2f}"] for k, v in ctx["timings"].items()]
-                   + [["total", f"{ctx['elapsed_s']:.1f}"]])
-    L += [f"Generated on {ctx['generated']} by {_md_code(_reproduce_cmd(ctx))} "
+    if ctx["timings"] is not None:
+        L += _table_md(["stage", "seconds"],
+                       [[_TIMING_LABELS.get(k, k), f"{v:.2f}"] for k, v in ctx["timings"].items()]
+                       + [["total", f"{ctx['elapsed_s']:.1f}"]])
+    else:
+        L += [_md(_NO_TIMINGS), ""]
+    when = f" on {ctx['generated']}" if ctx.get("generated") else ""
+    L += [f"Generated{when} by {_md_code(_reproduce_cmd(ctx))} "
           f"(exit code {ctx['exit_code']}).", ""]
     return L

@@ -355,8 +355,8 @@ def _proof_verdicts(sub: int, which: int, proof: BoundProof, sampled: CheckResul
                ("upper end = bbar exactly: the bound is attained and <= holds" if hi == bbar_q
                 else "inside (0, bbar]"))
         msg = (f"proved: {cond} on the whole box, df_{sub}/du_{sub} enclosed in "
-               f"[{sfloat(lo):.6g}, {sfloat(hi):.6g}] ({rel}; {proof.boxes} boxes, "
-               f"{proof.seconds:.2f} s); {box_txt}")
+               f"[{sfloat(lo):.6g}, {sfloat(hi):.6g}] ({rel}; {proof.boxes} boxes); "
+               f"{box_txt}")
         return CheckResult(name, sampled.title, Verdict.PASS, sub, margin, 0.0, "proof", msg,
                            evid)
     if proof.status == "violated":

@@ -683,7 +683,8 @@ def _campaign_figures(camp, fig_dir: Path) -> dict[str, Any]:
 
 
 def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
-                 sim_result=None, campaign_dir=None, paper: bool = False) -> Report:
+                 sim_result=None, campaign_dir=None, paper: bool = False,
+                 timings: bool = True) -> Report:
     """Simulate, code-generate, compare C with the VM, verify, and write a report.
 
     Parameters
@@ -708,6 +709,10 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
         Decide the exit code and the summary by the paper's rule (every check but the
         certificate PASS, the rule before issue 16) instead of the certificate
         (``fsmc report --paper``). The report's content is the same either way.
+    timings : bool, optional
+        False (``fsmc report --no-timings``, what ``reports/regenerate.sh`` writes): leave
+        out every wall time and the date, in the pages and in the JSON, so that the
+        report is a function of the design and the tool versions, byte for byte.
 
     Returns
     -------
@@ -726,7 +731,7 @@ def write_report(design, out_dir: str | os.PathLike[str], *, build_dir=None,
     tmp = _report_tmp_dir(out)
     try:
         report = _write_report_into(design, out, tmp, build_dir, sim_result, camp, t_start,
-                                    paper)
+                                    paper, timings)
         _normalize_modes(tmp)
         _swap_into_place(tmp, out)
     except BaseException:
@@ -763,7 +768,8 @@ def _report_tmp_dir(out: Path) -> Path:
 
 
 def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim_result,
-                       camp, t_start: float, paper: bool = False) -> Report:
+                       camp, t_start: float, paper: bool = False,
+                       keep_times: bool = True) -> Report:
     """Everything of :func:`write_report` written into ``tmp``: simulation, C
     equivalence, verification, figures, C sources, ``report.md``, ``index.html`` and
     ``report.json``."""
@@ -790,11 +796,14 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     fig_dir, campaign_ctx = _report_figures(design, vm, eq, camp, tmp)
     timings["figures"] = time.perf_counter() - t0
 
-    manifest, c_files = _report_c_sources(build, tmp, build_dir)
+    manifest, c_files = _report_c_sources(build, tmp, build_dir, keep_times)
     versions = dict(result.versions)
     versions["compiler"] = _compiler_version(manifest)
 
-    result.to_json(tmp / "verification.json")
+    if keep_times:
+        result.to_json(tmp / "verification.json")
+    else:
+        atomic_write_text(tmp / "verification.json", to_json(_untimed(result.to_dict())) + "\n")
     elapsed = time.perf_counter() - t_start
     exit_code = 1 if (result.overall(paper=paper).exit_code != 0 or not eq.get("passed")) else 0
     ctx = {
@@ -811,9 +820,9 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
         "build_dir": None if build_dir is None else _display_source(str(build_dir)),
         "exit_code": exit_code,
         "paper": paper,
-        "timings": {k: round(v, 2) for k, v in timings.items()},
-        "elapsed_s": elapsed,
-        "generated": _dt.date.today().isoformat(),
+        "timings": {k: round(v, 2) for k, v in timings.items()} if keep_times else None,
+        "elapsed_s": elapsed if keep_times else None,
+        "generated": _dt.date.today().isoformat() if keep_times else None,
         "out_name": _display_source(str(out)) or out.name,
         "figure_dir": fig_dir,
         "figure_kinds": (*FIGURE_KINDS, "equivalence"),
@@ -826,8 +835,24 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
                     files=files, paper=paper, paper_example=example)
     body = report.to_dict()
     body["equivalence_per_step"] = eq.get("per_step")
-    atomic_write_text(tmp / "report.json", to_json(body) + "\n")
+    atomic_write_text(tmp / "report.json", to_json(body if keep_times else _untimed(body)) + "\n")
     return report
+
+
+def _is_time_key(key: str) -> bool:
+    k = key.lower()
+    return (k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time",
+                                                                     "seconds", "timings"))
+
+
+def _untimed(obj: Any) -> Any:
+    """``obj`` with every wall-time entry (``seconds``, ``*_time_s``, ``*elapsed_s``,
+    ``timings``) set to None, recursively (``fsmc report --no-timings``)."""
+    if isinstance(obj, dict):
+        return {k: (None if _is_time_key(str(k)) else _untimed(v)) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_untimed(v) for v in obj]
+    return obj
 
 
 def _report_figures(design, vm, eq: dict[str, Any], camp, tmp: Path
@@ -847,7 +872,7 @@ def _report_figures(design, vm, eq: dict[str, Any], camp, tmp: Path
     return fig_dir, campaign_ctx
 
 
-def _report_c_sources(build, tmp: Path, build_dir: Path | None
+def _report_c_sources(build, tmp: Path, build_dir: Path | None, keep_times: bool = True
                       ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     """Copy the generated C into ``tmp/c``: the sources are kept, binaries dropped,
     absolute paths scrubbed; a failed generation keeps nothing. Returns the build's
@@ -865,6 +890,11 @@ def _report_c_sources(build, tmp: Path, build_dir: Path | None
         reps = [(str(src.resolve()), "."), (str(src), "."), (str(tmp.resolve()), "."),
                 (str(Path.cwd().resolve()) + os.sep, "")]
         _scrub_paths(c_dir, reps)
+        if not keep_times and (c_dir / "manifest.json").is_file():
+            import json
+
+            m = _untimed(json.loads((c_dir / "manifest.json").read_text(encoding="utf-8")))
+            atomic_write_text(c_dir / "manifest.json", to_json(m) + "\n")
         c_files = _keep_sources(c_dir, c_dir)  # sizes/hashes after scrubbing
     elif c_dir.exists():  # a failed generation keeps nothing
         shutil.rmtree(c_dir)
