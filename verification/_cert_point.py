@@ -87,9 +87,8 @@ def _up(x: float, digits: int = 6) -> str:
         return repr(x)
     d = decimal.Decimal(x)
     q = decimal.Decimal(1).scaleb(d.adjusted() - digits + 1)
-    return format(d.quantize(q, rounding=decimal.ROUND_CEILING).normalize(), "f") \
-        if -5 < d.adjusted() < 15 else \
-        format(d.quantize(q, rounding=decimal.ROUND_CEILING).normalize(), "e")
+    up = d.quantize(q, rounding=decimal.ROUND_CEILING).normalize()
+    return format(up, "f" if -5 < d.adjusted() < 15 else "e")
 
 
 # ---------------------------------------------------------------------------

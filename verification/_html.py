@@ -32,7 +32,7 @@ from fsmc_sym.base._escape import markdown_text
 from fsmc_sym.base.exact import CONVENTION
 
 from .precision import float_rows
-from .result import CERTIFICATE_NOT_RUN
+from .result import CERTIFICATE_NOT_RUN, is_wall_time_key
 
 __all__: list[str] = []
 
@@ -160,11 +160,6 @@ def _verdict_md(verdict: str) -> str:
     return _Raw(f"**{_md(verdict)}**")
 
 
-def _is_timing(key: str) -> bool:
-    """Wall-time entries (they change on every run; verification.json keeps them)."""
-    k = key.lower()
-    return k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time",
-                                                                     "seconds")
 
 
 def _shorten(obj: Any, depth: int = 0) -> Any:
@@ -173,7 +168,7 @@ def _shorten(obj: Any, depth: int = 0) -> Any:
         if depth >= _MAX_DEPTH:
             return f"{{{len(obj)} entries; see verification.json}}"
         return {str(k): _shorten(v, depth + 1) for k, v in obj.items()
-                if not _is_timing(str(k))}
+                if not is_wall_time_key(str(k))}
     if isinstance(obj, (list, tuple)):
         if depth >= _MAX_DEPTH:
             return f"[{len(obj)} entries; see verification.json]"

@@ -58,7 +58,13 @@ from fsmc_sym.base._files import (
 )
 from fsmc_sym.base._io import atomic_write_bytes, atomic_write_text, to_json
 from verification.equivalence import EQUIVALENCE_RTOL, ReportError, compare_runs
-from verification.result import CERTIFICATE_CHECK, CheckResult, Verdict, VerificationResult
+from verification.result import (
+    CERTIFICATE_CHECK,
+    CheckResult,
+    Verdict,
+    VerificationResult,
+    is_wall_time_key,
+)
 
 __all__ = ["Claim", "Report", "ReportError", "write_report", "compare_runs", "paper_claims",
            "EQUIVALENCE_RTOL", "PAPER_EXAMPLES", "is_paper_example"]
@@ -839,17 +845,11 @@ def _write_report_into(design, out: Path, tmp: Path, build_dir: Path | None, sim
     return report
 
 
-def _is_time_key(key: str) -> bool:
-    k = key.lower()
-    return (k.endswith(("_time_s", "elapsed_s", "time_s")) or k in ("elapsed", "wall_time",
-                                                                     "seconds", "timings"))
-
-
 def _untimed(obj: Any) -> Any:
     """``obj`` with every wall-time entry (``seconds``, ``*_time_s``, ``*elapsed_s``,
     ``timings``) set to None, recursively (``fsmc report --no-timings``)."""
     if isinstance(obj, dict):
-        return {k: (None if _is_time_key(str(k)) else _untimed(v)) for k, v in obj.items()}
+        return {k: (None if is_wall_time_key(str(k)) else _untimed(v)) for k, v in obj.items()}
     if isinstance(obj, list):
         return [_untimed(v) for v in obj]
     return obj

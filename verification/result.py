@@ -38,6 +38,15 @@ __all__ = ["Verdict", "CheckResult", "VerificationResult", "OverallVerdict", "Se
            "SECTIONS", "CERTIFICATE_CHECK", "CERTIFICATE_RELIES_ON", "section_of"]
 
 
+
+def is_wall_time_key(key: str) -> bool:
+    """Whether a result/evidence key holds a wall time (``seconds``, ``*_time_s``,
+    ``*elapsed_s``, ``timings``): left out of the report pages, and of every file of a
+    report written with ``fsmc report --no-timings``."""
+    k = key.lower()
+    return k.endswith(("_time_s", "elapsed_s", "time_s")) or k in (
+        "elapsed", "wall_time", "seconds", "timings")
+
 class Verdict(str, enum.Enum):
     """Outcome of one check."""
 

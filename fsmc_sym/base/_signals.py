@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 __all__ = ["Terminated", "handle_signals", "call_interruptibly", "cancelled",
-           "deferred_signals", "raise_cancelled", "raise_if_cancelled", "EXIT_SIGINT",
+           "deferred_signals", "raise_if_cancelled", "EXIT_SIGINT",
            "EXIT_SIGTERM"]
 
 EXIT_SIGINT = 128 + signal.SIGINT
@@ -63,11 +63,8 @@ def raise_if_cancelled() -> None:
     """Raise KeyboardInterrupt (or :class:`Terminated`) when a stop was requested: for a
     computation that returned early because of :func:`cancelled`, so that its partial
     result is never taken for a finished one."""
-    if not cancelled():
-        return
-    if _received and _received[0] != signal.SIGINT:
-        raise Terminated(_received[0])
-    raise KeyboardInterrupt
+    if cancelled():
+        _raise_for(_received[0] if _received else signal.SIGINT)
 
 
 def _handler(signum: int, frame: Any) -> None:
@@ -78,13 +75,6 @@ def _handler(signum: int, frame: Any) -> None:
     if _deferring:                    # raised when deferred_signals ends
         return
     _raise_for(signum)
-
-
-def raise_cancelled() -> None:
-    """Raise what the stop request calls for: :class:`Terminated` after SIGTERM, else
-    KeyboardInterrupt (for a computation that :func:`cancelled` cut short, in any thread,
-    instead of returning a partial result)."""
-    _raise_for(_received[0] if _received else signal.SIGINT)
 
 
 def _raise_for(signum: int) -> None:

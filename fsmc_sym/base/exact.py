@@ -27,14 +27,10 @@ from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["CONVENTION", "ExactNumbers", "check_numbers", "check_representable", "exact_numbers",
+__all__ = ["CONVENTION", "ExactNumbers", "check_numbers", "exact_numbers",
            "exact_of_double", "exact_of_table", "exact_singular", "floats_of_table", "to_exact",
            "exact_value"]
 
-#: Largest integer a design file may hold (int64): larger ones are refused by name.
-INT_LIMIT = 2**63 - 1
-#: Largest decimal exponent (|adjusted exponent|) of a design-file float read exactly.
-EXP_LIMIT = 10000
 
 #: The number convention, stated once in reports.
 CONVENTION = ("numbers of kind proof are exact rationals: a design-file number is the decimal "
@@ -253,41 +249,6 @@ def exact_value(design: Any, path: str, value: Any = None) -> Fraction:
         except (TypeError, ValueError, OverflowError):
             pass
     return to_exact(value)
-
-
-def check_representable(raw: Any, path: str = "") -> None:
-    """Refuse a number of a parsed design table that the reader cannot hold.
-
-    An integer beyond int64 or a decimal with an exponent beyond ``EXP_LIMIT`` (whose
-    exact rational would not fit in memory) raises ValueError naming the field
-    (subsystems numbered from 1, list entries from 0), what is expected and what was
-    found. Decimals beyond the doubles (``1e400``) pass: the field checks report them
-    as not finite, and an underflowing one (``1e-400``) is kept exactly.
-
-    Raises
-    ------
-    ValueError
-        The first number that cannot be held.
-    """
-    if isinstance(raw, bool):
-        return
-    if isinstance(raw, int):
-        if abs(raw) > INT_LIMIT:
-            raise ValueError(f"{path or 'value'} must be an integer of at most 64 bits "
-                             f"(|n| <= {INT_LIMIT}), got an integer of {raw.bit_length()} bits")
-        return
-    if isinstance(raw, decimal.Decimal):
-        if raw.is_finite() and raw != 0 and abs(raw.adjusted()) > EXP_LIMIT:
-            raise ValueError(f"{path or 'value'} must have a decimal exponent within "
-                             f"+-{EXP_LIMIT}, got 1e{raw.adjusted()}")
-        return
-    if isinstance(raw, Mapping):
-        for k, v in raw.items():
-            check_representable(v, f"{path}.{k}" if path else str(k))
-    elif isinstance(raw, list):
-        one_based = path == "subsystems"
-        for j, v in enumerate(raw):
-            check_representable(v, f"{path}[{j + 1 if one_based else j}]")
 
 
 def exact_singular(rows: list[list[Any]]) -> bool:

@@ -35,7 +35,6 @@ from fsmc_sym.base.errors import DesignError, PlantError
 from fsmc_sym.base.exact import (
     ExactNumbers,
     check_numbers,
-    check_representable,
     exact_of_table,
     exact_singular,
     exact_value,
@@ -929,10 +928,6 @@ def load_design(path: str | Path, *, allow_plant_module: bool = False) -> Design
                           f"{limits.MAX_NESTING} levels)") from exc
     limits.check_nesting(parsed, str(path))
     check_numbers(parsed)            # bounded decimals and integers before any work
-    try:
-        check_representable(parsed)
-    except ValueError as exc:
-        raise DesignError(str(exc)) from None
     design = design_from_dict(floats_of_table(parsed), name=path.stem, source=str(path),
                               allow_plant_module=allow_plant_module)
     return replace(design, exact=exact_of_table(parsed))
