@@ -66,9 +66,9 @@ def plant_module(spec: str) -> str:
                             'coupling = 0.2 }', f'module = "{spec}"')
 
 
-def main() -> None:
+def _format_cases(ok: str) -> dict[str, bytes]:
+    """Encodings, binary content, nesting, sizes and number ranges."""
     files: dict[str, bytes] = {}
-    ok = design()
     files["valid.toml"] = ok.encode()
     # encodings and binary content
     files["latin1.toml"] = ok.replace('name = "hostile"',
@@ -107,6 +107,11 @@ def main() -> None:
     files["name_escape_seq.toml"] = design(name="\\u001b[31mred").encode()
     # numbers at the ends of the float range
     files["phi_underflow.toml"] = ok.replace("phi = 1.0", "phi = 5e-324").encode()
+    return files
+
+
+def _swaps() -> dict[str, tuple[str, str]]:
+    """(old, new) text swaps of the valid design: wrong types, shapes and names."""
     # wrong types and shapes, through the whole command line
     swaps = {
         "steps_string.toml": ("steps = 20", 'steps = "20; rm -rf /"'),
@@ -155,9 +160,12 @@ def main() -> None:
         "tune_budget_samples.toml": ("substeps = 1\n", "substeps = 1\n\n[tune]\nk1 = [0.1, 1.0]"
                                                        "\nsamples = 100000000\n"),
     })
-    for fname, (a, b) in swaps.items():
-        assert a in ok, fname
-        files[fname] = ok.replace(a, b, 1).encode()
+    return swaps
+
+
+def _work_cases(ok: str) -> dict[str, bytes]:
+    """Tune and campaign tables with too much work, aliases, and plant modules."""
+    files: dict[str, bytes] = {}
     files["tune_samples.toml"] = design(extra="\n[tune]\nk1 = [0.1, 1.0]\nsamples = 1001\n"
                                         ).encode()
     files["tune_work.toml"] = design(steps=100_000, extra="\n[tune]\nk1 = [0.1, 1.0]\n"
@@ -177,6 +185,17 @@ def main() -> None:
     for spec in ("this:s", "time:sleep", "sys:exit", "builtins:input", "os:system",
                  "math:sqrt", "evil_fsmc_plant:make"):
         files[f"module_{spec.replace(':', '_')}.toml"] = plant_module(spec).encode()
+    return files
+
+
+def main() -> None:
+    ok = design()
+    files = _format_cases(ok)
+    for fname, (a, b) in _swaps().items():
+        if a not in ok:
+            raise SystemExit(f"make_corpus: swap {fname!r} does not match the valid design")
+        files[fname] = ok.replace(a, b, 1).encode()
+    files.update(_work_cases(ok))
     for name, data in files.items():
         (HERE / name).write_bytes(data)
 
