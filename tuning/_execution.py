@@ -49,16 +49,15 @@ def evaluate_runs(design, runs: Mapping[str, np.ndarray], *, client: Any = None,
     Returns
     -------
     dict of str to numpy.ndarray
-        The arrays of :data:`METRICS`, each (K,).
+        The arrays of :data:`METRICS`, each (K,); ``outcome`` holds the classes of
+        :data:`fsmc_sym.model.outcome.OUTCOMES`.
     """
     from fsmc_sym.campaign.runner import evaluate_runs as _campaign_runs
 
     res = _campaign_runs(design, dict(runs), client=client, quiet=quiet, steps=steps)
-    out = {k: np.asarray(getattr(res, k)) for k in METRICS}
-    # a tune ranks converged / not converged / diverged: small and large are its "bounded"
-    out["outcome"] = np.where(np.isin(out["outcome"], ("small", "large")), "bounded",
-                              out["outcome"])
-    return out
+    # the four classes of fsmc_sym.model.outcome (converged / small / large / diverged,
+    # with verification.small_tol), exactly as fsmc campaign reports them
+    return {k: np.asarray(getattr(res, k)) for k in METRICS}
 
 
 #: Rungs of the horizon ladder of :func:`ladder`.

@@ -5,9 +5,10 @@ Schur-stable sliding and reference polynomials, Lemma 2 and the gain
 conditions (16) (:data:`tuning.hypotheses.THEOREM1_HYPOTHESES`) -- make e and
 S converge. Over every evaluated candidate this module counts:
 
-* the contingency table {(16) holds, (16) fails} x {converged, bounded,
-  diverged} of the nominal run (from the design's x0: what ``fsmc verify``
-  judges), and the same over every campaign run;
+* the contingency table {(16) holds, (16) fails} x {converged, small, large,
+  diverged} (the four outcome classes of ``fsmc campaign``) of the nominal run
+  (from the design's x0: what ``fsmc verify`` judges), and the same over every
+  campaign run;
 * the table {every Theorem-1 hypothesis holds, some fails, not every one
   checked} x outcomes (Assumptions 1-2 and Lemma 2 are checked only for the
   finalists and the counterexample suspects, :mod:`tuning.finalists`);
@@ -32,14 +33,19 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from .objective import OUTCOMES as _OUTCOMES
 from .search import Candidate
 from .space import TuneSpace
 
 __all__ = ["OUTCOMES", "contingency", "claim_audit", "counterexample_candidates",
            "counterexample_suspects", "plot_outcome_maps"]
 
-OUTCOMES = ("converged", "bounded", "diverged")
-_COLORS = {"converged": "tab:green", "bounded": "tab:orange", "diverged": "tab:red"}
+#: The outcome classes of a run, best first: those of ``fsmc campaign``
+#: (:data:`fsmc_sym.model.outcome.OUTCOMES`, with ``verification.small_tol``).
+OUTCOMES = _OUTCOMES
+#: The colours of ``fsmc campaign``'s figures, class by class.
+_COLORS = {"converged": "#2ca02c", "small": "#1f77b4", "large": "#ff7f0e",
+           "diverged": "#d62728"}
 
 
 def contingency(cands: Sequence[Candidate], rows: dict[str, Callable[[Candidate], bool]],
@@ -145,8 +151,14 @@ def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
     ncol = min(_GRID_COLS, n_sl)
     per_sub = -(-n_sl // ncol)
     nrow = max(1, len(subs)) * per_sub
-    fig = Figure(figsize=(2.8 * ncol + 0.6, 2.6 * nrow + 1.2), layout="constrained")
-    fig.suptitle(title or "k1 x k2 outcome maps (nominal run); o: (16) holds, x: fails")
+    width, height = 2.8 * ncol + 0.6, 2.6 * nrow + 1.2
+    fig = Figure(figsize=(width, height))
+    # a fixed layout in inches: constrained layout measured every tick label of every panel
+    # and cost more than drawing them (issue 21)
+    fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, top=1 - 0.75 / height,
+                        bottom=1.0 / height, wspace=0.3, hspace=0.55)
+    fig.suptitle(title or "k1 x k2 outcome maps (nominal run); o: (16) holds, x: fails",
+                 fontsize=9, wrap=True)
     if not subs:
         ax = fig.add_subplot(1, 1, 1)
         ax.text(0.5, 0.5, "k1 and k2 were not both searched", ha="center",
@@ -161,8 +173,9 @@ def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
             first = first or ax
             _draw_panel(ax, cands, pred, i, bbar.get(i, (None, None)), handles)
             ax.set_title(f"subsystem {i}: {label}", fontsize=7, wrap=True)
-    fig.legend(list(handles.values()), list(handles), loc="outside lower center",
-               ncol=min(4, max(1, len(handles))), fontsize=7)
+    fig.legend(list(handles.values()), list(handles), loc="lower center",
+               bbox_to_anchor=(0.5, 0.02 / height), ncol=min(4, max(1, len(handles))),
+               fontsize=7, frameon=False)
     return fig
 
 

@@ -41,12 +41,13 @@ from fsmc_sym.base._io import to_json
 from fsmc_sym.base.errors import DesignError
 
 from .audit import claim_audit, counterexample_suspects, plot_outcome_maps
-from .finalists import VerifyCache, judge, judge_finalists
+from .finalists import VerifyCache, finalist_pool, judge, judge_finalists
 from .hypotheses import THEOREM1_HYPOTHESES
+from .objective import OUTCOMES
 from .params import candidate_design
 from .search import CANDIDATES_FILE, EVALUATOR, Candidate, TuneRun, search
 from .space import TuneSpace, default_space, load_space, space_from_table
-from .writer import write_design
+from .writer import design_to_toml
 
 __all__ = ["TuneResult", "resolve_space", "run_tune", "candidate_design", "tune_design",
            "MAX_COUNTEREXAMPLES", "DEFAULT_BUDGET"]
@@ -87,9 +88,10 @@ class TuneResult:
         """Human-readable lines for the terminal."""
         s = self.summary
         lines = [f"fsmc tune {s['design']}: {s['candidates']} candidates, {s['runs']} runs of "
-                 f"{s['steps']} steps in {s['elapsed_s']:.1f} s "
-                 f"({s['candidates_per_s']:.1f} candidates/s in the search; "
-                 f"{s['verified']} designs verified)",
+                 f"{s['steps']} steps in {s['elapsed_s']:.1f} s (search "
+                 f"{s['elapsed_search_s']:.1f} s, {s['candidates_per_s']:.1f} candidates/s; "
+                 f"checks {s['elapsed_verify_s']:.1f} s, {s['verified']} designs verified; "
+                 f"figures {s['elapsed_figures_s']:.1f} s)",
                  f"status: {s['status_text']}"]
         if self.best is not None:
             b = self.best
@@ -185,13 +187,20 @@ def _paper_law(design) -> bool:
     return all(getattr(s, "law", "paper") == "paper" for s in design.subsystems)
 
 
-def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir,
-                          cache: VerifyCache) -> list[dict[str, Any]]:
-    cdir = sub.path
+def _suspects_to_check(design, run: TuneRun) -> list[Candidate]:
+    """The counterexample suspects ``fsmc verify`` checks: those meeting (16) with the
+    largest margin, at most :data:`MAX_COUNTEREXAMPLES` (none for a variant law)."""
+    if not _paper_law(design):
+        return []
     sus = counterexample_suspects(run.candidates)
     sus.sort(key=lambda c: (-(c.hypotheses["margins"].get("gain_16") or 0.0), c.index))
+    return sus[:MAX_COUNTEREXAMPLES]
+
+
+def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir,
+                          cache: VerifyCache) -> list[dict[str, Any]]:
     files = []
-    for c in sus[:MAX_COUNTEREXAMPLES]:
+    for c in _suspects_to_check(design, run):
         judge(design, c, cache, "counterexample suspect")
         confirmed = bool(c.hypotheses["theorem1"]) and c.verified["diverged"]
         entry = {"candidate": c.index, "file": None, "hypotheses_pass": {
@@ -200,14 +209,14 @@ def _counterexample_files(design, run: TuneRun, out: Path, sub: OutputDir,
             "closed_loop": c.verified["closed_loop"]}
         if confirmed:
             k = sum(1 for f in files if f["confirmed"]) + 1
-            path = cdir / f"cex_{k}.toml"
-            sub.record(path.name, path.with_suffix(".verification.json").name)
+            name = f"cex_{k}.toml"
             d = candidate_design(design, c, name=f"{design.name}_counterexample_{k}")
-            write_design(d, path, comment=f"A counterexample to Theorem 1 found by fsmc tune: "
-                         f"it meets every checkable\nhypothesis "
-                         f"({', '.join(THEOREM1_HYPOTHESES)}) and diverges.")
-            cache.verify(d).to_json(path.with_suffix(".verification.json"))
-            entry["file"] = str(path.relative_to(out))
+            # through the sub-folder's descriptor: a link planted there is replaced
+            sub.write_text(name, design_to_toml(d, comment=(
+                f"A counterexample to Theorem 1 found by fsmc tune: it meets every checkable"
+                f"\nhypothesis ({', '.join(THEOREM1_HYPOTHESES)}) and diverges.")))
+            sub.write_text(f"cex_{k}.verification.json", cache.verify(d).to_json() + "\n")
+            entry["file"] = str((sub.path / name).relative_to(out))
         files.append(entry)
     return files
 
@@ -247,8 +256,12 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
              space: TuneSpace | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False,
              progress: bool | None = None, require_certificate: bool = False,
-             force: bool = False) -> TuneResult:
+             force: bool = False, verify_jobs: int | None = None) -> TuneResult:
     """Tune a design and audit Theorem 1 (module docstring); write everything into ``out``.
+
+    ``verify_jobs``: worker processes for the finalists' and suspects' ``fsmc verify``
+    (default :func:`tuning.finalists.default_jobs`: up to 2, forked; 1 runs them
+    in-process). Every other argument is that of ``fsmc tune``.
 
     Raises
     ------
@@ -270,25 +283,22 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
         _check_out(out, to_json_roundtrip(key), resume)
         od.record(*TUNE_ENTRIES)
         return _run_tune_into(design, tdesign, od, key, space, budget, seed, workers,
-                              scheduler, resume, progress, require_certificate, t0)
+                              scheduler, resume, progress, require_certificate, t0,
+                              verify_jobs)
 
 
 def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: TuneSpace,
                    budget: int, seed: int, workers: int | None, scheduler: str | None,
                    resume: bool, progress: bool | None, require_certificate: bool,
-                   t0: float) -> TuneResult:
+                   t0: float, verify_jobs: int | None = None) -> TuneResult:
     """:func:`run_tune` after its output folder is claimed: search, best, audit, files."""
-    out = od.path
-    run = search(tdesign, space, budget=budget, seed=seed, out_dir=out, resume=resume,
+    run = search(tdesign, space, budget=budget, seed=seed, out_dir=od, resume=resume,
                  workers=workers, scheduler=scheduler, progress=progress)
-    t_search = time.perf_counter() - t0
-    cache = VerifyCache()
-    finals = judge_finalists(tdesign, run, cache, count=space.finalists)
-    cex = _write_counterexamples(tdesign, run, out, od, cache)
-    best = run.best()
-    status, status_text, exit_code, best_ver = _best_outputs(tdesign, run, best, out, cache,
-                                                             require_certificate)
-    t_verify = time.perf_counter() - t0 - t_search
+    times = {"search": time.perf_counter() - t0}
+    with VerifyCache(jobs=verify_jobs) as cache:
+        finals, cex, best, outputs = _checks(tdesign, run, od, cache, space, times,
+                                             require_certificate)
+    times["checks"] = time.perf_counter() - t0 - times["search"]
     audit = claim_audit(run.candidates)
     audit["counterexample_files"] = [e for e in cex if e["confirmed"]]
     audit["counterexamples_checked"] = cex
@@ -302,9 +312,10 @@ def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: T
                      "Assumptions 1-2 and Lemma 2 only for the finalists and the "
                      "counterexample suspects (fsmc verify)")
     od.write_text("claim_audit.json", to_json(audit) + "\n")      # dir_fd-relative
-    _save_maps(run, space, tdesign, od)
-    elapsed = time.perf_counter() - t0
-    summary = {"design": design.name, "source": design.source, "out": str(out),
+    if _figure_inputs(run) != times.pop("_drawn"):   # a check changed a marker: draw again
+        _timed_maps(run, space, tdesign, od, times)
+    status, status_text, exit_code, best_ver = outputs
+    summary = {"design": design.name, "source": design.source, "out": str(od.path),
                "key": key, "budget": budget, "seed": seed, "searched": space.to_dict(),
                "steps": tdesign.steps, "tol": tdesign.verification.convergence_tol,
                "plant_options": dict(tdesign.plant_spec.options),
@@ -316,17 +327,65 @@ def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: T
                              else f"Dask LocalCluster, {workers} workers"),
                "reaching_condition": "verification.check_reaching_condition",
                "ranking": "tuning.objective.rank_key: fraction not converged, fraction "
-                          "diverged, not certified, ISE, settling, chattering, max |u|, "
-                          "hypotheses not met (tie-breaker)",
+                          "diverged, fraction large (outcome classes best first: "
+                          "converged, small, large, diverged), survival, not certified, "
+                          "ISE, settling, chattering, max |u|, hypotheses not met "
+                          "(tie-breaker)",
+               "outcome_classes": list(OUTCOMES),
+               "small_tol": tdesign.verification.small_tol,
                "finalists": [c.index for c in finals], "verified": len(cache),
+               "verify_jobs": cache.jobs,
                "status": status, "status_text": status_text,
                "best": None if best is None else best.to_dict(),
-               "best_verification": best_ver,
-               "elapsed_search_s": t_search, "elapsed_verify_s": t_verify,
-               "candidates_per_s": len(run.candidates) / t_search if t_search > 0 else 0.0,
-               "elapsed_s": elapsed}
+               "best_verification": best_ver, **_timing_fields(times, run, t0)}
     od.write_text("tune.json", to_json(summary) + "\n")
     return TuneResult(status, best, audit, summary, exit_code)
+
+
+def _timing_fields(times: dict[str, float], run: TuneRun, t0: float) -> dict[str, float]:
+    """The timings of tune.json: search, checks (with the figures drawn meanwhile), the
+    figures alone, the rest (audit, summary) and the whole, in seconds."""
+    elapsed = time.perf_counter() - t0
+    return {"elapsed_search_s": times["search"], "elapsed_verify_s": times["checks"],
+            "elapsed_figures_s": times["figures"],
+            "elapsed_other_s": max(0.0, elapsed - times["search"] - times["checks"]),
+            "candidates_per_s": (len(run.candidates) / times["search"]
+                                 if times["search"] > 0 else 0.0),
+            "elapsed_s": elapsed}
+
+
+def _checks(design, run: TuneRun, od: OutputDir, cache: VerifyCache, space: TuneSpace,
+            times: dict[str, Any], require_certificate: bool):
+    """Verify the finalists and the counterexample suspects; write best.toml and the
+    counterexamples. Returns ``(finalists, counterexample entries, best, outputs)``.
+
+    The best finalist and the suspects start first in worker processes
+    (:meth:`VerifyCache.start`); meanwhile this process draws the outcome maps, whose
+    inputs (parameters, nominal outcome, (16)) no check changes (the caller draws them
+    again if one did: ``times["_drawn"]``).
+    """
+    pool = finalist_pool(run, space.finalists)
+    cache.start([candidate_design(design, c)
+                 for c in pool[:1] + _suspects_to_check(design, run)])
+    times["_drawn"] = _figure_inputs(run)
+    _timed_maps(run, space, design, od, times)
+    finals = judge_finalists(design, run, cache, count=space.finalists)
+    cex = _write_counterexamples(design, run, od.path, od, cache)
+    best = run.best()
+    return finals, cex, best, _best_outputs(design, run, best, od, cache, require_certificate)
+
+
+def _figure_inputs(run: TuneRun) -> list[tuple[Any, ...]]:
+    """What the outcome maps show of each candidate (to tell whether to draw them again)."""
+    return [(c.index, tuple(c.params.items()), c.nominal["outcome"],
+             bool(c.hypotheses["gain_16"])) for c in run.candidates]
+
+
+def _timed_maps(run: TuneRun, space: TuneSpace, design, od: OutputDir,
+                times: dict[str, Any]) -> None:
+    t = time.perf_counter()
+    _save_maps(run, space, design, od)
+    times["figures"] = times.get("figures", 0.0) + time.perf_counter() - t
 
 
 def _save_maps(run: TuneRun, space: TuneSpace, design, od: OutputDir) -> None:
@@ -355,19 +414,21 @@ def _cert_text(best: Candidate) -> str:
     return "closed_loop_certificate PASS" if cert else "closed_loop_certificate not PASS"
 
 
-def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path,
+def _best_outputs(design, run: TuneRun, best: Candidate | None, od: OutputDir,
                   cache: VerifyCache, require_certificate: bool = False
                   ) -> tuple[str, str, int, dict[str, Any] | None]:
     if best is None:
         return "none_converged", "no candidate was evaluated", 1, None
     d = candidate_design(design, best, name=f"{design.name}_tuned")
-    path = out / "best.toml"
-    write_design(d, path, comment=f"fsmc tune of {design.name}: the best candidate "
-                 f"({best.index}) by the closed loop, over {design.steps} steps; see tune.json")
+    # written through the folder's descriptor (OutputDir): a link planted during the run
+    # is replaced, never followed
+    od.write_text("best.toml", design_to_toml(d, comment=(
+        f"fsmc tune of {design.name}: the best candidate ({best.index}) by the closed loop, "
+        f"over {design.steps} steps; see tune.json")))
     if best.verified is None:
         judge(design, best, cache, "best")
     res = cache.verify(d)
-    res.to_json(path.with_suffix(".verification.json"))
+    od.write_text("best.verification.json", res.to_json() + "\n")
     v = best.verified
     ver = {"file": "best.toml", "verification": "best.verification.json",
            "gain_16": bool(best.hypotheses["gain_16"]),
@@ -375,8 +436,8 @@ def _best_outputs(design, run: TuneRun, best: Candidate | None, out: Path,
            "closed_loop_converged": v["closed_loop_passed"], "certificate": v["certificate"],
            "exit_code": res.exit_code, "counts": res.counts()}
     R, nc = len(best.outcomes), best.counts["converged"]
-    runs = (f"{nc} of {R} campaign runs over {design.steps} steps (bounded "
-            f"{best.counts['bounded']}, diverged {best.counts['diverged']})")
+    runs = (f"{nc} of {R} campaign runs over {design.steps} steps ("
+            + ", ".join(f"{k} {v}" for k, v in best.counts.items() if k != "converged") + ")")
     hyp = (f"hypotheses not met: {', '.join(best.hypotheses['failed']) or 'none'}; "
            f"{_cert_text(best)}; fsmc verify of best.toml: closed loop "
            f"{'converged' if v['closed_loop_passed'] else 'not converged'}")

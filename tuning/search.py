@@ -34,9 +34,11 @@ the same candidates again for the same seed and the same answers).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import stat
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -49,7 +51,7 @@ from fsmc_sym.base.errors import DesignError
 
 from . import _execution
 from .hypotheses import candidate_checks, static_checks, summarize
-from .objective import rank_key, score
+from .objective import OUTCOMES, rank_key, score
 from .params import apply_params, with_switching
 from .space import TuneSpace
 
@@ -59,8 +61,9 @@ __all__ = ["Candidate", "TuneRun", "initial_states", "decode", "evaluate_batch",
 CANDIDATES_FILE = "candidates.jsonl"
 #: How candidates are evaluated (recorded in tune.json).
 EVALUATOR = ("fsmc_sym.campaign.runner.evaluate_runs (compiled C batch, tuned parameters as "
-             "run-time inputs) over a ladder of horizons for every candidate; fsmc verify "
-             "(CasADi VM, interval proofs, IPOPT, SDP) for the finalists only")
+             "run-time inputs) over a ladder of horizons for every candidate, four outcome "
+             "classes (converged, small, large, diverged); fsmc verify (CasADi VM, interval "
+             "proofs, IPOPT, SDP) for the finalists only")
 
 
 @dataclass
@@ -81,8 +84,8 @@ class Candidate:
 
     @property
     def counts(self) -> dict[str, int]:
-        """Runs per outcome."""
-        return {k: self.outcomes.count(k) for k in ("converged", "bounded", "diverged")}
+        """Runs per outcome class (:data:`tuning.objective.OUTCOMES`, best first)."""
+        return {k: self.outcomes.count(k) for k in OUTCOMES}
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serializable dict."""
@@ -180,9 +183,11 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
     """
     new: list[Candidate] = []
     todo: dict[str, list[dict[str, float]]] = {}
+    seen: set[str] = set()
     for sw, params in points:
         k = _key(sw, params)
-        if k not in run.by_key and all(_key(sw, p) != k for p in todo.get(sw, [])):
+        if k not in run.by_key and k not in seen:
+            seen.add(k)
             todo.setdefault(sw, []).append(params)
     S = x0s.shape[0]
     for sw, items in todo.items():
@@ -210,30 +215,89 @@ def evaluate_batch(design, space: TuneSpace, points: Sequence[tuple[str, dict[st
     return new
 
 
-def _load_previous(path: Path) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    if not path.exists():
-        return out
-    for line in path.read_text(encoding="utf-8").splitlines():
+class _CandidatesFile:
+    """``candidates.jsonl`` in an output folder, written through its descriptor.
+
+    Every open is relative to the folder's descriptor (an
+    :class:`~fsmc_sym.base._files.OutputDir`, or a folder opened here) with
+    ``O_NOFOLLOW``: a symbolic link planted there during a run is refused
+    (:class:`~fsmc_sym.base.errors.PathError`), never followed; so is anything
+    but a regular file (a named pipe is not waited on).
+    """
+
+    def __init__(self, folder) -> None:
+        from fsmc_sym.base._files import OutputDir
+
+        self._own = not isinstance(folder, OutputDir)
+        self.path = Path(folder) if self._own else folder.path
+        self.fd = (os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | _CLOEXEC)
+                   if self._own else folder.fd)
+        if not self._own:
+            folder.record(CANDIDATES_FILE)       # in the marker before it is written
+
+    def _open(self, flags: int) -> int:
+        from fsmc_sym.base._files import file_mode
+        from fsmc_sym.base.errors import PathError
+
+        shown = str(self.path / CANDIDATES_FILE)
         try:
-            d = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut short by an interrupted write
-        if isinstance(d, dict) and "key" in d:
-            out[d["key"]] = d
-    return out
+            fd = os.open(CANDIDATES_FILE, flags | _NOFOLLOW | _CLOEXEC | _NONBLOCK,
+                         file_mode(), dir_fd=self.fd)
+        except FileNotFoundError:
+            raise
+        except OSError as exc:
+            found = ("a symbolic link" if exc.errno == errno.ELOOP
+                     else "an entry that cannot be opened")
+            raise PathError(f"cannot open {shown!r}: expected a regular file written by fsmc "
+                            f"tune, found {found} ({exc.strerror}); fsmc never writes "
+                            f"through a link") from exc
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise PathError(f"cannot open {shown!r}: expected a regular file written by fsmc "
+                            f"tune, found something else (a folder, pipe or device)")
+        return fd
+
+    def load(self) -> dict[str, dict[str, Any]]:
+        """The candidates stored before (by key); lines cut short by a kill are skipped."""
+        out: dict[str, dict[str, Any]] = {}
+        try:
+            fd = self._open(os.O_RDONLY)
+        except FileNotFoundError:
+            return out
+        with os.fdopen(fd, "rb") as fh:
+            text = fh.read().decode("utf-8", errors="replace")
+        for line in text.splitlines():
+            try:
+                d = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut short by an interrupted write
+            if isinstance(d, dict) and "key" in d:
+                out[d["key"]] = d
+        return out
+
+    def append(self, cands: Sequence[Candidate]) -> None:
+        """Append one JSON line per candidate (flushed and synced: a kill keeps them)."""
+        from fsmc_sym.base._io import to_json
+
+        if not cands:
+            return
+        data = "".join(to_json(c.to_dict(), indent=None) + "\n" for c in cands)
+        fd = self._open(os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data.encode("utf-8"))
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def close(self) -> None:
+        """Close the folder opened here (an OutputDir's stays open)."""
+        if self._own and self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
 
 
-def _append(path: Path, cands: Sequence[Candidate]) -> None:
-    from fsmc_sym.base._io import to_json
-
-    if not cands:
-        return
-    with open(path, "a", encoding="utf-8") as fh:
-        for c in cands:
-            fh.write(to_json(c.to_dict(), indent=None) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+_NONBLOCK = getattr(os, "O_NONBLOCK", 0)
 
 
 def _from_dict(d: dict[str, Any], index: int) -> Candidate:
@@ -247,7 +311,7 @@ def _from_dict(d: dict[str, Any], index: int) -> Candidate:
     return Candidate(**d)
 
 
-def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | None = None,
+def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir=None,
            resume: bool = False, workers: int | None = None, scheduler: str | None = None,
            progress: bool | None = None) -> TuneRun:
     """Run the seeded differential-evolution search (module docstring).
@@ -259,8 +323,9 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
     budget : int
         Maximum number of candidate evaluations (>= 1).
     seed : int
-    out_dir : Path, optional
-        Where ``candidates.jsonl`` is appended (none: in memory only).
+    out_dir : Path or fsmc_sym.base._files.OutputDir, optional
+        Where ``candidates.jsonl`` is appended (none: in memory only), through the
+        folder's descriptor, never through a symbolic link (:class:`_CandidatesFile`).
     resume : bool
         Reuse the candidates already in ``out_dir``.
     workers, scheduler : optional
@@ -272,16 +337,28 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
     -------
     TuneRun
     """
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise DesignError(f"budget must be an integer >= 1, got {budget!r}")
+    x0s = initial_states(design, space, seed)
+    store = None if out_dir is None else _CandidatesFile(out_dir)
+    try:
+        return _search(design, space, budget, seed, store, resume, workers, scheduler,
+                       progress, x0s)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def _search(design, space: TuneSpace, budget: int, seed: int, store: _CandidatesFile | None,
+            resume: bool, workers: int | None, scheduler: str | None, progress: bool | None,
+            x0s: np.ndarray) -> TuneRun:
+    """:func:`search` with its candidates file open."""
     from scipy.optimize import differential_evolution
     from scipy.stats import qmc
     from tqdm import tqdm
 
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise DesignError(f"budget must be an integer >= 1, got {budget!r}")
-    x0s = initial_states(design, space, seed)
     run = TuneRun(evaluator=EVALUATOR, static=static_checks(design))
-    path = None if out_dir is None else Path(out_dir) / CANDIDATES_FILE
-    previous = _load_previous(path) if (path is not None and resume) else {}
+    previous = store.load() if (store is not None and resume) else {}
     bounds = _dims(space)
     D = len(bounds)
     P, gens = population_size(budget, D)
@@ -304,8 +381,8 @@ def search(design, space: TuneSpace, *, budget: int, seed: int, out_dir: Path | 
             elif k not in run.by_key:
                 fresh.append((sw, p))
         new = evaluate_batch(design, space, fresh, x0s, run, client=client)
-        if path is not None:
-            _append(path, new)
+        if store is not None:
+            store.append(new)
         bar.update(len(pts))
         return np.array([run.by_key[_key(sw, p)].objective for sw, p in pts])
 
