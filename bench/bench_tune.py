@@ -1,23 +1,32 @@
 #!/usr/bin/env python
 """Benchmark of ``fsmc tune`` (a script, not a timed test).
 
-Target (issues 11 and 17): ``fsmc tune examples/paper_numerical.toml --budget 200``
-finishes in <= 10 minutes on this 2-core machine. Runs, each ``--repeats`` times
-in a fresh output folder, with the default space:
+Targets (issue 21, item 4): on the numerical example with the cube reading
+(``--space cube.toml``, 8 campaign runs per candidate) ``fsmc tune`` evaluates at
+least 100 candidates/s, and ``--budget 1000`` finishes in under 30 s of wall time,
+the finalists' checks (``fsmc verify``) included; and (issues 11, 17) every run
+finishes in <= 10 minutes and the cube reading exits 0 with a tuned design.
 
-* the paper's reading (root = "cbrt", the example file as it is);
-* the cube reading, given as ``--space`` file ``[tune] plant_options = { root = "cube" }``
-  (issue 17's "done when": it must find a converging design and exit 0).
+Runs, each as its own process in a fresh output folder:
 
-Measures the wall time of the whole process, the search time (with the C
-compilation of the campaign builds: each run gets an empty ``$FSMC_CACHE`` unless
-``--warm``), candidates per second of the search, the time of ``fsmc verify``
-of the finalists and counterexample suspects, the exit code and status, and
-writes them to ``bench/results_tune.md`` (atomically).
+* ``--budget 1000 --space cube.toml`` with an empty build cache (the two campaign
+  builds, sign and sat, are compiled: "cold"), then again with that cache ("warm":
+  the content-addressed cache must not compile again; the compile counter of
+  tune.json's campaign builds is not exposed, so the search time tells);
+* ``--budget 200 --space cube.toml`` (cold) and the paper's reading (root = "cbrt",
+  the example file as it is) at ``--budget 200`` (cold).
+
+For each: the wall time of the whole process, the CPU time of it and its worker
+processes, the breakdown of tune.json (search, with the compilation when cold;
+the finalists' and counterexample suspects' checks, which include the figures
+drawn meanwhile; the figures alone; other = process start, imports, design
+loading, claim audit, tune.json), candidates/s of the search, designs verified,
+exit code and status; then the targets with PASS / FAIL. Writes the tables to
+``bench/results_tune.md`` (atomically) and prints them.
 
 Usage::
 
-    python bench/bench_tune.py [--repeats R] [--budget N] [--warm]
+    python bench/bench_tune.py [--budgets 200 1000] [--out FILE]
 """
 
 from __future__ import annotations
@@ -26,7 +35,7 @@ import argparse
 import json
 import os
 import platform
-import statistics
+import resource
 import subprocess
 import sys
 import tempfile
@@ -34,88 +43,131 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TARGET_S = 600.0
 CUBE_SPACE = '[tune]\nplant_options = { root = "cube" }\n'
+TARGET_WALL_1000_S = 30.0
+TARGET_CAND_PER_S = 100.0
+TARGET_ANY_S = 600.0
 
 
 def _fsmc() -> list[str]:
-    exe = Path(sys.executable).with_name("fsmc")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "fsmc_cli"]
+    return [sys.executable, "-m", "fsmc_cli"]
 
 
-def _one(args: argparse.Namespace, space: str | None
-         ) -> tuple[list[float], list[int], list[dict]]:
-    times, codes, summaries = [], [], []
-    for _ in range(args.repeats):
-        with tempfile.TemporaryDirectory(prefix="bench_tune_") as tmp:
-            out = Path(tmp) / "tune"
-            cmd = [*_fsmc(), "tune", str(ROOT / "examples" / "paper_numerical.toml"),
-                   "--out", str(out), "--budget", str(args.budget), "--seed", "0"]
-            if space is not None:
-                sp = Path(tmp) / "space.toml"
-                sp.write_text(space, encoding="utf-8")
-                cmd += ["--space", str(sp)]
-            env = dict(os.environ)
-            if not args.warm:
-                env["FSMC_CACHE"] = str(Path(tmp) / "cache")
-            t0 = time.perf_counter()
-            rc = subprocess.run(cmd, capture_output=True, text=True, env=env).returncode
-            times.append(time.perf_counter() - t0)
-            codes.append(rc)
-            if rc > 1:
-                raise SystemExit(f"fsmc tune failed with exit {rc}: {' '.join(cmd)}")
-            summaries.append(json.loads((out / "tune.json").read_text()))
-    return times, codes, summaries
+def _cpu_children() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _one(tmp: Path, label: str, budget: int, space: str | None, cache: Path) -> dict:
+    """One ``fsmc tune`` process; its tune.json with the process's wall and CPU time."""
+    out = tmp / f"tune_{label}"
+    cmd = [*_fsmc(), "tune", str(ROOT / "examples" / "paper_numerical.toml"), "--out",
+           str(out), "--budget", str(budget), "--seed", "0"]
+    if space is not None:
+        sp = tmp / "cube.toml"
+        sp.write_text(space, encoding="utf-8")
+        cmd += ["--space", str(sp)]
+    env = dict(os.environ, FSMC_CACHE=str(cache))
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    cpu0, t0 = _cpu_children(), time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
+    wall, cpu = time.perf_counter() - t0, _cpu_children() - cpu0
+    if proc.returncode > 1:
+        raise SystemExit(f"fsmc tune failed with exit {proc.returncode}: {' '.join(cmd)}\n"
+                         f"{proc.stderr[-2000:]}")
+    s = json.loads((out / "tune.json").read_text(encoding="utf-8"))
+    s.update(wall=wall, cpu=cpu, exit=proc.returncode, label=label,
+             other=max(0.0, wall - s["elapsed_search_s"] - s["elapsed_verify_s"]))
+    return s
+
+
+def _row(cmdline: str, cache: str, s: dict) -> str:
+    return (f"| `{cmdline}` | {cache} | {s['candidates']} ({s['runs']} x {s['steps']}) | "
+            f"{s['wall']:.1f} s | {s['cpu']:.1f} s | {s['elapsed_search_s']:.1f} s | "
+            f"{s['candidates_per_s']:.1f} | {s['elapsed_verify_s']:.1f} s ({s['verified']}) | "
+            f"{s['elapsed_figures_s']:.1f} s | {s['other']:.1f} s | {s['exit']} | "
+            f"{s['status']} |")
+
+
+def _targets(runs: dict[str, dict]) -> list[str]:
+    lines = ["| target | measured | verdict |", "|---|---|---|"]
+
+    def add(what: str, ok: bool, measured: str) -> None:
+        lines.append(f"| {what} | {measured} | {'PASS' if ok else 'FAIL'} |")
+
+    for key in ("cube_1000_cold", "cube_1000_warm"):
+        if key in runs:
+            s = runs[key]
+            add(f"budget 1000 ({key.split('_')[-1]} cache): wall time < "
+                f"{TARGET_WALL_1000_S:.0f} s, checks included",
+                s["wall"] < TARGET_WALL_1000_S, f"{s['wall']:.1f} s")
+            add(f"budget 1000 ({key.split('_')[-1]} cache): >= {TARGET_CAND_PER_S:.0f} "
+                f"candidates/s in the search", s["candidates_per_s"] >= TARGET_CAND_PER_S,
+                f"{s['candidates_per_s']:.1f} /s")
+    if "cube_1000_cold" in runs and "cube_1000_warm" in runs:
+        c, w = runs["cube_1000_cold"], runs["cube_1000_warm"]
+        add("a second run does not compile again (warm search faster than cold)",
+            w["elapsed_search_s"] < c["elapsed_search_s"],
+            f"search {c['elapsed_search_s']:.1f} s cold, {w['elapsed_search_s']:.1f} s warm")
+    for key, s in runs.items():
+        add(f"{key}: <= {TARGET_ANY_S:.0f} s", s["wall"] <= TARGET_ANY_S, f"{s['wall']:.1f} s")
+    for key in ("cube_1000_cold", "cube_200_cold"):
+        if key in runs:
+            s = runs[key]
+            add(f"{key}: exit 0 with a tuned design", s["exit"] == 0 and s["status"] == "tuned",
+                f"exit {s['exit']}, {s['status']}")
+    return lines
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--budget", type=int, default=200)
-    ap.add_argument("--warm", action="store_true",
-                    help="reuse the campaign build cache (default: compile in every run)")
+    ap.add_argument("--budgets", type=int, nargs="+", default=[1000, 200])
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results_tune.md"))
     args = ap.parse_args()
-    lines = [
-        "# fsmc tune benchmark (bench/bench_tune.py)",
-        "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (shared), Python "
-        f"{platform.python_version()}; repeats: {args.repeats}; default space; "
-        f"{'warm build cache' if args.warm else 'cold build cache (C compiled in every run)'}"
-        f"; command `python bench/bench_tune.py --repeats {args.repeats} --budget "
-        f"{args.budget}{' --warm' if args.warm else ''}`.",
-        "",
-        "| command | candidates (runs x steps) | wall time | search | candidates/s "
-        "(search) | fsmc verify (designs) | exit | status | target | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for label, space in (("", None), (" --space cube.toml", CUBE_SPACE)):
-        times, codes, runs = _one(args, space)
-        med = statistics.median(times)
-        s = dict(runs[-1])
-        for k in ("elapsed_search_s", "candidates_per_s", "elapsed_verify_s"):
-            s[k] = statistics.median(r[k] for r in runs)
-        verdict = "PASS" if med <= TARGET_S else "FAIL"
-        lines.append(
-            f"| `fsmc tune examples/paper_numerical.toml --budget {args.budget} --seed 0"
-            f"{label}` | {s['candidates']} ({s['runs']} x {s['steps']}) | {med:.1f} s | "
-            f"{s['elapsed_search_s']:.1f} s | {s['candidates_per_s']:.1f} | "
-            f"{s['elapsed_verify_s']:.1f} s ({s['verified']}) | "
-            f"{'/'.join(map(str, sorted(set(codes))))} | {s['status']} | "
-            f"<= {TARGET_S:.0f} s | {verdict} |")
-        print(lines[-1], flush=True)
-    flat = CUBE_SPACE.strip().replace("\n", " ")
+    head = ("| command | build cache | candidates (runs x steps) | wall | CPU (with workers) | "
+            "search | candidates/s | checks (designs verified) | figures (during checks) | "
+            "other | exit | status |")
+    lines = ["# fsmc tune benchmark (bench/bench_tune.py)", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (shared), Python "
+             f"{platform.python_version()}; command `python bench/bench_tune.py --budgets "
+             f"{' '.join(map(str, args.budgets))}`; one run each.", "", head,
+             "|" + "---|" * (head.count("|") - 1)]
+    runs: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_tune_") as tmp_s:
+        tmp = Path(tmp_s)
+        plan = []
+        for b in args.budgets:
+            plan.append((f"cube_{b}_cold", b, CUBE_SPACE, f"cache_cube_{b}", "cold"))
+            if b == 1000:
+                plan.append((f"cube_{b}_warm", b, CUBE_SPACE, f"cache_cube_{b}", "warm"))
+        plan.append(("cbrt_200_cold", 200, None, "cache_cbrt", "cold"))
+        for key, b, space, cache, kind in plan:
+            s = _one(tmp, key, b, space, tmp / cache)
+            runs[key] = s
+            cmdline = (f"fsmc tune examples/paper_numerical.toml --budget {b} --seed 0"
+                       + (" --space cube.toml" if space else ""))
+            lines.append(_row(cmdline, kind, s))
+            print(lines[-1], flush=True)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    lines += ["", "Times are medians over the repeats; the search time includes compiling the "
-              "two campaign builds (sign, sat). Load average (1, 5, 15 min) at the end: "
-              f"{load} (the machine is shared).",
-              f"cube.toml: `{flat}` (the cube reading of Sec. 5.1).",
-              f"Evaluator: {s['evaluator']}.", ""]
+    lines += ["", "## Targets", "", *_targets(runs), "",
+              "Columns: wall = the whole `fsmc tune` process; CPU = user + system time of it "
+              "and its worker processes; search = tune.json's elapsed_search_s (with the C "
+              "compilation of the two campaign builds when the cache is cold); checks = "
+              "elapsed_verify_s (fsmc verify of the finalists in rank order until one is "
+              "certified, of the counterexample suspects and best.toml, in up to 2 forked "
+              "workers, with the figures drawn meanwhile); figures = elapsed_figures_s (part "
+              "of checks); other = wall - search - checks (start-up, imports, design loading, "
+              "claim audit, tune.json).",
+              f"Load average (1, 5, 15 min) at the end: {load} (the machine is shared: wall "
+              "times under load are upper bounds).",
+              f"cube.toml: `{CUBE_SPACE.strip().replace(chr(10), ' ')}` (the cube reading of "
+              "Sec. 5.1).", ""]
     text = "\n".join(lines)
     print(text)
-    path = ROOT / "bench" / "results_tune.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    path = Path(args.out)
+    tmp_path = path.with_suffix(path.suffix + ".tmp")
+    tmp_path.write_text(text, encoding="utf-8")
+    os.replace(tmp_path, path)
     return 0
 
 

@@ -30,7 +30,7 @@ from tuning import (
     space_from_table,
     tune_design,
 )
-from tuning.audit import counterexample_suspects
+from tuning.audit import counterexample_suspects, plot_outcome_maps
 from tuning.objective import rank_key
 from tuning.search import Candidate, decode, initial_states, population_size
 from tuning.space import default_space
@@ -305,16 +305,21 @@ def test_rank_is_the_closed_loop_first_hypotheses_last():
     # issue 17: converging and failing every hypothesis beats diverging and meeting them all
     assert _order(_sc(conv, hypotheses_failed=9), _sc(["diverged"] * 4, hypotheses_failed=0))
     # the fraction converged first, even against a huge ISE
-    assert _order(_sc(conv, ise=1e9), _sc(["converged"] * 3 + ["bounded"], ise=0.0))
-    # bounded beats diverged at equal convergence
-    assert _order(_sc(["bounded", "converged"]), _sc(["diverged", "converged"]))
-    # among diverging designs the one that stays bounded longer, whatever the hypotheses
+    assert _order(_sc(conv, ise=1e9), _sc(["converged"] * 3 + ["small"], ise=0.0))
+    # the four classes of fsmc campaign, best first: small beats large beats diverged
+    assert _order(_sc(["small", "converged"]), _sc(["large", "converged"]),
+                  _sc(["diverged", "converged"]))
+    assert _order(_sc(["small"] * 3 + ["large"], ise=1e9), _sc(["small", "large", "large",
+                                                                 "large"], ise=0.0))
+    # among diverging designs the one that stays finite longer, whatever the hypotheses
     late, early = _sc(["diverged"] * 4, div_step=80, hypotheses_failed=5), _sc(
         ["diverged"] * 4, div_step=10, hypotheses_failed=0)
     assert _order(late, early) and late.survival == pytest.approx(0.8)
-    # but never against the fraction diverged
-    assert _order(_sc(["diverged", "bounded"], div_step=1),
+    # but never against the fraction diverged, nor the fraction large
+    assert _order(_sc(["diverged", "large"], div_step=1),
                   _sc(["diverged", "diverged"], div_step=100))
+    assert _order(_sc(["diverged", "small"], div_step=1),
+                  _sc(["diverged", "large"], div_step=100))
     # then ISE, then the settling horizon, then chattering, then max |u|
     assert _order(_sc(conv, ise=0.1), _sc(conv, ise=0.2))
     assert _order(_sc(conv, settle=[10, 10, 10, 10]), _sc(conv, settle=[10, 10, 10, 60]))
@@ -326,20 +331,40 @@ def test_rank_is_the_closed_loop_first_hypotheses_last():
     assert rank_key(_sc(conv, ise=0.1, hypotheses_failed=5).to_dict()) < rank_key(
         _sc(conv, ise=0.2, hypotheses_failed=0).to_dict())
     # a settling horizon counts only for a converged run
-    s = _sc(["bounded", "converged"], settle=[10, 20], steps=100)
+    s = _sc(["small", "converged"], settle=[10, 20], steps=100)
     assert s.settling == pytest.approx((1.0 + 0.2) / 2)
-    s = _sc(["converged", "bounded", "diverged"], hypotheses_failed=2)
-    assert (s.converged, s.bounded, s.diverged, s.hypotheses_failed) == (1, 1, 1, 2)
+    s = _sc(["converged", "small", "large", "large", "diverged"], hypotheses_failed=2)
+    assert (s.converged, s.small, s.large, s.diverged, s.hypotheses_failed) == (1, 1, 2, 1, 2)
     with pytest.raises(ValueError, match="unknown outcome"):
         _sc(["exploded"])
+    with pytest.raises(ValueError, match="unknown outcome 'bounded'"):  # the old label
+        _sc(["bounded"])
+
+
+def test_scalar_objective_is_exact_on_the_outcome_levels_up_to_max_runs():
+    """One run more converged, diverged or large moves the scalar past every lower level."""
+    from tuning.objective import MAX_RUNS
+
+    R = MAX_RUNS
+    worst_low = dict(ise=1e9, chat=1e9, mu=1e9)
+    pairs = [(["converged"] * R, ["converged"] * (R - 1) + ["small"]),
+             (["small"] * R, ["small"] * (R - 1) + ["large"]),
+             (["large"] * R, ["large"] * (R - 1) + ["diverged"])]
+    for better, worse in pairs:
+        a = _sc(better, steps=100, div_step=0, **worst_low)
+        b = _sc(worse, steps=100, div_step=100)
+        assert rank_key(a.to_dict()) < rank_key(b.to_dict()) and a.value < b.value
 
 
 def test_certified_ranks_above_uncertified_only_among_equal_outcomes():
-    conv, part = ["converged"] * 4, ["converged"] * 3 + ["bounded"]
+    conv, part = ["converged"] * 4, ["converged"] * 3 + ["small"]
     cert = _sc(conv, ise=0.5, certified=True).to_dict()
     assert rank_key(cert) < rank_key(_sc(conv, ise=0.1).to_dict())
     assert rank_key(_sc(conv, ise=0.9).to_dict()) < rank_key(
         _sc(part, ise=0.0, certified=True).to_dict())
+    # the certificate does not lift a design over one with fewer large runs either
+    assert rank_key(_sc(["small", "converged"], ise=0.9).to_dict()) < rank_key(
+        _sc(["large", "converged"], ise=0.0, certified=True).to_dict())
 
 
 # ---------------------------------------------------------------------------
@@ -358,27 +383,32 @@ def _cand(i, g16, th1, reach, nominal, outcomes):
 def test_audit_counts_the_contingency_table():
     cands = [
         _cand(0, True, True, False, "diverged", ["diverged", "diverged"]),
-        _cand(1, True, True, True, "converged", ["converged", "bounded"]),
+        _cand(1, True, True, True, "converged", ["converged", "small"]),
         _cand(2, False, False, True, "converged", ["converged", "converged"]),
-        _cand(3, False, False, False, "bounded", ["bounded", "diverged"]),
+        _cand(3, False, False, False, "large", ["small", "diverged"]),
         _cand(4, True, False, True, "diverged", ["diverged", "converged"]),
+        _cand(5, False, False, True, "small", ["small", "large"]),
     ]
     a = claim_audit(cands)
+    # the four classes of fsmc campaign, in their order, in every table
     assert a["gain16_x_outcome"] == {
-        "(16) holds": {"converged": 1, "bounded": 0, "diverged": 2},
-        "(16) fails": {"converged": 1, "bounded": 1, "diverged": 0}}
+        "(16) holds": {"converged": 1, "small": 0, "large": 0, "diverged": 2},
+        "(16) fails": {"converged": 1, "small": 1, "large": 1, "diverged": 0}}
+    assert all(list(r) == ["converged", "small", "large", "diverged"]
+               for r in a["gain16_x_outcome"].values())
     assert a["gain16_x_outcome_all_runs"] == {
-        "(16) holds": {"converged": 2, "bounded": 1, "diverged": 3},
-        "(16) fails": {"converged": 2, "bounded": 1, "diverged": 1}}
+        "(16) holds": {"converged": 2, "small": 1, "large": 0, "diverged": 3},
+        "(16) fails": {"converged": 2, "small": 2, "large": 1, "diverged": 1}}
     assert a["theorem1_x_outcome"]["every Theorem-1 hypothesis holds"] == {
-        "converged": 1, "bounded": 0, "diverged": 1}
+        "converged": 1, "small": 0, "large": 0, "diverged": 1}
     assert a["gain16_reaching_x_outcome"]["(16) holds, reaching fails"] == {
-        "converged": 0, "bounded": 0, "diverged": 1}
+        "converged": 0, "small": 0, "large": 0, "diverged": 1}
     # candidate 4 meets (16) but not every Theorem-1 hypothesis: not a counterexample
     assert a["counterexample_indices"] == [0]
-    assert a["candidates"] == 5 and a["runs"] == 10
+    assert a["candidates"] == 6 and a["runs"] == 12
     assert contingency(cands, {"all": lambda c: True})["all"] == {
-        "converged": 2, "bounded": 1, "diverged": 2}
+        "converged": 2, "small": 1, "large": 1, "diverged": 2}
+    assert cands[5].counts == {"converged": 0, "small": 1, "large": 1, "diverged": 0}
 
 
 def test_audit_separates_unchecked_hypotheses_and_suspects():
@@ -387,14 +417,32 @@ def test_audit_separates_unchecked_hypotheses_and_suspects():
              _cand(2, False, None, True, "diverged", ["diverged"]),
              _cand(3, True, None, True, "converged", ["converged"])]
     a = claim_audit(cands)
+    zero = {"converged": 0, "small": 0, "large": 0}
     assert a["theorem1_x_outcome"] == {
-        "every Theorem-1 hypothesis holds": {"converged": 0, "bounded": 0, "diverged": 0},
-        "some Theorem-1 hypothesis fails": {"converged": 0, "bounded": 0, "diverged": 1},
-        "not every Theorem-1 hypothesis checked": {"converged": 1, "bounded": 0,
-                                                   "diverged": 2}}
+        "every Theorem-1 hypothesis holds": {**zero, "diverged": 0},
+        "some Theorem-1 hypothesis fails": {**zero, "diverged": 1},
+        "not every Theorem-1 hypothesis checked": {**zero, "converged": 1, "diverged": 2}}
     # a suspect meets (16), has no known failing hypothesis and diverges: only candidate 0
     assert [c.index for c in counterexample_suspects(cands)] == [0]
     assert a["counterexample_suspects"] == 1 and a["counterexamples_found"] == 0
+
+
+def test_outcome_maps_draw_the_four_classes_in_campaign_colours():
+    from matplotlib.colors import to_hex
+
+    d = make_small_design(steps=30)
+    space = space_from_table({"k1": [0.05, 0.6], "k2": [0.0, 0.6]}, m=2)
+    cands = [Candidate(j, str(j), "sign", {"k1[1]": 0.1 * j, "k2[1]": 0.05 * j,
+                                           "k1[2]": 0.1, "k2[2]": 0.1},
+                       {"gain_16": True}, {"outcome": o}, [o], {}, 0.0)
+             for j, o in enumerate(("converged", "small", "large", "diverged"))]
+    fig = plot_outcome_maps(cands, space, d.m)
+    labels = fig.legends[0].get_texts()
+    assert [t.get_text() for t in labels] == [f"{o}, (16) holds" for o in
+                                              ("converged", "small", "large", "diverged")]
+    colours = {to_hex(h.get_facecolor()[0]) for h in fig.legends[0].legend_handles}
+    assert colours == {"#2ca02c", "#1f77b4", "#ff7f0e", "#d62728"}
+    assert fig.get_layout_engine() is None      # no constrained layout (issue 21)
 
 
 # ---------------------------------------------------------------------------
@@ -512,11 +560,12 @@ def test_a_certified_finalist_ranks_first_among_equal_outcomes():
     assert run.best().index == 1 and run.best().verified["certificate"] is True
     assert run.candidates[0].verified["certificate"] is False
     # a candidate with a worse campaign outcome is no finalist: no certificate can lift it
-    low = Candidate(2, "c2", "sat", {"k1[1]": 0.2}, {}, {"outcome": "bounded"},
-                    ["converged", "bounded"], {**base, "converged": 1, "bounded": 1}, 0.0)
+    low = Candidate(2, "c2", "sat", {"k1[1]": 0.2}, {}, {"outcome": "small"},
+                    ["converged", "small"], {**base, "converged": 1, "small": 1}, 0.0)
     run.candidates.append(low)
     run.by_key[low.key] = low
-    assert [c.index for c in judge_finalists(d, run, FakeCache(), count=5)] == [1, 0]
+    # the best (1) is certified now: no later finalist can outrank it, none is verified
+    assert [c.index for c in judge_finalists(d, run, FakeCache(), count=5)] == [1]
     assert low.verified is None
 
 
@@ -670,7 +719,12 @@ def test_tune_exit_1_says_why_when_the_best_does_not_converge_everywhere(tmp_pat
     assert rc == 1 and summary["status"] == "none_converged"
     # no finalists: the best alone is verified (for best.verification.json)
     assert summary["finalists"] == [] and summary["best"]["verified"]["role"] == "best"
-    assert "converges in 0 of 4 campaign runs over 50 steps (bounded 4, diverged 0)" in text
+    # the four classes of fsmc campaign (tail max |e|, |S| < small_tol = 1: small)
+    assert ("converges in 0 of 4 campaign runs over 50 steps (small 4, large 0, diverged 0)"
+            in text), text
+    assert summary["best"]["outcomes"] == ["small"] * 4
+    assert summary["outcome_classes"] == ["converged", "small", "large", "diverged"]
+    assert summary["small_tol"] == 1.0
 
 
 # ---------------------------------------------------------------------------

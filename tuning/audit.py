@@ -45,7 +45,10 @@ __all__ = ["OUTCOMES", "contingency", "claim_audit", "counterexample_candidates"
 OUTCOMES = _OUTCOMES
 #: The colours of ``fsmc campaign``'s figures, class by class.
 _COLORS = {"converged": "#2ca02c", "small": "#1f77b4", "large": "#ff7f0e",
-           "diverged": "#d62728"}
+           "bounded": "#ff7f0e", "diverged": "#d62728"}
+#: Classes drawn in the maps, in order: today's and "bounded" (= small or large) of
+#: candidates written before the four classes (as ``fsmc campaign``'s figures do).
+_DRAWN = (*OUTCOMES, "bounded")
 
 
 def contingency(cands: Sequence[Candidate], rows: dict[str, Callable[[Candidate], bool]],
@@ -182,7 +185,7 @@ def plot_outcome_maps(cands: Sequence[Candidate], space: TuneSpace, m: int,
 def _draw_panel(ax, cands: Sequence[Candidate], pred: Callable[[Candidate], bool], i: int,
                 line: tuple[float | None, float | None], handles: dict[str, Any]) -> None:
     """One k1 x k2 panel of subsystem ``i``: the candidates ``pred`` keeps, by outcome."""
-    for o in OUTCOMES:
+    for o in _DRAWN:
         for holds, marker in ((True, "o"), (False, "x")):
             pts = [c for c in cands if pred(c) and c.nominal["outcome"] == o
                    and _g16(c) == holds]
