@@ -58,6 +58,14 @@ def _cpu_children() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def _cache_entries(cache: Path) -> set[str]:
+    """The builds in a build cache (its top-level entries, temporaries left out)."""
+    try:
+        return {n for n in os.listdir(cache) if not n.startswith(".")}
+    except FileNotFoundError:
+        return set()
+
+
 def _one(tmp: Path, label: str, budget: int, space: str | None, cache: Path) -> dict:
     """One ``fsmc tune`` process; its tune.json with the process's wall and CPU time."""
     out = tmp / f"tune_{label}"
@@ -69,22 +77,26 @@ def _one(tmp: Path, label: str, budget: int, space: str | None, cache: Path) -> 
         cmd += ["--space", str(sp)]
     env = dict(os.environ, FSMC_CACHE=str(cache))
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    before = _cache_entries(cache)
     cpu0, t0 = _cpu_children(), time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
     wall, cpu = time.perf_counter() - t0, _cpu_children() - cpu0
+    new_builds = len(_cache_entries(cache) - before)
     if proc.returncode > 1:
         raise SystemExit(f"fsmc tune failed with exit {proc.returncode}: {' '.join(cmd)}\n"
                          f"{proc.stderr[-2000:]}")
     s = json.loads((out / "tune.json").read_text(encoding="utf-8"))
-    s.update(wall=wall, cpu=cpu, exit=proc.returncode, label=label,
+    s.update(wall=wall, cpu=cpu, exit=proc.returncode, label=label, new_builds=new_builds,
              other=max(0.0, wall - s["elapsed_search_s"] - s["elapsed_verify_s"]))
     return s
 
 
 def _row(cmdline: str, cache: str, s: dict) -> str:
-    return (f"| `{cmdline}` | {cache} | {s['candidates']} ({s['runs']} x {s['steps']}) | "
-            f"{s['wall']:.1f} s | {s['cpu']:.1f} s | {s['elapsed_search_s']:.1f} s | "
-            f"{s['candidates_per_s']:.1f} | {s['elapsed_verify_s']:.1f} s ({s['verified']}) | "
+    return (f"| `{cmdline}` | {cache} ({s['new_builds']} new builds) | {s['candidates']} "
+            f"({s['runs']} x {s['steps']}) | "
+            f"{s['wall']:.1f} s | {s['cpu']:.1f} s | {s['elapsed_search_s']:.1f} s "
+            f"(CPU {s['cpu_search_s']:.1f} s) | {s['candidates_per_s']:.1f} | "
+            f"{s['elapsed_verify_s']:.1f} s (CPU {s['cpu_verify_s']:.1f} s; {s['verified']}) | "
             f"{s['elapsed_figures_s']:.1f} s | {s['other']:.1f} s | {s['exit']} | "
             f"{s['status']} |")
 
@@ -103,12 +115,14 @@ def _targets(runs: dict[str, dict]) -> list[str]:
                 s["wall"] < TARGET_WALL_1000_S, f"{s['wall']:.1f} s")
             add(f"budget 1000 ({key.split('_')[-1]} cache): >= {TARGET_CAND_PER_S:.0f} "
                 f"candidates/s in the search", s["candidates_per_s"] >= TARGET_CAND_PER_S,
-                f"{s['candidates_per_s']:.1f} /s")
+                f"{s['candidates_per_s']:.1f} /s (by CPU time: "
+                f"{s['candidates'] / s['cpu_search_s']:.1f} /s)")
     if "cube_1000_cold" in runs and "cube_1000_warm" in runs:
         c, w = runs["cube_1000_cold"], runs["cube_1000_warm"]
-        add("a second run does not compile again (warm search faster than cold)",
-            w["elapsed_search_s"] < c["elapsed_search_s"],
-            f"search {c['elapsed_search_s']:.1f} s cold, {w['elapsed_search_s']:.1f} s warm")
+        add("a second run does not compile again (no new entry in the build cache)",
+            c["new_builds"] > 0 and w["new_builds"] == 0,
+            f"new builds: {c['new_builds']} cold, {w['new_builds']} warm; search CPU "
+            f"{c['cpu_search_s']:.1f} s cold, {w['cpu_search_s']:.1f} s warm")
     for key, s in runs.items():
         add(f"{key}: <= {TARGET_ANY_S:.0f} s", s["wall"] <= TARGET_ANY_S, f"{s['wall']:.1f} s")
     for key in ("cube_1000_cold", "cube_200_cold"):
@@ -125,8 +139,8 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results_tune.md"))
     args = ap.parse_args()
     head = ("| command | build cache | candidates (runs x steps) | wall | CPU (with workers) | "
-            "search | candidates/s | checks (designs verified) | figures (during checks) | "
-            "other | exit | status |")
+            "search | candidates/s | checks (CPU; designs verified) | figures (during checks) "
+            "| other | exit | status |")
     lines = ["# fsmc tune benchmark (bench/bench_tune.py)", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (shared), Python "
              f"{platform.python_version()}; command `python bench/bench_tune.py --budgets "
@@ -151,8 +165,10 @@ def main() -> int:
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     lines += ["", "## Targets", "", *_targets(runs), "",
               "Columns: wall = the whole `fsmc tune` process; CPU = user + system time of it "
-              "and its worker processes; search = tune.json's elapsed_search_s (with the C "
-              "compilation of the two campaign builds when the cache is cold); checks = "
+              "and its worker processes (the CPU of search and checks: tune.json's "
+              "cpu_search_s, cpu_verify_s, less load-dependent than wall times); search = "
+              "tune.json's elapsed_search_s (with the C compilation of the two campaign "
+              "builds when the cache is cold); checks = "
               "elapsed_verify_s (fsmc verify of the finalists in rank order until one is "
               "certified, of the counterexample suspects and best.toml, in up to 2 forked "
               "workers, with the figures drawn meanwhile); figures = elapsed_figures_s (part "

@@ -269,6 +269,7 @@ def run_tune(design, *, out: str | Path, budget: int | None = None, seed: int | 
         Bad budget, seed, space or output folder.
     """
     t0 = time.perf_counter()
+    _CPU0[0] = _cpu_s()
     space = space or resolve_space(design, None)
     budget, seed = _settings(space, budget, seed)
     limits.check_tune(budget, space.samples, space.horizon(design.steps),   # bounded first
@@ -294,11 +295,12 @@ def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: T
     """:func:`run_tune` after its output folder is claimed: search, best, audit, files."""
     run = search(tdesign, space, budget=budget, seed=seed, out_dir=od, resume=resume,
                  workers=workers, scheduler=scheduler, progress=progress)
-    times = {"search": time.perf_counter() - t0}
+    times = {"search": time.perf_counter() - t0, "cpu_search": _cpu_s() - _CPU0[0]}
     with VerifyCache(jobs=verify_jobs) as cache:
         finals, cex, best, outputs = _checks(tdesign, run, od, cache, space, times,
                                              require_certificate)
     times["checks"] = time.perf_counter() - t0 - times["search"]
+    times["cpu_checks"] = _cpu_s() - _CPU0[0] - times["cpu_search"]
     audit = claim_audit(run.candidates)
     audit["counterexample_files"] = [e for e in cex if e["confirmed"]]
     audit["counterexamples_checked"] = cex
@@ -342,11 +344,27 @@ def _run_tune_into(design, tdesign, od: OutputDir, key: dict[str, Any], space: T
     return TuneResult(status, best, audit, summary, exit_code)
 
 
+#: CPU seconds at the start of :func:`run_tune` (a list: set per call).
+_CPU0 = [0.0]
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished worker processes (user + system):
+    load-independent, unlike the wall times."""
+    import resource
+
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _timing_fields(times: dict[str, float], run: TuneRun, t0: float) -> dict[str, float]:
     """The timings of tune.json: search, checks (with the figures drawn meanwhile), the
-    figures alone, the rest (audit, summary) and the whole, in seconds."""
+    figures alone, the rest (audit, summary) and the whole, in seconds of wall time; the
+    CPU seconds of the search and of the checks (with their worker processes)."""
     elapsed = time.perf_counter() - t0
-    return {"elapsed_search_s": times["search"], "elapsed_verify_s": times["checks"],
+    return {"cpu_search_s": times["cpu_search"], "cpu_verify_s": times["cpu_checks"],
+            "elapsed_search_s": times["search"], "elapsed_verify_s": times["checks"],
             "elapsed_figures_s": times["figures"],
             "elapsed_other_s": max(0.0, elapsed - times["search"] - times["checks"]),
             "candidates_per_s": (len(run.candidates) / times["search"]
