@@ -469,7 +469,9 @@ def _add_tune(sub: argparse._SubParsersAction, design_arg: _DesignArg) -> None:
                                    "small before large before diverged; then ISE, "
                                    "settling, chattering, max |u|), "
                                    "record the paper's hypotheses beside, and fsmc verify "
-                                   "the finalists. Writes best.toml, claim_audit.json + "
+                                   "the finalists (in rank order until one is certified, in "
+                                   "up to 2 forked processes). Writes best.toml, "
+                                   "claim_audit.json + "
                                    "figure, counterexamples/ and tune.json into --out. Exit "
                                    "0 only when the best candidate converges in every one of "
                                    "its campaign runs.")
