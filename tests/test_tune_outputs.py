@@ -168,3 +168,21 @@ def test_one_job_verifies_in_process_lazily():
     cache.start([base])                      # nothing started: no worker with one job
     assert cache.verify(base).checks[0].evidence["pid"] == os.getpid()
     assert len(cache) == 1
+
+
+def test_no_worker_to_be_had_falls_back_to_in_process(monkeypatch):
+    """A fork refused by the system (process limits) is no error: the checks run
+    in-process when the tune asks for them, with the same result."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+
+    def refuse(*a, **kw):
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(type(ctx), "Pool", refuse)
+    base = make_small_design(steps=30)
+    with _PidCache(jobs=2) as cache:
+        cache.start([base])
+        assert cache.verify(base).checks[0].evidence["pid"] == os.getpid()
+        assert len(cache) == 1

@@ -139,6 +139,8 @@ class VerifyCache:
         try:  # the workers are forked here and inherit _JOB and _ITEMS
             pool = multiprocessing.get_context("fork").Pool(
                 min(self.jobs, len(todo)), initializer=_child_signals)
+        except OSError:     # no process to be had (limits): verify in-process when asked
+            return
         finally:
             _JOB, _ITEMS = None, []
         self._pools.append(pool)
