@@ -28,7 +28,9 @@ The cheap exact hypotheses ((16), reaching, once per tune the polynomials and
 the structure) are recorded beside; the expensive ones wait for the finalists
 (:mod:`tuning.finalists`). The design searched is the tune's (its horizon and
 tolerance, :func:`tuning.command.tune_design`). Results are appended to
-``DIR/candidates.jsonl`` after every batch; ``resume`` reuses them (DE proposes
+``DIR/candidates.jsonl`` after every batch, through the folder's descriptor with
+``O_NOFOLLOW`` (:class:`_CandidatesFile`: a link planted there mid-run is refused);
+``resume`` reuses them (DE proposes
 the same candidates again for the same seed and the same answers).
 """
 
