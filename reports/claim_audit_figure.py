@@ -25,8 +25,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 ROOT = Path(__file__).resolve().parent / "claim_audit"
-OUTCOMES = ("converged", "bounded", "diverged")
-COLORS = {"converged": "tab:green", "bounded": "tab:orange", "diverged": "tab:red"}
+#: Outcome classes: the four of ``fsmc campaign`` / ``fsmc tune`` and ``bounded`` (small or
+#: large) of the tunes written before them; each candidate's own label is drawn.
+OUTCOMES = ("converged", "small", "bounded", "large", "diverged")
+COLORS = {"converged": "tab:green", "small": "tab:olive", "bounded": "tab:orange",
+          "large": "tab:orange", "diverged": "tab:red"}
 CUTS = ("alpha", "beta", "G_scale")
 
 
@@ -106,7 +109,9 @@ def grid_figure(folder: Path) -> Figure:
             if j // cols == (len(slices) - 1) // cols:
                 ax.set_xlabel(f"k1[{i}]", fontsize=8)
         r0 += -(-len(slices) // cols)
-    handles = [Line2D([], [], ls="", marker="s", color=COLORS[o], label=o) for o in OUTCOMES]
+    seen = {c["nominal"]["outcome"] for c in cands}
+    handles = [Line2D([], [], ls="", marker="s", color=COLORS[o], label=o)
+               for o in OUTCOMES if o in seen]
     handles += [Line2D([], [], ls="", marker="o", color="0.3", label="(16) holds"),
                 Line2D([], [], ls="", marker="x", color="0.3", label="(16) fails"),
                 Line2D([], [], ls="--", color="k", label="c_r bbar (k1 + k2 bbar) = 1")]

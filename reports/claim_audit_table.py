@@ -14,7 +14,17 @@ ROOT = Path(__file__).resolve().parent / "claim_audit"
 
 
 def _cbd(d: dict[str, int]) -> str:
+    """converged / small / large / diverged, or converged / bounded / diverged for the
+    tunes written before the four outcome classes (issue 20 item 5)."""
+    if "small" in d:
+        return f"{d['converged']} / {d['small']} / {d['large']} / {d['diverged']}"
     return f"{d['converged']} / {d['bounded']} / {d['diverged']}"
+
+
+def _classes(rows) -> str:
+    first = rows[0][1]["gain16_x_outcome"]["(16) holds"]
+    return ("converged / small / large / diverged" if "small" in first
+            else "converged / bounded / diverged")
 
 
 def main() -> None:
@@ -25,7 +35,7 @@ def main() -> None:
     if not rows:
         print("no claim audit found: run bash reports/claim_audit.sh first")
         return
-    print("Nominal run from the design's x0, counts converged / bounded / diverged over every "
+    print(f"Nominal run from the design's x0, counts {_classes(rows)} over every "
           "evaluated candidate:")
     print()
     print("| scenario | candidates (runs) | (16) holds | (16) fails | every Theorem-1 hypothesis "
@@ -41,7 +51,7 @@ def main() -> None:
     print()
     print("The same candidates split by the discrete-time reaching condition (a diagnostic, "
           "neither necessary nor sufficient; issue 16) "
-          "(converged / bounded / diverged):")
+          f"({_classes(rows)}):")
     print()
     keys = list(rows[0][1]["gain16_reaching_x_outcome"])
     print("| scenario | " + " | ".join(keys) + " |")

@@ -19,7 +19,7 @@ optional; ranges not given come from :func:`default_space`::
     eps_h = [0.0, 0.05]
     boundary_layer = [0.01, 1.0]  # used by switching = "sat"
     log_scale = ["G_scale"]     # searched uniformly in log10 (needs lo > 0)
-    finalists = 5               # candidates verified in full after the search
+    finalists = 5               # at most this many verified after the search
     switching = ["sign", "sat"] # structural: each is a separate design
     samples = 8                 # initial states per candidate (the design's x0 first)
     x0_spread = 0.1             # half-width of the box of initial states around x0, or
@@ -147,8 +147,9 @@ class TuneSpace:
     plant_options : tuple of (str, value)
         Plant options replaced for the whole tune (e.g. ``(("root", "cube"),)``).
     finalists : int
-        Candidates verified in full after the search (``fsmc verify``; the best
-        is verified in any case).
+        At most this many candidates are verified after the search (``fsmc
+        verify``), in rank order, stopping at the first certified one (nothing after
+        it can outrank it; the best is verified in any case).
     """
 
     ranges: tuple[Range, ...]
