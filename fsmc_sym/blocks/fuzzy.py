@@ -9,6 +9,15 @@ Implements, in CasADi expressions that work for both ``SX`` and ``MX``:
   in factorized form ``p = kron_j(mu_j / sum(mu_j))`` -- O(3^n) work;
 * the adaptive law (17) with ``dfls_substeps`` repetitions per plant step
   (equations.md section 7).
+
+For ``MX`` graphs (the large rule bases, more than 81 rules per subsystem) the basis
+is never formed: :func:`fuzzy_basis_blocked` gives the two Kronecker factors
+``p = kron(prefix, inner)`` (``inner`` the 27 products of the last three inputs) and
+:func:`dfls_update_blocked` evaluates ``Theta' p`` and the update (17) from them,
+with ``Theta`` read as a 27 x 3^(n-3) matrix (the formulation of the hand-written C
+of ``bench/handwritten/chain_controller.c``). The results equal those of
+:func:`fuzzy_basis` / :func:`dfls_update` up to rounding (another order of the
+same products and sums), not bit for bit; ``SX`` graphs use the latter unchanged.
 """
 
 from __future__ import annotations
@@ -24,8 +33,16 @@ __all__ = [
     "normalized_memberships",
     "fuzzy_basis",
     "fuzzy_basis_with_sqnorm",
+    "fuzzy_basis_blocked",
     "dfls_update",
+    "dfls_update_blocked",
+    "is_scalar_ginv",
+    "BLOCK_INPUTS",
 ]
+
+#: Inputs whose 3^3 = 27 basis products form one block (the inner factor) of the MX
+#: formulation: the last three.
+BLOCK_INPUTS = 3
 
 #: Names of the supported membership function families.
 MEMBERSHIPS = ("gaussian", "triangular")
@@ -129,6 +146,111 @@ def _kron_basis(x, phi, sigma, kind):
         # vec(p q') = kron(q, p): q varies slowest, as input j must.
         p = ca.reshape(ca.mtimes(p, factors[j].T), -1, 1)
     return p, factors
+
+
+def _kron_left(factors):
+    """kron(f_1, ..., f_k) built left to right, as the hand-written C does.
+
+    Entry ``3 o + s`` of each partial product is ``prev[o] * f_j[s]`` (the first
+    factor varies slowest, :func:`fuzzy_basis`'s rule order).
+    """
+    v = factors[0]
+    for q in factors[1:]:
+        v = ca.reshape(ca.mtimes(q, v.T), -1, 1)      # column o of q v' is prev[o] q
+    return v
+
+
+def fuzzy_basis_blocked(x, phi: Sequence[float], sigma: Sequence[float],
+                        kind: str = "gaussian"):
+    """The basis p(x) of (10) as two Kronecker factors, and ``p'p``.
+
+    ``p = kron(prefix, inner)``: ``prefix`` (length 3^(n-3)) is the Kronecker
+    product of the normalized memberships of inputs 1..n-3, ``inner`` (length 27)
+    that of the last :data:`BLOCK_INPUTS` inputs, both built left to right, so
+    that rule ``l = 27 o + t`` has ``p_l = prefix[o] inner[t]`` (the rule order of
+    :func:`fuzzy_basis`). The products ``prefix[o] inner[t]`` are never formed as a
+    vector: :func:`dfls_update_blocked` uses the factors. Needs n >= 4.
+
+    Returns
+    -------
+    (prefix, inner, pp)
+        Columns of length 3^(n-3) and 27, and ``p'p = prod_j q_j'q_j``.
+    """
+    n = x.shape[0]
+    if n <= BLOCK_INPUTS:
+        raise ValueError(f"the blocked basis needs n > {BLOCK_INPUTS} inputs, got {n}")
+    factors = [normalized_memberships(x[j], phi[j], sigma[j], kind) for j in range(n)]
+    sq = ca.dot(factors[0], factors[0])
+    for q in factors[1:]:
+        sq = sq * ca.dot(q, q)
+    return (_kron_left(factors[:n - BLOCK_INPUTS]), _kron_left(factors[n - BLOCK_INPUTS:]),
+            sq)
+
+
+def is_scalar_ginv(ginv) -> bool:
+    """Whether G^-1 is a scalar (a number or a 1 x 1 CasADi expression)."""
+    if isinstance(ginv, (ca.SX, ca.MX)):
+        return ginv.is_scalar()
+    return bool(np.isscalar(ginv) or np.ndim(ginv) == 0)
+
+
+def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: float,
+                        bbar: float, ginv, substeps: int = 1, pp=None, leakage: float = 0.0):
+    """Adaptive law (17) as :func:`dfls_update`, from the factors of p (MX graphs).
+
+    ``Theta`` (length M = 27 K) is read as the 27 x K matrix ``A`` (column o is
+    ``Theta[27 o : 27 o + 27]``), so that with ``p = kron(prefix, inner)``::
+
+        Theta' p       = (inner' A) prefix        (K independent 27-term sums, then K terms)
+        Theta + c p    = A + (c inner) prefix'     (a rank-1 update, one pass over Theta)
+
+    with ``c = substeps beta S bbar g^-1`` (the closed-form substeps of
+    :func:`dfls_update`; the sigma-modification scales A first). No vector of
+    length M but Theta's own copy is formed. The numbers equal those of
+    :func:`dfls_update` with ``p = kron(prefix, inner)`` up to rounding.
+
+    Parameters
+    ----------
+    theta, ghat, S, alpha, beta, bbar, substeps, leakage
+        As in :func:`dfls_update`.
+    prefix, inner : casadi column
+        The factors of :func:`fuzzy_basis_blocked`.
+    ginv : float or casadi scalar
+        A scalar G^-1 (G = g I); other G use :func:`dfls_update`.
+    pp : casadi scalar
+        ``p'p``.
+
+    Returns
+    -------
+    (theta_next, ghat_next)
+    """
+    if not is_scalar_ginv(ginv):
+        raise ValueError("dfls_update_blocked needs a scalar G^-1")
+    nb, K = inner.shape[0], prefix.shape[0]
+    A = ca.reshape(theta, nb, K)
+    q = ca.dot(ca.mtimes(inner.T, A), prefix.T)                     # Theta' p
+    g = ginv if isinstance(ginv, (ca.SX, ca.MX)) else float(ginv)
+    unit = not isinstance(g, (ca.SX, ca.MX)) and g == 1.0
+    w = pp if unit else g * pp                                        # p' G^-1 p
+    sb = S * bbar
+    lam = 1.0 - leakage
+    steps = substeps if leakage == 0.0 else sum(lam ** i for i in range(substeps))
+    coef = beta * sb if unit else (beta * sb) * g
+    if steps != 1:
+        coef = steps * coef
+    base = A if leakage == 0.0 else (lam ** substeps) * A
+    theta_next = ca.reshape(ca.mac(coef * inner, prefix.T, base), -1, 1)
+    dq = beta * sb * w
+    drive = (alpha + beta * w) * sb
+    g_next = ghat
+    for j in range(substeps):
+        if leakage == 0.0:
+            qj = q if j == 0 else q + j * dq
+        else:
+            lj, cj = lam ** j, sum(lam ** i for i in range(j))
+            qj = q if j == 0 else lj * q + cj * dq
+        g_next = g_next - (1.0 - beta) * (g_next - qj) + drive
+    return theta_next, g_next
 
 
 def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,

@@ -271,3 +271,111 @@ def fast_reductions(src: str) -> str:
     if "casadi_dot(" in src:
         raise ValueError("fast mode: the generated casadi_dot has an unexpected form")
     return src
+
+
+#: CasADi's dense matrix product (3.6-3.8): z += x y (or x' y), accumulating in z.
+MTIMES_DENSE = """static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,
+    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {
+  casadi_int i, j, k;
+  if (tr) {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<ncol_x; ++j) {
+        for (k=0; k<nrow_x; ++k) {
+          z[j + i*ncol_x] += x[k + j*nrow_x] * y[k + i*nrow_x];
+        }
+      }
+    }
+  } else {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }
+  }
+}"""
+
+#: The same products and sums, in the same order for every entry of z, with the running
+#: sum of an entry held in a local (CasADi's z never aliases x or y): bitwise the same.
+MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,
+    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {
+  /* fsmc_sym: CasADi's loops with the running sum of z[.] in a local (the same
+     operations in the same order: bitwise the VM's result) */
+  casadi_int i, j, k;
+  casadi_real a;
+  if (tr) {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<ncol_x; ++j) {
+        a = z[j + i*ncol_x];
+        for (k=0; k<nrow_x; ++k) a += x[k + j*nrow_x] * y[k + i*nrow_x];
+        z[j + i*ncol_x] = a;
+      }
+    }
+  } else if (ncol_x == 1) {
+    for (i=0; i<ncol_y; ++i) {
+      a = y[i];
+      for (j=0; j<nrow_x; ++j) z[j + i*nrow_x] += x[j] * a;
+    }
+  } else {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        a = z[j + i*nrow_x];
+        for (k=0; k<ncol_x; ++k) a += x[j + k*nrow_x] * y[k + i*ncol_x];
+        z[j + i*nrow_x] = a;
+      }
+    }
+  }
+}"""
+
+_MAC_OUT_RE = re.compile(
+    r"^(?P<c0>  /\*[^\n]*= mac\([^\n]*\*/\n)"
+    r"  casadi_copy\((?P<S>w\w+), (?P<N>\d+), (?P<W>w\d+)\);\n"
+    r"  casadi_mtimes_dense\((?P<X>w\w+), (?P<R>\d+), 1, (?P<Y>w\w+), (?P<C>\d+), (?P=W), 0\);\n"
+    r"(?P<c1>  /\*[^\n]*\*/\n)?"
+    r"  if \(res\[(?P<K>\d+)\]\) casadi_copy\((?P=W), (?P=N), res\[(?P=K)\]\+(?P<off>\d+)\);\n",
+    re.M)
+
+
+def fuse_rank1_output(src: str) -> str:
+    """Fuse CasADi's ``W = S; W += x y'; output = W`` (a rank-1 ``mac`` whose result is
+    an output) into one pass writing the output (all modes; the MX adaptive law (17)).
+
+    Every entry is computed by the same operation ``S[l] + x[j] y[i]`` as CasADi's
+    ``casadi_mtimes_dense`` does, so the result is bitwise the VM's; the work
+    vector W is written only when the output is not requested, and only where W is
+    dead afterwards (checked in the rest of the function).
+    """
+    out, pos = [], 0
+    for m in _MAC_OUT_RE.finditer(src):
+        end_fn = src.find("\n}\n", m.end())
+        rest = src[m.end(): end_fn if end_fn >= 0 else len(src)]
+        S, N, W, X, R, Y, C, K, off = (m.group(k) for k in
+                                       ("S", "N", "W", "X", "R", "Y", "C", "K", "off"))
+        if int(R) * int(C) != int(N) or not _dead_after(rest, W) or S == W:
+            continue
+        out.append(src[pos:m.start()])
+        out.append(f"{m.group('c0')}  /* fsmc_sym: {W} = {S} + {X} {Y}' and output[{K}] = {W} "
+                   f"in one pass (the same operations) */\n"
+                   f"  {{\n"
+                   f"    casadi_real* fs_z = res[{K}] ? res[{K}]+{off} : {W};\n"
+                   f"    casadi_int fs_i, fs_j;\n"
+                   f"    for (fs_i=0; fs_i<{C}; ++fs_i) {{\n"
+                   f"      const casadi_real fs_y = {Y}[fs_i];\n"
+                   f"      for (fs_j=0; fs_j<{R}; ++fs_j)\n"
+                   f"        fs_z[fs_j+{R}*fs_i] = {S}[fs_j+{R}*fs_i] + {X}[fs_j] * fs_y;\n"
+                   f"    }}\n"
+                   f"  }}\n")
+        pos = m.end()
+    out.append(src[pos:])
+    return "".join(out)
+
+
+def mx_passes(src: str) -> str:
+    """Bitwise-neutral rewrites of CasADi's MX loops (every mode; SX code has none).
+
+    :func:`fuse_rank1_output`, and ``casadi_mtimes_dense`` with a local running sum
+    (:data:`MTIMES_DENSE_LOCAL`).
+    """
+    src = fuse_rank1_output(src)
+    return src.replace(MTIMES_DENSE, MTIMES_DENSE_LOCAL)

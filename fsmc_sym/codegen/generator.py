@@ -1124,7 +1124,7 @@ def _casadi_units(graphs: dict[str, ca.Function], work: Path, names: dict[str, s
         if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
             raise CodegenError(f"CasADi generated heap allocation in {names[unit]}")
         try:
-            text = _cpost.strict_tests(T.fix_generated(raw, names["header"]))
+            text = _cpost.mx_passes(_cpost.strict_tests(T.fix_generated(raw, names["header"])))
             if mode == "fast":
                 text = _cpost.fast_reductions(text)
             texts[unit] = _cpost.to_float(text) if real == "float" else text

@@ -29,7 +29,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis_with_sqnorm
+from fsmc_sym.blocks.fuzzy import (
+    BLOCK_INPUTS,
+    dfls_update,
+    dfls_update_blocked,
+    fuzzy_basis_blocked,
+    fuzzy_basis_with_sqnorm,
+    is_scalar_ginv,
+)
 from fsmc_sym.blocks.reference import reference_next
 from fsmc_sym.design.schema import Design
 
@@ -120,10 +127,12 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
                                           strict=True)):
         fz = s.fuzzy
-        key = (fz.membership, fz.phi, fz.sigma)
+        blocked = _use_blocked(x, s)
+        key = (blocked, fz.membership, fz.phi, fz.sigma)
         if key not in bases:
-            bases[key] = fuzzy_basis_with_sqnorm(x, fz.phi, fz.sigma, fz.membership)
-        p, pp = bases[key]
+            bases[key] = (fuzzy_basis_blocked if blocked else fuzzy_basis_with_sqnorm)(
+                x, fz.phi, fz.sigma, fz.membership)
+        p, pp = (bases[key][:2], bases[key][2]) if blocked else bases[key]
         gh = z[off]
         theta = z[off + 1:off + 1 + M]
         Si = ca.dot(ca.DM(s.C), e_blocks[i]) if s.r > 1 else s.C[0] * e_blocks[i][0]
@@ -148,6 +157,17 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         "r": ca.vertcat(*[q.r_k for q in parts]), "e": plant.outputs(e_full),
         "xr_next": plant.shift(xr, ca.vertcat(*[q.yb_next for q in parts])),
     }
+
+
+def _use_blocked(x, s) -> bool:
+    """Whether subsystem ``s`` uses the blocked formulation of (10), (17).
+
+    MX graphs (> 81 rules per subsystem under ``graph = "auto"``) with n > 3 inputs and
+    a scalar G do (:func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked`: Theta as a
+    27 x 3^(n-3) matrix, the basis as two Kronecker factors; the same law, other
+    rounding); SX graphs keep the formulation of :func:`dfls_update` unchanged.
+    """
+    return isinstance(x, ca.MX) and x.shape[0] > BLOCK_INPUTS and is_scalar_ginv(s.ginv)
 
 
 class _Parts:
@@ -199,9 +219,13 @@ def _finish(part: _Parts, ui, drive, bbar) -> None:
     """Set u_i and the adaptive update (17) / (L4) driven by ``drive * bbar``."""
     s = part.s
     part.u = ui
-    part.th_next, part.gh_next = dfls_update(
-        part.theta, part.gh, part.p, drive, alpha=s.alpha, beta=s.beta, bbar=bbar,
-        ginv=s.ginv, substeps=s.fuzzy.substeps, pp=part.pp, leakage=s.leakage)
+    kw = {"alpha": s.alpha, "beta": s.beta, "bbar": bbar, "ginv": s.ginv,
+          "substeps": s.fuzzy.substeps, "pp": part.pp, "leakage": s.leakage}
+    if isinstance(part.p, tuple):                     # (prefix, inner): the MX formulation
+        part.th_next, part.gh_next = dfls_update_blocked(part.theta, part.gh, *part.p, drive,
+                                                         **kw)
+    else:
+        part.th_next, part.gh_next = dfls_update(part.theta, part.gh, part.p, drive, **kw)
 
 
 def _finish_coupled(design: Design, parts: list[_Parts]) -> None:
