@@ -201,7 +201,7 @@ def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: fl
     ``Theta`` (length M = 27 K) is read as the 27 x K matrix ``A`` (column o is
     ``Theta[27 o : 27 o + 27]``), so that with ``p = kron(prefix, inner)``::
 
-        Theta' p       = (inner' A) prefix        (K independent 27-term sums, then K terms)
+        Theta' p       = inner' (A prefix)         (27 partial sums over K columns, then 27 terms)
         Theta + c p    = A + (c inner) prefix'     (a rank-1 update, one pass over Theta)
 
     with ``c = substeps beta S bbar g^-1`` (the closed-form substeps of
@@ -228,7 +228,7 @@ def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: fl
         raise ValueError("dfls_update_blocked needs a scalar G^-1")
     nb, K = inner.shape[0], prefix.shape[0]
     A = ca.reshape(theta, nb, K)
-    q = ca.dot(ca.mtimes(inner.T, A), prefix.T)                     # Theta' p
+    q = ca.dot(inner, ca.mtimes(A, prefix))                         # Theta' p
     g = ginv if isinstance(ginv, (ca.SX, ca.MX)) else float(ginv)
     unit = not isinstance(g, (ca.SX, ca.MX)) and g == 1.0
     w = pp if unit else g * pp                                        # p' G^-1 p

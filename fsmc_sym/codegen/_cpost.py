@@ -296,12 +296,14 @@ MTIMES_DENSE = """static void casadi_mtimes_dense(const casadi_real* x, casadi_i
   }
 }"""
 
-#: The same products and sums, in the same order for every entry of z, with the running
-#: sum of an entry held in a local (CasADi's z never aliases x or y): bitwise the same.
+#: The same products and sums, in the same order for every entry of z (CasADi's z never
+#: aliases x or y), so bitwise the same: the transposed product holds the running sum of
+#: an entry in a local; the plain one runs k outside j, so that the nrow_x running sums
+#: z[j] are independent (no chain of dependent additions) and x is read in memory order.
 MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,
     const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {
-  /* fsmc_sym: CasADi's loops with the running sum of z[.] in a local (the same
-     operations in the same order: bitwise the VM's result) */
+  /* fsmc_sym: CasADi's products and sums in the same order for every z[.]
+     (bitwise the VM's result), in a faster loop order */
   casadi_int i, j, k;
   casadi_real a;
   if (tr) {
@@ -312,17 +314,21 @@ MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, ca
         z[j + i*ncol_x] = a;
       }
     }
-  } else if (ncol_x == 1) {
+  } else if (z != x && z != y) {   /* k outside j: nrow_x independent running sums */
+    casadi_real* CASADI_FS_RESTRICT zz = z;
+    const casadi_real* CASADI_FS_RESTRICT xx = x;
     for (i=0; i<ncol_y; ++i) {
-      a = y[i];
-      for (j=0; j<nrow_x; ++j) z[j + i*nrow_x] += x[j] * a;
+      for (k=0; k<ncol_x; ++k) {
+        a = y[k + i*ncol_x];
+        for (j=0; j<nrow_x; ++j) zz[j + i*nrow_x] += xx[j + k*nrow_x] * a;
+      }
     }
   } else {
     for (i=0; i<ncol_y; ++i) {
       for (j=0; j<nrow_x; ++j) {
-        a = z[j + i*nrow_x];
-        for (k=0; k<ncol_x; ++k) a += x[j + k*nrow_x] * y[k + i*ncol_x];
-        z[j + i*nrow_x] = a;
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
       }
     }
   }
@@ -359,16 +365,54 @@ def fuse_rank1_output(src: str) -> str:
                    f"in one pass (the same operations) */\n"
                    f"  {{\n"
                    f"    casadi_real* fs_z = res[{K}] ? res[{K}]+{off} : {W};\n"
-                   f"    casadi_int fs_i, fs_j;\n"
-                   f"    for (fs_i=0; fs_i<{C}; ++fs_i) {{\n"
-                   f"      const casadi_real fs_y = {Y}[fs_i];\n"
-                   f"      for (fs_j=0; fs_j<{R}; ++fs_j)\n"
-                   f"        fs_z[fs_j+{R}*fs_i] = {S}[fs_j+{R}*fs_i] + {X}[fs_j] * fs_y;\n"
-                   f"    }}\n"
+                   f"    casadi_fs_rank1({S}, {X}, {R}, {Y}, {C}, fs_z);\n"
                    f"  }}\n")
         pos = m.end()
+    if not out:
+        return src
     out.append(src[pos:])
-    return "".join(out)
+    return _add_helper("".join(out), RANK1_HELPER)
+
+
+#: z = s + x y' (x of length r, y of length c), entry by entry as casadi_mtimes_dense
+#: computes it; z may be s itself (an in-place call), never x or y.
+RANK1_HELPER = """static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, casadi_int r,
+    const casadi_real* y, casadi_int c, casadi_real* z) {
+  /* fsmc_sym: the copy, rank-1 update and output copy of a mac in one pass */
+  casadi_int i, j;
+  casadi_real b;
+  if (z == s) {
+    for (i=0; i<c; ++i) {
+      b = y[i];
+      for (j=0; j<r; ++j) z[j+r*i] += x[j] * b;
+    }
+  } else {
+    casadi_real* CASADI_FS_RESTRICT zz = z;
+    const casadi_real* CASADI_FS_RESTRICT ss = s;
+    for (i=0; i<c; ++i) {
+      b = y[i];
+      for (j=0; j<r; ++j) zz[j+r*i] = ss[j+r*i] + x[j] * b;
+    }
+  }
+}"""
+
+_RESTRICT_DEF = """#ifndef CASADI_FS_RESTRICT
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 199901L
+#define CASADI_FS_RESTRICT restrict
+#else
+#define CASADI_FS_RESTRICT
+#endif
+#endif
+"""
+
+
+def _add_helper(src: str, helper: str) -> str:
+    """Insert ``helper`` (with the restrict macro) before the first ``casadi_f`` body."""
+    m = re.search(r"^(/\*[^\n]*\*/\n)?static int casadi_f\d+\(", src, re.M)
+    if m is None:
+        raise ValueError("fsmc_sym: no CasADi function body to add a helper to")
+    pre = "" if "#define CASADI_FS_RESTRICT" in src else _RESTRICT_DEF
+    return src[:m.start()] + pre + helper + "\n\n" + src[m.start():]
 
 
 def mx_passes(src: str) -> str:
@@ -377,5 +421,6 @@ def mx_passes(src: str) -> str:
     :func:`fuse_rank1_output`, and ``casadi_mtimes_dense`` with a local running sum
     (:data:`MTIMES_DENSE_LOCAL`).
     """
-    src = fuse_rank1_output(src)
-    return src.replace(MTIMES_DENSE, MTIMES_DENSE_LOCAL)
+    if MTIMES_DENSE in src:
+        src = src.replace(MTIMES_DENSE, _RESTRICT_DEF + MTIMES_DENSE_LOCAL, 1)
+    return fuse_rank1_output(src)
