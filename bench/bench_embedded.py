@@ -3,11 +3,15 @@
 Measures, in one run (CPU time of the timing process, medians of interleaved rounds;
 the machine is shared, so the fastest round is printed too):
 
-1. chain_n8 (4 x 6561 rules): the generated controller step in fast mode (and in
-   bitwise mode) against the hand-written C implementation of the same step in
-   ``bench/handwritten/chain_controller.c`` (Kronecker basis, closed-form substeps,
-   partial sums), both compiled with the same flags into one program and checked
-   against each other along a closed-loop run; target fast <= 1.5 x hand-written;
+1. side by side in one binary per design (``bench/handwritten/bench_side.c``, interleaved
+   rounds), at n = 6, 8 and 10 (chain_n6, chain_n8, bench/designs/chain_n10: 3 x 729,
+   4 x 6,561 and 5 x 59,049 rules): the hand-written C of the same step
+   (``bench/handwritten/chain_controller.c``: Kronecker basis, closed-form substeps,
+   partial sums, one fused pass) vs the default (bitwise = VM) build, both at -O2, and
+   vs the fast build, both at -O3; targets default <= 1.3 x and fast <= 1.1 x
+   hand-written; the fraction of the memory-streaming floor (a memcpy of all Theta_i,
+   one read and one write of each entry, timed in the same binary); the default build's
+   output is compared with the CasADi VM bit for bit;
 2. the paper's numerical controller (examples/paper_numerical.toml, 2 x 81 rules)
    step on the host, double/float, bitwise/fast; target <= 0.3 us;
 3. n = 10 (bench/designs/chain_n10.toml: chain, 5 subsystems of order 2, 59,049 rules
@@ -35,6 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -143,25 +148,128 @@ def _table(head, rows) -> list[str]:
             *("| " + " | ".join(map(str, r)) + " |" for r in rows)]
 
 
-def bench_chain_n8(work: Path, rounds: int) -> tuple[list[str], dict]:
-    d8 = fsmc_sym.load_design(ROOT / "examples" / "chain_n8.toml")
-    fast = gen(d8, work / "n8_fast", mode="fast")
-    bit = gen(d8, work / "n8_bit", mode="bitwise")
-    rf = run_driver(build_driver(fast, True, work), 300, rounds)
-    rb = run_driver(build_driver(bit, False, work), 300, rounds)
-    ratio = rf["gen_ns"] / rf["hand_ns"]
-    lines = _table(
-        ["chain_n8 controller step (4 x 6561 rules)", "median µs", "fastest µs", "flags"],
-        [["generated, fast mode", _us(rf["gen_ns"]), _us(rf["gen_min"]), " ".join(fast.cflags)],
-         ["hand-written (bench/handwritten/chain_controller.c)", _us(rf["hand_ns"]),
-          _us(rf["hand_min"]), "same"],
-         ["generated, bitwise mode (= VM)", _us(rb["gen_ns"]), _us(rb["gen_min"]),
-          " ".join(bit.cflags)]])
-    lines += ["", f"fast / hand-written = {ratio:.2f} (medians of {rounds} interleaved rounds "
-                  f"in one process); the two agree to {rf['check_max_rel']:.2g} relative over "
-                  f"{int(rf['check_steps'])} closed-loop steps."]
-    return lines, {"ratio": ratio, "fast": rf["gen_ns"], "hand": rf["hand_ns"],
-                   "bit": rb["gen_ns"]}
+#: The side-by-side designs: (label, path) of the chain family at n = 6, 8, 10 (MX graphs).
+SIDE_DESIGNS = (("examples/chain_n6.toml", 6), ("examples/chain_n8.toml", 8),
+                ("bench/designs/chain_n10.toml", 10))
+#: Targets of issue 21 item 1: default build / hand-written at -O2, fast / hand-written at -O3.
+TARGET_BIT, TARGET_FAST = 1.3, 1.1
+#: Side-by-side rounds per --rounds (each round: about 4 ms of CPU for every kernel in turn).
+SIDE_ROUNDS_PER = 8
+
+
+def _renamed(design: fsmc_sym.Design, prefix: str) -> fsmc_sym.Design:
+    """The design with another C prefix (two builds linked into one binary)."""
+    return replace(design, codegen=replace(design.codegen, prefix=prefix))
+
+
+def _gcc_c(flags, src: Path, obj: Path, *extra: str) -> Path:
+    subprocess.run(["gcc", *[f for f in flags if f != "-fPIC"], *extra, "-c", str(src), "-o",
+                    str(obj)], check=True)
+    return obj
+
+
+def build_side(design: fsmc_sym.Design, work: Path) -> Path:
+    """The side-by-side binary of ``bench/handwritten/bench_side.c`` for one design.
+
+    The default (bitwise) build and the hand-written step are compiled with the default
+    flags (-O2), the fast build and the hand-written step again with the fast flags
+    (-O3); each object with its own flags, all linked into one program.
+    """
+    d = work / design.name
+    d.mkdir(parents=True, exist_ok=True)
+    objs = []
+    builds = {}
+    for tag, mode in (("bit", "bitwise"), ("fast", "fast")):
+        b = gen(_renamed(design, tag), d / tag, mode=mode, compile=False)
+        builds[tag] = b
+        for role in ("controller_gen", "loop_gen", "api"):
+            objs.append(_gcc_c(b.cflags, b.out_dir / b.files[role], d / f"{tag}_{role}.o",
+                               f"-I{b.out_dir}"))
+    (d / "hand_params.h").write_text(hand_params(design))
+    for tag, name in (("bit", "hand_o2"), ("fast", "hand_o3")):
+        objs.append(_gcc_c(builds[tag].cflags, HAND / "chain_controller.c", d / f"{name}.o",
+                           f"-Dhand_controller={name}", f"-I{d}"))
+    n, m, nz = design.n, design.m, len(fsmc_sym.initial_adaptive_state(design))
+    defs = [f"-DSIDE_BIT=bit_controller_eval", "-DSIDE_FAST=fast_controller_eval",
+            f"-DSIDE_N={n}", f"-DSIDE_M={m}", f"-DSIDE_NZ={nz}",
+            f"-DSIDE_THETA={sum(s.fuzzy.n_rules for s in design.subsystems)}"]
+    objs.append(_gcc_c(builds["bit"].cflags, HAND / "bench_side.c", d / "side.o", *defs))
+    exe = d / "bench_side"
+    subprocess.run(["gcc", "-o", str(exe), *map(str, objs), "-lm"], check=True)
+    return exe
+
+
+def _side_state(design: fsmc_sym.Design) -> tuple[np.ndarray, ...]:
+    """(x, xr, z): the design's x0 and reference state, Theta_i drawn N(0, 0.1^2) (seed 0)."""
+    w0 = fsmc_sym.initial_state(design)
+    n = design.n
+    z = w0[2 * n:].copy()
+    rng = np.random.default_rng(0)
+    for off, M in fsmc_sym.adaptive_layout(design):
+        z[off + 1:off + 1 + M] = rng.normal(0.0, 0.1, M)
+    return w0[:n], w0[n:2 * n], z
+
+
+def run_side(design: fsmc_sym.Design, work: Path, rounds: int) -> dict:
+    """Time the four steps and the stream kernel; check the bitwise build against the VM."""
+    exe = build_side(design, work)
+    x, xr, z = _side_state(design)
+    state, out = work / f"{design.name}_state.bin", work / f"{design.name}_out.bin"
+    np.concatenate([x, xr, z]).astype("<f8").tofile(state)
+    res = subprocess.run([str(exe), str(state), str(out), str(rounds), "4"],
+                         capture_output=True, text=True, check=True, timeout=1800)
+    r = {k: float(v) for k, v in (kv.split("=") for kv in res.stdout.split())}
+    r["ratio_bit"] = r["bit_ns"] / r["hand_o2_ns"]          # ratios of the medians
+    r["ratio_fast"] = r["fast_ns"] / r["hand_o3_ns"]
+    got = np.fromfile(out, dtype="<f8")
+    f = fsmc_sym.controller_function(design)
+    vm = np.concatenate([np.asarray(v, dtype=float).ravel() for v in f(x, xr, z, 0.0)])
+    r["bitwise_vm"] = bool(got.shape == vm.shape and np.array_equal(got, vm))
+    r["theta_bytes"] = 2 * 8 * sum(s.fuzzy.n_rules for s in design.subsystems)
+    return r
+
+
+def bench_side(work: Path, rounds: int, skip_n10: bool = False
+               ) -> tuple[list[str], list[list[str]]]:
+    """Hand-written vs default -O2 vs fast -O3 at n = 6, 8, 10, side by side in one binary."""
+    rows, targets = [], []
+    for rel, n in SIDE_DESIGNS:
+        if skip_n10 and n == 10:
+            continue
+        design = fsmc_sym.load_design(ROOT / rel)
+        r = run_side(design, work, SIDE_ROUNDS_PER * rounds)
+        rules = f"{design.m} x {design.subsystems[0].fuzzy.n_rules:,}"
+        bw = r["theta_bytes"] / r["stream_ns"]            # bytes per ns = GB/s
+        rows.append([f"n = {n} ({rules})", _us(r["hand_o2_ns"]), _us(r["bit_ns"]),
+                     f"{r['ratio_bit']:.2f} ({r['round_ratio_bit']:.2f})", _us(r["hand_o3_ns"]),
+                     _us(r["fast_ns"]), f"{r['ratio_fast']:.2f} ({r['round_ratio_fast']:.2f})", f"{_us(r['stream_ns'])} ({bw:.3g} GB/s)",
+                     f"{r['stream_ns'] / r['bit_ns']:.2f} / {r['stream_ns'] / r['fast_ns']:.2f}"
+                     f" / {r['stream_ns'] / r['hand_o2_ns']:.2f}",
+                     "yes" if r["bitwise_vm"] else "NO", f"{r['check_max_rel']:.2g}"])
+        for kind, key, lim, flags in (("default (bitwise) build, -O2", "ratio_bit", TARGET_BIT,
+                                       "-O2"), ("fast mode, -O3", "ratio_fast", TARGET_FAST,
+                                                "-O3")):
+            ok = r[key] <= lim and (key != "ratio_bit" or r["bitwise_vm"])
+            targets.append([f"n = {n}: {kind} <= {lim} x hand-written C ({flags})",
+                            f"{r[key]:.2f} x", "PASS" if ok else "FAIL"])
+    lines = _table(["controller step (chain)", "hand-written -O2 µs", "default -O2 µs",
+                    "default / hand", "hand-written -O3 µs", "fast -O3 µs", "fast / hand",
+                    "stream floor µs (read + write of all Theta)",
+                    "fraction of floor: default / fast / hand -O2",
+                    "default C == VM bitwise", "max rel. difference of the 4 steps"], rows)
+    lines += ["", "One binary per design (bench/handwritten/bench_side.c): the default build and "
+              "the hand-written step (bench/handwritten/chain_controller.c) compiled with the "
+              "default flags (-O2), the fast build and the hand-written step with the fast "
+              "flags (-O3), and a streaming kernel (memcpy of an array of the size of all "
+              "Theta_i: one read and one write of every entry, the least the Theta pass must "
+              "move). Times are medians of "
+              f"{SIDE_ROUNDS_PER * rounds} interleaved rounds (about 4 ms of CPU per kernel and "
+              "round) of CPU time per call; the ratios are ratios of the medians (in "
+              "parentheses: the median of the per-round ratios). The fraction of the floor is stream time / step time (1 = at "
+              "the streaming floor). The four steps agree to the relative difference shown "
+              "(Theta_i drawn N(0, 0.1^2), the design's x0); the default build's u, S and "
+              "z_next are compared with the CasADi VM bit for bit."]
+    return lines, targets
 
 
 def bench_paper(work: Path, rounds: int) -> tuple[list[str], dict]:
@@ -261,14 +369,20 @@ def _machine() -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=9, help="interleaved timing rounds (median)")
-    ap.add_argument("--skip-n10", action="store_true", help="skip the n = 10 build")
+    ap.add_argument("--skip-n10", action="store_true", help="skip the n = 10 builds")
+    ap.add_argument("--side-only", action="store_true",
+                    help="only the side-by-side section (hand-written vs generated)")
     ap.add_argument("--out", default=str(BENCH / "results.md"), help="markdown file")
     args = ap.parse_args(argv)
     rounds = max(1, min(args.rounds, 63))
     t_start = time.perf_counter()
     work = Path(tempfile.mkdtemp(prefix="fsmc_bench_emb_"))
     try:
-        l8, r8 = bench_chain_n8(work, rounds)
+        l8, targets = bench_side(work, rounds, args.skip_n10)
+        if args.side_only:
+            print("\n".join(["## Side by side (bench/bench_embedded.py --side-only)", "",
+                              *_table(["target", "measured", "verdict"], targets), "", *l8]))
+            return 0
         lp, rp = bench_paper(work, rounds)
         l10, r10 = ([], {}) if args.skip_n10 else bench_n10(work, rounds)
         lf, rf = bench_footprint(work)
@@ -277,10 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(work, ignore_errors=True)
     best_paper = min(rp.values())
     pf = rf.get(("paper_numerical", "float"))
-    targets = [
-        ["chain_n8 controller step, fast mode <= 1.5 x hand-written C",
-         f"{_us(r8['fast'])} µs vs {_us(r8['hand'])} µs = {r8['ratio']:.2f} x",
-         "PASS" if r8["ratio"] <= 1.5 else "FAIL"],
+    targets += [
         ["paper numerical controller step <= 0.3 µs",
          f"{_us(rp[('double', 'bitwise')])} µs (double, bitwise = VM), "
          f"{_us(rp[('double', 'fast')])} µs (double, fast); best build {_us(best_paper)} µs",

@@ -178,7 +178,8 @@ def test_fast_mode_within_1e12_of_vm_same_api(tmp_path):
     for sym in ("fsmc_controller_eval(", "fsmc_run(", "fsmc_step_eval("):
         assert sym in hdr
     assert "8 partial sums" in b.path("controller_gen").read_text()
-    assert "fused into one pass" in b.path("controller_gen").read_text()
+    # the MX adaptive law (17): the rank-1 update and the output copy in one pass
+    assert "in one pass (the same operations)" in b.path("controller_gen").read_text()
     vm = fsmc_sym.simulate(design)
     lib = cg.load_library(b)
     W, _ = lib.run(vm.states[0], 0.0, vm.n_steps)

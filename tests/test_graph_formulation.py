@@ -121,6 +121,23 @@ def test_mx_substeps_triangular_and_leakage():
         np.testing.assert_allclose(np.asarray(va), np.asarray(vb), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("stem", ["chain_n6", "chain_n8"])
+def test_mx_example_trajectories_equal_former_formulation(stem):
+    """20 closed-loop steps of the MX examples: the former formulation's states to rounding
+    (tests/test_law_variants.py pins the new VM states' hash)."""
+    d = fsmc_sym.load_design(EXAMPLES_DIR / f"{stem}.toml")
+    new = fsmc_sym.simulate(d, 20).states
+    from fsmc_sym.model import controller as ctl
+
+    old_use, ctl._use_blocked = ctl._use_blocked, (lambda x, s: False)
+    try:
+        old = fsmc_sym.simulate(d, 20).states
+    finally:
+        ctl._use_blocked = old_use
+    assert not np.array_equal(new, old)
+    np.testing.assert_allclose(new, old, rtol=1e-11, atol=1e-14)
+
+
 def test_mx_diagonal_G_keeps_the_former_formulation():
     """A diagonal G is not a scalar: the MX graph uses dfls_update (p formed), still right."""
     d = n5(G=list(np.linspace(0.5, 2.0, 243)))

@@ -35,16 +35,19 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
 #: (design hash, sha256 of the VM states of 20 steps), measured on /work/main at 40e8204
-#: (before the law option) with ``simulate(load_design(f), 20).states``.
+#: (before the law option) with ``simulate(load_design(f), 20).states``. chain_n6 and
+#: chain_n8 (MX graphs) re-pinned for the blocked MX formulation of (10)/(17) (issue 21,
+#: item 1: the same law, other rounding; tests/test_graph_formulation.py checks that their
+#: trajectories equal those of the former formulation to rounding).
 PINNED = {
     "campaign_chain_n4": ("2a787bc31c1eb460090169d5b783cb351058f34ff22e20d7d7868b039f2e8304",
                           "7214249a7337f588c4914223d549b3985031901726c4061e84eeb35aebf2fe99"),
     "chain_n4": ("d626bcd8e660a63acbff00d6c9bc873fd5c1964d62ae8d8d1fafad3f41cd17f9",
                  "7214249a7337f588c4914223d549b3985031901726c4061e84eeb35aebf2fe99"),
     "chain_n6": ("93a71614c18a7a57e569ceacaa82cbe8dec405c86f161cde61dd754f59dbee56",
-                 "4e2986db0f73399e1f57c3964bcb4f79fb36ecb58a891ce41c20dc1c5c34aaee"),
+                 "03f3ccff0b712a01307920156a2502633bf323d631d2d2857b5d76b74cbce867"),
     "chain_n8": ("6e96f16b1d1b32c253b24e96369c900df23673b833bada3d2a98312e85885881",
-                 "cebd6f33106b286e6df254b944bf3661df49d4964f223b2ca85e792fc1fa0310"),
+                 "a2bd201a742f5fde070f9f4551bf7fbe495b2227b6c211ff4951b373c3a25c1e"),
     "counterexample_theorem1_paper_numerical": (
         "860db62ebf5cc128c97b6a4b004dcb66c1ee29191a9e2efe4467e8a85ca5681f",
         "c1ff3612ff36779939936d3346f9ffea13a614de16d31b44b37e74ca1baf1485"),
