@@ -315,12 +315,23 @@ MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, ca
       }
     }
   } else if (z != x && z != y) {   /* k outside j: nrow_x independent running sums */
-    casadi_real* CASADI_FS_RESTRICT zz = z;
-    const casadi_real* CASADI_FS_RESTRICT xx = x;
     for (i=0; i<ncol_y; ++i) {
-      for (k=0; k<ncol_x; ++k) {
-        a = y[k + i*ncol_x];
-        for (j=0; j<nrow_x; ++j) zz[j + i*nrow_x] += xx[j + k*nrow_x] * a;
+      casadi_real* CASADI_FS_RESTRICT zz = z + i*nrow_x;
+      const casadi_real* yi = y + i*ncol_x;
+      for (k=0; k+3<ncol_x; k+=4) {   /* four terms per entry in turn: z = (((z+t0)+t1)+t2)+t3 */
+        const casadi_real* CASADI_FS_RESTRICT x0 = x + k*nrow_x;
+        const casadi_real a0 = yi[k], a1 = yi[k+1], a2 = yi[k+2], a3 = yi[k+3];
+        for (j=0; j<nrow_x; ++j) {
+          a = zz[j] + x0[j] * a0;
+          a += x0[j + nrow_x] * a1;
+          a += x0[j + 2*nrow_x] * a2;
+          zz[j] = a + x0[j + 3*nrow_x] * a3;
+        }
+      }
+      for (; k<ncol_x; ++k) {
+        const casadi_real* CASADI_FS_RESTRICT x0 = x + k*nrow_x;
+        a = yi[k];
+        for (j=0; j<nrow_x; ++j) zz[j] += x0[j] * a;
       }
     }
   } else {
@@ -387,11 +398,17 @@ RANK1_HELPER = """static void casadi_fs_rank1(const casadi_real* s, const casadi
       for (j=0; j<r; ++j) z[j+r*i] += x[j] * b;
     }
   } else {
-    casadi_real* CASADI_FS_RESTRICT zz = z;
-    const casadi_real* CASADI_FS_RESTRICT ss = s;
     for (i=0; i<c; ++i) {
+      casadi_real* CASADI_FS_RESTRICT zz = z + r*i;
+      const casadi_real* CASADI_FS_RESTRICT ss = s + r*i;
       b = y[i];
-      for (j=0; j<r; ++j) zz[j+r*i] = ss[j+r*i] + x[j] * b;
+      for (j=0; j+3<r; j+=4) {
+        zz[j] = ss[j] + x[j] * b;
+        zz[j+1] = ss[j+1] + x[j+1] * b;
+        zz[j+2] = ss[j+2] + x[j+2] * b;
+        zz[j+3] = ss[j+3] + x[j+3] * b;
+      }
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;
     }
   }
 }"""
