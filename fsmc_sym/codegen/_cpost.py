@@ -265,7 +265,7 @@ def fast_reductions(src: str) -> str:
     ValueError
         If the file has a ``casadi_dot`` of an unexpected form (a new CasADi).
     """
-    src = split_sx_sums(fuse_axpy(src))
+    src = split_sx_sums(fuse_axpy(src)).replace(RANK1_HELPER, RANK1_HELPER_FAST)
     if DOT_SERIAL in src:
         return src.replace(DOT_SERIAL, DOT_FAST)
     if "casadi_dot(" in src:
@@ -412,6 +412,17 @@ RANK1_HELPER = """static void casadi_fs_rank1(const casadi_real* s, const casadi
     }
   }
 }"""
+
+#: The fast mode's rank-1 pass: the plain loop, which -O3 vectorizes better than the
+#: unrolled one (the same operation on every entry).
+RANK1_HELPER_FAST = RANK1_HELPER.replace("""      for (j=0; j+3<r; j+=4) {
+        zz[j] = ss[j] + x[j] * b;
+        zz[j+1] = ss[j+1] + x[j+1] * b;
+        zz[j+2] = ss[j+2] + x[j+2] * b;
+        zz[j+3] = ss[j+3] + x[j+3] * b;
+      }
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;""", """      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;""")
+assert RANK1_HELPER_FAST != RANK1_HELPER
 
 _RESTRICT_DEF = """#ifndef CASADI_FS_RESTRICT
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 199901L
