@@ -13,6 +13,13 @@ Deterministic text transforms applied after :func:`fsmc_sym.codegen._ctemplates.
   partial sum is still evaluated in source order, so the results are
   deterministic, within rounding of the serial sum).
 
+* :func:`mx_passes` -- every mode, MX code only (SX code has neither pattern):
+  CasADi's ``casadi_mtimes_dense`` with the same products and sums per entry in a
+  faster loop order, and the copy + rank-1 ``mac`` + output copy of the blocked
+  adaptive law (17) (:func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked`) as one pass
+  writing the output. Both keep every operation and its order for every entry, so
+  the default build stays bitwise the VM.
+
 The arithmetic of the control law (15), the basis (10) and the adaptive law
 (17) is not otherwise touched.
 """

@@ -19,6 +19,11 @@ variant (docs/law_variants.md, (L1)-(L4))::
     u     = B0^-1 (v - f0) - ghat             (B0 = diag(bbar) or the design's input_gain)
     Theta_i, ghat_i <- (17) driven by (B0^-1 S / c_r)_i instead of S_i bbar_i
 
+MX graphs (more than 81 rules per subsystem) with a scalar G evaluate (10) and (17) in
+the blocked formulation of :func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked` (Theta_i as
+a 27 x 3^(n-3) matrix, p as two Kronecker factors never multiplied out): the same law,
+results that differ from the former formulation by rounding. SX graphs are unchanged.
+
 The adaptive state z is explicit, in and out of the step, so that the
 Function maps one-to-one onto the generated C arguments. Layout: for each
 subsystem i in turn, ``[ghat_i, Theta_i[0], ..., Theta_i[M_i - 1]]``.
