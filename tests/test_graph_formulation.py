@@ -273,6 +273,28 @@ def _former_controller(d):
         ctl._use_blocked = old
 
 
+def test_mx_campaign_build_bitwise_equal_to_vm_parametric_step():
+    """The campaign build (fsmc_sym.codegen._cbatch) of an MX design: its runs are the VM's
+    parametric step iterated, bit for bit (with the rewrites of _cpost.mx_passes)."""
+    from fsmc_sym.codegen._cbatch import batch_sources, load_batch_library
+
+    d = n5()
+    refs = [_params.parse_param(nm, d) for nm in ("beta", "k1[2]")]
+    payload = batch_sources(d, refs)
+    gen = next(t for name, t in payload["files"].items() if name.endswith("_batch_gen.c"))
+    assert "casadi_fs_rank1(" in gen and "fsmc_sym: CasADi's products and sums" in gen
+    lib = load_batch_library(payload)
+    vals = [0.07, 0.3]
+    w0 = initial_state(d)
+    W, R = lib.prun(w0, vals, 6)
+    step = parametric_step(d, refs)
+    w = w0
+    for k in range(6):
+        w_next, rec = (np.asarray(v).ravel() for v in step(w, k, vals))
+        assert _bitwise(W[:, k], w_next) and _bitwise(R[:, k], rec), k
+        w = w_next
+
+
 def test_mx_fast_and_float_builds(tmp_path):
     d = n5()
     f = controller_function(d)

@@ -37,6 +37,7 @@ import numpy as np
 from fsmc_sym.base._files import TEMP_MARKER, make_temp_dir, private_dir, remove_stale
 from fsmc_sym.base._io import atomic_write_text, sha256_text
 from fsmc_sym.base.errors import CodegenError, PathError
+from fsmc_sym.codegen import _cpost
 from fsmc_sym.codegen import _ctemplates as T
 from fsmc_sym.codegen.generator import (
     DEFAULT_CFLAGS,
@@ -353,7 +354,8 @@ def batch_sources(design: Design, refs: Sequence[ParamRef]) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
     if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", raw):
         raise CodegenError("CasADi generated heap allocation in the campaign build")
-    gen = T.fix_generated(raw, f"{prefix}_batch.h")
+    # bitwise-neutral rewrites of MX loops (none apply to SX code): bitwise the VM still
+    gen = _cpost.mx_passes(T.fix_generated(raw, f"{prefix}_batch.h"))
     from fsmc_sym.codegen.generator import _parse_work
 
     sz = _parse_work(gen, fn.name())
