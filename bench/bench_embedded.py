@@ -190,7 +190,7 @@ def build_side(design: fsmc_sym.Design, work: Path) -> Path:
         objs.append(_gcc_c(builds[tag].cflags, HAND / "chain_controller.c", d / f"{name}.o",
                            f"-Dhand_controller={name}", f"-I{d}"))
     n, m, nz = design.n, design.m, len(fsmc_sym.initial_adaptive_state(design))
-    defs = [f"-DSIDE_BIT=bit_controller_eval", "-DSIDE_FAST=fast_controller_eval",
+    defs = ["-DSIDE_BIT=bit_controller_eval", "-DSIDE_FAST=fast_controller_eval",
             f"-DSIDE_N={n}", f"-DSIDE_M={m}", f"-DSIDE_NZ={nz}",
             f"-DSIDE_THETA={sum(s.fuzzy.n_rules for s in design.subsystems)}"]
     objs.append(_gcc_c(builds["bit"].cflags, HAND / "bench_side.c", d / "side.o", *defs))
@@ -242,7 +242,8 @@ def bench_side(work: Path, rounds: int, skip_n10: bool = False
         bw = r["theta_bytes"] / r["stream_ns"]            # bytes per ns = GB/s
         rows.append([f"n = {n} ({rules})", _us(r["hand_o2_ns"]), _us(r["bit_ns"]),
                      f"{r['ratio_bit']:.2f} ({r['round_ratio_bit']:.2f})", _us(r["hand_o3_ns"]),
-                     _us(r["fast_ns"]), f"{r['ratio_fast']:.2f} ({r['round_ratio_fast']:.2f})", f"{_us(r['stream_ns'])} ({bw:.3g} GB/s)",
+                     _us(r["fast_ns"]), f"{r['ratio_fast']:.2f} ({r['round_ratio_fast']:.2f})",
+                     f"{_us(r['stream_ns'])} ({bw:.3g} GB/s)",
                      f"{r['stream_ns'] / r['bit_ns']:.2f} / {r['stream_ns'] / r['fast_ns']:.2f}"
                      f" / {r['stream_ns'] / r['hand_o2_ns']:.2f}",
                      "yes" if r["bitwise_vm"] else "NO", f"{r['check_max_rel']:.2g}"])
@@ -265,9 +266,10 @@ def bench_side(work: Path, rounds: int, skip_n10: bool = False
               "move). Times are medians of "
               f"{SIDE_ROUNDS_PER * rounds} interleaved rounds (about 4 ms of CPU per kernel and "
               "round) of CPU time per call; the ratios are ratios of the medians (in "
-              "parentheses: the median of the per-round ratios). The fraction of the floor is stream time / step time (1 = at "
-              "the streaming floor). The four steps agree to the relative difference shown "
-              "(Theta_i drawn N(0, 0.1^2), the design's x0); the default build's u, S and "
+              "parentheses: the median of the per-round ratios). The fraction of the floor is "
+              "stream time / step time (1 = at the streaming floor). The four steps agree to "
+              "the relative difference shown (Theta_i drawn N(0, 0.1^2), the design's x0); "
+              "the default build's u, S and "
               "z_next are compared with the CasADi VM bit for bit."]
     return lines, targets
 

@@ -231,7 +231,7 @@ def test_mx_c_one_update_pass_and_no_long_copies(mx_builds, name):
     d, build, _ = mx_builds[name]
     M = 3 ** d.n
     src = _controller_body(build)
-    assert "fsmc_sym: CasADi's products and sums" in src          # casadi_mtimes_dense rewrite
+    assert "in a faster loop order" in src          # the casadi_mtimes_dense rewrite
     bodies = re.findall(r"^static int casadi_f\d+\(.*?\n\}\n", src, re.S | re.M)
     body = "\n".join(bodies)
     # one fused rank-1 pass per subsystem writes the new Theta straight into the output
@@ -282,7 +282,7 @@ def test_mx_campaign_build_bitwise_equal_to_vm_parametric_step():
     refs = [_params.parse_param(nm, d) for nm in ("beta", "k1[2]")]
     payload = batch_sources(d, refs)
     gen = next(t for name, t in payload["files"].items() if name.endswith("_batch_gen.c"))
-    assert "casadi_fs_rank1(" in gen and "fsmc_sym: CasADi's products and sums" in gen
+    assert "casadi_fs_rank1(" in gen and "in a faster loop order" in gen
     lib = load_batch_library(payload)
     vals = [0.07, 0.3]
     w0 = initial_state(d)

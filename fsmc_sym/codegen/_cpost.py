@@ -281,9 +281,10 @@ def fast_reductions(src: str) -> str:
 
 
 #: CasADi's dense matrix product (3.6-3.8): z += x y (or x' y), accumulating in z.
-MTIMES_DENSE = """static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,
-    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {
-  casadi_int i, j, k;
+_MTIMES_HEAD = ("static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, "
+                "casadi_int ncol_x,\n    const casadi_real* y, casadi_int ncol_y, "
+                "casadi_real* z, casadi_int tr) {\n")
+MTIMES_DENSE = _MTIMES_HEAD + """  casadi_int i, j, k;
   if (tr) {
     for (i=0; i<ncol_y; ++i) {
       for (j=0; j<ncol_x; ++j) {
@@ -307,10 +308,8 @@ MTIMES_DENSE = """static void casadi_mtimes_dense(const casadi_real* x, casadi_i
 #: aliases x or y), so bitwise the same: the transposed product holds the running sum of
 #: an entry in a local; the plain one runs k outside j, so that the nrow_x running sums
 #: z[j] are independent (no chain of dependent additions) and x is read in memory order.
-MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,
-    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {
-  /* fsmc_sym: CasADi's products and sums in the same order for every z[.]
-     (bitwise the VM's result), in a faster loop order */
+MTIMES_DENSE_LOCAL = _MTIMES_HEAD + """  /* fsmc_sym: CasADi's products and sums in the
+     same order for every z[.] (bitwise the VM's result), in a faster loop order */
   casadi_int i, j, k;
   casadi_real a;
   if (tr) {
@@ -325,7 +324,7 @@ MTIMES_DENSE_LOCAL = """static void casadi_mtimes_dense(const casadi_real* x, ca
     for (i=0; i<ncol_y; ++i) {
       casadi_real* CASADI_FS_RESTRICT zz = z + i*nrow_x;
       const casadi_real* yi = y + i*ncol_x;
-      for (k=0; k+3<ncol_x; k+=4) {   /* four terms per entry in turn: z = (((z+t0)+t1)+t2)+t3 */
+      for (k=0; k+3<ncol_x; k+=4) {   /* four terms per entry: (((z+t0)+t1)+t2)+t3 */
         const casadi_real* CASADI_FS_RESTRICT x0 = x + k*nrow_x;
         const casadi_real a0 = yi[k], a1 = yi[k+1], a2 = yi[k+2], a3 = yi[k+3];
         for (j=0; j<nrow_x; ++j) {
@@ -394,8 +393,8 @@ def fuse_rank1_output(src: str) -> str:
 
 #: z = s + x y' (x of length r, y of length c), entry by entry as casadi_mtimes_dense
 #: computes it; z may be s itself (an in-place call), never x or y.
-RANK1_HELPER = """static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, casadi_int r,
-    const casadi_real* y, casadi_int c, casadi_real* z) {
+RANK1_HELPER = ("static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, "
+                "casadi_int r,\n") + """    const casadi_real* y, casadi_int c, casadi_real* z) {
   /* fsmc_sym: the copy, rank-1 update and output copy of a mac in one pass */
   casadi_int i, j;
   casadi_real b;
@@ -422,13 +421,15 @@ RANK1_HELPER = """static void casadi_fs_rank1(const casadi_real* s, const casadi
 
 #: The fast mode's rank-1 pass: the plain loop, which -O3 vectorizes better than the
 #: unrolled one (the same operation on every entry).
-RANK1_HELPER_FAST = RANK1_HELPER.replace("""      for (j=0; j+3<r; j+=4) {
+_RANK1_UNROLLED = """      for (j=0; j+3<r; j+=4) {
         zz[j] = ss[j] + x[j] * b;
         zz[j+1] = ss[j+1] + x[j+1] * b;
         zz[j+2] = ss[j+2] + x[j+2] * b;
         zz[j+3] = ss[j+3] + x[j+3] * b;
       }
-      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;""", """      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;""")
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;"""
+RANK1_HELPER_FAST = RANK1_HELPER.replace(
+    _RANK1_UNROLLED, "      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;")
 assert RANK1_HELPER_FAST != RANK1_HELPER
 
 _RESTRICT_DEF = """#ifndef CASADI_FS_RESTRICT
