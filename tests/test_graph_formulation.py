@@ -237,8 +237,9 @@ def test_mx_c_one_update_pass_and_no_long_copies(mx_builds, name):
     # one fused rank-1 pass per subsystem writes the new Theta straight into the output
     assert body.count("casadi_fs_rank1(") == d.m
     # no copy, clear, dot or elementwise loop over 3^n entries (Theta'p is blocked)
-    for m in re.finditer(r"casadi_(?:copy|clear|dot)\([^;]*?(\d+)[^;]*\);", body):
-        assert int(m.group(1)) < M, m.group(0)
+    sizes = [int(n) for n in re.findall(r"casadi_(?:copy|clear)\(\w+, (\d+)", body)]
+    sizes += [int(n) for n in re.findall(r"casadi_dot\((\d+), ", body)]
+    assert len(sizes) > 10 and max(sizes) < M, max(sizes)
     assert not re.search(rf"i<{M}\b", body)
 
 
