@@ -16,7 +16,10 @@ graphs keep the formulation of :func:`fsmc_sym.blocks.fuzzy.dfls_update`. Checke
 from __future__ import annotations
 
 import copy
+import os
 import re
+import shutil
+import subprocess
 
 import casadi as ca
 import numpy as np
@@ -309,6 +312,27 @@ def test_mx_fast_and_float_builds(tmp_path):
             c = [np.asarray(v, dtype=float).ravel() for v in lib["controller"](x, xr, z, k)]
             for a, bb in zip(vm, c, strict=True):
                 np.testing.assert_allclose(bb, a, rtol=rtol, atol=rtol * 1e-2)
+
+
+@pytest.mark.slow
+def test_mx_sanitized_demo_runs_clean(mx_builds, tmp_path):
+    """-fsanitize=address,undefined on the MX code (restrict helpers, fused rank-1 pass)."""
+    _, build, _ = mx_builds["n5"]
+    src = tmp_path / "san"
+    src.mkdir()
+    for role in ("header", "controller_gen", "loop_gen", "api", "main", "makefile"):
+        shutil.copy2(build.path(role), src / build.files[role])
+    san = "-fsanitize=address,undefined"
+    mk = subprocess.run(["make", "-j2", f"CFLAGS=-std=c99 -O1 -g {san} -fno-sanitize-recover=all "
+                         "-fno-omit-frame-pointer", f"LDFLAGS={san}"], cwd=src,
+                        capture_output=True, text=True, timeout=300)
+    assert mk.returncode == 0, mk.stderr
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0",
+               UBSAN_OPTIONS="print_stacktrace=1")
+    run = subprocess.run(["./fsmc_demo", "--steps", "40"], cwd=src, capture_output=True,
+                         text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "runtime error" not in run.stderr and "Sanitizer" not in run.stderr
 
 
 def test_cpost_rewrites_only_casadis_exact_text():
