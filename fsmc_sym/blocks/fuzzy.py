@@ -195,7 +195,7 @@ def is_scalar_ginv(ginv) -> bool:
 
 
 def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: float,
-                        bbar: float, ginv, substeps: int = 1, pp=None, leakage: float = 0.0):
+                        bbar: float, ginv, pp, substeps: int = 1, leakage: float = 0.0):
     """Adaptive law (17) as :func:`dfls_update`, from the factors of p (MX graphs).
 
     ``Theta`` (length M = 27 K) is read as the 27 x K matrix ``A`` (column o is
@@ -218,7 +218,7 @@ def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: fl
     ginv : float or casadi scalar
         A scalar G^-1 (G = g I); other G use :func:`dfls_update`.
     pp : casadi scalar
-        ``p'p``.
+        ``p'p`` (required: p itself is never formed).
 
     Returns
     -------
