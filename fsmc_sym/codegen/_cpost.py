@@ -13,6 +13,13 @@ Deterministic text transforms applied after :func:`fsmc_sym.codegen._ctemplates.
   partial sum is still evaluated in source order, so the results are
   deterministic, within rounding of the serial sum).
 
+* :func:`mx_passes` -- every mode, MX code only (SX code has neither pattern):
+  CasADi's ``casadi_mtimes_dense`` with the same products and sums per entry in a
+  faster loop order, and the copy + rank-1 ``mac`` + output copy of the blocked
+  adaptive law (17) (:func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked`) as one pass
+  writing the output. Both keep every operation and its order for every entry, so
+  the default build stays bitwise the VM.
+
 The arithmetic of the control law (15), the basis (10) and the adaptive law
 (17) is not otherwise touched.
 """
@@ -265,9 +272,191 @@ def fast_reductions(src: str) -> str:
     ValueError
         If the file has a ``casadi_dot`` of an unexpected form (a new CasADi).
     """
-    src = split_sx_sums(fuse_axpy(src))
+    src = split_sx_sums(fuse_axpy(src)).replace(RANK1_HELPER, RANK1_HELPER_FAST)
     if DOT_SERIAL in src:
         return src.replace(DOT_SERIAL, DOT_FAST)
     if "casadi_dot(" in src:
         raise ValueError("fast mode: the generated casadi_dot has an unexpected form")
     return src
+
+
+#: CasADi's dense matrix product (3.6-3.8): z += x y (or x' y), accumulating in z.
+_MTIMES_HEAD = ("static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, "
+                "casadi_int ncol_x,\n    const casadi_real* y, casadi_int ncol_y, "
+                "casadi_real* z, casadi_int tr) {\n")
+MTIMES_DENSE = _MTIMES_HEAD + """  casadi_int i, j, k;
+  if (tr) {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<ncol_x; ++j) {
+        for (k=0; k<nrow_x; ++k) {
+          z[j + i*ncol_x] += x[k + j*nrow_x] * y[k + i*nrow_x];
+        }
+      }
+    }
+  } else {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }
+  }
+}"""
+
+#: The same products and sums, in the same order for every entry of z (CasADi's z never
+#: aliases x or y), so bitwise the same: the transposed product holds the running sum of
+#: an entry in a local; the plain one runs k outside j, so that the nrow_x running sums
+#: z[j] are independent (no chain of dependent additions) and x is read in memory order.
+MTIMES_DENSE_LOCAL = _MTIMES_HEAD + """  /* fsmc_sym: CasADi's products and sums in the
+     same order for every z[.] (bitwise the VM's result), in a faster loop order */
+  casadi_int i, j, k;
+  casadi_real a;
+  if (tr) {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<ncol_x; ++j) {
+        a = z[j + i*ncol_x];
+        for (k=0; k<nrow_x; ++k) a += x[k + j*nrow_x] * y[k + i*nrow_x];
+        z[j + i*ncol_x] = a;
+      }
+    }
+  } else if (z != x && z != y) {   /* k outside j: nrow_x independent running sums */
+    for (i=0; i<ncol_y; ++i) {
+      casadi_real* CASADI_FS_RESTRICT zz = z + i*nrow_x;
+      const casadi_real* yi = y + i*ncol_x;
+      for (k=0; k+3<ncol_x; k+=4) {   /* four terms per entry: (((z+t0)+t1)+t2)+t3 */
+        const casadi_real* CASADI_FS_RESTRICT x0 = x + k*nrow_x;
+        const casadi_real a0 = yi[k], a1 = yi[k+1], a2 = yi[k+2], a3 = yi[k+3];
+        for (j=0; j<nrow_x; ++j) {
+          a = zz[j] + x0[j] * a0;
+          a += x0[j + nrow_x] * a1;
+          a += x0[j + 2*nrow_x] * a2;
+          zz[j] = a + x0[j + 3*nrow_x] * a3;
+        }
+      }
+      for (; k<ncol_x; ++k) {
+        const casadi_real* CASADI_FS_RESTRICT x0 = x + k*nrow_x;
+        a = yi[k];
+        for (j=0; j<nrow_x; ++j) zz[j] += x0[j] * a;
+      }
+    }
+  } else {
+    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }
+  }
+}"""
+
+_MAC_OUT_RE = re.compile(
+    r"^(?P<c0>  /\*[^\n]*= mac\([^\n]*\*/\n)"
+    r"  casadi_copy\((?P<S>w\w+), (?P<N>\d+), (?P<W>w\d+)\);\n"
+    r"  casadi_mtimes_dense\((?P<X>w\w+), (?P<R>\d+), 1, (?P<Y>w\w+), (?P<C>\d+), (?P=W), 0\);\n"
+    r"(?P<c1>  /\*[^\n]*\*/\n)?"
+    r"  if \(res\[(?P<K>\d+)\]\) casadi_copy\((?P=W), (?P=N), res\[(?P=K)\]\+(?P<off>\d+)\);\n",
+    re.M)
+
+
+def fuse_rank1_output(src: str) -> str:
+    """Fuse CasADi's ``W = S; W += x y'; output = W`` (a rank-1 ``mac`` whose result is
+    an output) into one pass writing the output (all modes; the MX adaptive law (17)).
+
+    Every entry is computed by the same operation ``S[l] + x[j] y[i]`` as CasADi's
+    ``casadi_mtimes_dense`` does, so the result is bitwise the VM's; the work
+    vector W is written only when the output is not requested, and only where W is
+    dead afterwards (checked in the rest of the function).
+    """
+    out, pos = [], 0
+    for m in _MAC_OUT_RE.finditer(src):
+        end_fn = src.find("\n}\n", m.end())
+        rest = src[m.end(): end_fn if end_fn >= 0 else len(src)]
+        S, N, W, X, R, Y, C, K, off = (m.group(k) for k in
+                                       ("S", "N", "W", "X", "R", "Y", "C", "K", "off"))
+        if int(R) * int(C) != int(N) or not _dead_after(rest, W) or S == W:
+            continue
+        out.append(src[pos:m.start()])
+        out.append(f"{m.group('c0')}  /* fsmc_sym: {W} = {S} + {X} {Y}' and output[{K}] = {W} "
+                   f"in one pass (the same operations) */\n"
+                   f"  {{\n"
+                   f"    casadi_real* fs_z = res[{K}] ? res[{K}]+{off} : {W};\n"
+                   f"    casadi_fs_rank1({S}, {X}, {R}, {Y}, {C}, fs_z);\n"
+                   f"  }}\n")
+        pos = m.end()
+    if not out:
+        return src
+    out.append(src[pos:])
+    return _add_helper("".join(out), RANK1_HELPER)
+
+
+#: z = s + x y' (x of length r, y of length c), entry by entry as casadi_mtimes_dense
+#: computes it; z may be s itself (an in-place call), never x or y.
+RANK1_HELPER = ("static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, "
+                "casadi_int r,\n") + """    const casadi_real* y, casadi_int c, casadi_real* z) {
+  /* fsmc_sym: the copy, rank-1 update and output copy of a mac in one pass */
+  casadi_int i, j;
+  casadi_real b;
+  if (z == s) {
+    for (i=0; i<c; ++i) {
+      b = y[i];
+      for (j=0; j<r; ++j) z[j+r*i] += x[j] * b;
+    }
+  } else {
+    for (i=0; i<c; ++i) {
+      casadi_real* CASADI_FS_RESTRICT zz = z + r*i;
+      const casadi_real* CASADI_FS_RESTRICT ss = s + r*i;
+      b = y[i];
+      for (j=0; j+3<r; j+=4) {
+        zz[j] = ss[j] + x[j] * b;
+        zz[j+1] = ss[j+1] + x[j+1] * b;
+        zz[j+2] = ss[j+2] + x[j+2] * b;
+        zz[j+3] = ss[j+3] + x[j+3] * b;
+      }
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;
+    }
+  }
+}"""
+
+#: The fast mode's rank-1 pass: the plain loop, which -O3 vectorizes better than the
+#: unrolled one (the same operation on every entry).
+_RANK1_UNROLLED = """      for (j=0; j+3<r; j+=4) {
+        zz[j] = ss[j] + x[j] * b;
+        zz[j+1] = ss[j+1] + x[j+1] * b;
+        zz[j+2] = ss[j+2] + x[j+2] * b;
+        zz[j+3] = ss[j+3] + x[j+3] * b;
+      }
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;"""
+RANK1_HELPER_FAST = RANK1_HELPER.replace(
+    _RANK1_UNROLLED, "      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;")
+assert RANK1_HELPER_FAST != RANK1_HELPER
+
+_RESTRICT_DEF = """#ifndef CASADI_FS_RESTRICT
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 199901L
+#define CASADI_FS_RESTRICT restrict
+#else
+#define CASADI_FS_RESTRICT
+#endif
+#endif
+"""
+
+
+def _add_helper(src: str, helper: str) -> str:
+    """Insert ``helper`` (with the restrict macro) before the first ``casadi_f`` body."""
+    m = re.search(r"^(/\*[^\n]*\*/\n)?static int casadi_f\d+\(", src, re.M)
+    if m is None:
+        raise ValueError("fsmc_sym: no CasADi function body to add a helper to")
+    pre = "" if "#define CASADI_FS_RESTRICT" in src else _RESTRICT_DEF
+    return src[:m.start()] + pre + helper + "\n\n" + src[m.start():]
+
+
+def mx_passes(src: str) -> str:
+    """Bitwise-neutral rewrites of CasADi's MX loops (every mode; SX code has none).
+
+    :func:`fuse_rank1_output`, and ``casadi_mtimes_dense`` with a local running sum
+    (:data:`MTIMES_DENSE_LOCAL`).
+    """
+    if MTIMES_DENSE in src:
+        src = src.replace(MTIMES_DENSE, _RESTRICT_DEF + MTIMES_DENSE_LOCAL, 1)
+    return fuse_rank1_output(src)

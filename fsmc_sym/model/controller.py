@@ -19,6 +19,11 @@ variant (docs/law_variants.md, (L1)-(L4))::
     u     = B0^-1 (v - f0) - ghat             (B0 = diag(bbar) or the design's input_gain)
     Theta_i, ghat_i <- (17) driven by (B0^-1 S / c_r)_i instead of S_i bbar_i
 
+MX graphs (more than 81 rules per subsystem) with a scalar G evaluate (10) and (17) in
+the blocked formulation of :func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked` (Theta_i as
+a 27 x 3^(n-3) matrix, p as two Kronecker factors never multiplied out): the same law,
+results that differ from the former formulation by rounding. SX graphs are unchanged.
+
 The adaptive state z is explicit, in and out of the step, so that the
 Function maps one-to-one onto the generated C arguments. Layout: for each
 subsystem i in turn, ``[ghat_i, Theta_i[0], ..., Theta_i[M_i - 1]]``.
@@ -29,7 +34,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from fsmc_sym.blocks.fuzzy import dfls_update, fuzzy_basis_with_sqnorm
+from fsmc_sym.blocks.fuzzy import (
+    BLOCK_INPUTS,
+    dfls_update,
+    dfls_update_blocked,
+    fuzzy_basis_blocked,
+    fuzzy_basis_with_sqnorm,
+    is_scalar_ginv,
+)
 from fsmc_sym.blocks.reference import reference_next
 from fsmc_sym.design.schema import Design
 
@@ -120,10 +132,12 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
     for i, ((off, M), s) in enumerate(zip(adaptive_layout(design), design.subsystems,
                                           strict=True)):
         fz = s.fuzzy
-        key = (fz.membership, fz.phi, fz.sigma)
+        blocked = _use_blocked(x, s)
+        key = (blocked, fz.membership, fz.phi, fz.sigma)
         if key not in bases:
-            bases[key] = fuzzy_basis_with_sqnorm(x, fz.phi, fz.sigma, fz.membership)
-        p, pp = bases[key]
+            bases[key] = (fuzzy_basis_blocked if blocked else fuzzy_basis_with_sqnorm)(
+                x, fz.phi, fz.sigma, fz.membership)
+        p, pp = (bases[key][:2], bases[key][2]) if blocked else bases[key]
         gh = z[off]
         theta = z[off + 1:off + 1 + M]
         Si = ca.dot(ca.DM(s.C), e_blocks[i]) if s.r > 1 else s.C[0] * e_blocks[i][0]
@@ -148,6 +162,17 @@ def controller_expressions(design: Design, x, xr, z, k) -> dict:
         "r": ca.vertcat(*[q.r_k for q in parts]), "e": plant.outputs(e_full),
         "xr_next": plant.shift(xr, ca.vertcat(*[q.yb_next for q in parts])),
     }
+
+
+def _use_blocked(x, s) -> bool:
+    """Whether subsystem ``s`` uses the blocked formulation of (10), (17).
+
+    MX graphs (> 81 rules per subsystem under ``graph = "auto"``) with n > 3 inputs and
+    a scalar G do (:func:`fsmc_sym.blocks.fuzzy.dfls_update_blocked`: Theta as a
+    27 x 3^(n-3) matrix, the basis as two Kronecker factors; the same law, other
+    rounding); SX graphs keep the formulation of :func:`dfls_update` unchanged.
+    """
+    return isinstance(x, ca.MX) and x.shape[0] > BLOCK_INPUTS and is_scalar_ginv(s.ginv)
 
 
 class _Parts:
@@ -199,9 +224,13 @@ def _finish(part: _Parts, ui, drive, bbar) -> None:
     """Set u_i and the adaptive update (17) / (L4) driven by ``drive * bbar``."""
     s = part.s
     part.u = ui
-    part.th_next, part.gh_next = dfls_update(
-        part.theta, part.gh, part.p, drive, alpha=s.alpha, beta=s.beta, bbar=bbar,
-        ginv=s.ginv, substeps=s.fuzzy.substeps, pp=part.pp, leakage=s.leakage)
+    kw = {"alpha": s.alpha, "beta": s.beta, "bbar": bbar, "ginv": s.ginv,
+          "substeps": s.fuzzy.substeps, "pp": part.pp, "leakage": s.leakage}
+    if isinstance(part.p, tuple):                     # (prefix, inner): the MX formulation
+        part.th_next, part.gh_next = dfls_update_blocked(part.theta, part.gh, *part.p, drive,
+                                                         **kw)
+    else:
+        part.th_next, part.gh_next = dfls_update(part.theta, part.gh, part.p, drive, **kw)
 
 
 def _finish_coupled(design: Design, parts: list[_Parts]) -> None:
