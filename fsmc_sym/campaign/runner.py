@@ -19,8 +19,13 @@ the tail max(|e|, |S|) that decides the class.
 Run i's sample depends only on (seed, i) (a counter-based hash, :func:`uniforms`;
 Latin hypercube permutations from ``(seed, dimension)``), so the table
 is the same for any number of workers and any chunking. Dask workers compile
-the generated C sent with each task (cached by its hash), so they need only
-the installed package and a C compiler.
+the generated C sent with each task (once per worker process, cached by its hash), so
+they need only the installed package and a C compiler.
+
+On Dask the chunk size comes from the measured cost of a run: one calibration task per
+worker (:func:`measure_run_cost`, which also builds the library there before the first
+chunk) times a few runs in CPU time, and the runs are cut into chunks of about
+``TARGET_TASK_S`` s, the same number for every worker.
 """
 
 from __future__ import annotations
@@ -57,13 +62,23 @@ from fsmc_sym.model.outcome import (
 )
 
 __all__ = ["CampaignSpec", "BatchResult", "CampaignResult", "run_batch", "evaluate_runs",
-           "run_campaign", "load_campaign", "sample_runs", "executor"]
+           "run_campaign", "load_campaign", "sample_runs", "executor", "measure_run_cost"]
 
 #: Runs at or below this are evaluated in-process by evaluate_runs without Dask.
 IN_PROCESS_LIMIT = 20_000
-#: Largest default chunk (runs): ~0.35 s of chain_n4 at 200 steps, against ~5 ms of Dask
-#: overhead per task (bench/bench_campaign.py).
+#: Largest default chunk of an in-process campaign (runs; only the chunk files and the
+#: progress bar depend on it: C calls are sliced by SIGNAL_SLICE_S anyway).
 MAX_CHUNK = 5000
+#: Seconds of work a Dask task aims at when the chunk size comes from the measured cost
+#: of a run (:func:`measure_run_cost`): Dask's per-task overhead, a few ms on a quiet
+#: machine and about 10 ms on a loaded one (bench/bench_campaign.py), stays below 2 %.
+TARGET_TASK_S = 1.0
+#: Largest chunk (runs) on Dask: bounds the memory of a task in flight (inputs and the
+#: (runs, 11) metrics of float64: about 25 MB for n = 4).
+MAX_DASK_CHUNK = 200_000
+#: CPU seconds of runs that measure the cost of a run on each worker, and the runs sent.
+CALIBRATION_S = 0.02
+CALIBRATION_RUNS = 512
 #: Chunks in flight per Dask worker.
 INFLIGHT_PER_WORKER = 4
 #: Most chunks of one campaign (files in chunks/, entries of its marker): refused before
@@ -369,6 +384,80 @@ def prepare_workers(client: Any, design: Design, params: tuple[str, ...] = ()) -
     client.run(_build_here, _payload(design, refs))
 
 
+def _calibrate(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.ndarray,
+               settings: dict[str, Any], seconds: float = CALIBRATION_S
+               ) -> tuple[float, int]:
+    """A Dask task, one per worker: load the campaign build there (compiled once per
+    worker process and kept: :func:`load_batch_library` caches it by the sources' hash)
+    and measure the cost of a run on the given runs, in slices of 1, 2, 4, ... runs until
+    ``seconds`` of CPU time of this thread (load-robust: the time other processes take
+    from the core is not counted).
+
+    Returns
+    -------
+    seconds_per_run : float
+    runs : int
+        Runs timed.
+    """
+    lib = load_batch_library(payload)
+    K = X0.shape[0]
+    a, size, spent = 0, 1, 0.0
+    while a < K and spent < seconds:
+        b = min(K, a + size)
+        t = time.thread_time()
+        lib.run_batch(X0[a:b], XR0[a:b], P[a:b], **settings)
+        spent += time.thread_time() - t
+        a, size = b, 2 * size
+    return spent / max(a, 1), a
+
+
+#: Measured CPU seconds per run, per (scheduler address, build key, steps).
+_COSTS: dict[tuple[str, str, int], float] = {}
+
+
+def _run_cost(client: Any, payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray,
+              P: np.ndarray, settings: dict[str, Any]) -> float:
+    """CPU seconds per run on the workers of ``client`` (the median over the workers of
+    :func:`_calibrate` on the first ``CALIBRATION_RUNS`` runs), measured once per cluster,
+    campaign build and horizon and then reused. One calibration task is sent to every
+    worker, so that each has compiled and loaded the build before the first chunk."""
+    addr = str(getattr(getattr(client, "scheduler", None), "address", id(client)))
+    key = (addr, payload["key"], int(settings["steps"]))
+    if key not in _COSTS:
+        n = min(CALIBRATION_RUNS, X0.shape[0])
+        addrs = list(client.scheduler_info().get("workers", {})) or [None]
+        futs = [client.submit(_calibrate, payload, X0[:n], XR0[:n], P[:n], settings,
+                              workers=None if w is None else [w], allow_other_workers=True,
+                              pure=False, retries=2) for w in addrs]
+        costs = [c for c, _ in client.gather(futs)]
+        _COSTS[key] = float(np.median(costs))
+    return _COSTS[key]
+
+
+def measure_run_cost(client: Any, design: Design, runs: Mapping[str, Any] | None = None,
+                     steps: int | None = None) -> float:
+    """CPU seconds per closed-loop run on the Dask workers of ``client``, from which
+    :func:`evaluate_runs` and :func:`run_campaign` choose their chunk size.
+
+    Builds the campaign build on every worker (once per worker process) and times a few
+    runs there (``CALIBRATION_S`` of CPU time); the figure is cached per cluster, build
+    and horizon, so calling it before a timing takes the calibration out of it.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    design : Design
+    runs : mapping of column -> array (K,), optional
+        As for :func:`evaluate_runs` (default: the design's initial state).
+    steps : int, optional
+        Horizon (default ``design.steps``).
+    """
+    X0, XR0, refs, P = _runs_matrices(design, runs if runs is not None else {})
+    if runs is None:                        # the design's run, repeated
+        X0, XR0, P = (np.repeat(A, CALIBRATION_RUNS, axis=0) for A in (X0, XR0, P))
+    return _run_cost(client, _payload(design, refs), X0, XR0, P, _settings(design, steps))
+
+
 # ---------------------------------------------------------------------------
 # Execution
 # ---------------------------------------------------------------------------
@@ -536,12 +625,51 @@ def _run_chunks(payload: dict[str, Any], chunks: list[tuple[int, Callable[[], tu
         bar.close()
 
 
-def _chunk_size(total: int, workers: int, given: int | None) -> int:
+def _chunk_size(total: int, workers: int, given: int | None, cost: float | None = None
+                ) -> int:
+    """Runs per chunk: ``given`` (checked); else, with the measured ``cost`` of a run
+    (seconds, :func:`_run_cost`), the chunks of about ``TARGET_TASK_S`` s each, as many
+    per worker for every worker (so that no worker is left with one more chunk at the
+    end); else (in-process) about 8 chunks per worker of at most ``MAX_CHUNK`` runs."""
     if given is not None:
         if isinstance(given, bool) or not isinstance(given, int) or given < 1:
             raise CampaignError(f"chunk_size must be an integer >= 1, got {given!r}")
         return given
-    return int(min(MAX_CHUNK, max(1, math.ceil(total / (8 * max(workers, 1))))))
+    w = max(workers, 1)
+    if cost is not None and math.isfinite(cost) and cost > 0:
+        per_worker = max(1, round(total * cost / (w * TARGET_TASK_S)))
+        cs = min(MAX_DASK_CHUNK, max(1, math.ceil(total / (per_worker * w))))
+        return int(max(cs, math.ceil(total / MAX_CHUNKS)))
+    return int(min(MAX_CHUNK, max(1, math.ceil(total / (8 * w)))))
+
+
+def _runs_matrices(design: Design, runs: Mapping[str, Any]
+                   ) -> tuple[np.ndarray, np.ndarray, list[ParamRef], np.ndarray]:
+    """X0, XR0 (K, n), the parameter references and P (K, np) of the columns ``runs`` of
+    :func:`evaluate_runs` (missing state coordinates: the design's; DesignError for
+    columns of different lengths or a state index out of range)."""
+    n = design.n
+    cols = dict(runs)
+    lens = {k: np.asarray(v).reshape(-1).size for k, v in cols.items()}
+    if len(set(lens.values())) > 1:
+        raise DesignError("every column of runs must have the same length, got "
+                          + ", ".join(f"{k}: {v}" for k, v in lens.items()))
+    K = next(iter(lens.values())) if lens else 1
+
+    def state(key: str, default) -> np.ndarray:
+        A = np.tile(np.asarray(default, dtype=float), (K, 1))
+        for j in range(n):
+            c = f"{key}[{j}]"
+            if c in cols:
+                A[:, j] = np.asarray(cols.pop(c), dtype=float).reshape(-1)
+        return A
+
+    X0 = state("x0", design.simulation.x0)
+    XR0 = state("xr0", design.simulation.xr0)
+    bad = [k for k in cols if k.startswith(("x0[", "xr0["))]
+    if bad:
+        raise DesignError(f"runs column {bad[0]!r}: state index out of range 0..{n - 1}")
+    return _prepare(design, X0, XR0, cols)
 
 
 def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None = None,
@@ -563,8 +691,10 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
     client : distributed.Client, optional
         Use this client.
     chunk_size : int, optional
-        Runs per task (default: the whole batch in-process up to IN_PROCESS_LIMIT runs,
-        else about 8 chunks per worker, at most MAX_CHUNK runs each).
+        Runs per task (default: in-process, the whole batch up to IN_PROCESS_LIMIT runs,
+        else about 8 chunks of at most MAX_CHUNK runs; on Dask, chunks of about
+        TARGET_TASK_S s of work from the cost of a run measured on the workers
+        (:func:`measure_run_cost`), the same number for every worker).
     build_dir : path, optional
         Cache folder of the compiled campaign build in this process (Dask workers use
         their ``$FSMC_CACHE`` or the default of :func:`fsmc_sym.codegen._cbatch.cache_root`).
@@ -576,36 +706,18 @@ def evaluate_runs(design: Design, runs: Mapping[str, Any], *, steps: int | None 
     BatchResult
         Rows in the order of ``runs`` (run = 0 .. K-1).
     """
-    n = design.n
-    cols = dict(runs)
-    lens = {k: np.asarray(v).reshape(-1).size for k, v in cols.items()}
-    if not lens:
+    if not dict(runs):
         raise DesignError("runs must give at least one column (x0[j], xr0[j] or a parameter)")
-    if len(set(lens.values())) > 1:
-        raise DesignError("every column of runs must have the same length, got "
-                          + ", ".join(f"{k}: {v}" for k, v in lens.items()))
-    K = next(iter(lens.values()))
-
-    def state(key: str, default) -> np.ndarray:
-        A = np.tile(np.asarray(default, dtype=float), (K, 1))
-        for j in range(n):
-            c = f"{key}[{j}]"
-            if c in cols:
-                A[:, j] = np.asarray(cols.pop(c), dtype=float).reshape(-1)
-        return A
-
-    X0 = state("x0", design.simulation.x0)
-    XR0 = state("xr0", design.simulation.xr0)
-    bad = [k for k in cols if k.startswith(("x0[", "xr0["))]
-    if bad:
-        raise DesignError(f"runs column {bad[0]!r}: state index out of range 0..{n - 1}")
-    X0, XR0, refs, P = _prepare(design, X0, XR0, cols)
+    X0, XR0, refs, P = _runs_matrices(design, runs)
+    K = X0.shape[0]
     st = _settings(design, steps)
     payload = _payload(design, refs)
     bdir = None if build_dir is None else str(build_dir)
     M = np.empty((K, len(METRICS)))
     with executor(workers, scheduler, client) as (cl, nw):
-        cs = _chunk_size(K, nw, chunk_size)
+        cost = None if cl is None or chunk_size is not None else \
+            _run_cost(cl, payload, X0, XR0, P, st)
+        cs = _chunk_size(K, nw, chunk_size, cost)
         if cl is None and chunk_size is None and K <= IN_PROCESS_LIMIT:
             cs = K
         chunks = [(i, (lambda a=a, b=b: (X0[a:b], XR0[a:b], P[a:b])))
@@ -841,7 +953,14 @@ def run_campaign(design: Design, out_dir: str | os.PathLike[str], *,
     except PathError as exc:
         raise CampaignError(str(exc)) from None
     with od, executor(workers, scheduler, client) as (cl, nw):
-        plan = _plan_campaign(design, spec, st, od, nw, chunk_size, resume, force)
+        def cost() -> float | None:
+            if cl is None:
+                return None
+            n = min(spec.samples, CALIBRATION_RUNS)
+            X0, XR0, P = _sample_matrices(spec, design, refs, 0, n)
+            return _run_cost(cl, _payload(design, refs), X0, XR0, P, st)
+
+        plan = _plan_campaign(design, spec, st, od, nw, chunk_size, resume, force, cost)
         try:
             ran, t_run = _execute_campaign(plan, design, spec, refs, st, cl, quiet, on_chunk)
         finally:
@@ -886,27 +1005,30 @@ def _resolve_campaign(design: Design, spec: CampaignSpec | None, samples: int | 
 
 
 def _plan_campaign(design: Design, spec: CampaignSpec, st: dict[str, Any], od: OutputDir,
-                   nw: int, chunk_size: int | None, resume: bool, force: bool
-                   ) -> _CampaignPlan:
-    """Stage 2 of :func:`run_campaign`: the settings (chunk size from ``nw`` workers, or
-    the resumed campaign's), the output folder validated and prepared
+                   nw: int, chunk_size: int | None, resume: bool, force: bool,
+                   cost: Callable[[], float | None]) -> _CampaignPlan:
+    """Stage 2 of :func:`run_campaign`: the settings (chunk size from ``nw`` workers and
+    the cost of a run measured by ``cost()`` -- called only when the size is not given
+    and not the resumed campaign's), the output folder validated and prepared
     (:func:`_prepare_dir`, CampaignError), the chunk bounds and, when resuming, the
     chunks already finished (each checked against the spec and design hashes)."""
     N = spec.samples
     cs = chunk_size or spec.chunk_size
     out = od.path
+    if cs is not None:
+        _chunk_size(N, nw, cs)                  # a bad chunk_size is refused first
+    limits.check_campaign(N, st["steps"], sum(s.fuzzy.n_rules for s in design.subsystems),
+                          design.n, nw)
+    old = _read_json_at(od, _META) if resume and cs is None and not force else None
+    if old is not None:
+        _check_meta(out / _META, old)
+        chunk = old["chunk_size"]
+    else:
+        chunk = _chunk_size(N, nw, cs, None if cs is not None else cost())
     meta = {"generator": "fsmc_sym.campaign.runner", "design": design.name,
             "design_hash": _design_hash(design), "spec": spec.to_dict(),
             "spec_hash": sha256_text(to_json(spec.to_dict())), "samples": N,
-            "steps": st["steps"], "seed": spec.seed,
-            "chunk_size": _chunk_size(N, nw, cs)}
-    if resume and cs is None and not force:
-        old = _read_json_at(od, _META)
-        if old is not None:
-            _check_meta(out / _META, old)
-            meta["chunk_size"] = old["chunk_size"]
-    limits.check_campaign(N, st["steps"], sum(s.fuzzy.n_rules for s in design.subsystems),
-                          design.n, nw)
+            "steps": st["steps"], "seed": spec.seed, "chunk_size": chunk}
     if -(-N // meta["chunk_size"]) > MAX_CHUNKS:
         raise CampaignError(f"samples = {N} in chunks of chunk_size = {meta['chunk_size']} "
                             f"gives {-(-N // meta['chunk_size'])} chunk files, more than "
@@ -944,11 +1066,7 @@ def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
         a, b = bounds[i]
         cols = sample_runs(spec, design, a, b, N)
         samples_of[i] = cols
-        X0 = np.column_stack([cols[f"x0[{j}]"] for j in range(design.n)])
-        XR0 = np.column_stack([cols[f"xr0[{j}]"] for j in range(design.n)])
-        P = np.column_stack([cols[r.name] for r in refs]) if refs else \
-            np.zeros((b - a, 0))
-        return X0, XR0, P
+        return _columns_matrices(cols, design, refs, b - a)
 
     def done(i: int, M: np.ndarray) -> None:
         a, b = bounds[i]
@@ -966,6 +1084,22 @@ def _execute_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
     _run_chunks(payload, [(i, (lambda i=i: make(i))) for i in plan.todo], st, cl, done,
                 quiet, ran, None)
     return ran, time.perf_counter() - t_run
+
+
+def _columns_matrices(cols: Mapping[str, np.ndarray], design: Design, refs: list[ParamRef],
+                      K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X0, XR0 (K, n) and P (K, np) of the sample columns of :func:`sample_runs`."""
+    X0 = np.column_stack([cols[f"x0[{j}]"] for j in range(design.n)])
+    XR0 = np.column_stack([cols[f"xr0[{j}]"] for j in range(design.n)])
+    P = np.column_stack([cols[r.name] for r in refs]) if refs else np.zeros((K, 0))
+    return X0, XR0, P
+
+
+def _sample_matrices(spec: CampaignSpec, design: Design, refs: list[ParamRef], a: int,
+                     b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The inputs of runs ``a .. b-1`` of the campaign ``spec``."""
+    return _columns_matrices(sample_runs(spec, design, a, b, spec.samples), design, refs,
+                             b - a)
 
 
 def _write_campaign(plan: _CampaignPlan, design: Design, spec: CampaignSpec,
