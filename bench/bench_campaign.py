@@ -8,14 +8,19 @@ Measures in one run:
   call of the compiled ``<prefix>_run_batch``) versus a Python loop over
   ``simulate_c`` (the default build, reused) and a loop over ``simulate`` with the
   compiled rollout and a per-run initial state;
-* 1 versus 2 local Dask workers (``LocalCluster(n_workers=W, threads_per_worker=1)``)
-  on the same chain_n4 runs (cluster start-up excluded, library already compiled);
+* 1 versus 2 local Dask workers (``LocalCluster(n_workers=W, threads_per_worker=1)``,
+  as ``fsmc campaign --workers W``) on the same chain_n4 runs with the default chunking
+  (from the cost of a run measured on the workers), interleaved rounds with the same
+  runs in-process; cluster start-up, build and calibration excluded (and timed), the
+  workers' idle time from Dask's task stream;
 * Dask's per-task overhead (many one-step tasks on one worker, minus the in-process
-  time of the same calls);
+  time of the same calls), against the length of a default task;
 * chain_n8 (4 x 6561 rules) runs/s in-process and on 2 workers.
 
-Medians over repeats. Writes its own section ``campaign`` of bench/results.md
-(bench/_sections.py; the other benchmarks keep it).
+Medians over repeats; the targets table (PASS / FAIL) comes first and is printed. Writes
+its own section ``campaign`` of bench/results.md (bench/_sections.py; the other
+benchmarks keep it) and the sidecar bench/results_campaign.json (bench/_results.py) of
+the README's performance table.
 
 Usage::
 
@@ -25,6 +30,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import statistics
@@ -35,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 import fsmc_sym as fs
-from fsmc_sym.campaign.runner import MAX_CHUNK, evaluate_runs, run_batch
+from fsmc_sym.campaign.runner import TARGET_TASK_S, evaluate_runs, run_batch
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
@@ -81,35 +87,87 @@ def in_process(design: fs.Design, K: int, loop_runs: int, repeats: int) -> dict:
             "steps": design.steps}
 
 
-def _warm(client, design: fs.Design) -> None:
-    """Compile and load the campaign build on every worker (excluded from the timings)."""
-    from fsmc_sym.campaign.runner import prepare_workers
-
-    prepare_workers(client, design)
-
-
-def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int,
-            chunk: int) -> dict:
-    """runs/s on local clusters of each size (start-up excluded)."""
+def _cluster(stack: contextlib.ExitStack, W: int, design: fs.Design, runs: dict) -> dict:
+    """A LocalCluster of W single-threaded workers (as ``fsmc campaign --workers W``
+    starts it) with the campaign build compiled and the cost of a run measured on every
+    worker: what happens before the first chunk, excluded from the timings (and timed)."""
     from distributed import Client, LocalCluster
+
+    from fsmc_sym.campaign.runner import measure_run_cost, prepare_workers
+
+    cl = stack.enter_context(LocalCluster(n_workers=W, threads_per_worker=1, processes=True,
+                                          dashboard_address=None))
+    c = stack.enter_context(Client(cl))
+    t = time.perf_counter()
+    prepare_workers(c, design)
+    t_build = time.perf_counter() - t
+    t = time.perf_counter()
+    cost = measure_run_cost(c, design, runs)
+    t_cal = time.perf_counter() - t
+    info = c.scheduler_info()["workers"]
+    env = c.run(lambda: os.environ.get("OMP_NUM_THREADS"))
+    return {"client": c, "cost": cost, "build_s": t_build, "calibration_s": t_cal,
+            "nthreads": sorted(w["nthreads"] for w in info.values()),
+            "omp": sorted(set(map(str, env.values())))}
+
+
+def _timed_run(c, design: fs.Design, runs: dict) -> tuple[float, float, int]:
+    """Wall seconds of evaluate_runs on client ``c`` (default chunking), the seconds the
+    workers spent computing (Dask's task stream) and the number of tasks."""
+    from distributed import get_task_stream
+
+    with get_task_stream(c) as ts:
+        t0 = time.perf_counter()
+        evaluate_runs(design, runs, client=c)
+        wall = time.perf_counter() - t0
+    recs = [r for r in ts.data if str(r.get("key", "")).startswith("_eval_chunk")]
+    compute = sum(ss["stop"] - ss["start"] for r in recs for ss in r["startstops"]
+                  if ss["action"] == "compute")
+    return wall, compute, len(recs)
+
+
+def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) -> dict:
+    """runs/s on local clusters of each size, interleaved repeats (start-up excluded),
+    with the same runs in-process (one C call) in the same rounds."""
+    from fsmc_sym.campaign.runner import _chunk_size
 
     x0 = _x0(design, K, seed=1)
     runs = {f"x0[{j}]": x0[:, j] for j in range(design.n)}
-    out = {}
-    for W in counts:
-        with LocalCluster(n_workers=W, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cl, Client(cl) as c:
-            _warm(c, design)
-            ts = _times(lambda c=c: evaluate_runs(design, runs, client=c, chunk_size=chunk),
-                        repeats)
-            out[W] = K / statistics.median(ts)
-            out[f"best{W}"] = K / min(ts)
+    out: dict = {"load_start": os.getloadavg()}
+    with contextlib.ExitStack() as stack:
+        cls = {W: _cluster(stack, W, design, runs) for W in counts}
+        times: dict = {W: [] for W in counts}
+        times["local"] = []
+        busy: dict = {W: [] for W in counts}
+        for _ in range(repeats):
+            for W in counts:
+                wall, compute, tasks = _timed_run(cls[W]["client"], design, runs)
+                times[W].append(wall)
+                busy[W].append((compute, tasks))
+            t0 = time.perf_counter()
+            run_batch(design, x0=x0)
+            times["local"].append(time.perf_counter() - t0)
+        for W in counts:
+            med = statistics.median(times[W])
+            k = times[W].index(sorted(times[W])[len(times[W]) // 2])
+            compute, tasks = busy[W][k]
+            cs = _chunk_size(K, W, None, cls[W]["cost"])
+            out[W] = K / med
+            out[f"best{W}"] = K / min(times[W])
+            out[f"info{W}"] = {**{k2: v for k2, v in cls[W].items() if k2 != "client"},
+                               "chunk": cs, "tasks": tasks, "task_s": cs * cls[W]["cost"],
+                               "idle": 1 - compute / (W * times[W][k]),
+                               "overhead_per_task": (W * times[W][k] - compute) / tasks}
+        out["local"] = K / statistics.median(times["local"])
+    out["load_end"] = os.getloadavg()
     return out
 
 
 def task_overhead(design: fs.Design, tasks: int, repeats: int) -> dict:
     """Per-task overhead of Dask: one-run one-step tasks on one worker."""
     from distributed import Client, LocalCluster
+
+    from fsmc_sym.campaign.runner import prepare_workers
 
     x = np.linspace(-0.1, 0.1, tasks)
     X0 = np.tile(np.asarray(design.simulation.x0, dtype=float), (tasks, 1))
@@ -119,7 +177,7 @@ def task_overhead(design: fs.Design, tasks: int, repeats: int) -> dict:
                              for i in range(tasks)], repeats)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cl, Client(cl) as c:
-        _warm(c, design)
+        prepare_workers(c, design)
         dask = _median(lambda: evaluate_runs(design, {"x0[0]": x}, steps=1, client=c,
                                              chunk_size=1), repeats)
     return {"tasks": tasks, "dask_per_task": dask / tasks, "local_per_call": local / tasks,
@@ -131,12 +189,84 @@ def _rate(sec_per_run: float) -> str:
     return f"{r:,.0f}" if r >= 100 else f"{r:.3g}"
 
 
+def _load(t: tuple) -> str:
+    return " / ".join(f"{x:.1f}" for x in t)
+
+
+def _targets(res: dict) -> list[list[str]]:
+    """The targets rows (target, measured, verdict): batch vs loop, 2 vs 1 workers, Dask
+    overhead per task."""
+    r = res["in_process"]["chain_n4"]
+    ratio = r["simulate_c"] / r["batch"]
+    w, o = res["workers"], res["overhead"]
+    sp, spb = w[2] / w[1], w["best2"] / w["best1"]
+    i2 = w["info2"]
+    frac = o["overhead"] / i2["task_s"]
+    return [
+        ["chain_n4 `run_batch` >= 10x a loop over `simulate_c` (runs/s)",
+         f"{ratio:.0f}x ({_rate(r['batch'])} vs {_rate(r['simulate_c'])} runs/s)",
+         "PASS" if ratio >= 10 else "FAIL"],
+        [f"`--workers 2` >= 1.7x `--workers 1` (chain_n4, {res['worker_runs']} runs of 200 "
+         "steps, LocalCluster, start-up excluded; median)",
+         f"{sp:.2f}x ({w[1]:,.0f} vs {w[2]:,.0f} runs/s; best repeats {spb:.2f}x), load "
+         f"average {_load(w['load_start'])} at the start",
+         "PASS" if sp >= 1.7 else "FAIL"],
+        ["Dask overhead per task < 2 % of a task (default chunking on 2 workers)",
+         f"{o['overhead'] * 1e3:.2f} ms per task (one-step tasks) = {100 * frac:.2f} % of a "
+         f"task of {i2['chunk']} runs ({i2['task_s']:.2f} s of CPU); workers idle "
+         f"{100 * i2['idle']:.1f} % of the 2-worker run",
+         "PASS" if frac < 0.02 else "FAIL"]]
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _workers_lines(res: dict) -> list[str]:
+    w = res["workers"]
+    sp, spb = w[2] / w[1], w["best2"] / w["best1"]
+    i1, i2 = w["info1"], w["info2"]
+    L = ["", f"## Local Dask workers (chain_n4, 200 steps, {res['worker_runs']} runs; cluster "
+         "start-up excluded)", "",
+         f"Default chunking, as `fsmc campaign --workers W`: the cost of a run measured on the "
+         f"workers ({i2['cost'] * 1e6:.1f} µs of CPU per run; calibration "
+         f"{i2['calibration_s'] * 1e3:.0f} ms, build {i2['build_s']:.2f} s, both before the "
+         f"timings) gives chunks of about {TARGET_TASK_S:g} s, the same number per worker. "
+         f"Worker threads: {i2['nthreads']} (OMP_NUM_THREADS={','.join(i2['omp'])}). 1 and 2 "
+         f"workers and the in-process batch run in interleaved rounds; load average "
+         f"{_load(w['load_start'])} at the start, {_load(w['load_end'])} at the end "
+         f"(1, 5, 15 min, {os.cpu_count()} cores, shared).", "",
+         *_table(["execution", "runs/s, median", "runs/s, best repeat",
+                  "speed-up over 1 worker (median / best)", "chunk (runs) x tasks",
+                  "workers idle (not computing)", "target >= 1.7x"],
+                 [["in-process `run_batch` (one C call)", f"{w['local']:,.0f}", "", "", "", "",
+                   ""],
+                  ["1 worker", f"{w[1]:,.0f}", f"{w['best1']:,.0f}", "1.0x",
+                   f"{i1['chunk']} x {i1['tasks']}", f"{100 * i1['idle']:.1f} %", ""],
+                  ["2 workers", f"{w[2]:,.0f}", f"{w['best2']:,.0f}", f"{sp:.2f}x / {spb:.2f}x",
+                   f"{i2['chunk']} x {i2['tasks']}", f"{100 * i2['idle']:.1f} %",
+                   "PASS" if sp >= 1.7 else "FAIL"]])]
+    o = res["overhead"]
+    L += ["", "## Dask per-task overhead", "",
+          f"{o['tasks']} tasks of one run of one step on one local worker: "
+          f"{o['dask_per_task'] * 1e3:.2f} ms per task, against {o['local_per_call'] * 1e3:.3f} "
+          f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task, "
+          f"{100 * o['overhead'] / i2['task_s']:.2f} % of a default task on 2 workers "
+          f"({i2['chunk']} runs). In the 2-worker run itself: {i2['overhead_per_task'] * 1e3:.1f}"
+          f" ms per task of worker time not spent computing (wall x workers - compute, over "
+          f"the tasks). To keep the overhead below 2 % a task should hold at least "
+          f"{o['overhead'] * 50 * 1e3:.0f} ms of work.", ""]
+    return L
+
+
 def _section(res: dict, elapsed: float) -> str:
     cpu = platform.processor() or platform.machine()
     L = ["# Campaign benchmark (bench/bench_campaign.py)", "",
          f"Machine: {cpu}, {os.cpu_count()} cores, shared with other jobs while measured; "
          f"Python {platform.python_version()}, numpy {np.__version__}. Run time {elapsed:.0f} "
-         f"s. Medians of {res['repeats']} repeats.", "",
+         f"s. Medians of {res['repeats']} repeats ({res['worker_repeats']} for the workers).",
+         "", *_table(["target", "measured", "verdict"], _targets(res)), "",
          "## In-process: batch versus Python loops (runs per second)", "",
          "| design | steps/run | `run_batch` (K runs, one C call) | loop over `simulate_c` | "
          "loop over `simulate(rollout=C, w0)` | batch / simulate_c loop | target >= 10x |",
@@ -147,23 +277,8 @@ def _section(res: dict, elapsed: float) -> str:
                  f"{_rate(r['simulate_c'])} | {_rate(r['rollout_loop'])} | {ratio:.0f}x "
                  f"(vs rollout loop {r['rollout_loop'] / r['batch']:.1f}x) | "
                  f"{'PASS' if ratio >= 10 else 'FAIL'} |")
-    w = res["workers"]
-    sp, spb = w[2] / w[1], w["best2"] / w["best1"]
-    L += ["", f"## Local Dask workers (chain_n4, 200 steps, {res['worker_runs']} runs; cluster "
-          "start-up excluded)", "",
-          "| workers | runs/s, median | runs/s, best repeat | speed-up (median / best) | "
-          "target >= 1.7x |", "|---|---|---|---|---|",
-          f"| 1 | {w[1]:,.0f} | {w['best1']:,.0f} | 1.0x | |",
-          f"| 2 | {w[2]:,.0f} | {w['best2']:,.0f} | {sp:.2f}x / {spb:.2f}x | "
-          f"{'PASS' if sp >= 1.7 else 'FAIL'} (median) |"]
+    L += _workers_lines(res)
     o = res["overhead"]
-    L += ["", "## Dask per-task overhead", "",
-          f"{o['tasks']} tasks of one run of one step on one local worker: "
-          f"{o['dask_per_task'] * 1e3:.2f} ms per task, against {o['local_per_call'] * 1e3:.3f} "
-          f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task. To "
-          f"keep it below 2 % a chunk should hold at least {o['overhead'] * 50 * 1e3:.0f} ms "
-          f"of work (default chunking: 8 chunks per worker, at most {MAX_CHUNK} runs each).",
-          ""]
     n8 = res["chain_n8"]
     chunk_s = 100 * n8["batch"]
     L += ["## chain_n8 (4 x 6561 rules, MX)", "",
@@ -217,7 +332,8 @@ def _run(args: argparse.Namespace) -> int:
                                                         20 if q else 50, rep)
     print("[2] workers", file=sys.stderr)
     res["worker_runs"] = 20000 if q else 60000
-    res["workers"] = workers(n4, res["worker_runs"], (1, 2), max(rep, 5), 2500)
+    res["worker_repeats"] = max(rep, 5)
+    res["workers"] = workers(n4, res["worker_runs"], (1, 2), res["worker_repeats"])
     print("[3] task overhead", file=sys.stderr)
     res["overhead"] = task_overhead(n4, 100 if q else 300, rep)
     print("[4] chain_n8", file=sys.stderr)
@@ -227,7 +343,7 @@ def _run(args: argparse.Namespace) -> int:
     build_s = time.perf_counter() - tb
     K8 = 6 if q else 20
     t8 = _median(lambda: run_batch(n8, x0=_x0(n8, K8)), rep) / K8
-    w8 = workers(n8, 4 * K8, (2,), rep, max(1, K8 // 2))[2]
+    w8 = workers(n8, 4 * K8, (2,), rep)[2]
     res["chain_n8"] = {"batch": t8, "K": K8, "w2": w8, "build_s": build_s}
     text = _section(res, time.perf_counter() - t0)
     print(text)
@@ -235,6 +351,11 @@ def _run(args: argparse.Namespace) -> int:
 
     write_section(Path(args.out), "campaign", text)
     print(f"wrote {args.out}", file=sys.stderr)
+    from _results import write_results
+
+    write_results("campaign", _targets(res), beside=args.out,
+                  notes="The worker scaling is to be rerun on a quiet machine; the load "
+                        "average is that of the whole run.")
     return 0
 
 

@@ -604,6 +604,10 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     atomic_write_text(args.out, keep_sections(args.out, md))
     print(f"wrote {args.out}", file=sys.stderr)
+    from _results import FIELDS, table_rows, write_results
+
+    write_results("codegen", [[r[k] for k in FIELDS] for r in table_rows(tab4, FIELDS)],
+                  beside=args.out)
     import shutil
 
     shutil.rmtree(work, ignore_errors=True)

@@ -309,6 +309,9 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     write_section(args.out, SECTION, text)
     print(f"wrote section {SECTION} of {args.out}", file=sys.stderr)
+    from _results import write_results  # the sidecar of bench/readme_tables.py
+
+    write_results("embedded", targets, beside=args.out)
     return 0
 
 

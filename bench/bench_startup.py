@@ -219,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     atomic_write_text(args.out, text)
     print(f"wrote {args.out}", file=sys.stderr)
+    from _results import write_results  # the sidecar of bench/readme_tables.py
+
+    write_results("startup", rows, beside=args.out)
     return 0
 
 

@@ -116,6 +116,12 @@ def main() -> int:
     tmp = path.with_suffix(".md.tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+    from _results import table_rows, write_results  # the sidecar of bench/readme_tables.py
+
+    write_results("tune", [[f"{r['command']} {r['target']}", f"{r['wall time']} (search "
+                            f"{r['search']}, exit {r['exit']}, {r['status']})", r["verdict"]]
+                           for r in table_rows(text, ("command", "target", "verdict"))],
+                  beside=path)
     return 0
 
 
