@@ -175,13 +175,22 @@ def task_overhead(design: fs.Design, tasks: int, repeats: int) -> dict:
     run_batch(design, x0=X0[:1], steps=1)
     local = _median(lambda: [run_batch(design, x0=X0[i:i + 1], steps=1)
                              for i in range(tasks)], repeats)
+    c_local = time.process_time()
+    for i in range(tasks):
+        run_batch(design, x0=X0[i:i + 1], steps=1)
+    c_local = time.process_time() - c_local
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cl, Client(cl) as c:
         prepare_workers(c, design)
         dask = _median(lambda: evaluate_runs(design, {"x0[0]": x}, steps=1, client=c,
                                              chunk_size=1), repeats)
+        # CPU time (load-robust): of this process (client and scheduler) and of the worker
+        w0, c0 = list(c.run(time.process_time).values())[0], time.process_time()
+        evaluate_runs(design, {"x0[0]": x}, steps=1, client=c, chunk_size=1)
+        c1, w1 = time.process_time(), list(c.run(time.process_time).values())[0]
     return {"tasks": tasks, "dask_per_task": dask / tasks, "local_per_call": local / tasks,
-            "overhead": (dask - local) / tasks}
+            "overhead": (dask - local) / tasks, "cpu_client": (c1 - c0) / tasks,
+            "cpu_worker": (w1 - w0 - c_local) / tasks}
 
 
 def _rate(sec_per_run: float) -> str:
@@ -253,7 +262,10 @@ def _workers_lines(res: dict) -> list[str]:
           f"{o['dask_per_task'] * 1e3:.2f} ms per task, against {o['local_per_call'] * 1e3:.3f} "
           f"ms for the same call in-process: overhead {o['overhead'] * 1e3:.2f} ms per task, "
           f"{100 * o['overhead'] / i2['task_s']:.2f} % of a default task on 2 workers "
-          f"({i2['chunk']} runs). In the 2-worker run itself: {i2['overhead_per_task'] * 1e3:.1f}"
+          f"({i2['chunk']} runs). CPU time per task (load-robust): "
+          f"{o['cpu_client'] * 1e3:.2f} ms in this process (client and scheduler), "
+          f"{o['cpu_worker'] * 1e3:.2f} ms in the worker beyond the call itself. In the "
+          f"2-worker run itself: {i2['overhead_per_task'] * 1e3:.1f}"
           f" ms per task of worker time not spent computing (wall x workers - compute, over "
           f"the tasks). To keep the overhead below 2 % a task should hold at least "
           f"{o['overhead'] * 50 * 1e3:.0f} ms of work.", ""]

@@ -141,6 +141,8 @@ def test_results_do_not_depend_on_workers_or_chunking(design, runs, reference, c
     payload = R._payload(design, [])
     cost = measure_run_cost(cluster2, design, runs, steps=STEPS)
     assert cost > 0
+    # measured once per cluster and build, scaled to other horizons (a tune's ladder)
+    assert measure_run_cost(cluster2, design, runs, steps=2 * STEPS) == pytest.approx(2 * cost)
     ids = _lib_ids(cluster2, payload["key"])
     assert len(ids) == 2 and None not in ids.values()      # built on every worker
     for cs in (None, 1, 7, 150):

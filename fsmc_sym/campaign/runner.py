@@ -411,18 +411,21 @@ def _calibrate(payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray, P: np.n
     return spent / max(a, 1), a
 
 
-#: Measured CPU seconds per run, per (scheduler address, build key, steps).
-_COSTS: dict[tuple[str, str, int], float] = {}
+#: Measured CPU seconds per run and step, per (scheduler address, build key).
+_COSTS: dict[tuple[str, str], float] = {}
 
 
 def _run_cost(client: Any, payload: dict[str, Any], X0: np.ndarray, XR0: np.ndarray,
               P: np.ndarray, settings: dict[str, Any]) -> float:
-    """CPU seconds per run on the workers of ``client`` (the median over the workers of
-    :func:`_calibrate` on the first ``CALIBRATION_RUNS`` runs), measured once per cluster,
-    campaign build and horizon and then reused. One calibration task is sent to every
-    worker, so that each has compiled and loaded the build before the first chunk."""
+    """CPU seconds per run of ``settings["steps"]`` steps on the workers of ``client``:
+    the median over the workers of :func:`_calibrate` on the first ``CALIBRATION_RUNS``
+    runs, measured once per cluster and campaign build and then reused, scaled by the
+    horizon (the work of a run is proportional to its steps; a tune's ladder of horizons
+    calibrates once). One calibration task is sent to every worker, so that each has
+    compiled and loaded the build before the first chunk."""
     addr = str(getattr(getattr(client, "scheduler", None), "address", id(client)))
-    key = (addr, payload["key"], int(settings["steps"]))
+    key = (addr, payload["key"])
+    steps = int(settings["steps"])
     if key not in _COSTS:
         n = min(CALIBRATION_RUNS, X0.shape[0])
         addrs = list(client.scheduler_info().get("workers", {})) or [None]
@@ -430,8 +433,8 @@ def _run_cost(client: Any, payload: dict[str, Any], X0: np.ndarray, XR0: np.ndar
                               workers=None if w is None else [w], allow_other_workers=True,
                               pure=False, retries=2) for w in addrs]
         costs = [c for c, _ in client.gather(futs)]
-        _COSTS[key] = float(np.median(costs))
-    return _COSTS[key]
+        _COSTS[key] = float(np.median(costs)) / steps
+    return _COSTS[key] * steps
 
 
 def measure_run_cost(client: Any, design: Design, runs: Mapping[str, Any] | None = None,
@@ -440,8 +443,9 @@ def measure_run_cost(client: Any, design: Design, runs: Mapping[str, Any] | None
     :func:`evaluate_runs` and :func:`run_campaign` choose their chunk size.
 
     Builds the campaign build on every worker (once per worker process) and times a few
-    runs there (``CALIBRATION_S`` of CPU time); the figure is cached per cluster, build
-    and horizon, so calling it before a timing takes the calibration out of it.
+    runs there (``CALIBRATION_S`` of CPU time); the figure is cached per cluster and
+    build (per step: scaled to other horizons), so calling it before a timing takes the
+    calibration out of it.
 
     Parameters
     ----------
