@@ -111,19 +111,27 @@ def _cluster(stack: contextlib.ExitStack, W: int, design: fs.Design, runs: dict)
             "omp": sorted(set(map(str, env.values())))}
 
 
-def _timed_run(c, design: fs.Design, runs: dict) -> tuple[float, float, int]:
+def _worker_cpu(c) -> float:
+    """CPU seconds used so far by the worker processes of client ``c``, summed."""
+    return sum(c.run(time.process_time).values())
+
+
+def _timed_run(c, design: fs.Design, runs: dict) -> tuple[float, float, int, float]:
     """Wall seconds of evaluate_runs on client ``c`` (default chunking), the seconds the
-    workers spent computing (Dask's task stream) and the number of tasks."""
+    workers spent computing (Dask's task stream), the number of tasks and the CPU seconds
+    of the worker processes (load-robust: waiting for a core is not counted)."""
     from distributed import get_task_stream
 
+    cpu0 = _worker_cpu(c)
     with get_task_stream(c) as ts:
         t0 = time.perf_counter()
         evaluate_runs(design, runs, client=c)
         wall = time.perf_counter() - t0
+    cpu = _worker_cpu(c) - cpu0
     recs = [r for r in ts.data if str(r.get("key", "")).startswith("_eval_chunk")]
     compute = sum(ss["stop"] - ss["start"] for r in recs for ss in r["startstops"]
                   if ss["action"] == "compute")
-    return wall, compute, len(recs)
+    return wall, compute, len(recs), cpu
 
 
 def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) -> dict:
@@ -141,22 +149,23 @@ def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) ->
         busy: dict = {W: [] for W in counts}
         for _ in range(repeats):
             for W in counts:
-                wall, compute, tasks = _timed_run(cls[W]["client"], design, runs)
+                wall, compute, tasks, cpu = _timed_run(cls[W]["client"], design, runs)
                 times[W].append(wall)
-                busy[W].append((compute, tasks))
+                busy[W].append((compute, tasks, cpu))
             t0 = time.perf_counter()
             run_batch(design, x0=x0)
             times["local"].append(time.perf_counter() - t0)
         for W in counts:
             med = statistics.median(times[W])
             k = times[W].index(sorted(times[W])[len(times[W]) // 2])
-            compute, tasks = busy[W][k]
+            compute, tasks, cpu = busy[W][k]
             cs = _chunk_size(K, W, None, cls[W]["cost"])
             out[W] = K / med
             out[f"best{W}"] = K / min(times[W])
             out[f"info{W}"] = {**{k2: v for k2, v in cls[W].items() if k2 != "client"},
                                "chunk": cs, "tasks": tasks, "task_s": cs * cls[W]["cost"],
                                "idle": 1 - compute / (W * times[W][k]),
+                               "cpu_per_run": cpu / K, "cores": cpu / times[W][k],
                                "overhead_per_task": (W * times[W][k] - compute) / tasks}
         out["local"] = K / statistics.median(times["local"])
     out["load_end"] = os.getloadavg()
@@ -185,9 +194,9 @@ def task_overhead(design: fs.Design, tasks: int, repeats: int) -> dict:
         dask = _median(lambda: evaluate_runs(design, {"x0[0]": x}, steps=1, client=c,
                                              chunk_size=1), repeats)
         # CPU time (load-robust): of this process (client and scheduler) and of the worker
-        w0, c0 = list(c.run(time.process_time).values())[0], time.process_time()
+        w0, c0 = _worker_cpu(c), time.process_time()
         evaluate_runs(design, {"x0[0]": x}, steps=1, client=c, chunk_size=1)
-        c1, w1 = time.process_time(), list(c.run(time.process_time).values())[0]
+        c1, w1 = time.process_time(), _worker_cpu(c)
     return {"tasks": tasks, "dask_per_task": dask / tasks, "local_per_call": local / tasks,
             "overhead": (dask - local) / tasks, "cpu_client": (c1 - c0) / tasks,
             "cpu_worker": (w1 - w0 - c_local) / tasks}
@@ -248,14 +257,21 @@ def _workers_lines(res: dict) -> list[str]:
          f"(1, 5, 15 min, {os.cpu_count()} cores, shared).", "",
          *_table(["execution", "runs/s, median", "runs/s, best repeat",
                   "speed-up over 1 worker (median / best)", "chunk (runs) x tasks",
-                  "workers idle (not computing)", "target >= 1.7x"],
+                  "workers idle (not computing)", "worker CPU µs per run",
+                  "cores the workers got (CPU s / wall s)", "target >= 1.7x"],
                  [["in-process `run_batch` (one C call)", f"{w['local']:,.0f}", "", "", "", "",
-                   ""],
+                   "", "", ""],
                   ["1 worker", f"{w[1]:,.0f}", f"{w['best1']:,.0f}", "1.0x",
-                   f"{i1['chunk']} x {i1['tasks']}", f"{100 * i1['idle']:.1f} %", ""],
+                   f"{i1['chunk']} x {i1['tasks']}", f"{100 * i1['idle']:.1f} %",
+                   f"{i1['cpu_per_run'] * 1e6:.1f}", f"{i1['cores']:.2f}", ""],
                   ["2 workers", f"{w[2]:,.0f}", f"{w['best2']:,.0f}", f"{sp:.2f}x / {spb:.2f}x",
                    f"{i2['chunk']} x {i2['tasks']}", f"{100 * i2['idle']:.1f} %",
-                   "PASS" if sp >= 1.7 else "FAIL"]])]
+                   f"{i2['cpu_per_run'] * 1e6:.1f}", f"{i2['cores']:.2f}",
+                   "PASS" if sp >= 1.7 else "FAIL"]]), "",
+         "The speed-up is the ratio of the cores the workers got times the ratio of their CPU "
+         "time per run: on a quiet machine 2 workers get 2 cores; on a loaded one they share "
+         "what the other jobs leave (the last two columns are measured in the same repeat "
+         "as the median)."]
     o = res["overhead"]
     L += ["", "## Dask per-task overhead", "",
           f"{o['tasks']} tasks of one run of one step on one local worker: "
@@ -365,9 +381,11 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}", file=sys.stderr)
     from _results import write_results
 
+    w = res["workers"]
     write_results("campaign", _targets(res), beside=args.out,
-                  notes="The worker scaling is to be rerun on a quiet machine; the load "
-                        "average is that of the whole run.")
+                  notes=f"2 workers got {w['info2']['cores']:.2f} cores (1 worker "
+                        f"{w['info1']['cores']:.2f}): the worker scaling needs a quiet "
+                        "machine.")
     return 0
 
 

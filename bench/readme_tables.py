@@ -70,7 +70,8 @@ def render(docs: dict[str, dict | None]) -> str:
                          f"{_esc(r['verdict'])} | {cmd} |")
         load = doc.get("load_average") or []
         where = f"{doc['date']}, {doc.get('machine', '?')}" + (
-            f", load average {' / '.join(f'{x:.1f}' for x in load)} (1, 5, 15 min)"
+            f", load average {' / '.join(f'{x:.1f}' for x in load)} (1, 5, 15 min) at "
+            f"its end"
             if load else "")
         notes.append(f"- {cmd}: {where}." + (f" {_esc(doc['notes'])}" if doc.get("notes")
                                              else ""))
