@@ -134,6 +134,20 @@ def _timed_run(c, design: fs.Design, runs: dict) -> tuple[float, float, int, flo
     return wall, compute, len(recs), cpu
 
 
+def _serialization(runs: int, repeats: int = 20) -> float:
+    """Seconds to serialize and deserialize (Dask's protocol) the metrics of one chunk of
+    ``runs`` runs: the (runs, 11) float64 array a task returns."""
+    from distributed.protocol import deserialize, serialize
+
+    from fsmc_sym.codegen._cbatch import METRICS
+
+    M = np.random.default_rng(0).standard_normal((max(1, runs), len(METRICS)))
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        deserialize(*serialize(M))
+    return (time.perf_counter() - t0) / repeats
+
+
 def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) -> dict:
     """runs/s on local clusters of each size, interleaved repeats (start-up excluded),
     with the same runs in-process (one C call) in the same rounds."""
@@ -147,14 +161,16 @@ def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) ->
         times: dict = {W: [] for W in counts}
         times["local"] = []
         busy: dict = {W: [] for W in counts}
+        busy["local"] = []
         for _ in range(repeats):
             for W in counts:
                 wall, compute, tasks, cpu = _timed_run(cls[W]["client"], design, runs)
                 times[W].append(wall)
                 busy[W].append((compute, tasks, cpu))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run_batch(design, x0=x0)
             times["local"].append(time.perf_counter() - t0)
+            busy["local"].append(time.process_time() - c0)
         for W in counts:
             med = statistics.median(times[W])
             k = times[W].index(sorted(times[W])[len(times[W]) // 2])
@@ -168,6 +184,9 @@ def workers(design: fs.Design, K: int, counts: tuple[int, ...], repeats: int) ->
                                "cpu_per_run": cpu / K, "cores": cpu / times[W][k],
                                "overhead_per_task": (W * times[W][k] - compute) / tasks}
         out["local"] = K / statistics.median(times["local"])
+        out["local_cpu_per_run"] = statistics.median(busy["local"]) / K
+        out["result_serialization"] = _serialization(K // max(1, out[f"info{counts[-1]}"]
+                                                            ["tasks"]))
     out["load_end"] = os.getloadavg()
     return out
 
@@ -271,7 +290,11 @@ def _workers_lines(res: dict) -> list[str]:
          "The speed-up is the ratio of the cores the workers got times the ratio of their CPU "
          "time per run: on a quiet machine 2 workers get 2 cores; on a loaded one they share "
          "what the other jobs leave (the last two columns are measured in the same repeat "
-         "as the median)."]
+         "as the median). In-process the same runs take "
+         f"{w['local_cpu_per_run'] * 1e6:.1f} µs of CPU per run (median); serializing and "
+         f"deserializing the metrics a task returns (a (runs, 11) float64 array, Dask's "
+         f"protocol) takes {w['result_serialization'] * 1e3:.2f} ms for a chunk of the "
+         "2-worker run."]
     o = res["overhead"]
     L += ["", "## Dask per-task overhead", "",
           f"{o['tasks']} tasks of one run of one step on one local worker: "
