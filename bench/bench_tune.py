@@ -101,11 +101,13 @@ def _row(cmdline: str, cache: str, s: dict) -> str:
             f"{s['status']} |")
 
 
-def _targets(runs: dict[str, dict]) -> list[str]:
+def _targets(runs: dict[str, dict], rows: list[list[str]] | None = None) -> list[str]:
     lines = ["| target | measured | verdict |", "|---|---|---|"]
 
     def add(what: str, ok: bool, measured: str) -> None:
         lines.append(f"| {what} | {measured} | {'PASS' if ok else 'FAIL'} |")
+        if rows is not None:
+            rows.append([what, measured, "PASS" if ok else "FAIL"])
 
     for key in ("cube_1000_cold", "cube_1000_warm"):
         if key in runs:
@@ -163,7 +165,8 @@ def main() -> int:
             lines.append(_row(cmdline, kind, s))
             print(lines[-1], flush=True)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    lines += ["", "## Targets", "", *_targets(runs), "",
+    target_rows: list[list[str]] = []
+    lines += ["", "## Targets", "", *_targets(runs, target_rows), "",
               "Columns: wall = the whole `fsmc tune` process; CPU = user + system time of it "
               "and its worker processes (the CPU of search and checks: tune.json's "
               "cpu_search_s, cpu_verify_s, less load-dependent than wall times); search = "
@@ -184,6 +187,9 @@ def main() -> int:
     tmp_path = path.with_suffix(path.suffix + ".tmp")
     tmp_path.write_text(text, encoding="utf-8")
     os.replace(tmp_path, path)
+    from _results import write_results  # the sidecar of bench/readme_tables.py
+
+    write_results("tune", target_rows, beside=path)
     return 0
 
 
