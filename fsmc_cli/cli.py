@@ -138,13 +138,31 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     return _EXIT_OK
 
 
+#: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack).
+_HELPER_IMPORTS = ("cvxpy", "verification.lmi", "verification.polynomials")
+
+
 def _cmd_verify(args: argparse.Namespace) -> int:
+    from verification._helper import Helper
+
+    # before numpy and CasADi are imported: cvxpy's import (most of the command's time)
+    # then runs in a helper process beside the rest (verification._helper)
+    helper = Helper.start(_HELPER_IMPORTS)
+    try:
+        return _verify(args, helper)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _verify(args: argparse.Namespace, helper) -> int:
+    """``fsmc verify`` (with its helper process, or None)."""
     from verification import verify
 
     design = _load(args)
     limits.check_verification(design)
     _outputs(args, files={"--json": args.json})
-    result = verify(design)
+    result = verify(design, helper=helper)
     # --format json: stdout is the JSON alone; every other line goes to stderr
     info = sys.stderr if args.format == "json" else sys.stdout
     if args.format == "json":

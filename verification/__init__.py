@@ -50,18 +50,35 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'verification' has no attribute {name!r}")
 
 
-def tool_versions() -> dict[str, str]:
-    """Versions of the tools the checks depend on."""
+def _solver_versions() -> dict[str, str]:
+    """Versions of cvxpy and Clarabel (imported for it)."""
+    out = {}
+    for mod in ("cvxpy", "clarabel"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception as exc:
+            out[mod] = f"unavailable ({type(exc).__name__})"
+    return out
+
+
+def tool_versions(solvers: dict[str, str] | None = None) -> dict[str, str]:
+    """Versions of the tools the checks depend on.
+
+    ``solvers``: those of cvxpy and Clarabel when already known (from the process that
+    ran the SDPs, see :func:`verify`); by default they are imported here.
+    """
     import casadi
     import numpy
 
     out = {"python": platform.python_version(), "casadi": casadi.__version__,
            "numpy": numpy.__version__}
-    for mod in ("cvxpy", "clarabel", "fsmc_sym"):
-        try:
-            out[mod] = __import__(mod).__version__
-        except Exception as exc:
-            out[mod] = f"unavailable ({type(exc).__name__})"
+    out.update(_solver_versions() if solvers is None else solvers)
+    try:
+        import fsmc_sym
+
+        out["fsmc_sym"] = fsmc_sym.__version__
+    except Exception as exc:
+        out["fsmc_sym"] = f"unavailable ({type(exc).__name__})"
     return out
 
 
@@ -105,7 +122,72 @@ def _omega_samples(design, sim_result) -> list | None:
         return None
 
 
-def verify(design, *, sim_result=None) -> VerificationResult:
+def _lemma2_checks(calls: list[tuple[int, Any, float, Any]]
+                   ) -> tuple[list[list[CheckResult]], dict[str, str]]:
+    """Lemma 2 of each subsystem, each guarded as by :func:`verify` (one ``(i, C, eps,
+    g_affine)`` per subsystem), and the versions of cvxpy and Clarabel: the job
+    :func:`verify` hands to its helper process (:mod:`verification._helper`; a
+    module-level function pickles by reference)."""
+    from .lmi import check_lemma2
+
+    checks = [_guard("lemma2", f"Lemma 2: D_{i} > 0", i,
+                     lambda C=C, i=i, eps=eps, g=g: check_lemma2(C, subsystem=i, eps=eps,
+                                                                 g_affine=g))
+              for i, C, eps, g in calls]
+    return checks, _solver_versions()
+
+
+def _subsystem_checks(design, exact: list[dict[str, Any]]
+                      ) -> tuple[list[tuple[list[CheckResult], ...]], dict[str, Any]]:
+    """Per subsystem: the sliding and reference polynomials and the gain inequality (16)
+    (in this order; Lemma 2 goes between the polynomials and (16)), and the gain-synthesis
+    hints."""
+    from .gains import check_gains, synthesize_gains
+    from .polynomials import check_reference_polynomial, check_sliding_polynomial
+
+    blocks: list[tuple[list[CheckResult], ...]] = []
+    suggestions: dict[str, Any] = {}
+    for i, (s, q) in enumerate(zip(design.subsystems, exact, strict=True), start=1):
+        blocks.append((
+            _guard("sliding_polynomial", f"Sliding polynomial C_{i} Schur", i,
+                   lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i)),
+            _guard("reference_polynomial", f"Reference polynomial a_{i} Schur", i,
+                   lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i)),
+            _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
+                   lambda q=q, i=i: check_gains(q["alpha"], q["beta"], q["G"], q["k1"],
+                                                q["k2"], subsystem=i))))
+        try:
+            suggestions[f"subsystem_{i}"] = synthesize_gains(
+                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1, bbar=s.bbar, c_r=s.C[-1],
+                eps_h=s.eps_h, switching=s.switching,
+                boundary_layer=s.boundary_layer if s.switching == "sat" else None)
+        except Exception as exc:
+            suggestions[f"subsystem_{i}"] = {"available": False,
+                                             "error": f"{type(exc).__name__}: {exc}"}
+    return blocks, suggestions
+
+
+def _closed_loop_checks(design, sim_result, suggestions: dict[str, Any]
+                        ) -> tuple[list[CheckResult], dict[str, Any]]:
+    """The closed-loop simulation checks and the certificate; the hints kept only for a
+    design the point certificate passes (issue 16, item 5)."""
+    from .certificate import certify_hints, check_closed_loop_certificate
+    from .closed_loop import check_closed_loop
+
+    checks = _guard("closed_loop_simulation", "Closed loop", None,
+                    lambda: check_closed_loop(design, sim_result))
+    checks += _guard("closed_loop_certificate", "Closed-loop certificate", None,
+                     lambda: check_closed_loop_certificate(design))
+    try:
+        suggestions = certify_hints(design, suggestions)
+    except Exception as exc:
+        for h in suggestions.values():
+            h.update(available=False, reason=f"hint certification raised "
+                                             f"{type(exc).__name__}: {exc}")
+    return checks, suggestions
+
+
+def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
     """Run every verification check on a validated design.
 
     Parameters
@@ -114,6 +196,10 @@ def verify(design, *, sim_result=None) -> VerificationResult:
         The validated design.
     sim_result : fsmc_sym.SimulationResult, optional
         A VM simulation of the design to reuse (default: simulated here).
+    helper : verification._helper.Helper, optional
+        A helper process that imports cvxpy meanwhile (``fsmc verify`` starts one): the
+        Lemma 2 SDPs run there while the other checks run here. The results are the
+        same with or without it (without, or when it fails, they are computed here).
 
     Returns
     -------
@@ -126,66 +212,38 @@ def verify(design, *, sim_result=None) -> VerificationResult:
     from ._exact import subsystem_exact
     from .approximation import check_lemma1, g_affine_for_lemma2
     from .assumptions import check_assumptions
-    from .certificate import certify_hints, check_closed_loop_certificate
-    from .closed_loop import check_closed_loop
-    from .gains import check_gains, synthesize_gains
-    from .lmi import check_lemma2
-    from .polynomials import check_reference_polynomial, check_sliding_polynomial
     from .reaching import check_reaching_condition
     from .structure import check_structure
 
     t0 = time.perf_counter()
     if sim_result is None:
         sim_result = simulate(design)
-    checks: list[CheckResult] = []
-    lambdas: list[list[float] | None] = []
-    suggestions: dict[str, Any] = {}
-    ver = design.verification
     g_smp = _omega_samples(design, sim_result)
-    for i, s in enumerate(design.subsystems, start=1):
-        q = subsystem_exact(design, i)
-        g_aff = g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None
-        checks += _guard("sliding_polynomial", f"Sliding polynomial C_{i} Schur", i,
-                         lambda q=q, i=i: check_sliding_polynomial(q["C"], subsystem=i))
-        checks += _guard("reference_polynomial", f"Reference polynomial a_{i} Schur", i,
-                         lambda q=q, i=i: check_reference_polynomial(q["a"], subsystem=i))
-        l2 = _guard("lemma2", f"Lemma 2: D_{i} > 0", i,
-                    lambda q=q, i=i, g=g_aff: check_lemma2(q["C"], subsystem=i,
-                                                           eps=ver.lemma2_eps, g_affine=g))
-        checks += l2
-        lam = l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
-        lambdas.append(lam)
-        checks += _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
-                         lambda q=q, i=i: check_gains(q["alpha"], q["beta"], q["G"], q["k1"],
-                                                      q["k2"], subsystem=i))
-        try:
-            suggestions[f"subsystem_{i}"] = synthesize_gains(
-                s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1, bbar=s.bbar, c_r=s.C[-1],
-                eps_h=s.eps_h, switching=s.switching,
-                boundary_layer=s.boundary_layer if s.switching == "sat" else None)
-        except Exception as exc:
-            suggestions[f"subsystem_{i}"] = {"available": False,
-                                             "error": f"{type(exc).__name__}: {exc}"}
-    checks += _guard("structure", "Structure of class (1)", None,
-                     lambda: check_structure(design))
+    exact = [subsystem_exact(design, i) for i in range(1, design.m + 1)]
+    calls = [(i, q["C"], design.verification.lemma2_eps,
+              g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None)
+             for i, q in enumerate(exact, start=1)]
+    if helper is not None:      # the SDPs run in the helper meanwhile
+        helper.submit(_lemma2_checks, calls)
+    blocks, suggestions = _subsystem_checks(design, exact)
+    design_checks = _guard("structure", "Structure of class (1)", None,
+                           lambda: check_structure(design))
     assum = _guard("assumption_1", "Assumptions 1-2", None,
                    lambda: check_assumptions(design, sim_result))
-    checks += assum
-    checks += _guard("reaching_condition", "Reaching condition", None,
-                     lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
-    checks += _guard("lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
-                     lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp))
-    checks += _guard("closed_loop_simulation", "Closed loop", None,
-                     lambda: check_closed_loop(design, sim_result))
-    checks += _guard("closed_loop_certificate", "Closed-loop certificate", None,
-                     lambda: check_closed_loop_certificate(design))
-    try:  # hints only for designs the point certificate passes (issue 16, item 5)
-        suggestions = certify_hints(design, suggestions)
-    except Exception as exc:
-        for h in suggestions.values():
-            h.update(available=False, reason=f"hint certification raised "
-                                             f"{type(exc).__name__}: {exc}")
+    design_checks += assum + _guard(
+        "reaching_condition", "Reaching condition", None,
+        lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
+    loop_checks, suggestions = _closed_loop_checks(design, sim_result, suggestions)
+    lemma2, solvers = helper.result() if helper is not None else _lemma2_checks(calls)
+    lambdas = [l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
+               for l2 in lemma2]
+    checks: list[CheckResult] = []
+    for (sliding, reference, gain), l2 in zip(blocks, lemma2, strict=True):
+        checks += sliding + reference + l2 + gain
+    checks += design_checks + _guard(
+        "lemma1_eps_h", "Lemma 1: eps_h > |eps| (estimate)", None,
+        lambda: check_lemma1(design, sim_result, lam=lambdas, samples=g_smp)) + loop_checks
     return VerificationResult(design_name=design.name, input_hash=design.hash(),
-                              checks=checks, versions=tool_versions(),
+                              checks=checks, versions=tool_versions(solvers),
                               suggestions=suggestions,
                               elapsed_s=time.perf_counter() - t0)

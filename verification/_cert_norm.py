@@ -13,7 +13,6 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ._cert_arb import flint_module, norm2_up, sq_up
 
@@ -136,6 +135,9 @@ def _eigen_basis(A: np.ndarray):
                      and abs(lam[j] - lam[i]) <= 1e-7 * max(1.0, abs(lam[i]))]
             used.update(group)
             if group:   # a repeated real eigenvalue: an orthonormal basis of its eigenspace
+                # imported here: a verification that needs no norm need not import scipy
+                import scipy.linalg
+
                 ns = scipy.linalg.null_space(A - lam[i].real * np.eye(d), rcond=1e-7)
                 if ns.shape[1] != len(group) + 1:
                     return None
@@ -171,6 +173,9 @@ def make_block_norm(A: np.ndarray) -> BlockNorm:
     rotation-scaling form by its eigenvector basis, then the diagonal scaling
     delta^j (delta chosen among a few values to minimize the float norm).
     """
+    # imported here: a verification that needs no norm need not import scipy
+    import scipy.linalg
+
     fl = flint_module()
     T, Q = scipy.linalg.schur(A, output="real")
     d = A.shape[0]
