@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fsmc_cli._path import drop_working_folder_from_path
 from fsmc_sym.base import limits
 from fsmc_sym.base._escape import path_component
 from fsmc_sym.base._files import (
@@ -138,16 +139,14 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     return _EXIT_OK
 
 
-#: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack).
-_HELPER_IMPORTS = ("cvxpy", "verification.lmi", "verification.polynomials")
-
-
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from verification._helper import Helper
+    if args._helper is not None:         # started by fsmc_cli._entry.run, which closes it
+        return _verify(args, args._helper)
+    from fsmc_cli._helper import VERIFY_IMPORTS, Helper
 
     # before numpy and CasADi are imported: cvxpy's import (most of the command's time)
-    # then runs in a helper process beside the rest (verification._helper)
-    helper = Helper.start(_HELPER_IMPORTS)
+    # then runs in a helper process beside the rest (fsmc_cli._helper)
+    helper = Helper.start(VERIFY_IMPORTS)
     try:
         return _verify(args, helper)
     finally:
@@ -575,10 +574,15 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``fsmc`` console script; returns the exit code."""
+def main(argv: list[str] | None = None, *, helper=None) -> int:
+    """Entry point of the ``fsmc`` console script; returns the exit code.
+
+    ``helper``: the helper process :func:`fsmc_cli._entry.run` started for ``fsmc verify``
+    (:mod:`fsmc_cli._helper`; the caller closes it), else None.
+    """
     parser = _parser()
     args = parser.parse_args(argv)
+    args._helper = helper
     args._created = []
     args._claimed = []
     try:
@@ -633,16 +637,8 @@ def _silence_stdout() -> None:
         pass
 
 
-def _drop_working_folder_from_path() -> None:
-    """``python -m`` puts the working folder first on sys.path: take it out again, so
-    that later imports (a user plant module, lazily imported packages) never come
-    from the working folder implicitly; they come from PYTHONPATH and the installed
-    packages, as with the ``fsmc`` console script."""
-    if sys.flags.safe_path or not sys.path:
-        return
-    first = sys.path[0]
-    if first in ("", ".") or os.path.abspath(first) == os.getcwd():
-        sys.path.pop(0)
+#: Kept under its old name (``python fsmc_cli/cli.py`` and older callers).
+_drop_working_folder_from_path = drop_working_folder_from_path
 
 
 if __name__ == "__main__":  # pragma: no cover

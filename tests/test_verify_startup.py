@@ -1,7 +1,7 @@
 """Start-up of ``fsmc verify`` (issue 21 item 3): what it imports, and its helper process.
 
 ``fsmc verify`` forks a helper process at its start that imports cvxpy and runs the
-Lemma 2 SDPs (:mod:`verification._helper`) while the command loads the design and runs
+Lemma 2 SDPs (:mod:`fsmc_cli._helper`) while the command loads the design and runs
 the other checks. These tests check, in fresh processes (never timed):
 
 * the command itself imports neither cvxpy nor scipy (nor matplotlib, Dask, pandas,
@@ -111,7 +111,7 @@ def test_verify_brief_table_with_and_without_helper_is_the_same():
 
 _HELPER = r'''
 import os, signal, sys, threading, time
-from verification._helper import Helper
+from fsmc_cli._helper import Helper
 PARENT = os.getpid()
 
 def pid_job(tag):

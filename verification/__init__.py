@@ -126,7 +126,7 @@ def _lemma2_checks(calls: list[tuple[int, Any, float, Any]]
                    ) -> tuple[list[list[CheckResult]], dict[str, str]]:
     """Lemma 2 of each subsystem, each guarded as by :func:`verify` (one ``(i, C, eps,
     g_affine)`` per subsystem), and the versions of cvxpy and Clarabel: the job
-    :func:`verify` hands to its helper process (:mod:`verification._helper`; a
+    :func:`verify` hands to its helper process (:mod:`fsmc_cli._helper`; a
     module-level function pickles by reference)."""
     from .lmi import check_lemma2
 
@@ -196,8 +196,9 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
         The validated design.
     sim_result : fsmc_sym.SimulationResult, optional
         A VM simulation of the design to reuse (default: simulated here).
-    helper : verification._helper.Helper, optional
-        A helper process that imports cvxpy meanwhile (``fsmc verify`` starts one): the
+    helper : object, optional
+        A helper process that imports cvxpy meanwhile, with ``submit(fn, *args)`` and
+        ``result()`` (``fsmc verify`` starts one, :class:`fsmc_cli._helper.Helper`): the
         Lemma 2 SDPs run there while the other checks run here. The results are the
         same with or without it (without, or when it fails, they are computed here).
 

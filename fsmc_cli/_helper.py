@@ -1,12 +1,15 @@
-"""A forked helper process that imports cvxpy while the other checks run (issue 21 item 3).
+"""A forked helper process that imports cvxpy while ``fsmc verify`` runs the other checks
+(issue 21 item 3).
 
 Most of the time of ``fsmc verify`` on the paper's examples went into importing cvxpy
 (with the scipy modules it imports itself), which only the Lemma 2 SDP needs. The
 import cannot be avoided -- cvxpy + Clarabel is the SDP path -- but on a machine with
 two cores it can run beside the rest: :meth:`Helper.start` forks the command at its
-start, while it is still a single-threaded process that has imported neither numpy nor
-CasADi (so the fork copies nothing that could be in an inconsistent state), and the
-child imports the given modules at once. The parent computes the inputs of the job and
+start (:func:`fsmc_cli._entry.run`, before even the argument parser is imported), while
+it is still a single-threaded process that has imported neither numpy nor CasADi (so the
+fork copies nothing that could be in an inconsistent state), and the child imports the
+given modules at once. This module imports only the standard library, so that the fork
+comes early. The parent computes the inputs of the job and
 hands it over (:meth:`Helper.submit`), goes on with the other checks, then collects the
 result (:meth:`Helper.result`).
 
@@ -17,8 +20,9 @@ Robustness:
   computed. When anything goes wrong with the helper (it could not be started, the child
   died or was killed, the result does not unpickle), :meth:`Helper.result` runs the job
   in the parent instead: the outcome never depends on the helper;
-* the job and its result go through two unlinked temporary files (no pipe buffer to
-  fill, so no dead lock); a one-byte pipe says "go" and the child's exit says "done";
+* the job and its result go through two anonymous files (``memfd``, else unlinked
+  temporary files: no pipe buffer to fill, so no dead lock); a one-byte pipe says "go"
+  and the child's exit says "done";
 * signals: the child restores the default SIGINT / SIGTERM actions (a Ctrl-C, sent to
   the whole foreground process group, ends it at once and quietly); the parent waits in
   ``os.waitpid``, which a signal interrupts (KeyboardInterrupt or ``Terminated`` as
@@ -39,19 +43,27 @@ import os
 import pickle
 import signal
 import sys
-import tempfile
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["Helper"]
+__all__ = ["Helper", "VERIFY_IMPORTS"]
+
+#: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack).
+VERIFY_IMPORTS = ("cvxpy", "verification.lmi", "verification.polynomials")
 
 #: The environment variable that turns the helper off (``FSMC_HELPER=0``).
 ENV = "FSMC_HELPER"
 
 
 def _temp_fd() -> int:
-    """A private (0600) temporary file, already unlinked: its descriptor."""
+    """An anonymous file (memfd), else a private (0600) temporary file already unlinked:
+    its descriptor."""
+    if hasattr(os, "memfd_create"):
+        with contextlib.suppress(OSError):
+            return os.memfd_create("fsmc-helper", os.MFD_CLOEXEC)
+    import tempfile
+
     fd, path = tempfile.mkstemp(prefix="fsmc-helper-")
     os.unlink(path)
     return fd
@@ -141,6 +153,11 @@ class Helper:
             _child(tuple(modules), go_r, job, out)
         os.close(go_r)
         return cls(pid, go_w, job, out)
+
+    @property
+    def pid(self) -> int | None:
+        """The child's pid while it is not reaped."""
+        return self._pid
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> None:
         """Hand the job ``fn(*args)`` to the helper (once); ``fn`` and ``args`` must pickle
