@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from fsmc_sym.design.schema import Design
-from fsmc_sym.model.loop import closed_loop_step, initial_state
+from fsmc_sym.model.loop import initial_state
 
 from ._cert_arb import (
     ArbProgram,
@@ -55,6 +55,7 @@ from ._cert_zono import (
     piece_balls,
     tube_balls,
 )
+from ._graphs import closed_loop_step
 
 __all__ = ["box_certificate"]
 

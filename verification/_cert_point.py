@@ -16,7 +16,7 @@ import numpy as np
 from fsmc_sym.blocks.fuzzy import fuzzy_basis
 from fsmc_sym.design.schema import Design
 from fsmc_sym.model.controller import adaptive_layout
-from fsmc_sym.model.loop import closed_loop_step, initial_state, simulate
+from fsmc_sym.model.loop import initial_state, simulate
 
 from ._cert_arb import (
     ArbProgram,
@@ -28,6 +28,7 @@ from ._cert_arb import (
 )
 from ._cert_local import Coordinates, local_certificate, phi_eval
 from ._cert_norm import make_block_norm
+from ._graphs import closed_loop_step
 
 __all__ = ["CertificateOutcome", "point_certificate", "certificate_budgets", "NOT_COVERED"]
 

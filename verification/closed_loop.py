@@ -82,9 +82,9 @@ import numpy as np
 
 from fsmc_sym.blocks.fuzzy import fuzzy_basis
 from fsmc_sym.model.controller import adaptive_layout, graph_type, initial_adaptive_state
-from fsmc_sym.model.loop import closed_loop_step
 from fsmc_sym.model.outcome import RATE_LIMIT, chattering_metrics, chatters, classify, tail_steps
 
+from ._graphs import closed_loop_step
 from .result import CheckResult, Verdict
 from .structure import _state_labels
 
