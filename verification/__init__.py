@@ -82,16 +82,22 @@ def tool_versions(solvers: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
+def _raised(name: str, title: str, subsystem: int | None, exc: Exception
+            ) -> list[CheckResult]:
+    """The UNDECIDED result of a check that raised ``exc`` unexpectedly."""
+    return [CheckResult(name=name, title=title, verdict=Verdict.UNDECIDED,
+                        subsystem=subsystem, kind="numerical",
+                        message=f"check raised {type(exc).__name__}: {exc}",
+                        evidence={"error": f"{type(exc).__name__}: {exc}"})]
+
+
 def _guard(name: str, title: str, subsystem: int | None, fn: Callable[[], Any]
            ) -> list[CheckResult]:
     """Run one check; an unexpected exception becomes an UNDECIDED result."""
     try:
         res = fn()
     except Exception as exc:
-        return [CheckResult(name=name, title=title, verdict=Verdict.UNDECIDED,
-                            subsystem=subsystem, kind="numerical",
-                            message=f"check raised {type(exc).__name__}: {exc}",
-                            evidence={"error": f"{type(exc).__name__}: {exc}"})]
+        return _raised(name, title, subsystem, exc)
     if isinstance(res, CheckResult):
         return [res]
     return list(res)
@@ -122,19 +128,31 @@ def _omega_samples(design, sim_result) -> list | None:
         return None
 
 
-def _lemma2_checks(calls: list[tuple[int, Any, float, Any]]
-                   ) -> tuple[list[list[CheckResult]], dict[str, str]]:
-    """Lemma 2 of each subsystem, each guarded as by :func:`verify` (one ``(i, C, eps,
-    g_affine)`` per subsystem), and the versions of cvxpy and Clarabel: the job
-    :func:`verify` hands to its helper process (:mod:`fsmc_cli._helper`; a
-    module-level function pickles by reference)."""
-    from .lmi import check_lemma2
+def _lemma2_stages(calls: list[tuple[int, Any, float, Any]]) -> tuple[list[Any], dict[str, str]]:
+    """The SDP stage of Lemma 2 (:func:`verification.lmi.solve_lemma2_stage`) of each
+    subsystem, one ``(i, C, eps, g_affine)`` each -- a stage, or the UNDECIDED result
+    when it raised -- and the versions of cvxpy and Clarabel: the job :func:`verify`
+    hands to its helper process (a module-level function pickles by reference). The
+    exact certificates (python-flint) are left to :func:`_lemma2_results`."""
+    from .lmi import solve_lemma2_stage
 
-    checks = [_guard("lemma2", f"Lemma 2: D_{i} > 0", i,
-                     lambda C=C, i=i, eps=eps, g=g: check_lemma2(C, subsystem=i, eps=eps,
-                                                                 g_affine=g))
-              for i, C, eps, g in calls]
-    return checks, _solver_versions()
+    out: list[Any] = []
+    for i, C, eps, g in calls:
+        try:
+            out.append(solve_lemma2_stage(C, subsystem=i, eps=eps, g_affine=g))
+        except Exception as exc:
+            out.append(_raised("lemma2", f"Lemma 2: D_{i} > 0", i, exc))
+    return out, _solver_versions()
+
+
+def _lemma2_results(stages: list[Any]) -> list[list[CheckResult]]:
+    """Lemma 2 of each subsystem from its SDP stage: as :func:`verification.lmi.check_lemma2`
+    (guarded as every check)."""
+    from .lmi import finish_lemma2
+
+    return [st if isinstance(st, list) else
+            _guard("lemma2", f"Lemma 2: D_{i} > 0", i, lambda st=st: finish_lemma2(st))
+            for i, st in enumerate(stages, start=1)]
 
 
 def _subsystem_checks(design, exact: list[dict[str, Any]]
@@ -225,7 +243,7 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
               g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None)
              for i, q in enumerate(exact, start=1)]
     if helper is not None:      # the SDPs run in the helper meanwhile
-        helper.submit(_lemma2_checks, calls)
+        helper.submit(_lemma2_stages, calls)
     blocks, suggestions = _subsystem_checks(design, exact)
     design_checks = _guard("structure", "Structure of class (1)", None,
                            lambda: check_structure(design))
@@ -235,7 +253,8 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
         "reaching_condition", "Reaching condition", None,
         lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
     loop_checks, suggestions = _closed_loop_checks(design, sim_result, suggestions)
-    lemma2, solvers = helper.result() if helper is not None else _lemma2_checks(calls)
+    stages, solvers = helper.result() if helper is not None else _lemma2_stages(calls)
+    lemma2 = _lemma2_results(stages)
     lambdas = [l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
                for l2 in lemma2]
     checks: list[CheckResult] = []

@@ -57,6 +57,9 @@ __all__ = [
     "solve_lemma2",
     "certify_pd_exact",
     "check_lemma2",
+    "Lemma2Stage",
+    "solve_lemma2_stage",
+    "finish_lemma2",
 ]
 
 _CERT_METHOD = "exact rational Gaussian elimination"
@@ -568,6 +571,32 @@ def check_lemma2(
     ValueError
         If ``C`` is empty, not 1-D or not finite, or ``eps``/``bound`` invalid.
     """
+    return finish_lemma2(solve_lemma2_stage(C, subsystem, eps, bound, g_affine))
+
+
+@dataclass
+class Lemma2Stage:
+    """The SDP stage of :func:`check_lemma2` (cvxpy + Clarabel), before the exact
+    certificate: what :func:`finish_lemma2` needs (plain data: it pickles, so that
+    ``fsmc verify`` can run this stage in its helper process)."""
+
+    c: np.ndarray
+    cq: list[Fraction]
+    eps: float
+    subsystem: int | None
+    evidence: dict[str, Any]
+    sol: Lemma2Solution
+
+
+def solve_lemma2_stage(C: Sequence[Any] | np.ndarray, subsystem: int | None = None,
+                       eps: float = 1e-6, bound: float | None = None,
+                       g_affine: tuple[Any, Any] | None = None) -> Lemma2Stage:
+    """The first stage of :func:`check_lemma2`: inputs, solver versions and the SDP(s).
+
+    The exact parts (the analytic certificate, the certificate of the solver's point,
+    python-flint) are left to :func:`finish_lemma2`; the evidence keeps its key order
+    (``analytic_certificate`` is filled in there).
+    """
     from verification.polynomials import exact_coefficients
 
     c = real_vector(C, "C")
@@ -579,12 +608,20 @@ def check_lemma2(
         "solver": "CLARABEL", "solver_version": _solver_version("CLARABEL"),
         "cvxpy_version": _cvxpy_version(), "min_eigenvalue": None, "solver_t": None,
         "certificate": None, "solve_time_s": None, "residuals": {}, "eps": eps,
-        "bound": bound, "analytic_certificate": _analytic_certificate(cq),
-        "finding": FINDING,
+        "bound": bound, "analytic_certificate": None, "finding": FINDING,
     }
     sol = _solve_with_fallback(c, eps, bound, g_affine, evidence)
-    cert = _certify_solution(sol, c, cq, eps, evidence)
-    return _lemma2_verdict(sol, cert.certified, cert.min_eig, eps, subsystem, evidence)
+    return Lemma2Stage(c, list(cq), eps, subsystem, evidence, sol)
+
+
+def finish_lemma2(stage: Lemma2Stage) -> CheckResult:
+    """The second stage of :func:`check_lemma2`: the analytic certificate, the exact
+    certificate of the solver's point and the verdict."""
+    c, cq, eps, evidence = stage.c, stage.cq, stage.eps, stage.evidence
+    evidence["analytic_certificate"] = _analytic_certificate(cq)
+    cert = _certify_solution(stage.sol, c, cq, eps, evidence)
+    return _lemma2_verdict(stage.sol, cert.certified, cert.min_eig, eps, stage.subsystem,
+                           evidence)
 
 
 def _solve_with_fallback(c: np.ndarray, eps: float, bound: float,
