@@ -8,10 +8,11 @@ two cores it can run beside the rest: :meth:`Helper.start` forks the command at 
 start (:func:`fsmc_cli._entry.run`, before even the argument parser is imported), while
 it is still a single-threaded process that has imported neither numpy nor CasADi (so the
 fork copies nothing that could be in an inconsistent state), and the child imports the
-given modules at once. This module imports only the standard library, so that the fork
-comes early. The parent computes the inputs of the job and
-hands it over (:meth:`Helper.submit`), goes on with the other checks, then collects the
-result (:meth:`Helper.result`).
+given modules at once (this module imports only the standard library, so that the fork
+comes early). The parent computes the inputs of the job and hands it over
+(:meth:`Helper.submit`), goes on with the other checks, then collects the result
+(:meth:`Helper.result`). ``fsmc verify``'s job is the SDP stage of Lemma 2
+(:func:`verification._lemma2_stages`); the parent does the exact certificates.
 
 Robustness:
 
@@ -27,9 +28,10 @@ Robustness:
   the whole foreground process group, ends it at once and quietly); the parent waits in
   ``os.waitpid``, which a signal interrupts (KeyboardInterrupt or ``Terminated`` as
   anywhere else), and :meth:`Helper.close` kills and reaps the child in every case
-  (call it in a ``finally``); a child whose parent died finds the "go" pipe at EOF and
-  exits. The child's stdout is /dev/null (a pipe reader sees EOF when the parent
-  exits); its stderr is the parent's (a warning of the job is printed as in-process);
+  (call it in a ``finally``); a child whose parent was killed (SIGKILL) finds the "go"
+  pipe at EOF and exits, or ends after its job. The child's stdout is /dev/null (a
+  pipe reader sees EOF when the parent exits); its stderr is the parent's (a warning of
+  the job is printed as in-process);
 * the helper is used only where it pays and is safe: a POSIX ``fork``, one thread, the
   modules not imported yet (i.e. a fresh ``fsmc`` process); ``FSMC_HELPER=0`` turns it
   off (the same results, the job then runs in-process).
@@ -141,7 +143,8 @@ class Helper:
             fds += [_temp_fd(), _temp_fd()]
             fds += os.pipe()
             for stream in (sys.stdout, sys.stderr):
-                stream.flush()      # nothing buffered is written twice
+                if stream is not None:
+                    stream.flush()  # nothing buffered is written twice
             pid = os.fork()
         except OSError:
             for fd in fds:

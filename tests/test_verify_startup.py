@@ -227,3 +227,26 @@ def test_stopped_verify_leaves_no_helper_behind(signum, group, delay):
         assert "Traceback" not in err
         assert len(err.strip().splitlines()) == 1, err
     assert _group_gone(p.pid)
+
+
+def test_lemma2_stage_pickles_and_finishes_as_check_lemma2(paper_designs):
+    """The helper's job result goes through pickle: the finished check is the in-process
+    check_lemma2, evidence and key order included (apart from the solver's wall time)."""
+    import pickle
+
+    from fsmc_sym.model.loop import simulate
+    from verification import _omega_samples
+    from verification._exact import subsystem_exact
+    from verification.approximation import g_affine_for_lemma2
+    from verification.lmi import check_lemma2, finish_lemma2, solve_lemma2_stage
+
+    design = paper_designs["paper_numerical"]
+    smp = _omega_samples(design, simulate(design))
+    for i in range(1, design.m + 1):
+        C = subsystem_exact(design, i)["C"]
+        g = g_affine_for_lemma2(smp[i - 1])
+        stage = pickle.loads(pickle.dumps(solve_lemma2_stage(C, subsystem=i, g_affine=g)))
+        a, b = finish_lemma2(stage), check_lemma2(C, subsystem=i, g_affine=g)
+        da, db = _untimed(a.to_dict()), _untimed(b.to_dict())
+        assert json.dumps(da) == json.dumps(db)
+        assert a.verdict.value == "PASS" and a.kind == "proof"
