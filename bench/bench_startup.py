@@ -29,6 +29,10 @@ Then the breakdown of ``fsmc verify``:
   the Omega samples, the gain synthesis and the hint certification, medians over the
   runs.
 
+Every run keeps its bytecode in a private folder of the temporary directory
+(``PYTHONPYCACHEPREFIX``, filled by the warm-up runs), as an installed package would in
+its ``__pycache__`` (also when ``PYTHONDONTWRITEBYTECODE`` is set in the calling shell).
+
 Prints Markdown and writes it to bench/results_startup.md (atomically).
 
 Usage::
@@ -50,6 +54,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -97,13 +102,18 @@ def _fsmc() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "fsmc_cli"]
 
 
+#: Where the runs keep their bytecode (PYTHONPYCACHEPREFIX): out of the checkouts.
+_PYCACHE = Path(tempfile.gettempdir()) / f"fsmc-bench-pycache-{os.getuid()}"
+
+
 def _env(root: Path, extra: dict[str, str] | None = None) -> dict[str, str]:
     """The environment of the runs: the checkout ``root`` first on the path; bytecode
-    caching on (as for an installed package: PYTHONDONTWRITEBYTECODE would make every run
-    compile the project's modules again)."""
+    caching on, as for an installed package (PYTHONDONTWRITEBYTECODE would make every run
+    compile the project's modules again), in :data:`_PYCACHE` (the warm-up runs fill it)."""
     old = os.environ.get("PYTHONPATH")
+    _PYCACHE.mkdir(mode=0o700, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), *filter(None, [old])]),
-               **(extra or {}))
+               PYTHONPYCACHEPREFIX=str(_PYCACHE), **(extra or {}))
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     return env
 
@@ -221,6 +231,12 @@ _VERIFY_MODULES = ("numpy", "casadi", "flint", "cvxpy", "verification", "verific
                    "fsmc_sym.model.loop", "fsmc_sym.design.schema", "fsmc_cli.cli")
 
 
+#: The part of verify that runs in the helper process (cvxpy + Clarabel).
+_SDP_STAGE = "lemma2: the SDPs (cvxpy + Clarabel)"
+#: Names of the breakdown rows that are check names (of the JSON) with more to say.
+_LABELS = {"lemma2": "lemma2: exact certificates and verdict"}
+
+
 def _timed(times: dict[str, float], label: str, fn):
     """``fn`` adding its CPU time to ``times[label]``."""
     def wrapped(*a, **k):
@@ -262,6 +278,7 @@ def _worker(design: str) -> int:
     gains.synthesize_gains = _timed(times, "gain synthesis (hints)", gains.synthesize_gains)
     loop.simulate = _timed(times, "simulation (VM, the design's steps)", loop.simulate)
     schema.load_design = _timed(times, "load_design", schema.load_design)
+    verification._lemma2_stages = _timed(times, _SDP_STAGE, verification._lemma2_stages)
     verification.verify = _timed(times, "verify (all)", verification.verify)
     t1 = time.process_time()
     with contextlib.redirect_stdout(io.StringIO()):
@@ -285,7 +302,7 @@ def check_breakdown(runs: int) -> dict[str, float]:
     for d in docs:
         rows["imports (every module verify uses)"].append(d["imports"])
         for k, v in d["times"].items():
-            rows[k].append(v)
+            rows[_LABELS.get(k, k)].append(v)
         named = sum(v for k, v in d["times"].items() if k not in ("verify (all)",
                                                                   "load_design"))
         rows["rest of verify (exact values, result)"].append(d["times"]["verify (all)"]
@@ -305,6 +322,13 @@ def _machine() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} cores; Python {platform.python_version()}"
+
+
+def _commit(root: Path) -> str:
+    """The short commit of the checkout ``root`` (``?`` when git cannot say)."""
+    out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                         capture_output=True, text=True)
+    return out.stdout.strip() or "?"
 
 
 def _table(head: list[str], rows: list[list[str]]) -> list[str]:
@@ -352,7 +376,17 @@ def _breakdown_section(split: dict[str, float], checks: dict[str, float], runs: 
             f"CPU of each part of the work, in fresh processes that first import every module "
             f"verify uses, then run it in-process with `FSMC_HELPER=0` (medians of {runs} "
             "runs; the check names are those of the JSON):", "",
-            *_table(["part", "CPU s"], [[k, f"{v:.3f}"] for k, v in rows])]
+            *_table(["part", "CPU s", "with the helper, runs in"],
+                    [[k, f"{v:.3f}", _where(k)] for k, v in rows])]
+
+
+def _where(row: str) -> str:
+    """Which process runs a row of the breakdown when the helper runs."""
+    if row == _SDP_STAGE:
+        return "the helper"
+    if row.startswith("imports"):
+        return "both (cvxpy and scipy: the helper only)"
+    return "the command" if row != "verify (all)" else "both"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -385,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     ref = [[f"`python -c {code!r}`", _measured(time_python(code, runs))]
            for code in REFERENCES]
     cmp = [] if other is None else [
-        f"Side by side (interleaved runs) with `{other}`:", "",
+        f"Side by side (interleaved runs) with `{other}` (commit {_commit(other)}; this "
+        f"checkout: commit {_commit(REPO)}):", "",
         *_table(["command", "this checkout", str(other)], cmp_rows), ""]
     load1 = os.getloadavg()
     md = ["# fsmc start-up time (bench/bench_startup.py)", "",

@@ -586,6 +586,8 @@ class Lemma2Stage:
     subsystem: int | None
     evidence: dict[str, Any]
     sol: Lemma2Solution
+    #: cvxpy's status names (:func:`_status_names`), read where cvxpy was imported
+    statuses: dict[str, str]
 
 
 def solve_lemma2_stage(C: Sequence[Any] | np.ndarray, subsystem: int | None = None,
@@ -611,17 +613,18 @@ def solve_lemma2_stage(C: Sequence[Any] | np.ndarray, subsystem: int | None = No
         "bound": bound, "analytic_certificate": None, "finding": FINDING,
     }
     sol = _solve_with_fallback(c, eps, bound, g_affine, evidence)
-    return Lemma2Stage(c, list(cq), eps, subsystem, evidence, sol)
+    return Lemma2Stage(c, list(cq), eps, subsystem, evidence, sol, _status_names())
 
 
 def finish_lemma2(stage: Lemma2Stage) -> CheckResult:
     """The second stage of :func:`check_lemma2`: the analytic certificate, the exact
-    certificate of the solver's point and the verdict."""
+    certificate of the solver's point and the verdict (no cvxpy import: the status names
+    come with the stage)."""
     c, cq, eps, evidence = stage.c, stage.cq, stage.eps, stage.evidence
     evidence["analytic_certificate"] = _analytic_certificate(cq)
-    cert = _certify_solution(stage.sol, c, cq, eps, evidence)
+    cert = _certify_solution(stage.sol, c, cq, eps, evidence, stage.statuses)
     return _lemma2_verdict(stage.sol, cert.certified, cert.min_eig, eps, stage.subsystem,
-                           evidence)
+                           evidence, stage.statuses)
 
 
 def _solve_with_fallback(c: np.ndarray, eps: float, bound: float,
@@ -661,7 +664,7 @@ class _Certified:
 
 
 def _certify_solution(sol: Lemma2Solution, c: np.ndarray, cq: Sequence[Fraction], eps: float,
-                      evidence: dict[str, Any]) -> _Certified:
+                      evidence: dict[str, Any], st: dict[str, str]) -> _Certified:
     """Certify ``D(lambda)`` of the solver's point exactly (repairing lambda_r at the boundary
     for the sup |g| criterion); record it in ``evidence``.
     """
@@ -670,7 +673,7 @@ def _certify_solution(sol: Lemma2Solution, c: np.ndarray, cq: Sequence[Fraction]
     lam = [float(x) for x in sol.lam]
     certified, cert = _certify_fractions(_exact_arrow(lam, cq))
     g_used = sol.criterion == _G_CRITERION
-    if not certified and g_used and sol.status == _status_names()["OPTIMAL"]:
+    if not certified and g_used and sol.status == st["OPTIMAL"]:
         lam, certified, cert = _repair(lam, cq, eps)
     evidence["lambda"] = lam
     min_eig = float(np.linalg.eigvalsh(lemma2_matrix(lam, c))[0])
@@ -700,10 +703,11 @@ def _repair(lam: list[float], cq: Sequence[Fraction], eps: float
 
 
 def _lemma2_verdict(sol: Lemma2Solution, certified: bool, min_eig: float | None, eps: float,
-                    subsystem: int | None, evidence: dict[str, Any]) -> CheckResult:
-    """The verdict of :func:`check_lemma2` from the solver status and the certificate."""
+                    subsystem: int | None, evidence: dict[str, Any], st: dict[str, str]
+                    ) -> CheckResult:
+    """The verdict of :func:`check_lemma2` from the solver status and the certificate
+    (``st``: cvxpy's status names, :func:`_status_names`)."""
     title = "Lemma 2: D positive definite"
-    st = _status_names()
 
     def _result(verdict: Verdict, kind: str, reason: str, message: str) -> CheckResult:
         evidence["reason"] = reason
