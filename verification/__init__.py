@@ -23,6 +23,10 @@
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
 
+``fsmc verify`` hands the SDP stage of Lemma 2 (cvxpy + Clarabel) to a helper process
+that imported cvxpy meanwhile (:mod:`fsmc_cli._helper`, the ``helper`` argument of
+:func:`verify`); the results are the same without it.
+
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
 recorded as UNDECIDED with the error, never lost.
