@@ -324,6 +324,16 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores; Python {platform.python_version()}"
 
 
+def _loaded(*loads: float) -> list[str]:
+    """A warning line when the machine was loaded (load average >= 0.5 per core)."""
+    cores = os.cpu_count() or 1
+    if max(loads) < 0.5 * cores:
+        return []
+    return [f"**This run was on a loaded machine** (load average up to {max(loads):.1f} on "
+            f"{cores} cores): its wall times are not those of a quiet machine, which the "
+            "targets are about; rerun the script on a quiet machine to judge them.", ""]
+
+
 def _commit(root: Path) -> str:
     """The short commit of the checkout ``root`` (``?`` when git cannot say)."""
     out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
@@ -429,6 +439,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} cores (and before each run, in the rows): on a shared, loaded "
           "machine the wall time includes waiting for a core, so the CPU time (user + system "
           "of the command and its helper process) is given beside it.", "",
+          *_loaded(load0[0], load1[0]),
           *_table(["target", "measured", "verdict"], rows), "",
           "Every command timed (fresh processes, interleaved; `FSMC_HELPER=0`: no helper "
           "process, the same work one thing after the other):", "",
