@@ -32,9 +32,11 @@ Robustness:
   pipe at EOF and exits, or ends after its job. The child's stdout is /dev/null (a
   pipe reader sees EOF when the parent exits); its stderr is the parent's (a warning of
   the job is printed as in-process);
-* the helper is used only where it pays and is safe: a POSIX ``fork``, one thread, the
-  modules not imported yet (i.e. a fresh ``fsmc`` process); ``FSMC_HELPER=0`` turns it
-  off (the same results, the job then runs in-process).
+* the helper is used only where it pays and is safe: a POSIX ``fork``, two cores or
+  more, one thread, the modules not imported yet (i.e. a fresh ``fsmc`` process);
+  ``FSMC_HELPER=0`` turns it off (the same results, the job then runs in-process). On a
+  machine whose cores are busy with other work the overlap gains little and the helper
+  costs the CPU time of its second numpy import.
 """
 
 from __future__ import annotations
@@ -69,6 +71,14 @@ def _temp_fd() -> int:
     fd, path = tempfile.mkstemp(prefix="fsmc-helper-")
     os.unlink(path)
     return fd
+
+
+def _cores() -> int:
+    """How many cores this process may run on (the helper pays only with two or more)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _read_all(fd: int) -> bytes:
@@ -133,9 +143,10 @@ class Helper:
     @classmethod
     def start(cls, modules: Sequence[str]) -> Helper | None:
         """Fork the helper, which imports ``modules`` at once; None when it would not pay or
-        might not be safe (no ``os.fork``, more than one thread, the modules already
-        imported, ``FSMC_HELPER=0``) or when the fork fails."""
-        if os.environ.get(ENV, "1") == "0" or not hasattr(os, "fork") or \
+        might not be safe (no ``os.fork``, fewer than two cores for this process, more
+        than one thread, the modules already imported, ``FSMC_HELPER=0``) or when the
+        fork fails."""
+        if os.environ.get(ENV, "1") == "0" or not hasattr(os, "fork") or _cores() < 2 or \
                 threading.active_count() != 1 or any(m in sys.modules for m in modules):
             return None
         fds: list[int] = []

@@ -172,7 +172,11 @@ elif case == "refused":
     threaded = Helper.start(())            # another thread runs: no fork
     ev.set()
     t.join()
-    print(off, loaded, threaded)
+    one_core = None
+    if hasattr(os, "sched_setaffinity"):   # one core for this process: nothing to overlap
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        one_core = Helper.start(())
+    print(off, loaded, threaded, one_core)
 '''
 
 
@@ -182,7 +186,7 @@ elif case == "refused":
     ("failing", "raised bad 3"),     # the job fails in the child, then in the parent
     ("unpicklable", "True"),
     ("close", "reaped"),
-    ("refused", "None None None"),
+    ("refused", "None None None None"),
 ])
 def test_helper_process(case, expected):
     p = subprocess.run([sys.executable, "-c", _HELPER, case], cwd=REPO, capture_output=True,
