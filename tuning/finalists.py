@@ -114,10 +114,11 @@ class VerifyCache:
         return replace(design, name="").hash()
 
     def compute(self, design):
-        """One verification (:func:`verification.verify`): what the cache stores."""
+        """One verification (:func:`verification.verify`, without the gain-synthesis
+        hints, which cannot change the choice): what the cache stores."""
         from verification import verify
 
-        return verify(design)
+        return verify(design, hints=False)
 
     def start(self, designs: Sequence[Any]) -> None:
         """Begin verifying ``designs`` (in this order) in forked worker processes.

@@ -41,7 +41,7 @@ from typing import Any
 
 from .result import CheckResult, Verdict, VerificationResult
 
-__all__ = ["verify", "Verdict", "CheckResult", "VerificationResult", "tool_versions",
+__all__ = ["verify", "NO_HINTS", "Verdict", "CheckResult", "VerificationResult", "tool_versions",
            "check_reaching_condition", "reaching_bound", "ReachingBound"]
 
 
@@ -159,7 +159,7 @@ def _lemma2_results(stages: list[Any]) -> list[list[CheckResult]]:
             for i, st in enumerate(stages, start=1)]
 
 
-def _subsystem_checks(design, exact: list[dict[str, Any]]
+def _subsystem_checks(design, exact: list[dict[str, Any]], hints: bool = True
                       ) -> tuple[list[tuple[list[CheckResult], ...]], dict[str, Any]]:
     """Per subsystem: the sliding and reference polynomials and the gain inequality (16)
     (in this order; Lemma 2 goes between the polynomials and (16)), and the gain-synthesis
@@ -178,6 +178,9 @@ def _subsystem_checks(design, exact: list[dict[str, Any]]
             _guard("gain_16", f"Gain inequality (16), subsystem {i}", i,
                    lambda q=q, i=i: check_gains(q["alpha"], q["beta"], q["G"], q["k1"],
                                                 q["k2"], subsystem=i))))
+        if not hints:
+            suggestions[f"subsystem_{i}"] = dict(NO_HINTS)
+            continue
         try:
             suggestions[f"subsystem_{i}"] = synthesize_gains(
                 s.alpha, s.beta, s.fuzzy.n_rules, G=s.G, k1=s.k1, bbar=s.bbar, c_r=s.C[-1],
@@ -189,7 +192,7 @@ def _subsystem_checks(design, exact: list[dict[str, Any]]
     return blocks, suggestions
 
 
-def _closed_loop_checks(design, sim_result, suggestions: dict[str, Any]
+def _closed_loop_checks(design, sim_result, suggestions: dict[str, Any], hints: bool = True
                         ) -> tuple[list[CheckResult], dict[str, Any]]:
     """The closed-loop simulation checks and the certificate; the hints kept only for a
     design the point certificate passes (issue 16, item 5)."""
@@ -200,6 +203,8 @@ def _closed_loop_checks(design, sim_result, suggestions: dict[str, Any]
                     lambda: check_closed_loop(design, sim_result))
     checks += _guard("closed_loop_certificate", "Closed-loop certificate", None,
                      lambda: check_closed_loop_certificate(design))
+    if not hints:
+        return checks, suggestions
     try:
         suggestions = certify_hints(design, suggestions)
     except Exception as exc:
@@ -209,7 +214,14 @@ def _closed_loop_checks(design, sim_result, suggestions: dict[str, Any]
     return checks, suggestions
 
 
-def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
+#: The hint entry of a subsystem when :func:`verify` was asked for no hints.
+NO_HINTS = {"available": False,
+            "reason": "not computed (verify(hints=False), as fsmc tune does for its "
+                      "finalists: run fsmc verify on the design for the hints)"}
+
+
+def verify(design, *, sim_result=None, helper=None, hints: bool = True
+           ) -> VerificationResult:
     """Run every verification check on a validated design.
 
     Parameters
@@ -223,6 +235,11 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
         ``result()`` (``fsmc verify`` starts one, :class:`fsmc_cli._helper.Helper`): the
         Lemma 2 SDPs run there while the other checks run here. The results are the
         same with or without it (without, or when it fails, they are computed here).
+    hints : bool
+        Compute the gain-synthesis hints and certify them (default). ``False`` leaves
+        every check as it is and gives each subsystem the hint :data:`NO_HINTS`
+        (``fsmc tune`` verifies its finalists so: a hint does not change which
+        candidate is best).
 
     Returns
     -------
@@ -248,7 +265,7 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
              for i, q in enumerate(exact, start=1)]
     if helper is not None:      # the SDPs run in the helper meanwhile
         helper.submit(_lemma2_stages, calls)
-    blocks, suggestions = _subsystem_checks(design, exact)
+    blocks, suggestions = _subsystem_checks(design, exact, hints)
     design_checks = _guard("structure", "Structure of class (1)", None,
                            lambda: check_structure(design))
     assum = _guard("assumption_1", "Assumptions 1-2", None,
@@ -256,7 +273,7 @@ def verify(design, *, sim_result=None, helper=None) -> VerificationResult:
     design_checks += assum + _guard(
         "reaching_condition", "Reaching condition", None,
         lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
-    loop_checks, suggestions = _closed_loop_checks(design, sim_result, suggestions)
+    loop_checks, suggestions = _closed_loop_checks(design, sim_result, suggestions, hints)
     stages, solvers = helper.result() if helper is not None else _lemma2_stages(calls)
     lemma2 = _lemma2_results(stages)
     lambdas = [l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
