@@ -284,6 +284,15 @@ def fast_reductions(src: str) -> str:
 _MTIMES_HEAD = ("static void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, "
                 "casadi_int ncol_x,\n    const casadi_real* y, casadi_int ncol_y, "
                 "casadi_real* z, casadi_int tr) {\n")
+#: CasADi's loop of the plain (not transposed) product: z += x y.
+_PLAIN_LOOP = """    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }
+"""
 MTIMES_DENSE = _MTIMES_HEAD + """  casadi_int i, j, k;
   if (tr) {
     for (i=0; i<ncol_y; ++i) {
@@ -294,14 +303,7 @@ MTIMES_DENSE = _MTIMES_HEAD + """  casadi_int i, j, k;
       }
     }
   } else {
-    for (i=0; i<ncol_y; ++i) {
-      for (j=0; j<nrow_x; ++j) {
-        for (k=0; k<ncol_x; ++k) {
-          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
-        }
-      }
-    }
-  }
+""" + _PLAIN_LOOP + """  }
 }"""
 
 #: The same products and sums, in the same order for every entry of z (CasADi's z never
@@ -341,14 +343,7 @@ MTIMES_DENSE_LOCAL = _MTIMES_HEAD + """  /* fsmc_sym: CasADi's products and sums
       }
     }
   } else {
-    for (i=0; i<ncol_y; ++i) {
-      for (j=0; j<nrow_x; ++j) {
-        for (k=0; k<ncol_x; ++k) {
-          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
-        }
-      }
-    }
-  }
+""" + _PLAIN_LOOP + """  }
 }"""
 
 _MAC_OUT_RE = re.compile(
