@@ -54,7 +54,7 @@ from typing import Any
 __all__ = ["Helper", "VERIFY_IMPORTS"]
 
 #: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack).
-VERIFY_IMPORTS = ("cvxpy", "verification.lmi", "verification.polynomials")
+VERIFY_IMPORTS = ("scipy.sparse", "clarabel", "verification.lmi", "verification.polynomials")
 
 #: The environment variable that turns the helper off (``FSMC_HELPER=0``).
 ENV = "FSMC_HELPER"

@@ -3,9 +3,9 @@
 :func:`verify` runs, per subsystem where they apply:
 
 1. the sliding and reference polynomials (Schur stability, exact; equations.md §3, §2);
-2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (cvxpy +
-   Clarabel; lambda minimizes sup |g_i| of (11) on samples of Omega) with an
-   exact rational certificate (§5);
+2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (Clarabel,
+   formulated directly, without cvxpy; lambda minimizes sup |g_i| of (11) on samples
+   of Omega) with an exact rational certificate (§5);
 3. the gain inequality (16) (§6), the discrete-time reaching condition (an
    upper bound of the switching gain the paper does not state; see
    :mod:`verification.reaching`), and synthesis hints respecting both;
@@ -55,9 +55,14 @@ def __getattr__(name: str):
 
 
 def _solver_versions() -> dict[str, str]:
-    """Versions of cvxpy and Clarabel (imported for it)."""
+    """Versions of Clarabel (imported for it) and of cvxpy only when it was imported (by a
+    check that used it: Lemma 2's SDPs do not, :mod:`verification.lmi`)."""
+    import sys
+
     out = {}
     for mod in ("cvxpy", "clarabel"):
+        if mod == "cvxpy" and mod not in sys.modules:
+            continue
         try:
             out[mod] = __import__(mod).__version__
         except Exception as exc:
@@ -68,8 +73,9 @@ def _solver_versions() -> dict[str, str]:
 def tool_versions(solvers: dict[str, str] | None = None) -> dict[str, str]:
     """Versions of the tools the checks depend on.
 
-    ``solvers``: those of cvxpy and Clarabel when already known (from the process that
-    ran the SDPs, see :func:`verify`); by default they are imported here.
+    ``solvers``: those of Clarabel (and of cvxpy, when it was imported) when already known
+    (from the process that ran the SDPs, see :func:`verify`); by default they are read
+    here (cvxpy's only when it is imported: it is never imported for its version).
     """
     import casadi
     import numpy

@@ -28,8 +28,14 @@ documented criterion:
 * without samples: the most robust certificate under the normalization
   ``lambda_hat <= bound`` (default 1): ``maximize t s.t. D - t I >> 0``.
 
-The SDPs are solved with cvxpy/Clarabel on ``C / s`` (``s`` a power of two, so
-the scaling is exact; ``D(s lambda_hat, C) = s D(lambda_hat, C / s)``). The
+The SDPs are solved with Clarabel on ``C / s`` (``s`` a power of two, so
+the scaling is exact; ``D(s lambda_hat, C) = s D(lambda_hat, C / s)``), by default
+formulated directly in Clarabel's standard form (``modeller="clarabel"``, no cvxpy
+import: :func:`_direct_data`, the PSD cone in Clarabel's scaled svec form) and, as a
+named alternative and independent cross-check, modelled with cvxpy
+(``modeller="cvxpy"``, which hands the same problem to the same solver with the same
+settings). Either way the status is reported in cvxpy's status names
+(:data:`CLARABEL_STATUS_MAP`, as cvxpy's own Clarabel interface maps them). The
 solver is never trusted: the returned ``lambda`` is re-checked by an exact
 rational Gaussian elimination of ``D`` with the exact decimals of C
 (equations.md section 10) that does not depend on the solver.
@@ -60,9 +66,52 @@ __all__ = [
     "Lemma2Stage",
     "solve_lemma2_stage",
     "finish_lemma2",
+    "STATUS",
+    "CLARABEL_STATUS_MAP",
+    "MODELLERS",
+    "clarabel_status",
 ]
 
 _CERT_METHOD = "exact rational Gaussian elimination"
+
+#: cvxpy's status strings (``cvxpy.settings``; a test checks they are cvxpy's values), so
+#: that the direct path reports what the cvxpy path reports without importing cvxpy.
+STATUS = {
+    "OPTIMAL": "optimal",
+    "OPTIMAL_INACCURATE": "optimal_inaccurate",
+    "INFEASIBLE": "infeasible",
+    "INFEASIBLE_INACCURATE": "infeasible_inaccurate",
+    "UNBOUNDED": "unbounded",
+    "UNBOUNDED_INACCURATE": "unbounded_inaccurate",
+    "USER_LIMIT": "user_limit",
+    "SOLVER_ERROR": "solver_error",
+    "INFEASIBLE_OR_UNBOUNDED": "infeasible_or_unbounded",
+}
+
+#: Clarabel's statuses (``clarabel.SolverStatus`` names) in cvxpy's status names, as
+#: cvxpy's Clarabel interface (``clarabel_conif.py``, ``CLARABEL.STATUS_MAP``) maps them;
+#: a name it does not list (``CallbackTerminated``, or a future one) is ``solver_error``
+#: there too (its default), see :func:`clarabel_status`.
+CLARABEL_STATUS_MAP = {
+    "Solved": STATUS["OPTIMAL"],
+    "AlmostSolved": STATUS["OPTIMAL_INACCURATE"],
+    "PrimalInfeasible": STATUS["INFEASIBLE"],
+    "AlmostPrimalInfeasible": STATUS["INFEASIBLE_INACCURATE"],
+    "DualInfeasible": STATUS["UNBOUNDED"],
+    "AlmostDualInfeasible": STATUS["UNBOUNDED_INACCURATE"],
+    "MaxIterations": STATUS["USER_LIMIT"],
+    "MaxTime": STATUS["USER_LIMIT"],
+    "NumericalError": STATUS["SOLVER_ERROR"],
+    "InsufficientProgress": STATUS["SOLVER_ERROR"],
+    "Unsolved": STATUS["SOLVER_ERROR"],
+    "CallbackTerminated": STATUS["SOLVER_ERROR"],
+}
+
+#: The statuses with which cvxpy returns the solver's point (``cvxpy.settings.SOLUTION_PRESENT``).
+_SOLUTION_PRESENT = (STATUS["OPTIMAL"], STATUS["OPTIMAL_INACCURATE"], STATUS["USER_LIMIT"])
+
+#: The modellers of :func:`solve_lemma2` and how the evidence names them.
+MODELLERS = {"clarabel": "clarabel (direct)", "cvxpy": "cvxpy"}
 _ROBUST_CRITERION = "max lambda_min(D), lambda_hat <= bound"
 _G_CRITERION = "min sup |g| on Omega samples"
 
@@ -92,13 +141,15 @@ class Lemma2Solution:
         ``psd`` (``max(0, t - lambda_min(D))``), ``lower`` and ``upper`` (box
         violations of ``lambda_hat``), and ``num_iters`` when known.
     solve_time : float
-        Wall-clock seconds of the solve (including cvxpy compilation).
+        Wall-clock seconds of the solve (including the modelling).
     scale : float
         Power of two ``s`` the SDP was solved with (``lambda = s lambda_hat``).
     error : str or None
         Error text when the solver raised.
     criterion : str
         Which criterion chose lambda.
+    modeller : str
+        How the SDP was modelled: ``"clarabel (direct)"`` or ``"cvxpy"``.
     """
 
     lam: np.ndarray | None
@@ -111,6 +162,7 @@ class Lemma2Solution:
     scale: float = 1.0
     error: str | None = None
     criterion: str = _ROBUST_CRITERION
+    modeller: str = MODELLERS["clarabel"]
 
 
 def lemma2_matrix(lam: Sequence[float] | np.ndarray, C: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -315,6 +367,7 @@ def solve_lemma2(
     bound: float | None = None,
     solver: str = "CLARABEL",
     g_affine: tuple[Any, Any] | None = None,
+    modeller: str = "clarabel",
 ) -> Lemma2Solution:
     """Solve a Lemma 2 SDP: the robust certificate, or the one minimizing sup |g| (11).
 
@@ -339,41 +392,48 @@ def solve_lemma2(
         smallest box containing the analytic certificate lambda_j = 1,
         lambda_r = 1 + sum c_hat_j^2 for every ``|c_hat| <= 1``).
     solver : str, optional
-        cvxpy solver name (default ``"CLARABEL"``).
+        cvxpy solver name (default ``"CLARABEL"``); the direct modeller solves
+        with Clarabel only.
     g_affine : tuple of (array (N, r+1), array (N,)), optional
         Samples of g_i (11) as affine functions of lambda.
+    modeller : {"clarabel", "cvxpy"}, optional
+        ``"clarabel"`` (default): the problem written directly in Clarabel's
+        standard form (no cvxpy import); ``"cvxpy"``: modelled with cvxpy (the
+        independent cross-check). Both solve with Clarabel's default settings.
 
     Returns
     -------
     Lemma2Solution
-        The point, status, solver information and recomputed residuals. A
-        :class:`cvxpy.error.SolverError` is caught and reported as status
-        ``"solver_error"`` with the message in ``error``.
+        The point, status (cvxpy's status names), solver information and
+        recomputed residuals. A solver failure (cvxpy's
+        :class:`cvxpy.error.SolverError`, or Clarabel raising or ending with an
+        error status) is reported as status ``"solver_error"`` with the message
+        in ``error``.
 
     Raises
     ------
     ValueError
-        If ``C`` is not a finite non-empty 1-D sequence, or ``eps``/``bound``
-        are not finite with ``0 <= eps < bound``.
+        If ``C`` is not a finite non-empty 1-D sequence, ``eps``/``bound``
+        are not finite with ``0 <= eps < bound``, ``modeller`` is unknown, or the
+        direct modeller is asked for a solver other than Clarabel.
     """
-    import cvxpy as cp
-
     c = real_vector(C, "C")
     r = c.size
     bound = float(1 + r) if bound is None else bound
     _check_eps_bound(eps, bound)
-    sdp = _lemma2_problem(c, eps, bound, g_affine)
+    if modeller not in MODELLERS:
+        raise ValueError(f"modeller must be one of {sorted(MODELLERS)}, got {modeller!r}")
+    if modeller == "clarabel" and solver.upper() != "CLARABEL":
+        raise ValueError(f"the direct modeller solves with CLARABEL only, got solver={solver!r}")
+    solve = _solve_direct if modeller == "clarabel" else _solve_cvxpy
     version = _solver_version(solver)
     t0 = time.perf_counter()
-    try:
-        status = _solve_problem(sdp.problem, solver)
-        error = None
-    except cp.error.SolverError as exc:
-        status = "solver_error"
-        error = str(exc) or type(exc).__name__
+    scaling, status, x, iters, error = solve(c, eps, bound, g_affine, solver)
     elapsed = time.perf_counter() - t0
-    point = _PointCheck(None, None, {}) if error is not None else _lemma2_point(sdp, eps)
-    _add_iterations(sdp.problem, point.residuals)
+    point = (_PointCheck(None, None, {}) if x is None
+             else _lemma2_point(scaling, eps, x[:r + 1], x[r + 1]))
+    if iters is not None:
+        point.residuals["num_iters"] = int(iters)
     return Lemma2Solution(
         lam=point.lam,
         status=status,
@@ -382,37 +442,178 @@ def solve_lemma2(
         solver_version=version,
         residuals=point.residuals,
         solve_time=elapsed,
-        scale=sdp.scale,
+        scale=scaling.scale,
         error=error,
         criterion=_G_CRITERION if g_affine is not None else _ROBUST_CRITERION,
+        modeller=MODELLERS[modeller],
     )
 
 
-def _add_iterations(problem: Any, residuals: dict[str, Any]) -> None:
-    """Add the solver's iteration count (``num_iters``) to ``residuals`` when it is known."""
-    stats = getattr(problem, "solver_stats", None)
+#: What a modeller returns: the scaling, the status (cvxpy's names), the point
+#: ``[lambda_hat, t_hat]`` or None, the iteration count or None, the error text or None.
+_Solved = tuple[Any, str, "np.ndarray | None", "int | None", "str | None"]
+
+
+def _solve_cvxpy(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, Any] | None,
+                 solver: str) -> _Solved:
+    """The cvxpy modeller of :func:`solve_lemma2` (the SDP through :func:`_solve_problem`)."""
+    import cvxpy as cp
+
+    sdp = _lemma2_problem(c, eps, bound, g_affine)
+    try:
+        status = _solve_problem(sdp.problem, solver)
+        error = None
+    except cp.error.SolverError as exc:
+        status = STATUS["SOLVER_ERROR"]
+        error = str(exc) or type(exc).__name__
+    x = None
+    if error is None and sdp.lam.value is not None:
+        t_val = np.nan if sdp.t.value is None else float(sdp.t.value)
+        x = np.append(np.asarray(sdp.lam.value, dtype=float).reshape(c.size + 1), t_val)
+    stats = getattr(sdp.problem, "solver_stats", None)
     iters = getattr(stats, "num_iters", None) if stats is not None else None
-    if iters is not None:
-        residuals["num_iters"] = int(iters)
+    return sdp.scaling, status, x, iters, error
+
+
+def clarabel_status(name: str) -> str:
+    """cvxpy's status name for the Clarabel status ``name`` (``str(clarabel.SolverStatus.X)``),
+    as cvxpy's Clarabel interface maps it: an unlisted name is ``"solver_error"``."""
+    return CLARABEL_STATUS_MAP.get(name, STATUS["SOLVER_ERROR"])
+
+
+def _solve_direct(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, Any] | None,
+                  solver: str) -> _Solved:
+    """The direct modeller of :func:`solve_lemma2`: Clarabel's standard form, no cvxpy."""
+    scaling, data = _direct_data(c, eps, bound, g_affine)
+    try:
+        name, x, iters = _clarabel_solve(*data)
+    except Exception as exc:        # Clarabel raised (bad data, a panic): a solver failure
+        return scaling, STATUS["SOLVER_ERROR"], None, None, f"{type(exc).__name__}: {exc}"
+    status = clarabel_status(name)
+    error = (f"Clarabel ended with status {name}" if status == STATUS["SOLVER_ERROR"]
+             else None)
+    if status not in _SOLUTION_PRESENT or x is None:    # as cvxpy: no point then
+        return scaling, status, None, iters, error
+    r1 = c.size + 1
+    return scaling, status, np.append(x[1:r1 + 1], x[0]), iters, error     # [lambda, t]
+
+
+def _clarabel_solve(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list[Any]
+                    ) -> tuple[str, np.ndarray | None, int | None]:
+    """Solve ``min q'x s.t. A x + s = b, s in cones`` with Clarabel, with the settings cvxpy
+    passes by default (``clarabel.DefaultSettings()`` with ``verbose = False``).
+
+    Returns the status name (``str(solution.status)``), ``x`` and the iteration count.
+    Kept as a module-level function so tests can replace it (monkeypatch) to exercise
+    every Clarabel status.
+    """
+    import clarabel
+
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+    x = None if sol.x is None else np.asarray(sol.x, dtype=float)
+    return str(sol.status), x, int(sol.iterations)
+
+
+def _svec_index(i: int, j: int) -> int:
+    """Row of entry ``(i, j)``, ``i <= j``, in Clarabel's svec of a symmetric matrix: the upper
+    triangle stacked column by column, ``(0,0), (0,1), (1,1), (0,2), ...``."""
+    return j * (j + 1) // 2 + i
+
+
+def _psd_rows(c_hat: np.ndarray, shift: float, t_coef: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` of ``svec(K + diag(lambda) - shift I - t_coef t I) = b - A x`` over
+    ``x = [t_hat, lambda_hat]``: the PSD cone rows in Clarabel's scaled svec form
+    (off-diagonal entries times sqrt(2))."""
+    r1 = c_hat.size + 1
+    A = np.zeros((r1 * (r1 + 1) // 2, r1 + 1))
+    b = np.zeros(A.shape[0])
+    for j in range(r1):
+        k = _svec_index(j, j)
+        A[k, 1 + j] = -1.0
+        A[k, 0] = t_coef
+        b[k] = -shift
+    for i in range(r1 - 1):
+        b[_svec_index(i, r1 - 1)] = math.sqrt(2.0) * c_hat[i]
+    return A, b
+
+
+def _direct_data(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, Any] | None
+                 ) -> tuple[_Scaling, tuple[Any, ...]]:
+    """Clarabel's ``(P, q, A, b, cones)`` of the SDP of :func:`solve_lemma2` for
+    ``C_hat = C / s`` (``A x + s = b``, ``s`` in the cones: non-negative rows, then the PSD
+    triangle of ``D``): the problem of :func:`_lemma2_problem` laid out as cvxpy lays it
+    out for Clarabel (its variable and row order), so that both modellers hand Clarabel
+    the same data.
+
+    Robust criterion, ``x = [t_hat, lambda_hat_0..r]``: rows ``lambda_hat >= eps``,
+    ``lambda_hat <= bound``, PSD ``D - t I``. sup |g| criterion, ``x = [t_hat,
+    lambda_hat_0..r, y_1..N]`` (``y`` bounds ``|g|`` as cvxpy's ``abs`` does): rows
+    ``lambda_hat <= 1e6``, ``y - g >= 0``, ``y + g >= 0``, ``t - y >= 0``, PSD
+    ``D - 2 eps / s I``.
+    """
+    import clarabel
+    import scipy.sparse as sp
+
+    r1 = c.size + 1
+    s = _power_of_two_scale(c)
+    c_hat = c / s
+    eye = np.hstack([np.zeros((r1, 1)), np.eye(r1)])        # picks lambda_hat out of x
+    if g_affine is None:        # max t: D - t I >> 0, eps <= lambda_hat <= bound
+        scaling = _Scaling(c_hat, s, bound, g_criterion=False)
+        A_psd, b_psd = _psd_rows(c_hat, 0.0, 1.0)
+        A_nn = np.vstack([-eye, eye])
+        b_nn = np.concatenate([np.full(r1, -eps), np.full(r1, bound)])
+        q = -np.eye(1, r1 + 1).ravel()
+    else:                       # min t: |A lambda + b| <= t, D >> 2 eps I, lambda_hat <= 1e6
+        G = np.asarray(g_affine[0], dtype=float).reshape(-1, r1) * s
+        h = np.asarray(g_affine[1], dtype=float).reshape(-1)
+        sigma = float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(h), initial=0.0),
+                          1e-300))
+        G, h = G / sigma, h / sigma
+        scaling = _Scaling(c_hat, s, 1e6, g_criterion=True, sigma=sigma)
+        n = h.size
+        A_psd, b_psd = _psd_rows(c_hat, 2 * eps / s, 0.0)
+        A_psd = np.hstack([A_psd, np.zeros((A_psd.shape[0], n))])
+        zero, one, eye_n = np.zeros((n, 1)), np.ones((n, 1)), np.eye(n)
+        A_nn = np.vstack([np.hstack([eye, np.zeros((r1, n))]),
+                          np.hstack([zero, G, -eye_n]), np.hstack([zero, -G, -eye_n]),
+                          np.hstack([-one, np.zeros((n, r1)), eye_n])])
+        b_nn = np.concatenate([np.full(r1, 1e6), -h, h, np.zeros(n)])
+        q = np.eye(1, r1 + 1 + n).ravel()
+    A = sp.csc_matrix(np.vstack([A_nn, A_psd]))
+    P = sp.csc_matrix((q.size, q.size))
+    cones = [clarabel.NonnegativeConeT(b_nn.size), clarabel.PSDTriangleConeT(r1)]
+    return scaling, (P, q, A, np.concatenate([b_nn, b_psd]), cones)
 
 
 @dataclass
-class _Lemma2Problem:
-    """The cvxpy problem of :func:`solve_lemma2` with what is needed to read its point back.
+class _Scaling:
+    """How the SDP of :func:`solve_lemma2` was posed, to read its point back.
 
     ``scale`` is the power of two ``s`` (``C_hat = C / s``), ``sigma`` the
     normalization of the g samples (g criterion only), ``bound`` the box bound
     on ``lambda_hat`` actually imposed.
     """
 
-    problem: Any
-    lam: Any
-    t: Any
     c_hat: np.ndarray
     scale: float
     bound: float
     g_criterion: bool
     sigma: float = 1.0
+
+
+@dataclass
+class _Lemma2Problem:
+    """The cvxpy problem of :func:`solve_lemma2` (``modeller="cvxpy"``), its variables and
+    its :class:`_Scaling`."""
+
+    problem: Any
+    lam: Any
+    t: Any
+    scaling: _Scaling
 
 
 @dataclass
@@ -426,7 +627,8 @@ class _PointCheck:
 
 def _lemma2_problem(c: np.ndarray, eps: float, bound: float,
                     g_affine: tuple[Any, Any] | None) -> _Lemma2Problem:
-    """Build the SDP of :func:`solve_lemma2` for ``C_hat = C / s`` (robust or sup |g| criterion)."""
+    """Build the cvxpy SDP of :func:`solve_lemma2` for ``C_hat = C / s`` (robust or sup |g|
+    criterion)."""
     import cvxpy as cp
 
     r = c.size
@@ -441,7 +643,7 @@ def _lemma2_problem(c: np.ndarray, eps: float, bound: float,
     if g_affine is None:
         constraints = [D_expr - t * np.eye(r + 1) >> 0, lam >= eps, lam <= bound]
         problem = cp.Problem(cp.Maximize(t), constraints)
-        return _Lemma2Problem(problem, lam, t, c_hat, s, bound, g_criterion=False)
+        return _Lemma2Problem(problem, lam, t, _Scaling(c_hat, s, bound, g_criterion=False))
     A = np.asarray(g_affine[0], dtype=float).reshape(-1, r + 1) * s
     b = np.asarray(g_affine[1], dtype=float).reshape(-1)
     sigma = float(max(np.max(np.abs(A), initial=0.0), np.max(np.abs(b), initial=0.0), 1e-300))
@@ -449,12 +651,13 @@ def _lemma2_problem(c: np.ndarray, eps: float, bound: float,
     constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= bound,
                    cp.abs((A / sigma) @ lam + b / sigma) <= t]
     problem = cp.Problem(cp.Minimize(t), constraints)
-    return _Lemma2Problem(problem, lam, t, c_hat, s, bound, g_criterion=True, sigma=sigma)
+    return _Lemma2Problem(problem, lam, t,
+                          _Scaling(c_hat, s, bound, g_criterion=True, sigma=sigma))
 
 
-def _lemma2_point(sdp: _Lemma2Problem, eps: float) -> _PointCheck:
-    """Read the solver's point back in the units of ``C``; residuals recomputed with numpy."""
-    lam_val, t_val = sdp.lam.value, sdp.t.value
+def _lemma2_point(sdp: _Scaling, eps: float, lam_val: Any, t_val: Any) -> _PointCheck:
+    """Read the solver's point back in the units of ``C``; residuals recomputed with numpy
+    (``t_val`` NaN or None: no ``t``)."""
     r1 = sdp.c_hat.size + 1
     s = sdp.scale
     if lam_val is None or not np.all(np.isfinite(np.asarray(lam_val, dtype=float))):
@@ -462,7 +665,7 @@ def _lemma2_point(sdp: _Lemma2Problem, eps: float) -> _PointCheck:
     lh = np.asarray(lam_val, dtype=float).reshape(r1)
     Dh = lemma2_matrix(lh, sdp.c_hat)
     eig_min = float(np.linalg.eigvalsh(Dh)[0])
-    th = float(t_val) if t_val is not None else None
+    th = float(t_val) if t_val is not None and math.isfinite(float(t_val)) else None
     if not sdp.g_criterion:
         residuals = {
             "psd": None if th is None else max(0.0, th - eig_min),
@@ -476,20 +679,8 @@ def _lemma2_point(sdp: _Lemma2Problem, eps: float) -> _PointCheck:
 
 
 def _status_names() -> dict[str, str]:
-    """cvxpy status constants by name (read from cvxpy, not hard-coded)."""
-    import cvxpy.settings as s
-
-    return {
-        "OPTIMAL": s.OPTIMAL,
-        "OPTIMAL_INACCURATE": s.OPTIMAL_INACCURATE,
-        "INFEASIBLE": s.INFEASIBLE,
-        "INFEASIBLE_INACCURATE": s.INFEASIBLE_INACCURATE,
-        "UNBOUNDED": s.UNBOUNDED,
-        "UNBOUNDED_INACCURATE": s.UNBOUNDED_INACCURATE,
-        "USER_LIMIT": s.USER_LIMIT,
-        "SOLVER_ERROR": s.SOLVER_ERROR,
-        "INFEASIBLE_OR_UNBOUNDED": getattr(s, "INFEASIBLE_OR_UNBOUNDED", "infeasible_or_unbounded"),
-    }
+    """cvxpy's status names by constant name (:data:`STATUS`; no cvxpy import)."""
+    return dict(STATUS)
 
 
 def _exact_arrow(lam: Sequence[float], cq: Sequence[Fraction]) -> list[list[Fraction]]:
@@ -521,6 +712,7 @@ def check_lemma2(
     eps: float = 1e-6,
     bound: float | None = None,
     g_affine: tuple[Any, Any] | None = None,
+    modeller: str = "clarabel",
 ) -> CheckResult:
     """Check Lemma 2 for one subsystem: D > 0 only, by SDP plus an exact certificate.
 
@@ -541,6 +733,9 @@ def check_lemma2(
     g_affine : tuple (A, b), optional
         Samples of g_i (11) on Omega, ``g = A lambda + b``: lambda then
         minimizes ``max |g|`` over them (see the module docstring).
+    modeller : {"clarabel", "cvxpy"}, optional
+        How the SDP is modelled (:func:`solve_lemma2`); default the direct
+        Clarabel formulation, which does not import cvxpy.
 
     Returns
     -------
@@ -561,7 +756,8 @@ def check_lemma2(
         ``margin`` is ``lambda_min`` of the rebuilt ``D`` (numpy ``eigvalsh``).
         Evidence keys: ``C``, ``C_exact``, ``lambda``, ``criterion``,
         ``criterion_value`` (sup |g| on the samples, g criterion), ``status``,
-        ``solver``, ``solver_version``, ``cvxpy_version``, ``min_eigenvalue``,
+        ``solver``, ``solver_version``, ``modeller`` (``"clarabel (direct)"`` or
+        ``"cvxpy"``), ``cvxpy_version`` (None unless cvxpy modelled the SDP), ``min_eigenvalue``,
         ``solver_t``, ``certificate``, ``analytic_certificate``,
         ``solve_time_s``, ``residuals``, ``scale``, ``eps``, ``bound``,
         ``reason``, ``finding`` and, on a solver error, ``error``.
@@ -571,12 +767,12 @@ def check_lemma2(
     ValueError
         If ``C`` is empty, not 1-D or not finite, or ``eps``/``bound`` invalid.
     """
-    return finish_lemma2(solve_lemma2_stage(C, subsystem, eps, bound, g_affine))
+    return finish_lemma2(solve_lemma2_stage(C, subsystem, eps, bound, g_affine, modeller))
 
 
 @dataclass
 class Lemma2Stage:
-    """The SDP stage of :func:`check_lemma2` (cvxpy + Clarabel), before the exact
+    """The SDP stage of :func:`check_lemma2` (Clarabel), before the exact
     certificate: what :func:`finish_lemma2` needs (plain data: it pickles, so that
     ``fsmc verify`` can run this stage in its helper process)."""
 
@@ -586,13 +782,14 @@ class Lemma2Stage:
     subsystem: int | None
     evidence: dict[str, Any]
     sol: Lemma2Solution
-    #: cvxpy's status names (:func:`_status_names`), read where cvxpy was imported
+    #: cvxpy's status names (:func:`_status_names`)
     statuses: dict[str, str]
 
 
 def solve_lemma2_stage(C: Sequence[Any] | np.ndarray, subsystem: int | None = None,
                        eps: float = 1e-6, bound: float | None = None,
-                       g_affine: tuple[Any, Any] | None = None) -> Lemma2Stage:
+                       g_affine: tuple[Any, Any] | None = None,
+                       modeller: str = "clarabel") -> Lemma2Stage:
     """The first stage of :func:`check_lemma2`: inputs, solver versions and the SDP(s).
 
     The exact parts (the analytic certificate, the certificate of the solver's point,
@@ -605,14 +802,18 @@ def solve_lemma2_stage(C: Sequence[Any] | np.ndarray, subsystem: int | None = No
     cq = exact_coefficients(C, "C")
     bound = float(1 + c.size) if bound is None else bound
     _check_eps_bound(eps, bound)
+    if modeller not in MODELLERS:
+        raise ValueError(f"modeller must be one of {sorted(MODELLERS)}, got {modeller!r}")
     evidence: dict[str, Any] = {
         "C": c.tolist(), "C_exact": [str(q) for q in cq], "lambda": None, "status": None,
         "solver": "CLARABEL", "solver_version": _solver_version("CLARABEL"),
-        "cvxpy_version": _cvxpy_version(), "min_eigenvalue": None, "solver_t": None,
+        "modeller": MODELLERS[modeller],
+        "cvxpy_version": _cvxpy_version() if modeller == "cvxpy" else None,
+        "min_eigenvalue": None, "solver_t": None,
         "certificate": None, "solve_time_s": None, "residuals": {}, "eps": eps,
         "bound": bound, "analytic_certificate": None, "finding": FINDING,
     }
-    sol = _solve_with_fallback(c, eps, bound, g_affine, evidence)
+    sol = _solve_with_fallback(c, eps, bound, g_affine, evidence, modeller)
     return Lemma2Stage(c, list(cq), eps, subsystem, evidence, sol, _status_names())
 
 
@@ -628,17 +829,18 @@ def finish_lemma2(stage: Lemma2Stage) -> CheckResult:
 
 
 def _solve_with_fallback(c: np.ndarray, eps: float, bound: float,
-                         g_affine: tuple[Any, Any] | None, evidence: dict[str, Any]
-                         ) -> Lemma2Solution:
+                         g_affine: tuple[Any, Any] | None, evidence: dict[str, Any],
+                         modeller: str = "clarabel") -> Lemma2Solution:
     """Solve the Lemma 2 SDP, the sup |g| criterion first when given, else or on failure the
     robust one; record the solver's outcome in ``evidence``.
     """
-    sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL", g_affine=g_affine)
+    sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL", g_affine=g_affine,
+                       modeller=modeller)
     if g_affine is not None and sol.status != _status_names()["OPTIMAL"]:
         evidence["criterion_fallback"] = (f"the sup |g| SDP ended with status {sol.status!r}; "
                                           "lambda from the robust criterion instead")
         g_affine = None
-        sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL")
+        sol = solve_lemma2(c, eps=eps, bound=bound, solver="CLARABEL", modeller=modeller)
     evidence.update({
         "status": sol.status, "solver": sol.solver, "solver_version": sol.solver_version,
         "solver_t": sol.t_min_eig, "solve_time_s": sol.solve_time,
