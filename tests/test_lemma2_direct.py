@@ -168,7 +168,8 @@ def _same_solution(C, g, eps: float = 1e-6) -> None:
     rb = check_lemma2(C, eps=eps, g_affine=g, modeller="cvxpy")
     assert ra.verdict is rb.verdict and ra.kind == rb.kind
     assert ra.evidence["reason"] == rb.evidence["reason"]
-    assert ra.evidence["certificate"]["min_pivot"] > 0 and rb.evidence["certificate"]["min_pivot"] > 0
+    assert ra.evidence["certificate"] == rb.evidence["certificate"]     # the exact outcome
+    assert ra.evidence["certificate"]["min_pivot"] > 0
     assert ra.evidence["cvxpy_version"] is None and rb.evidence["cvxpy_version"]
     assert set(ra.evidence) == set(rb.evidence)
 

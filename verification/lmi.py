@@ -564,7 +564,7 @@ def _direct_data(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, A
     if g_affine is None:        # max t: D - t I >> 0, eps <= lambda_hat <= bound
         scaling = _Scaling(c_hat, s, bound, g_criterion=False)
         A_psd, b_psd = _psd_rows(c_hat, 0.0, 1.0)
-        A_nn = np.vstack([-eye, eye])
+        A = sp.csc_matrix(np.vstack([-eye, eye, A_psd]))
         b_nn = np.concatenate([np.full(r1, -eps), np.full(r1, bound)])
         q = -np.eye(1, r1 + 1).ravel()
     else:                       # min t: |A lambda + b| <= t, D >> 2 eps I, lambda_hat <= 1e6
@@ -574,19 +574,34 @@ def _direct_data(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, A
                           1e-300))
         G, h = G / sigma, h / sigma
         scaling = _Scaling(c_hat, s, 1e6, g_criterion=True, sigma=sigma)
-        n = h.size
         A_psd, b_psd = _psd_rows(c_hat, 2 * eps / s, 0.0)
-        A_psd = np.hstack([A_psd, np.zeros((A_psd.shape[0], n))])
-        zero, one, eye_n = np.zeros((n, 1)), np.ones((n, 1)), np.eye(n)
-        A_nn = np.vstack([np.hstack([eye, np.zeros((r1, n))]),
-                          np.hstack([zero, G, -eye_n]), np.hstack([zero, -G, -eye_n]),
-                          np.hstack([-one, np.zeros((n, r1)), eye_n])])
+        A = _g_matrix(eye, G, A_psd)
+        n = h.size
         b_nn = np.concatenate([np.full(r1, 1e6), -h, h, np.zeros(n)])
         q = np.eye(1, r1 + 1 + n).ravel()
-    A = sp.csc_matrix(np.vstack([A_nn, A_psd]))
+    A.eliminate_zeros()
+    A.sort_indices()
     P = sp.csc_matrix((q.size, q.size))
     cones = [clarabel.NonnegativeConeT(b_nn.size), clarabel.PSDTriangleConeT(r1)]
     return scaling, (P, q, A, np.concatenate([b_nn, b_psd]), cones)
+
+
+def _g_matrix(eye: np.ndarray, G: np.ndarray, A_psd: np.ndarray) -> Any:
+    """The sparse ``A`` of the sup |g| criterion over ``x = [t, lambda, y_1..N]`` (rows:
+    ``lambda <= 1e6``, ``y - g >= 0``, ``y + g >= 0``, ``t - y >= 0``, the PSD rows);
+    sparse, as the ``N x N`` blocks are identities."""
+    import scipy.sparse as sp
+
+    n, r1 = G.shape
+    eye_n = sp.identity(n, format="csc")
+    t_col = sp.csc_matrix(np.concatenate([np.zeros(r1 + 2 * n), -np.ones(n),
+                                          np.zeros(A_psd.shape[0])])[:, None])
+    lam = sp.vstack([sp.csc_matrix(eye[:, 1:]), sp.csc_matrix(G), sp.csc_matrix(-G),
+                     sp.csc_matrix((n, r1)), sp.csc_matrix(A_psd[:, 1:])], format="csc")
+    y = sp.vstack([sp.csc_matrix((r1, n)), -eye_n, -eye_n, eye_n,
+                   sp.csc_matrix((A_psd.shape[0], n))], format="csc")
+    return sp.hstack([t_col + sp.csc_matrix(np.concatenate(
+        [np.zeros(r1 + 3 * n), A_psd[:, 0]])[:, None]), lam, y], format="csc")
 
 
 @dataclass
