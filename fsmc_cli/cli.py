@@ -140,13 +140,28 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    """``fsmc verify``."""
+    if args._helper is not None:         # started by fsmc_cli._entry.run, which closes it
+        return _verify(args, args._helper)
+    from fsmc_cli._helper import VERIFY_IMPORTS, Helper
+
+    # before numpy and CasADi are imported: cvxpy's import (most of the command's time)
+    # then runs in a helper process beside the rest (fsmc_cli._helper)
+    helper = Helper.start(VERIFY_IMPORTS)
+    try:
+        return _verify(args, helper)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _verify(args: argparse.Namespace, helper) -> int:
+    """``fsmc verify`` (with its helper process, or None)."""
     from verification import verify
 
     design = _load(args)
     limits.check_verification(design)
     _outputs(args, files={"--json": args.json})
-    result = verify(design)
+    result = verify(design, helper=helper)
     # --format json: stdout is the JSON alone; every other line goes to stderr
     info = sys.stderr if args.format == "json" else sys.stdout
     if args.format == "json":
@@ -563,10 +578,15 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``fsmc`` console script; returns the exit code."""
+def main(argv: list[str] | None = None, *, helper=None) -> int:
+    """Entry point of the ``fsmc`` console script; returns the exit code.
+
+    ``helper``: the helper process :func:`fsmc_cli._entry.run` started for ``fsmc verify``
+    (:mod:`fsmc_cli._helper`; the caller closes it), else None.
+    """
     parser = _parser()
     args = parser.parse_args(argv)
+    args._helper = helper
     args._created = []
     args._claimed = []
     try:

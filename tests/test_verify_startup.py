@@ -1,15 +1,16 @@
-"""Start-up of ``fsmc verify`` (issue 21 item 3): what it imports, and how it stops.
+"""Start-up of ``fsmc verify`` (issue 21 item 3): what it imports, and its helper process.
 
-These tests check, in fresh processes (never timed):
+``fsmc verify`` forks a helper process at its start that imports cvxpy and runs the
+Lemma 2 SDPs (:mod:`fsmc_cli._helper`) while the command loads the design and runs
+the other checks. These tests check, in fresh processes (never timed):
 
-* verify of a paper example imports no cvxpy (nor matplotlib, Dask, pandas, jinja2):
-  Lemma 2's SDPs are formulated directly for Clarabel (:mod:`verification.lmi`), and
-  the evidence and the tool versions say so;
-* Ctrl-C / SIGTERM during start-up end it with one line and leave no process behind;
-* a Lemma 2 stage pickles and finishes as :func:`verification.lmi.check_lemma2`.
-
-(The helper process that imported cvxpy beside the command is gone: without cvxpy,
-verify measured faster in one process on two shared cores.)
+* the command itself imports neither cvxpy nor scipy (nor matplotlib, Dask, pandas,
+  jinja2) for a paper example, and still reports Lemma 2 solved by cvxpy/Clarabel;
+* its JSON and exit code are those of the run without the helper (``FSMC_HELPER=0``),
+  apart from wall times;
+* the helper: the job runs in the child; a killed child, a failing job and an
+  unpicklable job fall back to the parent, with the same result; it is not started
+  where it would not be safe or not pay; Ctrl-C / SIGTERM leave no process behind.
 """
 
 from __future__ import annotations
@@ -30,10 +31,9 @@ from verification.result import is_wall_time_key
 REPO = Path(__file__).resolve().parent.parent
 PAPER = str(EXAMPLES_DIR / "paper_numerical.toml")
 
-#: What verify of a paper example must not import (Lemma 2's SDPs need only Clarabel and
-#: scipy.sparse).
-UNUSED = {"cvxpy", "matplotlib", "dask", "distributed", "pandas", "pyarrow", "jinja2",
-          "highspy", "osqp", "scs", "ecos"}
+#: What verify of a paper example must not import in the command's own process.
+UNUSED = {"cvxpy", "scipy", "matplotlib", "dask", "distributed", "pandas", "pyarrow",
+          "jinja2", "clarabel", "highspy"}
 
 
 def _env(**extra: str) -> dict[str, str]:
@@ -43,7 +43,7 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 #: Runs ``fsmc <args>`` like the console script and prints, at the exit of the command's
-#: process, its top-level modules.
+#: own process (not of its helper, which ends with os._exit), its top-level modules.
 _MODULES = r'''
 import atexit, os, sys
 pid = os.getpid()
@@ -75,27 +75,125 @@ def _untimed(obj):
     return obj
 
 
-def test_verify_paper_example_imports_no_cvxpy():
-    # FSMC_HELPER=0 as the issue states it (the helper process is gone: the variable does
-    # nothing now, and the command runs in one process either way)
-    rc, out, mods = _run_verify(PAPER, "--format", "json", FSMC_HELPER="0")
+def test_verify_paper_example_imports_no_sdp_stack_in_the_command():
+    rc, out, mods = _run_verify(PAPER, "--format", "json")
     assert rc == 1                       # NOT VERIFIED: the certificate's witness
-    assert {"casadi", "numpy", "flint", "verification", "clarabel", "scipy"} <= mods
+    assert {"casadi", "numpy", "flint", "verification"} <= mods
     assert not UNUSED & mods, sorted(UNUSED & mods)
     doc = json.loads(out)
     l2 = [c for c in doc["checks"] if c["name"] == "lemma2"]
     assert [c["verdict"] for c in l2] == ["PASS", "PASS"]
-    # solved by Clarabel, formulated directly: cvxpy neither used nor reported
-    assert all(c["evidence"]["solver"] == "CLARABEL" and c["evidence"]["modeller"] ==
-               "clarabel (direct)" and c["evidence"]["cvxpy_version"] is None for c in l2)
-    assert "cvxpy" not in doc["versions"] and doc["versions"]["clarabel"][0].isdigit()
+    # solved by cvxpy + Clarabel all the same: in the helper process
+    assert all(c["evidence"]["solver"] == "CLARABEL" and c["evidence"]["cvxpy_version"]
+               for c in l2)
+    assert doc["versions"]["cvxpy"] and not doc["versions"]["cvxpy"].startswith("unavail")
 
 
-def test_verify_brief_table_has_lemma2_and_no_stderr():
-    p = subprocess.run([sys.executable, "-m", "fsmc_cli", "verify", PAPER], cwd=REPO,
-                       capture_output=True, text=True, timeout=600, env=_env())
-    assert p.returncode == 1
-    assert "Lemma 2: D positive definite" in p.stdout and p.stderr == ""
+def test_verify_with_and_without_helper_agree():
+    rc1, out1, mods1 = _run_verify(PAPER, "--format", "json")
+    rc0, out0, mods0 = _run_verify(PAPER, "--format", "json", FSMC_HELPER="0")
+    assert rc1 == rc0 == 1
+    assert "cvxpy" in mods0 and "cvxpy" not in mods1    # FSMC_HELPER=0: in-process SDPs
+    # (jinja2 comes with cvxpy's own import then: its probe of the installed solvers
+    # imports osqp, which imports jinja2)
+    assert not {"matplotlib", "dask", "distributed", "pandas"} & mods0
+    assert _untimed(json.loads(out1)) == _untimed(json.loads(out0))
+
+
+def test_verify_brief_table_with_and_without_helper_is_the_same():
+    runs = [subprocess.run([sys.executable, "-m", "fsmc_cli", "verify", PAPER], cwd=REPO,
+                           capture_output=True, text=True, timeout=600, env=_env(**e))
+            for e in ({}, {"FSMC_HELPER": "0"})]
+    assert [p.returncode for p in runs] == [1, 1]
+    assert runs[0].stdout == runs[1].stdout and "Lemma 2: D positive definite" in runs[0].stdout
+    assert runs[0].stderr == runs[1].stderr == ""
+
+
+_HELPER = r'''
+import os, signal, sys, threading, time
+from fsmc_cli._helper import Helper
+PARENT = os.getpid()
+
+def pid_job(tag):
+    return (tag, os.getpid())
+
+def slow_in_child():
+    if os.getpid() != PARENT:
+        time.sleep(60)
+    return os.getpid()
+
+def failing(x):
+    raise ValueError(f"bad {x}")
+
+case = sys.argv[1]
+if case == "child":
+    h = Helper.start(())
+    h.submit(pid_job, "a")
+    tag, pid = h.result()
+    h.close()
+    print(tag, pid != PARENT)
+elif case == "killed":
+    h = Helper.start(())
+    h.submit(slow_in_child)
+    os.kill(h._pid, signal.SIGKILL)
+    print(h.result() == PARENT)
+    h.close()
+elif case == "failing":
+    h = Helper.start(())
+    h.submit(failing, 3)
+    try:
+        h.result()
+    except ValueError as exc:
+        print("raised", exc)
+    h.close()
+elif case == "unpicklable":
+    h = Helper.start(())
+    h.submit(lambda: os.getpid())          # a lambda does not pickle: run in the parent
+    print(h.result() == PARENT)
+    h.close()
+elif case == "close":
+    h = Helper.start(("this_module_does_not_exist_xyz",))
+    pid = h._pid
+    h.close()
+    h.close()                              # idempotent
+    try:
+        os.waitpid(pid, os.WNOHANG)
+        print("zombie or alive")
+    except ChildProcessError:
+        print("reaped")
+elif case == "refused":
+    os.environ["FSMC_HELPER"] = "0"
+    off = Helper.start(())
+    del os.environ["FSMC_HELPER"]
+    loaded = Helper.start(("os",))         # already imported: nothing to gain
+    ev = threading.Event()
+    t = threading.Thread(target=ev.wait)
+    t.start()
+    threaded = Helper.start(())            # another thread runs: no fork
+    ev.set()
+    t.join()
+    one_core = None
+    if hasattr(os, "sched_setaffinity"):   # one core for this process: nothing to overlap
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        one_core = Helper.start(())
+    print(off, loaded, threaded, one_core)
+'''
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("child", "a True"),             # the job ran in the child
+    ("killed", "True"),              # child killed: the parent computes it
+    ("failing", "raised bad 3"),     # the job fails in the child, then in the parent
+    ("unpicklable", "True"),
+    ("close", "reaped"),
+    ("refused", "None None None None"),
+])
+def test_helper_process(case, expected):
+    p = subprocess.run([sys.executable, "-c", _HELPER, case], cwd=REPO, capture_output=True,
+                       text=True, timeout=120, env=_env())
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip() == expected
+    assert "Traceback" not in p.stderr
 
 
 def _group_gone(pgid: int) -> bool:
@@ -115,7 +213,7 @@ def _group_gone(pgid: int) -> bool:
     (signal.SIGINT, False, 0.8),     # kill -INT of the command alone
     (signal.SIGTERM, False, 0.8),
 ])
-def test_stopped_verify_leaves_no_process_behind(signum, group, delay):
+def test_stopped_verify_leaves_no_helper_behind(signum, group, delay):
     p = subprocess.Popen([sys.executable, "-m", "fsmc_cli", "verify", PAPER], cwd=REPO,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_env(), start_new_session=True)
@@ -136,8 +234,8 @@ def test_stopped_verify_leaves_no_process_behind(signum, group, delay):
 
 
 def test_lemma2_stage_pickles_and_finishes_as_check_lemma2(paper_designs):
-    """A Lemma 2 stage pickles, and the finished check is check_lemma2, evidence and key
-    order included (apart from the solver's wall time)."""
+    """The helper's job result goes through pickle: the finished check is the in-process
+    check_lemma2, evidence and key order included (apart from the solver's wall time)."""
     import pickle
 
     from fsmc_sym.model.loop import simulate

@@ -23,6 +23,10 @@
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
 
+``fsmc verify`` hands the SDP stage of Lemma 2 (cvxpy + Clarabel) to a helper process
+that imported cvxpy meanwhile (:mod:`fsmc_cli._helper`, the ``helper`` argument of
+:func:`verify`); the results are the same without it.
+
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
 recorded as UNDECIDED with the error, never lost.
@@ -135,10 +139,11 @@ def _omega_samples(design, sim_result) -> list | None:
 
 
 def _lemma2_stages(calls: list[tuple[int, Any, float, Any]]) -> tuple[list[Any], dict[str, str]]:
-    """The SDP stage of Lemma 2 (:func:`verification.lmi.solve_lemma2_stage`, Clarabel
-    without cvxpy) of each subsystem, one ``(i, C, eps, g_affine)`` each -- a stage, or
-    the UNDECIDED result when it raised -- and the solver versions. The exact
-    certificates (python-flint) are left to :func:`_lemma2_results`."""
+    """The SDP stage of Lemma 2 (:func:`verification.lmi.solve_lemma2_stage`) of each
+    subsystem, one ``(i, C, eps, g_affine)`` each -- a stage, or the UNDECIDED result
+    when it raised -- and the versions of cvxpy and Clarabel: the job :func:`verify`
+    hands to its helper process (a module-level function pickles by reference). The
+    exact certificates (python-flint) are left to :func:`_lemma2_results`."""
     from .lmi import solve_lemma2_stage
 
     out: list[Any] = []
@@ -221,7 +226,8 @@ NO_HINTS = {"available": False,
                       "finalists: run fsmc verify on the design for the hints)"}
 
 
-def verify(design, *, sim_result=None, hints: bool = True) -> VerificationResult:
+def verify(design, *, sim_result=None, helper=None, hints: bool = True
+           ) -> VerificationResult:
     """Run every verification check on a validated design.
 
     Parameters
@@ -230,6 +236,11 @@ def verify(design, *, sim_result=None, hints: bool = True) -> VerificationResult
         The validated design.
     sim_result : fsmc_sym.SimulationResult, optional
         A VM simulation of the design to reuse (default: simulated here).
+    helper : object, optional
+        A helper process that imports cvxpy meanwhile, with ``submit(fn, *args)`` and
+        ``result()`` (``fsmc verify`` starts one, :class:`fsmc_cli._helper.Helper`): the
+        Lemma 2 SDPs run there while the other checks run here. The results are the
+        same with or without it (without, or when it fails, they are computed here).
     hints : bool
         Compute the gain-synthesis hints and certify them (default). ``False`` leaves
         every check as it is and gives each subsystem the hint :data:`NO_HINTS`
@@ -258,6 +269,8 @@ def verify(design, *, sim_result=None, hints: bool = True) -> VerificationResult
     calls = [(i, q["C"], design.verification.lemma2_eps,
               g_affine_for_lemma2(g_smp[i - 1]) if g_smp is not None else None)
              for i, q in enumerate(exact, start=1)]
+    if helper is not None:      # the SDPs run in the helper meanwhile
+        helper.submit(_lemma2_stages, calls)
     blocks, suggestions = _subsystem_checks(design, exact, hints)
     design_checks = _guard("structure", "Structure of class (1)", None,
                            lambda: check_structure(design))
@@ -267,7 +280,7 @@ def verify(design, *, sim_result=None, hints: bool = True) -> VerificationResult
         "reaching_condition", "Reaching condition", None,
         lambda: check_reaching_condition(design, _proved_sup(assum, design.m)))
     loop_checks, suggestions = _closed_loop_checks(design, sim_result, suggestions, hints)
-    stages, solvers = _lemma2_stages(calls)
+    stages, solvers = helper.result() if helper is not None else _lemma2_stages(calls)
     lemma2 = _lemma2_results(stages)
     lambdas = [l2[0].evidence.get("lambda") if l2[0].verdict is Verdict.PASS else None
                for l2 in lemma2]

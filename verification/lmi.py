@@ -788,7 +788,8 @@ def check_lemma2(
 @dataclass
 class Lemma2Stage:
     """The SDP stage of :func:`check_lemma2` (Clarabel), before the exact
-    certificate: what :func:`finish_lemma2` needs (plain data: it pickles)."""
+    certificate: what :func:`finish_lemma2` needs (plain data: it pickles, so that
+    ``fsmc verify`` can run this stage in its helper process)."""
 
     c: np.ndarray
     cq: list[Fraction]
