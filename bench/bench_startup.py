@@ -5,20 +5,26 @@ Measures, each as a fresh process run ``--runs`` times, interleaved (median, and
 fastest run):
 
 * ``fsmc --help`` (target: at most 0.3 s wall),
-* ``fsmc verify examples/paper_numerical.toml`` (target: at most 1.0 s wall; one
-  process: Lemma 2's SDPs are formulated directly for Clarabel, without cvxpy),
+* ``fsmc verify examples/paper_numerical.toml`` (target: at most 1.0 s wall), as it runs
+  (a helper process imports Clarabel and scipy.sparse and solves the Lemma 2 SDPs
+  meanwhile, :mod:`fsmc_cli._helper`), and the same with ``FSMC_HELPER=0`` (everything in one
+  process, one thing after the other) for comparison,
 
 with the wall time and the CPU time (user + system, from ``os.wait4``: the command and
-any process it waited for) of each run, and the 1-minute load average before each run.
+its helper process together) of each run, and the 1-minute load average before each run.
 On a shared machine the wall time includes waiting for a core, so the CPU times are
 printed beside it.
 
 Then the breakdown of ``fsmc verify``:
 
-* imports: ``python -X importtime`` of the command, the import time by top-level
-  package (the sum of the packages' own import times, so nothing is counted twice);
+* CPU per process: the command's own process and its helper (``os.times`` at the
+  command's exit); on two idle cores the wall time is at least the larger of the two;
+* imports: ``python -X importtime`` of the command with ``FSMC_HELPER=0`` (one process,
+  so one import tree), the import time by top-level package (the sum of the packages'
+  own import times, so nothing is counted twice), and which of them the command's own
+  process does not import when the helper runs;
 * checks: in fresh processes that first import every module the command uses (that CPU
-  time is the "imports" row), ``fsmc verify`` run in-process, the
+  time is the "imports" row), ``fsmc verify`` run in-process with ``FSMC_HELPER=0``, the
   CPU time of each check (``verification._guard`` by check name), of the simulation,
   the Omega samples, the gain synthesis and the hint certification, medians over the
   runs.
@@ -66,7 +72,9 @@ DESIGN = "examples/paper_numerical.toml"
 #: target, for comparison) and the exit codes they may end with (verify exits 1 for NOT
 #: VERIFIED: the paper's design is not verified).
 COMMANDS = (("fsmc --help", ["--help"], {}, 0.3, (0,)),
-            (f"fsmc verify {DESIGN}", ["verify", DESIGN], {}, 1.0, (0, 1)))
+            (f"fsmc verify {DESIGN}", ["verify", DESIGN], {}, 1.0, (0, 1)),
+            (f"FSMC_HELPER=0 fsmc verify {DESIGN}", ["verify", DESIGN], {"FSMC_HELPER": "0"},
+             None, (0, 1)))
 
 
 @dataclass(frozen=True)
@@ -113,7 +121,7 @@ def _env(root: Path, extra: dict[str, str] | None = None) -> dict[str, str]:
 def _run_once(cmd: list[str], ok: tuple[int, ...], root: Path,
               extra: dict[str, str] | None = None) -> tuple[float, float]:
     """(wall s, CPU s) of one run of ``cmd`` with the code of ``root`` (output discarded);
-    the CPU time includes the processes it waited for."""
+    the CPU time includes the processes it waited for (its helper)."""
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=REPO, env=_env(root, extra), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
@@ -161,13 +169,33 @@ def time_commands(runs: int, roots: tuple[Path, ...]) -> dict[tuple[str, Path], 
 
 _IMPORT_RE = re.compile(r"^import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)")
 
+#: ``fsmc <args>`` as the console script runs it, printing at the exit of the command's
+#: own process its CPU times (self, and the helper it waited for) and its top-level modules.
+_SPLIT = r"""
+import atexit, json, os, sys
+pid = os.getpid()
+def _report():
+    if os.getpid() == pid:
+        t = os.times()
+        print("SPLIT " + json.dumps({"self": t.user + t.system,
+                                     "helper": t.children_user + t.children_system,
+                                     "modules": sorted({m.split(".")[0] for m in sys.modules})}),
+              file=sys.stderr)
+atexit.register(_report)
+sys.argv = ["fsmc", *sys.argv[1:]]
+from fsmc_cli._entry import run
+run(drop_working_folder=True)
+"""
+
+
 def import_times(args: list[str], ok: tuple[int, ...]) -> tuple[dict[str, float], float]:
-    """Own import time (s) summed by top-level package, and the wall time of that run."""
+    """Own import time (s) summed by top-level package, and the wall time of that run
+    (``FSMC_HELPER=0``: one process, one import tree)."""
     cmd = [sys.executable, "-X", "importtime", "-c",
            "import sys; from fsmc_cli.cli import main; sys.exit(main(sys.argv[1:]))", *args]
     t = time.perf_counter()
-    out = subprocess.run(cmd, cwd=REPO, env=_env(REPO), capture_output=True, text=True,
-                         timeout=600)
+    out = subprocess.run(cmd, cwd=REPO, env=_env(REPO, {"FSMC_HELPER": "0"}),
+                         capture_output=True, text=True, timeout=600)
     wall = time.perf_counter() - t
     if out.returncode not in ok:
         raise SystemExit(f"importtime run exited {out.returncode}: {out.stderr[-500:]}")
@@ -177,6 +205,22 @@ def import_times(args: list[str], ok: tuple[int, ...]) -> tuple[dict[str, float]
         if m:
             per[m.group(4).split(".")[0]] += int(m.group(1)) / 1e6
     return dict(per), wall
+
+
+def process_split(args: list[str], runs: int) -> tuple[dict[str, float], set[str]]:
+    """Median CPU (s) of the command's own process and of its helper over ``runs`` runs,
+    and the top-level modules the command's own process imported."""
+    rows, mods = [], set()
+    for _ in range(runs):
+        out = subprocess.run([sys.executable, "-c", _SPLIT, *args], cwd=REPO, env=_env(REPO),
+                             capture_output=True, text=True, timeout=600)
+        line = [ln for ln in out.stderr.splitlines() if ln.startswith("SPLIT ")]
+        if not line:
+            raise SystemExit(f"split run printed no SPLIT line: {out.stderr[-500:]}")
+        doc = json.loads(line[-1][len("SPLIT "):])
+        rows.append(doc)
+        mods = set(doc["modules"])
+    return ({k: statistics.median(r[k] for r in rows) for k in ("self", "helper")}, mods)
 
 
 #: What ``fsmc verify`` imports, imported first by the breakdown worker (its "imports").
@@ -189,7 +233,7 @@ _VERIFY_MODULES = ("numpy", "casadi", "flint", "scipy.sparse", "clarabel", "veri
                    "fsmc_sym.model.loop", "fsmc_sym.design.schema", "fsmc_cli.cli")
 
 
-#: The SDP part of Lemma 2 (Clarabel, formulated directly).
+#: The part of verify that runs in the helper process (Clarabel, formulated directly).
 _SDP_STAGE = "lemma2: the SDPs (Clarabel, direct)"
 #: Names of the breakdown rows that are check names (of the JSON) with more to say.
 _LABELS = {"lemma2": "lemma2: exact certificates and verdict"}
@@ -207,12 +251,13 @@ def _timed(times: dict[str, float], label: str, fn):
 
 
 def _worker(design: str) -> int:
-    """``--worker``: import what verify uses, then run it in-process with every check
-    timed; print the CPU times as JSON."""
+    """``--worker``: import what verify uses, then run it in-process (``FSMC_HELPER=0``)
+    with every check timed; print the CPU times as JSON."""
     import contextlib
     import importlib
     import io
 
+    os.environ["FSMC_HELPER"] = "0"
     t0 = time.process_time()
     for name in _VERIFY_MODULES:
         importlib.import_module(name)
@@ -316,24 +361,44 @@ def _target_row(label: str, t: Timing, target: float) -> list[str]:
     return [f"`{label}` <= {target:g} s wall", _measured(t), verdict]
 
 
-def _imports_section(imports: dict[str, float], wall_imp: float) -> list[str]:
-    """The import table of verify."""
+def _imports_section(imports: dict[str, float], wall_imp: float, own: set[str]) -> list[str]:
+    """The import table of verify (FSMC_HELPER=0) and where each package is imported."""
     total = sum(imports.values())
     top = sorted(imports.items(), key=lambda kv: -kv[1])[:14]
-    return [f"Imports of `fsmc verify {DESIGN}` under `python -X importtime` (one run, wall "
-            f"{wall_imp:.2f} s): they take {total:.2f} s = {100 * total / wall_imp:.0f} % of "
-            "it.", "",
-            *_table(["top-level package", "own import time s", "share of the imports"],
-                    [[f"`{k}`", f"{v:.3f}", f"{100 * v / total:.0f} %"] for k, v in top])]
+    return [f"Imports of `fsmc verify {DESIGN}` with `FSMC_HELPER=0` (one process) under "
+            f"`python -X importtime` (one run, wall {wall_imp:.2f} s): they take {total:.2f} s "
+            f"= {100 * total / wall_imp:.0f} % of it. The last column says which process "
+            "imports the package when the helper runs (the default).", "",
+            *_table(["top-level package", "own import time s", "share of the imports",
+                     "imported by (with the helper)"],
+                    [[f"`{k}`", f"{v:.3f}", f"{100 * v / total:.0f} %",
+                      "the command" if k in own else "the helper only"] for k, v in top])]
 
 
-def _breakdown_section(checks: dict[str, float], runs: int) -> list[str]:
-    """The per-check CPU table."""
+def _breakdown_section(split: dict[str, float], checks: dict[str, float], runs: int
+                       ) -> list[str]:
+    """The per-process CPU and the per-check CPU tables."""
+    bound = max(split.values())
     rows = sorted(checks.items(), key=lambda kv: -kv[1])
-    return [f"CPU of each part of the work, in fresh processes that first import every module "
-            f"verify uses, then run it in-process (medians of {runs} runs; the check names "
-            "are those of the JSON):", "",
-            *_table(["part", "CPU s"], [[k, f"{v:.3f}"] for k, v in rows])]
+    return [f"CPU per process of `fsmc verify {DESIGN}` (medians of {runs} runs): the "
+            f"command's own process {split['self']:.3f} s, its helper (Clarabel import and the "
+            f"Lemma 2 SDPs) {split['helper']:.3f} s. They run at the same time, so on two idle "
+            f"cores the wall time is at least {bound:.3f} s (plus the waits of one for the "
+            "other).", "",
+            f"CPU of each part of the work, in fresh processes that first import every module "
+            f"verify uses, then run it in-process with `FSMC_HELPER=0` (medians of {runs} "
+            "runs; the check names are those of the JSON):", "",
+            *_table(["part", "CPU s", "with the helper, runs in"],
+                    [[k, f"{v:.3f}", _where(k)] for k, v in rows])]
+
+
+def _where(row: str) -> str:
+    """Which process runs a row of the breakdown when the helper runs."""
+    if row == _SDP_STAGE:
+        return "the helper"
+    if row.startswith("imports"):
+        return "both (scipy and clarabel: the helper only)"
+    return "the command" if row != "verify (all)" else "both"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -360,6 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         [f"`{label}`", _measured(times[label, REPO]), _measured(times[label, other])]
         for label, *_ in COMMANDS]
     print("[startup] breakdown", file=sys.stderr)
+    split, own = process_split(["verify", DESIGN], runs)
     imports, wall_imp = import_times(["verify", DESIGN], (0, 1))
     checks = check_breakdown(runs)
     ref = [[f"`python -c {code!r}`", _measured(time_python(code, runs))]
@@ -374,15 +440,16 @@ def main(argv: list[str] | None = None) -> int:
           f" s. Load average {load0[0]:.1f} at the start and {load1[0]:.1f} at the end on "
           f"{os.cpu_count()} cores (and before each run, in the rows): on a shared, loaded "
           "machine the wall time includes waiting for a core, so the CPU time (user + system "
-          "of the command) is given beside it.", "",
+          "of the command and its helper process) is given beside it.", "",
           *_loaded(load0[0], load1[0]),
           *_table(["target", "measured", "verdict"], rows), "",
-          "Every command timed (fresh processes, interleaved):", "",
+          "Every command timed (fresh processes, interleaved; `FSMC_HELPER=0`: no helper "
+          "process, the same work one thing after the other):", "",
           *_table(["command", "measured"], every), "",
           "For reference, the bare interpreter and the packages verify needs (fresh processes):",
           "", *_table(["command", "measured"], ref), "", *cmp,
-          *_breakdown_section(checks, runs), "",
-          *_imports_section(imports, wall_imp), ""]
+          *_breakdown_section(split, checks, runs), "",
+          *_imports_section(imports, wall_imp, own), ""]
     text = "\n".join(md)
     print(text)
     atomic_write_text(args.out, text)

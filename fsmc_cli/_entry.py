@@ -1,15 +1,16 @@
 """Entry point of the ``fsmc`` console script and of ``python -m fsmc_cli``.
 
-The command imports CasADi, cvxpy, matplotlib and the project (about a second) before
+The command imports CasADi, matplotlib and the project (most of a second) before
 :func:`fsmc_cli.cli.main` installs its signal handlers; a Ctrl-C (or SIGTERM) in that
 window ended in a KeyboardInterrupt traceback. :func:`run` installs a start-up handler
 first, which exits at once with the usual status (130, 143) and one line, and
 :func:`fsmc_cli.cli.main`'s handlers take over once it runs.
 
 For ``fsmc verify``, :func:`run` starts the helper process of :mod:`fsmc_cli._helper`
-first of all (it imports cvxpy for the Lemma 2 SDPs while the command goes on), before
-the argument parser and the project are imported; it is closed (killed if still running)
-when the command ends, however it ends; the start-up handler kills it too.
+first of all (it imports Clarabel and scipy.sparse for the Lemma 2 SDPs while the
+command goes on), before the argument parser and the project are imported; it is closed
+(killed if still running) when the command ends, however it ends; the start-up handler
+kills it too.
 """
 
 from __future__ import annotations

@@ -1,15 +1,18 @@
-"""A forked helper process that imports cvxpy while ``fsmc verify`` runs the other checks
-(issue 21 item 3).
+"""A forked helper process that imports the Lemma 2 SDP's modules while ``fsmc verify``
+runs the other checks (issue 21 item 3).
 
-Most of the time of ``fsmc verify`` on the paper's examples went into importing cvxpy
-(with the scipy modules it imports itself), which only the Lemma 2 SDP needs. The
-import cannot be avoided -- cvxpy + Clarabel is the SDP path -- but on a machine with
-two cores it can run beside the rest: :meth:`Helper.start` forks the command at its
-start (:func:`fsmc_cli._entry.run`, before even the argument parser is imported), while
-it is still a single-threaded process that has imported neither numpy nor CasADi (so the
-fork copies nothing that could be in an inconsistent state), and the child imports the
-given modules at once (this module imports only the standard library, so that the fork
-comes early). The parent computes the inputs of the job and hands it over
+Most of the time of ``fsmc verify`` on the paper's examples went into importing cvxpy;
+the SDPs are now formulated directly for Clarabel (:mod:`verification.lmi`), and what is
+left to overlap is the import of scipy.sparse and Clarabel (about 0.16 s of CPU) and the
+SDPs themselves. Measured interleaved on the two shared cores (ten runs each), the
+helper still paid at a light load (wall median 0.625 s against 0.739 s in one process,
+the same CPU time) but not on oversubscribed cores (load 3.3: 2.37 s against 1.96 s), so
+it is kept, and ``FSMC_HELPER=0`` turns it off. :meth:`Helper.start` forks the command at
+its start (:func:`fsmc_cli._entry.run`, before even the argument parser is imported),
+while it is still a single-threaded process that has imported neither numpy nor CasADi
+(so the fork copies nothing that could be in an inconsistent state), and the child
+imports the given modules at once (this module imports only the standard library, so
+that the fork comes early). The parent computes the inputs of the job and hands it over
 (:meth:`Helper.submit`), goes on with the other checks, then collects the result
 (:meth:`Helper.result`). ``fsmc verify``'s job is the SDP stage of Lemma 2
 (:func:`verification._lemma2_stages`); the parent does the exact certificates.
@@ -53,7 +56,8 @@ from typing import Any
 
 __all__ = ["Helper", "VERIFY_IMPORTS"]
 
-#: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack).
+#: What the helper process of ``fsmc verify`` imports at once (the Lemma 2 SDP's stack:
+#: Clarabel and scipy.sparse, no cvxpy).
 VERIFY_IMPORTS = ("scipy.sparse", "clarabel", "verification.lmi", "verification.polynomials")
 
 #: The environment variable that turns the helper off (``FSMC_HELPER=0``).
@@ -129,7 +133,7 @@ def _child(modules: Sequence[str], go: int, job: int, out: int) -> None:
 class Helper:
     """A forked process that imports ``modules`` and then runs one job for the parent.
 
-    Use ``helper = Helper.start(("cvxpy",))`` (None when not used), ``submit``,
+    Use ``helper = Helper.start(("clarabel",))`` (None when not used), ``submit``,
     ``result`` and, in a ``finally``, ``close``.
     """
 

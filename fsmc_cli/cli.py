@@ -144,8 +144,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         return _verify(args, args._helper)
     from fsmc_cli._helper import VERIFY_IMPORTS, Helper
 
-    # before numpy and CasADi are imported: cvxpy's import (most of the command's time)
-    # then runs in a helper process beside the rest (fsmc_cli._helper)
+    # before numpy and CasADi are imported: the import of the SDP's modules (Clarabel,
+    # scipy.sparse) then runs in a helper process beside the rest (fsmc_cli._helper)
     helper = Helper.start(VERIFY_IMPORTS)
     try:
         return _verify(args, helper)

@@ -212,6 +212,7 @@ REQUIRED_LEMMA2_KEYS = {
     "solver",
     "solver_version",
     "cvxpy_version",
+    "modeller",
     "min_eigenvalue",
     "certificate",
     "solve_time_s",
@@ -246,8 +247,12 @@ def test_lemma2_paper_C_pass_with_exact_certificate(label):
     assert cert["schur_complement"] == float(schur) and schur > 0
     assert ev["status"] == cp.OPTIMAL
     assert ev["solver"] == "CLARABEL" and ev["solver_version"] == clarabel.__version__
-    assert ev["cvxpy_version"] == cp.__version__
+    # the direct Clarabel formulation by default: cvxpy not used, its version not reported
+    assert ev["modeller"] == "clarabel (direct)" and ev["cvxpy_version"] is None
     _json_ok(res)
+    cv = check_lemma2(C, subsystem=1, modeller="cvxpy").evidence
+    assert cv["modeller"] == "cvxpy" and cv["cvxpy_version"] == cp.__version__
+    assert cv["lambda"] == ev["lambda"] and cv["status"] == ev["status"]
 
 
 def test_lemma2_large_coefficients_scaled_exactly():
@@ -277,7 +282,9 @@ def test_certify_pd_exact_cases():
 
 
 def _fake_solver(status, lam=(1.0, 1.0, 3.0), t=0.5, raise_error=None):
-    """A replacement for lmi._solve_problem that sets the variables and returns ``status``."""
+    """A replacement for lmi._solve_problem (the cvxpy modeller, ``modeller="cvxpy"``; the
+    direct one's statuses: tests/test_lemma2_direct.py) that sets the variables and returns
+    ``status``."""
 
     def fake(problem, solver):
         if raise_error is not None:
@@ -310,7 +317,7 @@ def _fake_solver(status, lam=(1.0, 1.0, 3.0), t=0.5, raise_error=None):
 def test_lemma2_every_status(monkeypatch, status, verdict, reason_part):
     # lam = (1, 1, 3) with C = [0.1, 1]: Schur complement 3 - 0.01 - 1 > 0, so D is PD
     monkeypatch.setattr(lmi, "_solve_problem", _fake_solver(status))
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is verdict
     assert res.evidence["status"] == status
     assert reason_part in res.evidence["reason"]
@@ -321,7 +328,7 @@ def test_lemma2_every_status(monkeypatch, status, verdict, reason_part):
 
 def test_lemma2_solver_error_raised(monkeypatch):
     monkeypatch.setattr(lmi, "_solve_problem", _fake_solver(None, raise_error="Clarabel crashed"))
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is Verdict.UNDECIDED
     assert res.evidence["status"] == "solver_error"
     assert res.evidence["error"] == "Clarabel crashed"
@@ -332,7 +339,7 @@ def test_lemma2_solver_error_raised(monkeypatch):
 def test_lemma2_optimal_but_not_pd_is_not_pass(monkeypatch):
     # lam_2 = 0.5 < 0.1^2 + 1^2: D is indefinite although the "solver" says optimal with t = 0.4
     monkeypatch.setattr(lmi, "_solve_problem", _fake_solver(cp.OPTIMAL, lam=(1.0, 1.0, 0.5), t=0.4))
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is Verdict.UNDECIDED
     assert res.evidence["reason"] == "solver optimal but certificate failed"
     assert res.margin < 0 and res.evidence["solver_t"] == 0.4
@@ -344,7 +351,7 @@ def test_lemma2_optimal_inaccurate_with_bad_point(monkeypatch):
     monkeypatch.setattr(
         lmi, "_solve_problem", _fake_solver(cp.OPTIMAL_INACCURATE, lam=(1.0, 1.0, 0.5))
     )
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is Verdict.UNDECIDED and "certificate fails" in res.evidence["reason"]
 
 
@@ -352,7 +359,7 @@ def test_lemma2_optimal_certified_but_below_eps(monkeypatch):
     # Schur complement ~1e-9 > 0 exactly, but lambda_min(D) < eps = 1e-6
     lam = (1.0, 1.0, 1.01 + 1e-9)
     monkeypatch.setattr(lmi, "_solve_problem", _fake_solver(cp.OPTIMAL, lam=lam, t=1e-9))
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is Verdict.UNDECIDED
     assert res.evidence["certificate"]["schur_complement"] > 0
     assert 0 < res.margin < 1e-6
@@ -360,7 +367,7 @@ def test_lemma2_optimal_certified_but_below_eps(monkeypatch):
 
 def test_lemma2_optimal_without_point(monkeypatch):
     monkeypatch.setattr(lmi, "_solve_problem", _fake_solver(cp.OPTIMAL, lam=None, t=None))
-    res = check_lemma2([0.1, 1.0])
+    res = check_lemma2([0.1, 1.0], modeller="cvxpy")
     assert res.verdict is Verdict.UNDECIDED and res.margin is None
 
 

@@ -1,11 +1,13 @@
 """Start-up of ``fsmc verify`` (issue 21 item 3): what it imports, and its helper process.
 
-``fsmc verify`` forks a helper process at its start that imports cvxpy and runs the
-Lemma 2 SDPs (:mod:`fsmc_cli._helper`) while the command loads the design and runs
-the other checks. These tests check, in fresh processes (never timed):
+``fsmc verify`` forks a helper process at its start that imports Clarabel and
+scipy.sparse and runs the Lemma 2 SDPs (:mod:`fsmc_cli._helper`) while the command loads
+the design and runs the other checks. These tests check, in fresh processes (never timed):
 
-* the command itself imports neither cvxpy nor scipy (nor matplotlib, Dask, pandas,
-  jinja2) for a paper example, and still reports Lemma 2 solved by cvxpy/Clarabel;
+* no process imports cvxpy for a paper example (the SDPs are formulated directly for
+  Clarabel, :mod:`verification.lmi`), without the helper (``FSMC_HELPER=0``) either;
+* the command itself imports neither Clarabel nor scipy (nor matplotlib, Dask, pandas,
+  jinja2) for a paper example, and still reports Lemma 2 solved by Clarabel;
 * its JSON and exit code are those of the run without the helper (``FSMC_HELPER=0``),
   apart from wall times;
 * the helper: the job runs in the child; a killed child, a failing job and an
@@ -83,20 +85,26 @@ def test_verify_paper_example_imports_no_sdp_stack_in_the_command():
     doc = json.loads(out)
     l2 = [c for c in doc["checks"] if c["name"] == "lemma2"]
     assert [c["verdict"] for c in l2] == ["PASS", "PASS"]
-    # solved by cvxpy + Clarabel all the same: in the helper process
-    assert all(c["evidence"]["solver"] == "CLARABEL" and c["evidence"]["cvxpy_version"]
-               for c in l2)
-    assert doc["versions"]["cvxpy"] and not doc["versions"]["cvxpy"].startswith("unavail")
+    # solved by Clarabel all the same, in the helper process, formulated directly
+    assert all(c["evidence"]["solver"] == "CLARABEL" and c["evidence"]["modeller"] ==
+               "clarabel (direct)" and c["evidence"]["cvxpy_version"] is None for c in l2)
+    assert "cvxpy" not in doc["versions"] and doc["versions"]["clarabel"][0].isdigit()
+
+
+def test_verify_without_helper_imports_no_cvxpy():
+    # the issue's check: FSMC_HELPER=0, everything in the command's process
+    rc, out, mods = _run_verify(PAPER, "--format", "json", FSMC_HELPER="0")
+    assert rc == 1
+    assert {"clarabel", "scipy"} <= mods and "cvxpy" not in mods, sorted(mods)
+    assert "cvxpy" not in json.loads(out)["versions"]
 
 
 def test_verify_with_and_without_helper_agree():
     rc1, out1, mods1 = _run_verify(PAPER, "--format", "json")
     rc0, out0, mods0 = _run_verify(PAPER, "--format", "json", FSMC_HELPER="0")
     assert rc1 == rc0 == 1
-    assert "cvxpy" in mods0 and "cvxpy" not in mods1    # FSMC_HELPER=0: in-process SDPs
-    # (jinja2 comes with cvxpy's own import then: its probe of the installed solvers
-    # imports osqp, which imports jinja2)
-    assert not {"matplotlib", "dask", "distributed", "pandas"} & mods0
+    assert "clarabel" in mods0 and "clarabel" not in mods1  # FSMC_HELPER=0: in-process SDPs
+    assert not (UNUSED - {"scipy", "clarabel"}) & mods0
     assert _untimed(json.loads(out1)) == _untimed(json.loads(out0))
 
 

@@ -23,9 +23,9 @@
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
 
-``fsmc verify`` hands the SDP stage of Lemma 2 (cvxpy + Clarabel) to a helper process
-that imported cvxpy meanwhile (:mod:`fsmc_cli._helper`, the ``helper`` argument of
-:func:`verify`); the results are the same without it.
+``fsmc verify`` hands the SDP stage of Lemma 2 (Clarabel) to a helper process that
+imported Clarabel and scipy.sparse meanwhile (:mod:`fsmc_cli._helper`, the ``helper``
+argument of :func:`verify`); the results are the same without it.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
@@ -141,7 +141,7 @@ def _omega_samples(design, sim_result) -> list | None:
 def _lemma2_stages(calls: list[tuple[int, Any, float, Any]]) -> tuple[list[Any], dict[str, str]]:
     """The SDP stage of Lemma 2 (:func:`verification.lmi.solve_lemma2_stage`) of each
     subsystem, one ``(i, C, eps, g_affine)`` each -- a stage, or the UNDECIDED result
-    when it raised -- and the versions of cvxpy and Clarabel: the job :func:`verify`
+    when it raised -- and the solver versions: the job :func:`verify`
     hands to its helper process (a module-level function pickles by reference). The
     exact certificates (python-flint) are left to :func:`_lemma2_results`."""
     from .lmi import solve_lemma2_stage
@@ -237,7 +237,7 @@ def verify(design, *, sim_result=None, helper=None, hints: bool = True
     sim_result : fsmc_sym.SimulationResult, optional
         A VM simulation of the design to reuse (default: simulated here).
     helper : object, optional
-        A helper process that imports cvxpy meanwhile, with ``submit(fn, *args)`` and
+        A helper process that imports the SDP's modules meanwhile, with ``submit(fn, *args)`` and
         ``result()`` (``fsmc verify`` starts one, :class:`fsmc_cli._helper.Helper`): the
         Lemma 2 SDPs run there while the other checks run here. The results are the
         same with or without it (without, or when it fails, they are computed here).
