@@ -6,8 +6,8 @@ fastest run):
 
 * ``fsmc --help`` (target: at most 0.3 s wall),
 * ``fsmc verify examples/paper_numerical.toml`` (target: at most 1.0 s wall), as it runs
-  (a helper process imports cvxpy and solves the Lemma 2 SDPs meanwhile,
-  :mod:`verification._helper`), and the same with ``FSMC_HELPER=0`` (everything in one
+  (a helper process imports Clarabel and scipy.sparse and solves the Lemma 2 SDPs
+  meanwhile, :mod:`fsmc_cli._helper`), and the same with ``FSMC_HELPER=0`` (everything in one
   process, one thing after the other) for comparison,
 
 with the wall time and the CPU time (user + system, from ``os.wait4``: the command and
@@ -136,9 +136,10 @@ def _run_once(cmd: list[str], ok: tuple[int, ...], root: Path,
     return wall, ru.ru_utime + ru.ru_stime
 
 
-#: Reference runs: the interpreter alone and the imports of what ``fsmc verify`` needs
-#: (cvxpy for the Lemma 2 SDP, with the scipy and solver imports it makes itself).
-REFERENCES = ("pass", "import numpy, casadi", "import cvxpy")
+#: Reference runs: the interpreter alone, the imports of what ``fsmc verify`` needs
+#: (Clarabel and scipy.sparse for the Lemma 2 SDPs), and cvxpy's, which they no longer need.
+REFERENCES = ("pass", "import numpy, casadi", "import numpy, scipy.sparse, clarabel",
+              "import cvxpy")
 
 
 def time_python(code: str, runs: int) -> Timing:
@@ -223,7 +224,8 @@ def process_split(args: list[str], runs: int) -> tuple[dict[str, float], set[str
 
 
 #: What ``fsmc verify`` imports, imported first by the breakdown worker (its "imports").
-_VERIFY_MODULES = ("numpy", "casadi", "flint", "cvxpy", "verification", "verification.lmi",
+_VERIFY_MODULES = ("numpy", "casadi", "flint", "scipy.sparse", "clarabel", "verification",
+                   "verification.lmi",
                    "verification.polynomials", "verification.certificate",
                    "verification.assumptions", "verification.gains",
                    "verification.approximation", "verification.closed_loop",
@@ -231,8 +233,8 @@ _VERIFY_MODULES = ("numpy", "casadi", "flint", "cvxpy", "verification", "verific
                    "fsmc_sym.model.loop", "fsmc_sym.design.schema", "fsmc_cli.cli")
 
 
-#: The part of verify that runs in the helper process (cvxpy + Clarabel).
-_SDP_STAGE = "lemma2: the SDPs (cvxpy + Clarabel)"
+#: The part of verify that runs in the helper process (Clarabel, formulated directly).
+_SDP_STAGE = "lemma2: the SDPs (Clarabel, direct)"
 #: Names of the breakdown rows that are check names (of the JSON) with more to say.
 _LABELS = {"lemma2": "lemma2: exact certificates and verdict"}
 
@@ -379,7 +381,7 @@ def _breakdown_section(split: dict[str, float], checks: dict[str, float], runs: 
     bound = max(split.values())
     rows = sorted(checks.items(), key=lambda kv: -kv[1])
     return [f"CPU per process of `fsmc verify {DESIGN}` (medians of {runs} runs): the "
-            f"command's own process {split['self']:.3f} s, its helper (cvxpy import and the "
+            f"command's own process {split['self']:.3f} s, its helper (Clarabel import and the "
             f"Lemma 2 SDPs) {split['helper']:.3f} s. They run at the same time, so on two idle "
             f"cores the wall time is at least {bound:.3f} s (plus the waits of one for the "
             "other).", "",
@@ -395,7 +397,7 @@ def _where(row: str) -> str:
     if row == _SDP_STAGE:
         return "the helper"
     if row.startswith("imports"):
-        return "both (cvxpy and scipy: the helper only)"
+        return "both (scipy and clarabel: the helper only)"
     return "the command" if row != "verify (all)" else "both"
 
 

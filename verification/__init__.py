@@ -3,9 +3,9 @@
 :func:`verify` runs, per subsystem where they apply:
 
 1. the sliding and reference polynomials (Schur stability, exact; equations.md §3, §2);
-2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (cvxpy +
-   Clarabel; lambda minimizes sup |g_i| of (11) on samples of Omega) with an
-   exact rational certificate (§5);
+2. Lemma 2 -- D_i > 0 only (it holds for every C): an SDP in lambda (Clarabel,
+   formulated directly, without cvxpy; lambda minimizes sup |g_i| of (11) on samples
+   of Omega) with an exact rational certificate (§5);
 3. the gain inequality (16) (§6), the discrete-time reaching condition (an
    upper bound of the switching gain the paper does not state; see
    :mod:`verification.reaching`), and synthesis hints respecting both;
@@ -23,9 +23,9 @@
 Checks of kind proof decide on exact rationals (equations.md §10,
 :mod:`fsmc_sym.base.exact`).
 
-``fsmc verify`` hands the SDP stage of Lemma 2 (cvxpy + Clarabel) to a helper process
-that imported cvxpy meanwhile (:mod:`fsmc_cli._helper`, the ``helper`` argument of
-:func:`verify`); the results are the same without it.
+``fsmc verify`` hands the SDP stage of Lemma 2 (Clarabel) to a helper process that
+imported Clarabel and scipy.sparse meanwhile (:mod:`fsmc_cli._helper`, the ``helper``
+argument of :func:`verify`); the results are the same without it.
 
 Every check is PASS, FAIL or UNDECIDED with its margin and evidence;
 UNDECIDED never rolls up into PASS. A check that raises unexpectedly is
@@ -55,9 +55,14 @@ def __getattr__(name: str):
 
 
 def _solver_versions() -> dict[str, str]:
-    """Versions of cvxpy and Clarabel (imported for it)."""
+    """Versions of Clarabel (imported for it) and of cvxpy only when it was imported (by a
+    check that used it: Lemma 2's SDPs do not, :mod:`verification.lmi`)."""
+    import sys
+
     out = {}
     for mod in ("cvxpy", "clarabel"):
+        if mod == "cvxpy" and mod not in sys.modules:
+            continue
         try:
             out[mod] = __import__(mod).__version__
         except Exception as exc:
@@ -68,8 +73,9 @@ def _solver_versions() -> dict[str, str]:
 def tool_versions(solvers: dict[str, str] | None = None) -> dict[str, str]:
     """Versions of the tools the checks depend on.
 
-    ``solvers``: those of cvxpy and Clarabel when already known (from the process that
-    ran the SDPs, see :func:`verify`); by default they are imported here.
+    ``solvers``: those of Clarabel (and of cvxpy, when it was imported) when already known
+    (from the process that ran the SDPs, see :func:`verify`); by default they are read
+    here (cvxpy's only when it is imported: it is never imported for its version).
     """
     import casadi
     import numpy
@@ -135,7 +141,7 @@ def _omega_samples(design, sim_result) -> list | None:
 def _lemma2_stages(calls: list[tuple[int, Any, float, Any]]) -> tuple[list[Any], dict[str, str]]:
     """The SDP stage of Lemma 2 (:func:`verification.lmi.solve_lemma2_stage`) of each
     subsystem, one ``(i, C, eps, g_affine)`` each -- a stage, or the UNDECIDED result
-    when it raised -- and the versions of cvxpy and Clarabel: the job :func:`verify`
+    when it raised -- and the solver versions: the job :func:`verify`
     hands to its helper process (a module-level function pickles by reference). The
     exact certificates (python-flint) are left to :func:`_lemma2_results`."""
     from .lmi import solve_lemma2_stage
@@ -231,7 +237,7 @@ def verify(design, *, sim_result=None, helper=None, hints: bool = True
     sim_result : fsmc_sym.SimulationResult, optional
         A VM simulation of the design to reuse (default: simulated here).
     helper : object, optional
-        A helper process that imports cvxpy meanwhile, with ``submit(fn, *args)`` and
+        A helper process that imports the SDP's modules meanwhile, with ``submit(fn, *args)`` and
         ``result()`` (``fsmc verify`` starts one, :class:`fsmc_cli._helper.Helper`): the
         Lemma 2 SDPs run there while the other checks run here. The results are the
         same with or without it (without, or when it fails, they are computed here).
