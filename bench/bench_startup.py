@@ -74,7 +74,11 @@ DESIGN = "examples/paper_numerical.toml"
 COMMANDS = (("fsmc --help", ["--help"], {}, 0.3, (0,)),
             (f"fsmc verify {DESIGN}", ["verify", DESIGN], {}, 1.0, (0, 1)),
             (f"FSMC_HELPER=0 fsmc verify {DESIGN}", ["verify", DESIGN], {"FSMC_HELPER": "0"},
-             None, (0, 1)))
+             None, (0, 1)),
+            (f"fsmc simulate {DESIGN} --out DIR (CSV and the 8 figures of the quick start)",
+             ["simulate", DESIGN, "--out",
+              str(Path(tempfile.gettempdir()) / f"fsmc-bench-simulate-{os.getuid()}")],
+             {}, None, (0,)))
 
 
 @dataclass(frozen=True)
