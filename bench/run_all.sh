@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 python bench/bench_codegen.py
 python bench/bench_embedded.py
 python bench/bench_startup.py
-python bench/bench_tune.py --repeats 3
+python bench/bench_tune.py
 python bench/bench_campaign.py
 python bench/readme_tables.py
 python bench/readme_tables.py --check
