@@ -156,7 +156,14 @@ def _random_design(seed: int) -> fsmc_sym.Design:
     return fsmc_sym.design_from_dict(raw)
 
 
-@pytest.mark.parametrize("seed", range(6))
+#: Seeds of the random designs: 2 and 5 draw a full G of 81 x 81 (SX and MX: ~25 s each to
+#: generate and compile), so they run with the slow tests; 11 and 14 draw a full G of 9 x 9
+#: (MX and SX) for the default run. Seed s draws G scalar / diagonal / full for s % 3 = 0 / 1 /
+#: 2 and SX / MX for s % 2 = 0 / 1.
+_RANDOM_SEEDS = [0, 1, 3, 4, 11, 14] + [pytest.param(s, marks=pytest.mark.slow) for s in (2, 5)]
+
+
+@pytest.mark.parametrize("seed", _RANDOM_SEEDS)
 def test_random_design_rollout_matches_vm(builds, seed):
     """Randomly drawn designs (memberships, switching, G kinds, substeps, SX/MX)."""
     design = _random_design(seed)

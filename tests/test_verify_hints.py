@@ -20,9 +20,9 @@ def _strip(obj):
 
 
 def test_hints_false_keeps_every_check_and_drops_only_the_hints():
-    d = fs.load_design(ROOT / "examples" / "certified_paper_numerical_cube.toml")
+    d = fs.load_design(ROOT / "examples" / "paper_numerical.toml")
     with_hints, without = verify(d), verify(d, hints=False)
-    assert with_hints.exit_code == without.exit_code == 0
+    assert with_hints.exit_code == without.exit_code == 1     # the certificate FAILs
     a = [_strip(c.to_dict()) for c in with_hints.checks]
     b = [_strip(c.to_dict()) for c in without.checks]
     assert a == b
