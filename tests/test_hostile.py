@@ -1220,20 +1220,20 @@ def test_tune_samples_limit_is_what_the_objective_scores():
 @pytest.mark.slow
 @pytest.mark.parametrize("after", [1.5, 3.0, 4.5])
 def test_tune_sigterm_sweep_exits_143_without_traceback(after, tmp_path):
-    """SIGTERM at several moments of a tune (start-up, search, writing): exit 143 and one
+    """SIGTERM at several moments of a tune (start-up and the search): exit 143 and one
     line, never a traceback; the message names candidates.jsonl only if it exists."""
     out = tmp_path / "t"
     proc = subprocess.Popen([*_fsmc_module_cmd(), "tune", str(REPO_ROOT / "examples" /
                                                                "paper_numerical.toml"),
-                             "--out", str(out), "--budget", "400"],
+                             "--out", str(out), "--budget", "2000"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONPATH=str(REPO_ROOT)))
     time.sleep(after)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0 or proc.returncode == 1:
-        pytest.skip("the tune finished before the signal")
-    assert proc.returncode == 143, err
+    # a budget of 2000 takes ~30 s (bench/results_tune.md: 1000 in ~15 s): a tune
+    # that ended before the signal would test nothing, so that is a failure, not a skip
+    assert proc.returncode == 143, (proc.returncode, err)
     ours = [ln for ln in err.splitlines() if ln.startswith("fsmc")]
     assert "Traceback" not in err and len(ours) == 1, err     # (CasADi may warn as well)
     assert ours[0].startswith("fsmc: error: terminated (SIGTERM)"), err
