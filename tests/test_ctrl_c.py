@@ -114,10 +114,11 @@ def test_tune_interrupted_says_one_line_and_kept_only_when_true(tmp_path, monkey
         assert not out.exists()          # the folder made for the run is gone again
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.6, 0.9])
+@pytest.mark.parametrize("delay", [0.1, 0.25, 0.45])
 def test_ctrl_c_while_starting_is_quiet(delay):
-    """Ctrl-C while `python -m fsmc_cli` still imports CasADi & co. (the first ~1 s, before
-    verify's table): exit 130 and one line, no KeyboardInterrupt traceback."""
+    """Ctrl-C while `python -m fsmc_cli` still imports CasADi & co. (the first ~0.5 s:
+    the whole verify of this example takes ~0.9 s, bench/results_startup.md): exit 130 and
+    one line, no KeyboardInterrupt traceback."""
     p = subprocess.Popen([sys.executable, "-m", "fsmc_cli", "verify",
                           str(EXAMPLES_DIR / "paper_numerical.toml")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
