@@ -131,10 +131,15 @@ def fuzzy_basis_with_sqnorm(x, phi: Sequence[float], sigma: Sequence[float],
     operations instead of a 3^n-long dot product.
     """
     p, factors = _kron_basis(x, phi, sigma, kind)
+    return p, _sqnorm(factors)
+
+
+def _sqnorm(factors):
+    """``p'p = prod_j q_j'q_j`` of ``p = kron(q_1, ..., q_n)``."""
     sq = ca.dot(factors[0], factors[0])
     for q in factors[1:]:
         sq = sq * ca.dot(q, q)
-    return p, sq
+    return sq
 
 
 def _kron_basis(x, phi, sigma, kind):
@@ -180,11 +185,8 @@ def fuzzy_basis_blocked(x, phi: Sequence[float], sigma: Sequence[float],
     if n <= BLOCK_INPUTS:
         raise ValueError(f"the blocked basis needs n > {BLOCK_INPUTS} inputs, got {n}")
     factors = [normalized_memberships(x[j], phi[j], sigma[j], kind) for j in range(n)]
-    sq = ca.dot(factors[0], factors[0])
-    for q in factors[1:]:
-        sq = sq * ca.dot(q, q)
     return (_kron_left(factors[:n - BLOCK_INPUTS]), _kron_left(factors[n - BLOCK_INPUTS:]),
-            sq)
+            _sqnorm(factors))
 
 
 def is_scalar_ginv(ginv) -> bool:
@@ -242,15 +244,7 @@ def dfls_update_blocked(theta, ghat, prefix, inner, S, *, alpha: float, beta: fl
     theta_next = ca.reshape(ca.mac(coef * inner, prefix.T, base), -1, 1)
     dq = beta * sb * w
     drive = (alpha + beta * w) * sb
-    g_next = ghat
-    for j in range(substeps):
-        if leakage == 0.0:
-            qj = q if j == 0 else q + j * dq
-        else:
-            lj, cj = lam ** j, sum(lam ** i for i in range(j))
-            qj = q if j == 0 else lj * q + cj * dq
-        g_next = g_next - (1.0 - beta) * (g_next - qj) + drive
-    return theta_next, g_next
+    return theta_next, _lag_substeps(ghat, q, dq, drive, beta, substeps, leakage)
 
 
 def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
@@ -301,34 +295,39 @@ def dfls_update(theta, ghat, p, S, *, alpha: float, beta: float, bbar: float,
         return _leaky_update(theta, ghat, p, S, alpha=alpha, beta=beta, bbar=bbar,
                              ginv=ginv, substeps=substeps, pp=pp, leakage=leakage)
     gp = _ginv_times(ginv, p)
-    if pp is not None and isinstance(ginv, (ca.SX, ca.MX)) and ginv.is_scalar():
-        w = ginv * pp                      # symbolic g^-1 (campaign builds)
-    elif pp is not None and not isinstance(ginv, (ca.SX, ca.MX)) and \
-            (np.isscalar(ginv) or np.ndim(ginv) == 0):
-        w = float(ginv) * pp               # p' G^-1 p = g^-1 p'p
-    else:
-        w = ca.dot(p, gp)                  # p' G^-1 p
+    w = _p_ginv_p(ginv, p, gp, pp)         # p' G^-1 p
     sb = S * bbar
     dtheta = (beta * sb) * gp              # beta G^-1 p S bbar
     q = ca.dot(theta, p)                   # Theta' p
     dq = beta * sb * w                     # growth of Theta'p per repetition
     drive = (alpha + beta * w) * sb
-    g = ghat
-    for j in range(substeps):
-        qj = q if j == 0 else q + j * dq
-        g = g - (1.0 - beta) * (g - qj) + drive
     theta_next = theta + dtheta if substeps == 1 else theta + substeps * dtheta
-    return theta_next, g
+    return theta_next, _lag_substeps(ghat, q, dq, drive, beta, substeps)
 
 
 def _p_ginv_p(ginv, p, gp, pp):
-    """p' G^-1 p, from ``pp = p'p`` when G^-1 is a scalar."""
-    if pp is not None and isinstance(ginv, (ca.SX, ca.MX)) and ginv.is_scalar():
-        return ginv * pp
-    if pp is not None and not isinstance(ginv, (ca.SX, ca.MX)) and \
-            (np.isscalar(ginv) or np.ndim(ginv) == 0):
-        return float(ginv) * pp
+    """p' G^-1 p, from ``pp = p'p`` when G^-1 is a scalar (``g^-1 p'p``; a symbolic g^-1
+    in campaign builds)."""
+    if pp is not None and is_scalar_ginv(ginv):
+        return ginv * pp if isinstance(ginv, (ca.SX, ca.MX)) else float(ginv) * pp
     return ca.dot(p, gp)
+
+
+def _lag_substeps(ghat, q0, dq, drive, beta, substeps, leakage=0.0):
+    """ghat after ``substeps`` repetitions of the lag of (17) with p and S held:
+    ``g <- g - (1 - beta)(g - q_j) + drive``, where ``q_j = Theta_j' p`` is ``q0 + j dq``
+    (paper's law) or ``l^j q0 + (1 + l + ... + l^(j-1)) dq`` with ``l = 1 - leakage``
+    (the sigma-modification (L4))."""
+    lam = 1.0 - leakage
+    g = ghat
+    for j in range(substeps):
+        if leakage == 0.0:
+            qj = q0 if j == 0 else q0 + j * dq
+        else:
+            lj, cj = lam ** j, sum(lam ** i for i in range(j))
+            qj = q0 if j == 0 else lj * q0 + cj * dq
+        g = g - (1.0 - beta) * (g - qj) + drive
+    return g
 
 
 def _leaky_update(theta, ghat, p, S, *, alpha, beta, bbar, ginv, substeps, pp, leakage):
@@ -351,13 +350,9 @@ def _leaky_update(theta, ghat, p, S, *, alpha, beta, bbar, ginv, substeps, pp, l
     dq = beta * sb * w
     drive = (alpha + beta * w) * sb
     lam = 1.0 - leakage
-    g = ghat
-    for j in range(substeps):
-        lj, cj = lam ** j, sum(lam ** i for i in range(j))
-        qj = q0 if j == 0 else lj * q0 + cj * dq
-        g = g - (1.0 - beta) * (g - qj) + drive
     ls, cs = lam ** substeps, sum(lam ** i for i in range(substeps))
-    return ls * theta + cs * dtheta, g
+    return ls * theta + cs * dtheta, _lag_substeps(ghat, q0, dq, drive, beta, substeps,
+                                                   leakage)
 
 
 def _clip01(v):
@@ -373,7 +368,7 @@ def _ginv_times(ginv, p):
     """
     if isinstance(ginv, (ca.SX, ca.MX)):
         return ginv * p if ginv.size2() == 1 else ca.mtimes(ginv, p)
-    if np.isscalar(ginv) or np.ndim(ginv) == 0:
+    if is_scalar_ginv(ginv):
         g = float(ginv)
         return p if g == 1.0 else g * p  # 1.0 * p == p exactly: skip a 3^n pass
     arr = np.asarray(ginv, dtype=float)
