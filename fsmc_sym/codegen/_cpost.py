@@ -386,10 +386,22 @@ def fuse_rank1_output(src: str) -> str:
     return _add_helper("".join(out), RANK1_HELPER)
 
 
+#: The rank-1 pass of the default build: four entries per iteration (the same operation on
+#: every entry as the plain loop of the fast mode, which -O3 vectorizes better).
+_RANK1_UNROLLED = """      for (j=0; j+3<r; j+=4) {
+        zz[j] = ss[j] + x[j] * b;
+        zz[j+1] = ss[j+1] + x[j+1] * b;
+        zz[j+2] = ss[j+2] + x[j+2] * b;
+        zz[j+3] = ss[j+3] + x[j+3] * b;
+      }
+      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;"""
+_RANK1_PLAIN = "      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;"
+
 #: z = s + x y' (x of length r, y of length c), entry by entry as casadi_mtimes_dense
-#: computes it; z may be s itself (an in-place call), never x or y.
-RANK1_HELPER = ("static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, "
-                "casadi_int r,\n") + """    const casadi_real* y, casadi_int c, casadi_real* z) {
+#: computes it; z may be s itself (an in-place call), never x or y. ``@LOOP@``: the pass
+#: over one column of a separate z.
+_RANK1_TEMPLATE = ("static void casadi_fs_rank1(const casadi_real* s, const casadi_real* x, "
+                   "casadi_int r,\n") + """    const casadi_real* y, casadi_int c, casadi_real* z) {
   /* fsmc_sym: the copy, rank-1 update and output copy of a mac in one pass */
   casadi_int i, j;
   casadi_real b;
@@ -403,29 +415,12 @@ RANK1_HELPER = ("static void casadi_fs_rank1(const casadi_real* s, const casadi_
       casadi_real* CASADI_FS_RESTRICT zz = z + r*i;
       const casadi_real* CASADI_FS_RESTRICT ss = s + r*i;
       b = y[i];
-      for (j=0; j+3<r; j+=4) {
-        zz[j] = ss[j] + x[j] * b;
-        zz[j+1] = ss[j+1] + x[j+1] * b;
-        zz[j+2] = ss[j+2] + x[j+2] * b;
-        zz[j+3] = ss[j+3] + x[j+3] * b;
-      }
-      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;
+@LOOP@
     }
   }
 }"""
-
-#: The fast mode's rank-1 pass: the plain loop, which -O3 vectorizes better than the
-#: unrolled one (the same operation on every entry).
-_RANK1_UNROLLED = """      for (j=0; j+3<r; j+=4) {
-        zz[j] = ss[j] + x[j] * b;
-        zz[j+1] = ss[j+1] + x[j+1] * b;
-        zz[j+2] = ss[j+2] + x[j+2] * b;
-        zz[j+3] = ss[j+3] + x[j+3] * b;
-      }
-      for (; j<r; ++j) zz[j] = ss[j] + x[j] * b;"""
-RANK1_HELPER_FAST = RANK1_HELPER.replace(
-    _RANK1_UNROLLED, "      for (j=0; j<r; ++j) zz[j] = ss[j] + x[j] * b;")
-assert RANK1_HELPER_FAST != RANK1_HELPER
+RANK1_HELPER = _RANK1_TEMPLATE.replace("@LOOP@", _RANK1_UNROLLED)
+RANK1_HELPER_FAST = _RANK1_TEMPLATE.replace("@LOOP@", _RANK1_PLAIN)
 
 _RESTRICT_DEF = """#ifndef CASADI_FS_RESTRICT
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 199901L
