@@ -140,28 +140,14 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    if args._helper is not None:         # started by fsmc_cli._entry.run, which closes it
-        return _verify(args, args._helper)
-    from fsmc_cli._helper import VERIFY_IMPORTS, Helper
-
-    # before numpy and CasADi are imported: the import of the SDP's modules (Clarabel,
-    # scipy.sparse) then runs in a helper process beside the rest (fsmc_cli._helper)
-    helper = Helper.start(VERIFY_IMPORTS)
-    try:
-        return _verify(args, helper)
-    finally:
-        if helper is not None:
-            helper.close()
-
-
-def _verify(args: argparse.Namespace, helper) -> int:
-    """``fsmc verify`` (with its helper process, or None)."""
+    """``fsmc verify``, with the helper process that :func:`fsmc_cli._entry.run` started
+    (and closes) before anything was imported, or None (then the SDPs run here)."""
     from verification import verify
 
     design = _load(args)
     limits.check_verification(design)
     _outputs(args, files={"--json": args.json})
-    result = verify(design, helper=helper)
+    result = verify(design, helper=args._helper)
     # --format json: stdout is the JSON alone; every other line goes to stderr
     info = sys.stderr if args.format == "json" else sys.stdout
     if args.format == "json":
@@ -641,10 +627,6 @@ def _silence_stdout() -> None:
         pass
 
 
-#: Kept under its old name (``python fsmc_cli/cli.py`` and older callers).
-_drop_working_folder_from_path = drop_working_folder_from_path
-
-
 if __name__ == "__main__":  # pragma: no cover
-    _drop_working_folder_from_path()
+    drop_working_folder_from_path()
     sys.exit(main())
