@@ -558,22 +558,15 @@ def _direct_data(c: np.ndarray, eps: float, bound: float, g_affine: tuple[Any, A
     import scipy.sparse as sp
 
     r1 = c.size + 1
-    s = _power_of_two_scale(c)
-    c_hat = c / s
+    scaling, G, h = _pose(c, bound, g_affine)
+    c_hat, s = scaling.c_hat, scaling.scale
     eye = np.hstack([np.zeros((r1, 1)), np.eye(r1)])        # picks lambda_hat out of x
-    if g_affine is None:        # max t: D - t I >> 0, eps <= lambda_hat <= bound
-        scaling = _Scaling(c_hat, s, bound, g_criterion=False)
+    if G is None:               # max t: D - t I >> 0, eps <= lambda_hat <= bound
         A_psd, b_psd = _psd_rows(c_hat, 0.0, 1.0)
         A = sp.csc_matrix(np.vstack([-eye, eye, A_psd]))
         b_nn = np.concatenate([np.full(r1, -eps), np.full(r1, bound)])
         q = -np.eye(1, r1 + 1).ravel()
     else:                       # min t: |A lambda + b| <= t, D >> 2 eps I, lambda_hat <= 1e6
-        G = np.asarray(g_affine[0], dtype=float).reshape(-1, r1) * s
-        h = np.asarray(g_affine[1], dtype=float).reshape(-1)
-        sigma = float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(h), initial=0.0),
-                          1e-300))
-        G, h = G / sigma, h / sigma
-        scaling = _Scaling(c_hat, s, 1e6, g_criterion=True, sigma=sigma)
         A_psd, b_psd = _psd_rows(c_hat, 2 * eps / s, 0.0)
         A = _g_matrix(eye, G, A_psd)
         n = h.size
@@ -647,27 +640,38 @@ def _lemma2_problem(c: np.ndarray, eps: float, bound: float,
     import cvxpy as cp
 
     r = c.size
-    s = _power_of_two_scale(c)
-    c_hat = c / s
+    scaling, G, h = _pose(c, bound, g_affine)
+    c_hat, s = scaling.c_hat, scaling.scale
     lam = cp.Variable(r + 1, name="lam")
     t = cp.Variable(name="t")
     K = np.zeros((r + 1, r + 1))
     K[r, :r] = c_hat
     K[:r, r] = c_hat
     D_expr = K + cp.diag(lam)
-    if g_affine is None:
+    if G is None:
         constraints = [D_expr - t * np.eye(r + 1) >> 0, lam >= eps, lam <= bound]
         problem = cp.Problem(cp.Maximize(t), constraints)
-        return _Lemma2Problem(problem, lam, t, _Scaling(c_hat, s, bound, g_criterion=False))
-    A = np.asarray(g_affine[0], dtype=float).reshape(-1, r + 1) * s
-    b = np.asarray(g_affine[1], dtype=float).reshape(-1)
-    sigma = float(max(np.max(np.abs(A), initial=0.0), np.max(np.abs(b), initial=0.0), 1e-300))
-    bound = 1e6
-    constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= bound,
-                   cp.abs((A / sigma) @ lam + b / sigma) <= t]
+        return _Lemma2Problem(problem, lam, t, scaling)
+    constraints = [D_expr - (2 * eps / s) * np.eye(r + 1) >> 0, lam <= scaling.bound,
+                   cp.abs(G @ lam + h) <= t]
     problem = cp.Problem(cp.Minimize(t), constraints)
-    return _Lemma2Problem(problem, lam, t,
-                          _Scaling(c_hat, s, bound, g_criterion=True, sigma=sigma))
+    return _Lemma2Problem(problem, lam, t, scaling)
+
+
+def _pose(c: np.ndarray, bound: float, g_affine: tuple[Any, Any] | None
+          ) -> tuple[_Scaling, np.ndarray | None, np.ndarray | None]:
+    """How both modellers pose the SDP of :func:`solve_lemma2`: ``C_hat = C / s`` (``s`` a
+    power of two) and, for the sup |g| criterion, the samples ``(G, h)`` in the units of
+    ``lambda_hat`` divided by their largest entry ``sigma`` (the box bound is then 1e6);
+    ``(scaling, None, None)`` for the robust criterion."""
+    s = _power_of_two_scale(c)
+    c_hat = c / s
+    if g_affine is None:
+        return _Scaling(c_hat, s, bound, g_criterion=False), None, None
+    G = np.asarray(g_affine[0], dtype=float).reshape(-1, c.size + 1) * s
+    h = np.asarray(g_affine[1], dtype=float).reshape(-1)
+    sigma = float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(h), initial=0.0), 1e-300))
+    return _Scaling(c_hat, s, 1e6, g_criterion=True, sigma=sigma), G / sigma, h / sigma
 
 
 def _lemma2_point(sdp: _Scaling, eps: float, lam_val: Any, t_val: Any) -> _PointCheck:
