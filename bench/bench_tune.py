@@ -101,13 +101,12 @@ def _row(cmdline: str, cache: str, s: dict) -> str:
             f"{s['status']} |")
 
 
-def _targets(runs: dict[str, dict], rows: list[list[str]] | None = None) -> list[str]:
-    lines = ["| target | measured | verdict |", "|---|---|---|"]
+def _targets(runs: dict[str, dict]) -> list[list[str]]:
+    """The rows (target, measured, verdict) of the targets table."""
+    rows: list[list[str]] = []
 
     def add(what: str, ok: bool, measured: str) -> None:
-        lines.append(f"| {what} | {measured} | {'PASS' if ok else 'FAIL'} |")
-        if rows is not None:
-            rows.append([what, measured, "PASS" if ok else "FAIL"])
+        rows.append([what, measured, "PASS" if ok else "FAIL"])
 
     for key in ("cube_1000_cold", "cube_1000_warm"):
         if key in runs:
@@ -132,7 +131,7 @@ def _targets(runs: dict[str, dict], rows: list[list[str]] | None = None) -> list
             s = runs[key]
             add(f"{key}: exit 0 with a tuned design", s["exit"] == 0 and s["status"] == "tuned",
                 f"exit {s['exit']}, {s['status']}")
-    return lines
+    return rows
 
 
 def main() -> int:
@@ -165,8 +164,10 @@ def main() -> int:
             lines.append(_row(cmdline, kind, s))
             print(lines[-1], flush=True)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    target_rows: list[list[str]] = []
-    lines += ["", "## Targets", "", *_targets(runs, target_rows), "",
+    target_rows = _targets(runs)
+    lines += ["", "## Targets", "", "| target | measured | verdict |", "|---|---|---|",
+              *(f"| {what} | {measured} | {verdict} |" for what, measured, verdict
+                in target_rows), "",
               "Columns: wall = the whole `fsmc tune` process; CPU = user + system time of it "
               "and its worker processes (the CPU of search and checks: tune.json's "
               "cpu_search_s, cpu_verify_s, less load-dependent than wall times); search = "
